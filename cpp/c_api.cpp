@@ -1,0 +1,243 @@
+// The C ABI: argument presence checks, then the C++ core, with every exception turned into a
+// status and a thread-local message (the pattern of llama.h / OSQP: flat functions, opaque handles).
+#include "diffwam/c_api.h"
+
+#include <cmath>
+#include <exception>
+#include <new>
+#include <string>
+
+#include "diffwam/error.hpp"
+#include "diffwam/lifting.hpp"
+#include "diffwam/pose_history.hpp"
+#include "diffwam/se3.hpp"
+
+struct dwm_pose_history {
+  diffwam::PoseHistory history;
+};
+
+namespace {
+
+thread_local std::string t_last_error;
+
+int fail(int status, const char* message) {
+  try {
+    t_last_error = message;
+  } catch (...) {
+    // Out of memory for the message itself: the status still says what happened.
+  }
+  return status;
+}
+
+// Runs body() and maps any exception to a status; body returns nothing on success.
+template <typename Body>
+int guarded(const char* function, Body&& body) noexcept {
+  try {
+    body();
+    return DWM_OK;
+  } catch (const diffwam::Error& error) {
+    return fail(error.status(), (std::string(function) + ": " + error.what()).c_str());
+  } catch (const std::bad_alloc&) {
+    return fail(DWM_E_INTERNAL, "out of memory");
+  } catch (const std::exception& error) {
+    return fail(DWM_E_INTERNAL, (std::string(function) + ": internal error: " + error.what()).c_str());
+  } catch (...) {
+    return fail(DWM_E_INTERNAL, "unknown internal error");
+  }
+}
+
+void require(const void* pointer, const char* name) {
+  if (pointer == nullptr) {
+    throw diffwam::Error(DWM_E_NULL_POINTER, std::string(name) + " is NULL");
+  }
+}
+
+}  // namespace
+
+extern "C" {
+
+const char* dwm_last_error(void) { return t_last_error.c_str(); }
+
+const char* dwm_status_name(int status) {
+  switch (status) {
+    case DWM_OK: return "DWM_OK";
+    case DWM_E_NULL_POINTER: return "DWM_E_NULL_POINTER";
+    case DWM_E_INVALID_SIZE: return "DWM_E_INVALID_SIZE";
+    case DWM_E_NON_FINITE: return "DWM_E_NON_FINITE";
+    case DWM_E_NOT_ROTATION: return "DWM_E_NOT_ROTATION";
+    case DWM_E_NOT_INCREASING: return "DWM_E_NOT_INCREASING";
+    case DWM_E_OUT_OF_RANGE: return "DWM_E_OUT_OF_RANGE";
+    case DWM_E_INVALID_ARGUMENT: return "DWM_E_INVALID_ARGUMENT";
+    case DWM_E_EMPTY: return "DWM_E_EMPTY";
+    case DWM_E_INTERNAL: return "DWM_E_INTERNAL";
+    default: return "unknown status";
+  }
+}
+
+int dwm_abi_version(void) { return DWM_ABI_VERSION; }
+
+const char* dwm_version(void) { return DIFFWAM_VERSION; }
+
+int dwm_noop(void) { return DWM_OK; }
+
+int dwm_noop3(const double* a, const double* b, double* out) {
+  if (a == nullptr || b == nullptr || out == nullptr) {
+    return fail(DWM_E_NULL_POINTER, "dwm_noop3: NULL argument");
+  }
+  return DWM_OK;
+}
+
+int dwm_se3_check(const double* T, size_t n, double tolerance) {
+  return guarded("dwm_se3_check", [&] {
+    require(T, "T");
+    if (n == 0 || n > (size_t{1} << 24)) {
+      throw diffwam::Error(DWM_E_INVALID_SIZE, "pose count " + std::to_string(n) + " outside [1, 2^24]");
+    }
+    diffwam::check_poses(T, n, tolerance, "T");
+  });
+}
+
+int dwm_se3_compose(const double* T_a_b, const double* T_b_c, double* T_a_c) {
+  return guarded("dwm_se3_compose", [&] {
+    require(T_a_b, "T_a_b");
+    require(T_b_c, "T_b_c");
+    require(T_a_c, "T_a_c");
+    const diffwam::SE3 a_b = diffwam::pose_from_row_major(T_a_b, "T_a_b");
+    const diffwam::SE3 b_c = diffwam::pose_from_row_major(T_b_c, "T_b_c");
+    (a_b * b_c).to_row_major(T_a_c);
+  });
+}
+
+int dwm_se3_inverse(const double* T_a_b, double* T_b_a) {
+  return guarded("dwm_se3_inverse", [&] {
+    require(T_a_b, "T_a_b");
+    require(T_b_a, "T_b_a");
+    diffwam::pose_from_row_major(T_a_b, "T_a_b").inverse().to_row_major(T_b_a);
+  });
+}
+
+int dwm_se3_interpolate(const double* T0, const double* T1, double alpha, double* T_out) {
+  return guarded("dwm_se3_interpolate", [&] {
+    require(T0, "T0");
+    require(T1, "T1");
+    require(T_out, "T_out");
+    const diffwam::SE3 a = diffwam::pose_from_row_major(T0, "T0");
+    const diffwam::SE3 b = diffwam::pose_from_row_major(T1, "T1");
+    diffwam::interpolate(a, b, alpha).to_row_major(T_out);
+  });
+}
+
+int dwm_so3_from_quaternion(const double* q_wxyz, double* R) {
+  return guarded("dwm_so3_from_quaternion", [&] {
+    require(q_wxyz, "q_wxyz");
+    require(R, "R");
+    for (int i = 0; i < 4; ++i) {
+      if (!std::isfinite(q_wxyz[i])) {
+        throw diffwam::Error(DWM_E_NON_FINITE, "quaternion has a NaN or Inf component");
+      }
+    }
+    Eigen::Quaterniond q(q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]);
+    const double norm = q.norm();
+    if (!(norm > 1e-12) || !std::isfinite(norm)) {
+      throw diffwam::Error(DWM_E_INVALID_ARGUMENT,
+                           "quaternion norm " + std::to_string(norm) + " cannot be normalised");
+    }
+    q.coeffs() /= norm;
+    Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> R_out(R);
+    R_out = q.toRotationMatrix();
+  });
+}
+
+int dwm_so3_to_quaternion(const double* R, double* q_wxyz) {
+  return guarded("dwm_so3_to_quaternion", [&] {
+    require(R, "R");
+    require(q_wxyz, "q_wxyz");
+    diffwam::check_rotation(R, DWM_ROTATION_TOLERANCE, "R");
+    const Eigen::Matrix3d rotation = Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(R);
+    Eigen::Quaterniond q(rotation);
+    q.normalize();
+    if (q.w() < 0.0) q.coeffs() = -q.coeffs();
+    q_wxyz[0] = q.w();
+    q_wxyz[1] = q.x();
+    q_wxyz[2] = q.y();
+    q_wxyz[3] = q.z();
+  });
+}
+
+int dwm_se3_yaw_ned(const double* T_w_b, double* yaw_rad) {
+  return guarded("dwm_se3_yaw_ned", [&] {
+    require(T_w_b, "T_w_b");
+    require(yaw_rad, "yaw_rad");
+    *yaw_rad = diffwam::yaw_ned(diffwam::pose_from_row_major(T_w_b, "T_w_b").R);
+  });
+}
+
+int dwm_pose_history_create(size_t capacity, double tolerance_s, dwm_pose_history** out) {
+  return guarded("dwm_pose_history_create", [&] {
+    require(out, "out");
+    *out = new dwm_pose_history{diffwam::PoseHistory(capacity, tolerance_s)};
+  });
+}
+
+void dwm_pose_history_destroy(dwm_pose_history* history) { delete history; }
+
+int dwm_pose_history_push(dwm_pose_history* history, const double* t_s, const double* T_w_b,
+                          size_t n) {
+  return guarded("dwm_pose_history_push", [&] {
+    require(history, "history");
+    require(t_s, "t_s");
+    require(T_w_b, "T_w_b");
+    history->history.push(t_s, T_w_b, n);
+  });
+}
+
+int dwm_pose_history_at(const dwm_pose_history* history, double t_s, double* T_w_b) {
+  return guarded("dwm_pose_history_at", [&] {
+    require(history, "history");
+    require(T_w_b, "T_w_b");
+    history->history.at(t_s).to_row_major(T_w_b);
+  });
+}
+
+int dwm_pose_history_size(const dwm_pose_history* history, size_t* n) {
+  return guarded("dwm_pose_history_size", [&] {
+    require(history, "history");
+    require(n, "n");
+    *n = history->history.size();
+  });
+}
+
+int dwm_pose_history_span(const dwm_pose_history* history, double* t_oldest_s,
+                          double* t_newest_s) {
+  return guarded("dwm_pose_history_span", [&] {
+    require(history, "history");
+    require(t_oldest_s, "t_oldest_s");
+    require(t_newest_s, "t_newest_s");
+    const double oldest = history->history.oldest_s();
+    const double newest = history->history.newest_s();
+    *t_oldest_s = oldest;
+    *t_newest_s = newest;
+  });
+}
+
+int dwm_pose_history_clear(dwm_pose_history* history) {
+  return guarded("dwm_pose_history_clear", [&] {
+    require(history, "history");
+    history->history.clear();
+  });
+}
+
+int dwm_lift_proposal(const double* T_w_b_capture, const double* T_b_c, const double* T_cn_ck,
+                      size_t n, double* T_w_ck, double* T_w_bk, double* yaw_ned) {
+  return guarded("dwm_lift_proposal", [&] {
+    require(T_w_b_capture, "T_w_b_capture");
+    require(T_b_c, "T_b_c");
+    require(T_cn_ck, "T_cn_ck");
+    require(T_w_ck, "T_w_ck");
+    require(T_w_bk, "T_w_bk");
+    require(yaw_ned, "yaw_ned");
+    diffwam::lift_proposal(T_w_b_capture, T_b_c, T_cn_ck, n, T_w_ck, T_w_bk, yaw_ned);
+  });
+}
+
+}  // extern "C"

@@ -1,0 +1,134 @@
+/*
+ * diffwam-exec core: the one plain-C boundary that Python (ctypes) and other languages see.
+ *
+ * Conventions (see docs/FRAMES.md and shared DESIGN.md):
+ *  - A pose is a 4x4 homogeneous transform, 16 contiguous row-major float64 values.
+ *    T_a_b maps coordinates in frame b into frame a: x_a = R_a_b x_b + p_a_b.
+ *  - A batch of n poses is n*16 contiguous values, pose after pose.
+ *  - A rotation matrix is 9 row-major values; a quaternion is Hamilton (w, x, y, z).
+ *  - Frames: camera C is RDF (x right, y down, z forward), body B is FRD, world W is local NED.
+ *  - Times are float64 seconds on the executor's monotonic clock.
+ *
+ * Every function returns an int status: DWM_OK (0) or a negative dwm_status. On failure
+ * dwm_last_error() returns a message for the calling thread and no output has been written
+ * (outputs are only written once every input has been validated). No C++ exception, abort
+ * or NaN leaves the library.
+ */
+#ifndef DIFFWAM_C_API_H
+#define DIFFWAM_C_API_H
+
+#include <stddef.h>
+
+#if defined(_WIN32)
+#define DWM_API __declspec(dllexport)
+#else
+#define DWM_API __attribute__((visibility("default")))
+#endif
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Bumped whenever a signature or a status value changes. */
+#define DWM_ABI_VERSION 1
+
+typedef enum dwm_status {
+  DWM_OK = 0,
+  DWM_E_NULL_POINTER = -1,     /* a required pointer argument was NULL */
+  DWM_E_INVALID_SIZE = -2,     /* a count or length is zero, too large or inconsistent */
+  DWM_E_NON_FINITE = -3,       /* NaN or Inf in an input */
+  DWM_E_NOT_ROTATION = -4,     /* not orthonormal within tolerance, det != +1, or bad 4x4 bottom row */
+  DWM_E_NOT_INCREASING = -5,   /* timestamps not strictly increasing */
+  DWM_E_OUT_OF_RANGE = -6,     /* a time outside the pose history (beyond its tolerance) */
+  DWM_E_INVALID_ARGUMENT = -7, /* any other argument outside its documented domain */
+  DWM_E_EMPTY = -8,            /* a query on an empty container */
+  DWM_E_INTERNAL = -100        /* an unexpected failure inside the core (a bug): please report */
+} dwm_status;
+
+/* Default tolerance of the rotation checks: max |R^T R - I| entry, and |bottom row - (0,0,0,1)|.
+ * Loose enough for rotations produced in float32 (a network's Gram-Schmidt output). */
+#define DWM_ROTATION_TOLERANCE 1e-6
+
+/* Largest translation component (m) a pose may have: keeps every product of poses finite.
+ * Larger is DWM_E_INVALID_ARGUMENT. */
+#define DWM_MAX_TRANSLATION_M 1e7
+
+/* Message describing the last failed call on this thread ("" if none failed yet). The pointer
+ * stays valid until the next failing call on the same thread. */
+DWM_API const char* dwm_last_error(void);
+/* Name of a status value, e.g. "DWM_E_NON_FINITE"; "unknown status" for others. */
+DWM_API const char* dwm_status_name(int status);
+DWM_API int dwm_abi_version(void);
+DWM_API const char* dwm_version(void);
+/* Does nothing and returns DWM_OK; for measuring the cost of a foreign call. */
+DWM_API int dwm_noop(void);
+/* Does nothing with three pose arrays; for measuring argument passing. Only checks for NULL. */
+DWM_API int dwm_noop3(const double* a, const double* b, double* out);
+
+/* ---- SO(3) / SE(3) ---------------------------------------------------------------------- */
+
+/* DWM_OK if each of the n poses in T (n*16 values) is finite, its rotation orthonormal within
+ * `tolerance` with det +1, its bottom row (0,0,0,1) within `tolerance` and its translation within
+ * DWM_MAX_TRANSLATION_M; otherwise the status of
+ * the first failing check, and the message names the pose's index. 1 <= n <= 2^24;
+ * tolerance must be finite and in (0, 0.1]. */
+DWM_API int dwm_se3_check(const double* T, size_t n, double tolerance);
+/* T_a_c = T_a_b * T_b_c. Inputs are checked with DWM_ROTATION_TOLERANCE. out may alias an input. */
+DWM_API int dwm_se3_compose(const double* T_a_b, const double* T_b_c, double* T_a_c);
+/* T_b_a = (T_a_b)^-1 = (R^T, -R^T p). */
+DWM_API int dwm_se3_inverse(const double* T_a_b, double* T_b_a);
+/* Geodesic interpolation: rotation R0 Exp(alpha Log(R0^T R1)) (slerp on the shorter arc),
+ * translation (1-alpha) p0 + alpha p1. alpha in [0, 1]; no extrapolation. */
+DWM_API int dwm_se3_interpolate(const double* T0, const double* T1, double alpha, double* T_out);
+/* R (9 values) from a quaternion (w, x, y, z), normalised first; a zero or non-finite quaternion
+ * is an error. */
+DWM_API int dwm_so3_from_quaternion(const double* q_wxyz, double* R);
+/* Unit quaternion (w, x, y, z) with w >= 0 from a rotation matrix (checked). */
+DWM_API int dwm_so3_to_quaternion(const double* R, double* q_wxyz);
+/* Yaw (rad, in (-pi, pi]) of a body FRD frame in world NED from the pose's rotation:
+ * atan2(R[1][0], R[0][0]) of the ZYX (yaw-pitch-roll) decomposition. */
+DWM_API int dwm_se3_yaw_ned(const double* T_w_b, double* yaw_rad);
+
+/* ---- Pose history ------------------------------------------------------------------------- */
+
+/* Timestamped world-frame body poses W_T_B(t), queried by interpolation. Not thread-safe: one
+ * handle is used from one thread at a time. */
+typedef struct dwm_pose_history dwm_pose_history;
+
+/* capacity: samples kept (the oldest is dropped when full), >= 2.
+ * tolerance_s: how far (s) a query may lie before the oldest or after the newest sample; such a
+ * query returns that end sample (no extrapolation). finite, >= 0. */
+DWM_API int dwm_pose_history_create(size_t capacity, double tolerance_s, dwm_pose_history** out);
+/* Accepts NULL. */
+DWM_API void dwm_pose_history_destroy(dwm_pose_history* history);
+/* Appends n samples: t_s (n values) strictly increasing and after the newest sample, T_w_b
+ * (n*16 values) valid poses. All or nothing: on any failure the history is unchanged. */
+DWM_API int dwm_pose_history_push(dwm_pose_history* history, const double* t_s, const double* T_w_b,
+                                  size_t n);
+/* W_T_B at time t_s, interpolated between the bracketing samples. */
+DWM_API int dwm_pose_history_at(const dwm_pose_history* history, double t_s, double* T_w_b);
+DWM_API int dwm_pose_history_size(const dwm_pose_history* history, size_t* n);
+/* Times of the oldest and newest samples; DWM_E_EMPTY when empty. */
+DWM_API int dwm_pose_history_span(const dwm_pose_history* history, double* t_oldest_s,
+                                  double* t_newest_s);
+DWM_API int dwm_pose_history_clear(dwm_pose_history* history);
+
+/* ---- Capture-time lifting (paper eq:world_transform, eq:body_transform) -------------------- */
+
+/* Lifts a proposal of n camera poses Cn_T_Ck (n*16 values, the first the identity within
+ * DWM_ROTATION_TOLERANCE) predicted from an image captured at t_n:
+ *   W_T_Cn  = W_T_B(t_n) B_T_C
+ *   W_T_Ck  = W_T_Cn Cn_T_Ck                       -> T_w_ck  (n*16)
+ *   W_T_Bk  = W_T_Ck (B_T_C)^-1                    -> T_w_bk  (n*16)
+ *   yaw_k   = yaw of W_T_Bk in NED                  -> yaw_ned (n)
+ * T_w_b_capture is the body pose at the capture time (from the pose history), T_b_c the
+ * camera-to-body extrinsic. 1 <= n <= 4096. Outputs must not alias inputs. */
+DWM_API int dwm_lift_proposal(const double* T_w_b_capture, const double* T_b_c,
+                              const double* T_cn_ck, size_t n, double* T_w_ck, double* T_w_bk,
+                              double* yaw_ned);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* DIFFWAM_C_API_H */

@@ -1,0 +1,48 @@
+"""diffwam-exec: real-time executor and pose head of DiffWAM / FastDreamer.
+
+Frames (DESIGN.md): camera C is RDF (x right, y down, z forward), body B is FRD, world W is the
+autopilot's local NED frame. A pose ``T_a_b`` is a 4x4 float64 transform mapping frame-b
+coordinates into frame a. Times are float64 seconds on the executor's monotonic clock.
+"""
+
+from diffwam_exec.errors import (
+    CoreError,
+    CoreLibraryNotFoundError,
+    EmptyError,
+    InternalError,
+    InvalidArgumentError,
+    InvalidSizeError,
+    NonFiniteError,
+    NotIncreasingError,
+    NotRotationError,
+    NullPointerError,
+    OutOfRangeError,
+)
+from diffwam_exec.geometry import CameraExtrinsic, Pose
+from diffwam_exec.lifting import LiftedProposal, lift_proposal, lift_proposal_at_capture
+from diffwam_exec.core import PoseHistory
+from diffwam_exec.proposal import Proposal, default_time_offsets
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CameraExtrinsic",
+    "CoreError",
+    "CoreLibraryNotFoundError",
+    "EmptyError",
+    "InternalError",
+    "InvalidArgumentError",
+    "InvalidSizeError",
+    "LiftedProposal",
+    "NonFiniteError",
+    "NotIncreasingError",
+    "NotRotationError",
+    "NullPointerError",
+    "OutOfRangeError",
+    "Pose",
+    "PoseHistory",
+    "Proposal",
+    "default_time_offsets",
+    "lift_proposal",
+    "lift_proposal_at_capture",
+]

@@ -1,0 +1,309 @@
+"""The ctypes wrapper of ``include/diffwam/c_api.h``: the only module that calls the core.
+
+Each C symbol's signature is declared once, below. Every wrapper converts its array arguments to
+contiguous float64 (a no-op for arrays that already are), checks their shapes, passes raw data
+pointers (``numpy.ctypeslib.ndpointer`` costs about 0.8 us per array in numpy 2, see
+docs/BENCHMARKS.md) and turns a non-zero status into the typed exception of ``errors.py``
+carrying the core's message. Outputs are fresh arrays owned by the caller.
+
+Poses are (4, 4) arrays ``T_a_b`` (row-major, x_a = R x_b + p); batches are (n, 4, 4).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from ctypes import POINTER, c_char, c_char_p, c_double, c_int, c_size_t, c_void_p
+
+import numpy as np
+
+from diffwam_exec._library import load_library
+from diffwam_exec.errors import (
+    ERROR_BY_STATUS,
+    CoreError,
+    InvalidSizeError,
+)
+
+ROTATION_TOLERANCE = 1e-6
+"""The core's default rotation tolerance (``DWM_ROTATION_TOLERANCE``): max |R^T R - I| entry."""
+
+MAX_TRANSLATION_M = 1e7
+"""Largest translation component (m) the core accepts in a pose (``DWM_MAX_TRANSLATION_M``)."""
+
+EXPECTED_ABI_VERSION = 1
+
+_lib = load_library()
+
+_P = c_void_p  # every array crosses as a raw data pointer
+
+
+def _declare(name: str, restype, *argtypes):
+    function = getattr(_lib, name)
+    function.restype = restype
+    function.argtypes = list(argtypes)
+    return function
+
+
+_last_error = _declare("dwm_last_error", c_char_p)
+_status_name = _declare("dwm_status_name", c_char_p, c_int)
+_abi_version = _declare("dwm_abi_version", c_int)
+_version = _declare("dwm_version", c_char_p)
+_noop = _declare("dwm_noop", c_int)
+_noop3 = _declare("dwm_noop3", c_int, _P, _P, _P)
+_se3_check = _declare("dwm_se3_check", c_int, _P, c_size_t, c_double)
+_se3_compose = _declare("dwm_se3_compose", c_int, _P, _P, _P)
+_se3_inverse = _declare("dwm_se3_inverse", c_int, _P, _P)
+_se3_interpolate = _declare("dwm_se3_interpolate", c_int, _P, _P, c_double, _P)
+_so3_from_quaternion = _declare("dwm_so3_from_quaternion", c_int, _P, _P)
+_so3_to_quaternion = _declare("dwm_so3_to_quaternion", c_int, _P, _P)
+_se3_yaw_ned = _declare("dwm_se3_yaw_ned", c_int, _P, POINTER(c_double))
+_history_create = _declare("dwm_pose_history_create", c_int, c_size_t, c_double, POINTER(c_void_p))
+_history_destroy = _declare("dwm_pose_history_destroy", None, c_void_p)
+_history_push = _declare("dwm_pose_history_push", c_int, c_void_p, _P, _P, c_size_t)
+_history_at = _declare("dwm_pose_history_at", c_int, c_void_p, c_double, _P)
+_history_size = _declare("dwm_pose_history_size", c_int, c_void_p, POINTER(c_size_t))
+_history_span = _declare("dwm_pose_history_span", c_int, c_void_p, POINTER(c_double), POINTER(c_double))
+_history_clear = _declare("dwm_pose_history_clear", c_int, c_void_p)
+_lift_proposal = _declare("dwm_lift_proposal", c_int, _P, _P, _P, c_size_t, _P, _P, _P)
+
+if _abi_version() != EXPECTED_ABI_VERSION:
+    raise ImportError(
+        f"diffwam core ABI version {_abi_version()} does not match the Python package's "
+        f"{EXPECTED_ABI_VERSION}: rebuild the core and the package from the same source"
+    )
+
+_float64 = np.dtype(np.float64)
+_addressof = ctypes.addressof
+_from_buffer = c_char.from_buffer
+
+
+def _raise_for(status: int) -> None:
+    message = _last_error().decode("utf-8", "replace")
+    error_type = ERROR_BY_STATUS.get(status, CoreError)
+    raise error_type(message, status)
+
+
+def _address(array: np.ndarray) -> int:
+    """Data pointer of a C-contiguous array; ~3x cheaper than ``array.ctypes.data``."""
+    try:
+        return _addressof(_from_buffer(array))
+    except TypeError:  # read-only buffer
+        return array.ctypes.data
+
+
+def _as_f64(value, shape: tuple, name: str) -> np.ndarray:
+    array = np.ascontiguousarray(value, dtype=_float64)
+    if array.shape != shape:
+        raise InvalidSizeError(f"{name}: expected shape {shape}, got {array.shape}")
+    return array
+
+
+def _as_pose_batch(value, name: str, n: int | None = None) -> np.ndarray:
+    array = np.ascontiguousarray(value, dtype=_float64)
+    if array.ndim != 3 or array.shape[1:] != (4, 4) or (n is not None and array.shape[0] != n):
+        expected = f"({n if n is not None else 'n'}, 4, 4)"
+        raise InvalidSizeError(f"{name}: expected shape {expected}, got {array.shape}")
+    if array.shape[0] == 0:
+        raise InvalidSizeError(f"{name}: no poses")
+    return array
+
+
+def abi_version() -> int:
+    return _abi_version()
+
+
+def version() -> str:
+    return _version().decode()
+
+
+def status_name(status: int) -> str:
+    return _status_name(status).decode()
+
+
+def noop() -> int:
+    """The bare foreign call, for benchmarks."""
+    return _noop()
+
+
+def noop3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """Three pose arrays through the full wrapper path (conversion, shape checks, pointers, status)
+    with nothing done in C, for benchmarks of the wrapper's own overhead."""
+    a = _as_f64(a, (4, 4), "a")
+    b = _as_f64(b, (4, 4), "b")
+    status = _noop3(_address(a), _address(b), _address(out))
+    if status:
+        _raise_for(status)
+
+
+def se3_check(T, tolerance: float = ROTATION_TOLERANCE) -> None:
+    """Raise unless ``T`` ((4, 4) or (n, 4, 4)) holds valid poses: finite, orthonormal rotation
+    within ``tolerance`` with det +1, bottom row (0, 0, 0, 1)."""
+    array = np.ascontiguousarray(T, dtype=_float64)
+    batch = array.reshape(1, 4, 4) if array.shape == (4, 4) else _as_pose_batch(array, "T")
+    status = _se3_check(_address(batch), batch.shape[0], tolerance)
+    if status:
+        _raise_for(status)
+
+
+def se3_compose(T_a_b, T_b_c) -> np.ndarray:
+    """``T_a_c = T_a_b @ T_b_c``, both inputs checked as poses."""
+    a = _as_f64(T_a_b, (4, 4), "T_a_b")
+    b = _as_f64(T_b_c, (4, 4), "T_b_c")
+    out = np.empty((4, 4))
+    status = _se3_compose(_address(a), _address(b), _address(out))
+    if status:
+        _raise_for(status)
+    return out
+
+
+def se3_inverse(T_a_b) -> np.ndarray:
+    """``T_b_a = (R^T, -R^T p)``."""
+    a = _as_f64(T_a_b, (4, 4), "T_a_b")
+    out = np.empty((4, 4))
+    status = _se3_inverse(_address(a), _address(out))
+    if status:
+        _raise_for(status)
+    return out
+
+
+def se3_interpolate(T0, T1, alpha: float) -> np.ndarray:
+    """Slerp of the rotations (shorter arc), linear in translation; ``alpha`` in [0, 1]."""
+    a = _as_f64(T0, (4, 4), "T0")
+    b = _as_f64(T1, (4, 4), "T1")
+    out = np.empty((4, 4))
+    status = _se3_interpolate(_address(a), _address(b), alpha, _address(out))
+    if status:
+        _raise_for(status)
+    return out
+
+
+def so3_from_quaternion(q_wxyz) -> np.ndarray:
+    """(3, 3) rotation from a Hamilton quaternion (w, x, y, z), normalised first."""
+    q = _as_f64(q_wxyz, (4,), "q_wxyz")
+    out = np.empty((3, 3))
+    status = _so3_from_quaternion(_address(q), _address(out))
+    if status:
+        _raise_for(status)
+    return out
+
+
+def so3_to_quaternion(R) -> np.ndarray:
+    """Unit Hamilton quaternion (w, x, y, z) with w >= 0 from a checked rotation matrix."""
+    r = _as_f64(R, (3, 3), "R")
+    out = np.empty(4)
+    status = _so3_to_quaternion(_address(r), _address(out))
+    if status:
+        _raise_for(status)
+    return out
+
+
+def se3_yaw_ned(T_w_b) -> float:
+    """Yaw (rad, (-pi, pi]) of a body FRD pose in world NED: atan2(R[1, 0], R[0, 0])."""
+    a = _as_f64(T_w_b, (4, 4), "T_w_b")
+    yaw = c_double()
+    status = _se3_yaw_ned(_address(a), ctypes.byref(yaw))
+    if status:
+        _raise_for(status)
+    return yaw.value
+
+
+def lift_proposal_arrays(T_w_b_capture, T_b_c, T_cn_ck) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Capture-time lifting (eq:world_transform, eq:body_transform) on raw arrays.
+
+    ``T_w_b_capture`` (4, 4): body pose at the capture time t_n; ``T_b_c`` (4, 4): camera-to-body
+    extrinsic; ``T_cn_ck`` (n, 4, 4): the proposal, first pose the identity.
+    Returns ``(T_w_ck, T_w_bk, yaw_ned_rad)`` of shapes (n, 4, 4), (n, 4, 4), (n,).
+    """
+    wb = _as_f64(T_w_b_capture, (4, 4), "T_w_b_capture")
+    bc = _as_f64(T_b_c, (4, 4), "T_b_c")
+    proposal = _as_pose_batch(T_cn_ck, "T_cn_ck")
+    n = proposal.shape[0]
+    T_w_ck = np.empty((n, 4, 4))
+    T_w_bk = np.empty((n, 4, 4))
+    yaw = np.empty(n)
+    status = _lift_proposal(
+        _address(wb), _address(bc), _address(proposal), n,
+        _address(T_w_ck), _address(T_w_bk), _address(yaw),
+    )
+    if status:
+        _raise_for(status)
+    return T_w_ck, T_w_bk, yaw
+
+
+class PoseHistory:
+    """Timestamped world-frame body poses ``W_T_B(t)``; ``at(t)`` interpolates between the
+    bracketing samples (slerp + linear).
+
+    ``capacity``: samples kept, the oldest dropped when full (default 4096: 80 s at 50 Hz).
+    ``tolerance_s``: how far a query may lie outside [oldest, newest] and still be answered, with
+    the end sample (never an extrapolation); farther is an ``OutOfRangeError``.
+    Not thread-safe: use one history from one thread at a time.
+    """
+
+    def __init__(self, capacity: int = 4096, tolerance_s: float = 0.02) -> None:
+        self._handle = c_void_p()
+        if not isinstance(capacity, (int, np.integer)) or capacity < 0:
+            raise InvalidSizeError(f"pose history capacity must be a non-negative int, got {capacity!r}")
+        status = _history_create(capacity, tolerance_s, ctypes.byref(self._handle))
+        if status:
+            _raise_for(status)
+        self.capacity = int(capacity)
+        self.tolerance_s = float(tolerance_s)
+
+    def __del__(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Free the core's object now (also done when garbage-collected)."""
+        handle = getattr(self, "_handle", None)
+        if handle:
+            _history_destroy(handle)
+            self._handle = c_void_p()
+
+    def _live_handle(self) -> c_void_p:
+        if not self._handle:
+            raise CoreError("pose history is closed")
+        return self._handle
+
+    def push(self, t_s: float, T_w_b) -> None:
+        """Append one sample; ``t_s`` must be later than the newest sample."""
+        pose = _as_f64(T_w_b, (4, 4), "T_w_b")
+        self.push_many(np.array([t_s], dtype=_float64), pose[np.newaxis])
+
+    def push_many(self, t_s, T_w_b) -> None:
+        """Append n samples at once: ``t_s`` (n,) strictly increasing, ``T_w_b`` (n, 4, 4).
+        All or nothing: on any error the history is unchanged."""
+        times = np.ascontiguousarray(t_s, dtype=_float64)
+        if times.ndim != 1 or times.shape[0] == 0:
+            raise InvalidSizeError(f"t_s: expected shape (n,) with n >= 1, got {times.shape}")
+        poses = _as_pose_batch(T_w_b, "T_w_b", times.shape[0])
+        status = _history_push(self._live_handle(), _address(times), _address(poses), times.shape[0])
+        if status:
+            _raise_for(status)
+
+    def at(self, t_s: float) -> np.ndarray:
+        """``W_T_B(t_s)`` as a (4, 4) array."""
+        out = np.empty((4, 4))
+        status = _history_at(self._live_handle(), t_s, _address(out))
+        if status:
+            _raise_for(status)
+        return out
+
+    def __len__(self) -> int:
+        n = c_size_t()
+        status = _history_size(self._live_handle(), ctypes.byref(n))
+        if status:
+            _raise_for(status)
+        return n.value
+
+    def span(self) -> tuple[float, float]:
+        """(oldest, newest) sample times in seconds; ``EmptyError`` when empty."""
+        oldest, newest = c_double(), c_double()
+        status = _history_span(self._live_handle(), ctypes.byref(oldest), ctypes.byref(newest))
+        if status:
+            _raise_for(status)
+        return oldest.value, newest.value
+
+    def clear(self) -> None:
+        status = _history_clear(self._live_handle())
+        if status:
+            _raise_for(status)

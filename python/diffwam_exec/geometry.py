@@ -1,0 +1,125 @@
+"""Small value types: a rigid pose and the camera-to-body extrinsic.
+
+A ``Pose`` holds ``T_a_b``: the 4x4 transform mapping frame-b coordinates into frame a
+(x_a = R x_b + p). It is validated on construction (finite, orthonormal rotation with det +1
+within ``core.ROTATION_TOLERANCE``) and immutable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from diffwam_exec import core
+from diffwam_exec.errors import InvalidSizeError
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=np.float64, copy=True, order="C")
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """A rigid transform ``T_a_b`` as a read-only (4, 4) float64 matrix."""
+
+    matrix: np.ndarray
+
+    def __post_init__(self) -> None:
+        matrix = _frozen(self.matrix)
+        if matrix.shape != (4, 4):
+            raise InvalidSizeError(f"Pose: expected a (4, 4) matrix, got shape {matrix.shape}")
+        core.se3_check(matrix)
+        object.__setattr__(self, "matrix", matrix)
+
+    @classmethod
+    def identity(cls) -> Pose:
+        return cls(np.eye(4))
+
+    @classmethod
+    def from_rotation_translation(cls, R, p) -> Pose:
+        R = np.asarray(R, dtype=np.float64)
+        p = np.asarray(p, dtype=np.float64)
+        if R.shape != (3, 3) or p.shape != (3,):
+            raise InvalidSizeError(f"Pose: R must be (3, 3) and p (3,), got {R.shape} and {p.shape}")
+        matrix = np.eye(4)
+        matrix[:3, :3] = R
+        matrix[:3, 3] = p
+        return cls(matrix)
+
+    @classmethod
+    def from_quaternion(cls, q_wxyz, p=(0.0, 0.0, 0.0)) -> Pose:
+        """From a Hamilton quaternion (w, x, y, z), normalised first, and a translation."""
+        return cls.from_rotation_translation(core.so3_from_quaternion(q_wxyz), p)
+
+    @property
+    def R(self) -> np.ndarray:
+        return self.matrix[:3, :3]
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.matrix[:3, 3]
+
+    @property
+    def quaternion_wxyz(self) -> np.ndarray:
+        return core.so3_to_quaternion(self.R)
+
+    @property
+    def yaw_ned(self) -> float:
+        """Yaw (rad) of this pose read as a body FRD frame in world NED."""
+        return core.se3_yaw_ned(self.matrix)
+
+    def inverse(self) -> Pose:
+        return Pose(core.se3_inverse(self.matrix))
+
+    def __matmul__(self, other: Pose) -> Pose:
+        """``T_a_b @ T_b_c = T_a_c``."""
+        if not isinstance(other, Pose):
+            return NotImplemented
+        return Pose(core.se3_compose(self.matrix, other.matrix))
+
+    def interpolate(self, other: Pose, alpha: float) -> Pose:
+        """Slerp in rotation, linear in translation, ``alpha`` in [0, 1]."""
+        return Pose(core.se3_interpolate(self.matrix, other.matrix, alpha))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Pose) and bool(np.array_equal(self.matrix, other.matrix))
+
+    def __hash__(self) -> int:
+        return hash(self.matrix.tobytes())
+
+    def __repr__(self) -> str:
+        return f"Pose(p={np.array2string(self.p, precision=4)}, q_wxyz={np.array2string(self.quaternion_wxyz, precision=4)})"
+
+
+# Camera RDF -> body FRD for a camera looking along the body's x axis (the default mounting):
+# camera x (right) = body y, camera y (down) = body z, camera z (forward) = body x.
+R_B_C_FORWARD = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+R_B_C_FORWARD.setflags(write=False)
+
+
+def _rot_y(angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+@dataclass(frozen=True)
+class CameraExtrinsic:
+    """The calibrated camera-to-body transform ``B_T_C`` (maps camera RDF coordinates into body
+    FRD coordinates). Default: a forward-looking camera at the body origin."""
+
+    T_b_c: Pose = field(default_factory=lambda: Pose.from_rotation_translation(R_B_C_FORWARD, np.zeros(3)))
+
+    @classmethod
+    def forward(cls, pitch_down_rad: float = 0.0, lever_arm_b_m=(0.0, 0.0, 0.0)) -> CameraExtrinsic:
+        """A camera looking forward, tilted down by ``pitch_down_rad`` (rad, nose-down positive),
+        its optical centre at ``lever_arm_b_m`` (metres, body FRD)."""
+        R_b_c = _rot_y(-pitch_down_rad) @ R_B_C_FORWARD
+        return cls(Pose.from_rotation_translation(R_b_c, lever_arm_b_m))
+
+    @classmethod
+    def from_matrix(cls, T_b_c) -> CameraExtrinsic:
+        return cls(Pose(T_b_c))

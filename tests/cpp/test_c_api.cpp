@@ -1,0 +1,101 @@
+// The ABI's contract: statuses, messages, NULL handling, no output written on failure.
+#include <cmath>
+#include <cstring>
+#include <string>
+
+#include <gtest/gtest.h>
+
+#include "diffwam/c_api.h"
+
+namespace {
+
+const double kIdentity[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};
+
+TEST(CApi, VersionAndNames) {
+  EXPECT_EQ(dwm_abi_version(), DWM_ABI_VERSION);
+  EXPECT_STREQ(dwm_status_name(DWM_E_NON_FINITE), "DWM_E_NON_FINITE");
+  EXPECT_STREQ(dwm_status_name(12345), "unknown status");
+  EXPECT_EQ(dwm_noop(), DWM_OK);
+}
+
+TEST(CApi, FailureSetsMessageAndWritesNoOutput) {
+  double bad[16];
+  std::memcpy(bad, kIdentity, sizeof bad);
+  bad[7] = NAN;
+  double out[16];
+  for (double& v : out) v = 42.0;
+  EXPECT_EQ(dwm_se3_compose(kIdentity, bad, out), DWM_E_NON_FINITE);
+  EXPECT_NE(std::string(dwm_last_error()).find("T_b_c"), std::string::npos) << dwm_last_error();
+  for (double v : out) EXPECT_EQ(v, 42.0);
+}
+
+TEST(CApi, NullPointersAreStatuses) {
+  double out[16];
+  EXPECT_EQ(dwm_se3_compose(nullptr, kIdentity, out), DWM_E_NULL_POINTER);
+  EXPECT_EQ(dwm_se3_inverse(kIdentity, nullptr), DWM_E_NULL_POINTER);
+  EXPECT_EQ(dwm_pose_history_at(nullptr, 0.0, out), DWM_E_NULL_POINTER);
+  EXPECT_EQ(dwm_lift_proposal(kIdentity, kIdentity, nullptr, 1, out, out, out), DWM_E_NULL_POINTER);
+  dwm_pose_history_destroy(nullptr);  // allowed
+}
+
+TEST(CApi, QuaternionRoundTripAndNormalisation) {
+  const double q_in[4] = {2.0, 0.0, 0.0, 2.0};  // 90 deg about z, not normalised
+  double R[9], q[4];
+  ASSERT_EQ(dwm_so3_from_quaternion(q_in, R), DWM_OK);
+  EXPECT_NEAR(R[1], -1.0, 1e-15);  // R(0,1) = -sin 90
+  EXPECT_NEAR(R[3], 1.0, 1e-15);
+  ASSERT_EQ(dwm_so3_to_quaternion(R, q), DWM_OK);
+  EXPECT_NEAR(q[0], std::sqrt(0.5), 1e-15);
+  EXPECT_NEAR(q[3], std::sqrt(0.5), 1e-15);
+  const double zero[4] = {0, 0, 0, 0};
+  EXPECT_EQ(dwm_so3_from_quaternion(zero, R), DWM_E_INVALID_ARGUMENT);
+  const double negative_w[4] = {-1, 0, 0, 0};
+  ASSERT_EQ(dwm_so3_from_quaternion(negative_w, R), DWM_OK);
+  ASSERT_EQ(dwm_so3_to_quaternion(R, q), DWM_OK);
+  EXPECT_EQ(q[0], 1.0);  // canonical sign, w >= 0
+}
+
+TEST(CApi, PoseHistoryHandle) {
+  dwm_pose_history* history = nullptr;
+  EXPECT_EQ(dwm_pose_history_create(1, 0.0, &history), DWM_E_INVALID_SIZE);
+  EXPECT_EQ(history, nullptr);
+  ASSERT_EQ(dwm_pose_history_create(8, 0.01, &history), DWM_OK);
+  double t_oldest = 0, t_newest = 0;
+  EXPECT_EQ(dwm_pose_history_span(history, &t_oldest, &t_newest), DWM_E_EMPTY);
+  double poses[32];
+  std::memcpy(poses, kIdentity, sizeof kIdentity);
+  std::memcpy(poses + 16, kIdentity, sizeof kIdentity);
+  poses[16 + 3] = 4.0;
+  const double times[2] = {10.0, 12.0};
+  ASSERT_EQ(dwm_pose_history_push(history, times, poses, 2), DWM_OK);
+  double T[16];
+  ASSERT_EQ(dwm_pose_history_at(history, 11.5, T), DWM_OK);
+  EXPECT_DOUBLE_EQ(T[3], 3.0);
+  EXPECT_EQ(dwm_pose_history_at(history, 13.0, T), DWM_E_OUT_OF_RANGE);
+  EXPECT_NE(std::string(dwm_last_error()).find("outside the pose history"), std::string::npos);
+  size_t n = 0;
+  ASSERT_EQ(dwm_pose_history_size(history, &n), DWM_OK);
+  EXPECT_EQ(n, 2u);
+  ASSERT_EQ(dwm_pose_history_span(history, &t_oldest, &t_newest), DWM_OK);
+  EXPECT_EQ(t_oldest, 10.0);
+  EXPECT_EQ(t_newest, 12.0);
+  ASSERT_EQ(dwm_pose_history_clear(history), DWM_OK);
+  ASSERT_EQ(dwm_pose_history_size(history, &n), DWM_OK);
+  EXPECT_EQ(n, 0u);
+  dwm_pose_history_destroy(history);
+}
+
+TEST(CApi, InterpolateAndYaw) {
+  double T1[16];
+  std::memcpy(T1, kIdentity, sizeof T1);
+  T1[3] = 2.0;
+  double T[16];
+  ASSERT_EQ(dwm_se3_interpolate(kIdentity, T1, 0.25, T), DWM_OK);
+  EXPECT_DOUBLE_EQ(T[3], 0.5);
+  EXPECT_EQ(dwm_se3_interpolate(kIdentity, T1, 1.5, T), DWM_E_INVALID_ARGUMENT);
+  double yaw = 1.0;
+  ASSERT_EQ(dwm_se3_yaw_ned(kIdentity, &yaw), DWM_OK);
+  EXPECT_EQ(yaw, 0.0);
+}
+
+}  // namespace
