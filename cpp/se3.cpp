@@ -1,6 +1,8 @@
 #include "diffwam/se3.hpp"
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <sstream>
 #include <string>
 
@@ -13,7 +15,7 @@ std::string describe(const char* what, const std::string& problem) {
   return std::string(what) + ": " + problem;
 }
 
-void check_finite(const double* values, int count, const char* what) {
+void throw_first_non_finite(const double* values, int count, const char* what) {
   for (int i = 0; i < count; ++i) {
     if (!std::isfinite(values[i])) {
       std::ostringstream message;
@@ -21,6 +23,13 @@ void check_finite(const double* values, int count, const char* what) {
       throw Error(DWM_E_NON_FINITE, describe(what, message.str()));
     }
   }
+}
+
+// |x| <= DBL_MAX is false exactly for NaN and +-Inf, and vectorises, unlike std::isfinite.
+bool all_finite(const double* values, int count) {
+  bool finite = true;
+  for (int i = 0; i < count; ++i) finite &= std::abs(values[i]) <= std::numeric_limits<double>::max();
+  return finite;
 }
 
 void check_tolerance(double tolerance) {
@@ -31,16 +40,40 @@ void check_tolerance(double tolerance) {
   }
 }
 
-void check_rotation_matrix(const Eigen::Matrix3d& R, double tolerance, const char* what) {
-  const double orthonormality_error =
-      (R.transpose() * R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
-  if (orthonormality_error > tolerance) {
+// det R by the triple product r0 . (r1 x r2) of its rows.
+double determinant(const double* r0, const double* r1, const double* r2) {
+  return r0[0] * (r1[1] * r2[2] - r1[2] * r2[1]) - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0]) +
+         r0[2] * (r1[0] * r2[1] - r1[1] * r2[0]);
+}
+
+// What the checks measure of a row-major 3x3 rotation R whose rows are `row_stride` apart.
+struct RotationMeasures {
+  double orthonormality_error;  // max |(R^T R - I)_ij|
+  double determinant;
+};
+
+RotationMeasures measure_rotation(const double* R, int row_stride) {
+  const double* r0 = R;
+  const double* r1 = R + row_stride;
+  const double* r2 = R + 2 * row_stride;
+  double error = 0.0;
+  for (int i = 0; i < 3; ++i) {
+    for (int j = i; j < 3; ++j) {  // R^T R is symmetric: the upper triangle is all of it
+      const double dot = r0[i] * r0[j] + r1[i] * r1[j] + r2[i] * r2[j];
+      error = std::max(error, std::abs(dot - (i == j ? 1.0 : 0.0)));
+    }
+  }
+  return {error, determinant(r0, r1, r2)};
+}
+
+void check_rotation_measures(const RotationMeasures& measures, double tolerance, const char* what) {
+  if (measures.orthonormality_error > tolerance) {
     std::ostringstream message;
-    message << "rotation is not orthonormal: max|R^T R - I| = " << orthonormality_error
+    message << "rotation is not orthonormal: max|R^T R - I| = " << measures.orthonormality_error
             << " > tolerance " << tolerance;
     throw Error(DWM_E_NOT_ROTATION, describe(what, message.str()));
   }
-  if (R.determinant() < 0.0) {
+  if (measures.determinant < 0.0) {
     throw Error(DWM_E_NOT_ROTATION, describe(what, "rotation is a reflection (det R = -1)"));
   }
 }
@@ -52,44 +85,63 @@ Eigen::Quaterniond canonical(const Eigen::Quaterniond& q) {
 
 }  // namespace
 
-SE3 SE3::from_row_major(const double* T) {
-  const Eigen::Map<const Matrix4RowMajor> M(T);
-  return SE3{M.topLeftCorner<3, 3>(), M.topRightCorner<3, 1>()};
+namespace {
+
+// The whole pose check without branches or messages: the fast path of check_pose(s). Every one
+// of the 16 entries enters a comparison that NaN or Inf fails, so no separate finiteness pass.
+bool pose_is_valid(const double* T, double tolerance) {
+  bool ok = (std::abs(T[12]) <= tolerance) & (std::abs(T[13]) <= tolerance) &
+            (std::abs(T[14]) <= tolerance) & (std::abs(T[15] - 1.0) <= tolerance) &
+            (std::abs(T[3]) <= DWM_MAX_TRANSLATION_M) & (std::abs(T[7]) <= DWM_MAX_TRANSLATION_M) &
+            (std::abs(T[11]) <= DWM_MAX_TRANSLATION_M);
+  const double* r0 = T;
+  const double* r1 = T + 4;
+  const double* r2 = T + 8;
+  for (int i = 0; i < 3; ++i) {
+    for (int j = i; j < 3; ++j) {
+      const double dot = r0[i] * r0[j] + r1[i] * r1[j] + r2[i] * r2[j];
+      ok &= std::abs(dot - (i == j ? 1.0 : 0.0)) <= tolerance;
+    }
+  }
+  return ok & (determinant(r0, r1, r2) >= 0.0);
 }
 
-void SE3::to_row_major(double* T) const {
-  Eigen::Map<Matrix4RowMajor> M(T);
-  M.topLeftCorner<3, 3>() = R;
-  M.topRightCorner<3, 1>() = p;
-  M.row(3) << 0.0, 0.0, 0.0, 1.0;
-}
-
-void check_pose(const double* T, double tolerance, const char* what) {
-  check_tolerance(tolerance);
-  check_finite(T, 16, what);
-  const Eigen::Map<const Matrix4RowMajor> M(T);
-  const double bottom_row_error =
-      (M.row(3) - Eigen::RowVector4d(0.0, 0.0, 0.0, 1.0)).cwiseAbs().maxCoeff();
+// Throws the error of the first failing check, in the order the header documents.
+void diagnose_pose(const double* T, double tolerance, const char* what) {
+  if (!all_finite(T, 16)) throw_first_non_finite(T, 16, what);
+  const double bottom_row_error = std::max(std::max(std::abs(T[12]), std::abs(T[13])),
+                                           std::max(std::abs(T[14]), std::abs(T[15] - 1.0)));
   if (bottom_row_error > tolerance) {
     std::ostringstream message;
     message << "bottom row of the 4x4 transform is not (0, 0, 0, 1): max error "
             << bottom_row_error;
     throw Error(DWM_E_NOT_ROTATION, describe(what, message.str()));
   }
-  check_rotation_matrix(M.topLeftCorner<3, 3>(), tolerance, what);
-  const double largest_translation = M.topRightCorner<3, 1>().cwiseAbs().maxCoeff();
+  check_rotation_measures(measure_rotation(T, 4), tolerance, what);
+  const double largest_translation =
+      std::max(std::max(std::abs(T[3]), std::abs(T[7])), std::abs(T[11]));
   if (largest_translation > DWM_MAX_TRANSLATION_M) {
     std::ostringstream message;
     message << "translation component " << largest_translation << " m exceeds "
             << DWM_MAX_TRANSLATION_M << " m";
     throw Error(DWM_E_INVALID_ARGUMENT, describe(what, message.str()));
   }
+  throw Error(DWM_E_INTERNAL, describe(what, "pose check disagrees with its diagnosis"));
+}
+
+}  // namespace
+
+void check_pose(const double* T, double tolerance, const char* what) {
+  check_tolerance(tolerance);
+  if (!pose_is_valid(T, tolerance)) diagnose_pose(T, tolerance, what);
 }
 
 void check_poses(const double* T, std::size_t n, double tolerance, const char* what) {
+  check_tolerance(tolerance);
   for (std::size_t k = 0; k < n; ++k) {
+    if (pose_is_valid(T + 16 * k, tolerance)) continue;
     try {
-      check_pose(T + 16 * k, tolerance, what);
+      diagnose_pose(T + 16 * k, tolerance, what);
     } catch (const Error& error) {
       // Only a failure pays for formatting the index.
       throw Error(error.status(), std::string(error.what()) + " (k = " + std::to_string(k) + ")");
@@ -99,9 +151,8 @@ void check_poses(const double* T, std::size_t n, double tolerance, const char* w
 
 void check_rotation(const double* R, double tolerance, const char* what) {
   check_tolerance(tolerance);
-  check_finite(R, 9, what);
-  check_rotation_matrix(Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(R),
-                        tolerance, what);
+  if (!all_finite(R, 9)) throw_first_non_finite(R, 9, what);
+  check_rotation_measures(measure_rotation(R, 3), tolerance, what);
 }
 
 SE3 pose_from_row_major(const double* T, const char* what, double tolerance) {
@@ -135,7 +186,5 @@ SE3 interpolate(const SE3& T0, const SE3& T1, double alpha) {
   const Eigen::Vector3d omega = so3_log(T0.R.transpose() * T1.R);
   return SE3{T0.R * so3_exp(alpha * omega), (1.0 - alpha) * T0.p + alpha * T1.p};
 }
-
-double yaw_ned(const Eigen::Matrix3d& R_w_b) { return std::atan2(R_w_b(1, 0), R_w_b(0, 0)); }
 
 }  // namespace diffwam

@@ -2,6 +2,7 @@
 // x_a = R x_b + p, and T_a_c = T_a_b * T_b_c.
 #pragma once
 
+#include <cmath>
 #include <cstddef>
 
 #include <Eigen/Core>
@@ -26,8 +27,17 @@ struct SE3 {
   Eigen::Vector3d operator*(const Eigen::Vector3d& x) const { return R * x + p; }
 
   // Row-major 4x4 in / out, the ABI's layout. from_row_major does not check validity.
-  static SE3 from_row_major(const double* T);
-  void to_row_major(double* T) const;
+  // Inline: they sit in the core's per-pose loops.
+  static SE3 from_row_major(const double* T) {
+    const Eigen::Map<const Matrix4RowMajor> M(T);
+    return SE3{M.topLeftCorner<3, 3>(), M.topRightCorner<3, 1>()};
+  }
+  void to_row_major(double* T) const {
+    Eigen::Map<Matrix4RowMajor> M(T);
+    M.topLeftCorner<3, 3>() = R;
+    M.topRightCorner<3, 1>() = p;
+    M.row(3) << 0.0, 0.0, 0.0, 1.0;
+  }
 };
 
 // Throws Error(DWM_E_NON_FINITE / DWM_E_NOT_ROTATION) naming `what` unless T is a valid pose:
@@ -51,6 +61,6 @@ Eigen::Vector3d so3_log(const Eigen::Matrix3d& R);
 SE3 interpolate(const SE3& T0, const SE3& T1, double alpha);
 
 // Yaw of a body FRD frame in world NED: atan2(R(1,0), R(0,0)) (ZYX decomposition).
-double yaw_ned(const Eigen::Matrix3d& R_w_b);
+inline double yaw_ned(const Eigen::Matrix3d& R_w_b) { return std::atan2(R_w_b(1, 0), R_w_b(0, 0)); }
 
 }  // namespace diffwam

@@ -20,6 +20,7 @@ from diffwam_exec._library import load_library
 from diffwam_exec.errors import (
     ERROR_BY_STATUS,
     CoreError,
+    InvalidArgumentError,
     InvalidSizeError,
 )
 
@@ -72,8 +73,61 @@ if _abi_version() != EXPECTED_ABI_VERSION:
     )
 
 _float64 = np.dtype(np.float64)
+_POSE = (4, 4)
+_ndarray = np.ndarray
+_ascontiguous = np.ascontiguousarray
+
+
+def _float64_array(value, name: str) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array: no copy when it already is one; integer and
+    float inputs are converted; anything else (complex, bool, object, text) is an error rather
+    than a silent cast."""
+    if type(value) is _ndarray and value.dtype is _float64:
+        return value if value.flags.c_contiguous else _ascontiguous(value)
+    array = np.asarray(value)
+    if array.dtype.kind not in "fiu":
+        raise InvalidArgumentError(f"{name}: expected real numbers, got an array of dtype {array.dtype}")
+    return _ascontiguous(array, dtype=_float64)
+
+
+def _data_pointer_offset() -> int | None:
+    """Offset of the data pointer inside a numpy array object, if reading it there is verified.
+
+    ``numpy.ndarray.ctypes.data`` costs about 0.8 us per array in numpy 2 and ``ctypes.c_char
+    .from_buffer`` about 0.25 us and only for writable arrays. numpy's C ABI places the data
+    pointer right after the object header (``PyArrayObject_fields.data``, what ``PyArray_DATA``
+    reads); reading it there costs about 0.15 us for any array. It is used only if it agrees with
+    numpy's own answer on probe arrays here, at import.
+    """
+    offset = object.__basicsize__
+    probes = [np.zeros((4, 4)), np.zeros((39, 4, 4))[3:], np.zeros(5)[::2], np.arange(3.0)]
+    probes[-1].setflags(write=False)
+    for probe in probes:
+        if c_void_p.from_address(id(probe) + offset).value != probe.ctypes.data:
+            return None
+    return offset
+
+
+_POINTER_OFFSET = _data_pointer_offset()
+_pointer_at = c_void_p.from_address
+_id = id
 _addressof = ctypes.addressof
 _from_buffer = c_char.from_buffer
+
+if _POINTER_OFFSET is not None:
+
+    def _address(array: np.ndarray) -> c_void_p:
+        """Data pointer of a C-contiguous float64 array (see ``_data_pointer_offset``), as the
+        c_void_p ctypes passes without converting it again."""
+        return _pointer_at(_id(array) + _POINTER_OFFSET)
+
+else:  # pragma: no cover - a numpy whose array layout differs
+
+    def _address(array: np.ndarray) -> int:
+        """Data pointer of a C-contiguous float64 array."""
+        if array.flags.writeable:
+            return _addressof(_from_buffer(array))
+        return array.ctypes.data
 
 
 def _raise_for(status: int) -> None:
@@ -82,23 +136,15 @@ def _raise_for(status: int) -> None:
     raise error_type(message, status)
 
 
-def _address(array: np.ndarray) -> int:
-    """Data pointer of a C-contiguous array; ~3x cheaper than ``array.ctypes.data``."""
-    try:
-        return _addressof(_from_buffer(array))
-    except TypeError:  # read-only buffer
-        return array.ctypes.data
-
-
 def _as_f64(value, shape: tuple, name: str) -> np.ndarray:
-    array = np.ascontiguousarray(value, dtype=_float64)
+    array = _float64_array(value, name)
     if array.shape != shape:
         raise InvalidSizeError(f"{name}: expected shape {shape}, got {array.shape}")
     return array
 
 
 def _as_pose_batch(value, name: str, n: int | None = None) -> np.ndarray:
-    array = np.ascontiguousarray(value, dtype=_float64)
+    array = _float64_array(value, name)
     if array.ndim != 3 or array.shape[1:] != (4, 4) or (n is not None and array.shape[0] != n):
         expected = f"({n if n is not None else 'n'}, 4, 4)"
         raise InvalidSizeError(f"{name}: expected shape {expected}, got {array.shape}")
@@ -137,7 +183,7 @@ def noop3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 def se3_check(T, tolerance: float = ROTATION_TOLERANCE) -> None:
     """Raise unless ``T`` ((4, 4) or (n, 4, 4)) holds valid poses: finite, orthonormal rotation
     within ``tolerance`` with det +1, bottom row (0, 0, 0, 1)."""
-    array = np.ascontiguousarray(T, dtype=_float64)
+    array = _float64_array(T, "T")
     batch = array.reshape(1, 4, 4) if array.shape == (4, 4) else _as_pose_batch(array, "T")
     status = _se3_check(_address(batch), batch.shape[0], tolerance)
     if status:
@@ -213,17 +259,30 @@ def lift_proposal_arrays(T_w_b_capture, T_b_c, T_cn_ck) -> tuple[np.ndarray, np.
     extrinsic; ``T_cn_ck`` (n, 4, 4): the proposal, first pose the identity.
     Returns ``(T_w_ck, T_w_bk, yaw_ned_rad)`` of shapes (n, 4, 4), (n, 4, 4), (n,).
     """
-    wb = _as_f64(T_w_b_capture, (4, 4), "T_w_b_capture")
-    bc = _as_f64(T_b_c, (4, 4), "T_b_c")
-    proposal = _as_pose_batch(T_cn_ck, "T_cn_ck")
-    n = proposal.shape[0]
+    # The hot path of the executor: conversions and checks inlined (see docs/BENCHMARKS.md).
+    wb = _float64_array(T_w_b_capture, "T_w_b_capture")
+    bc = _float64_array(T_b_c, "T_b_c")
+    proposal = _float64_array(T_cn_ck, "T_cn_ck")
+    shape = proposal.shape
+    if wb.shape != _POSE or bc.shape != _POSE or len(shape) != 3 or shape[1:] != _POSE or not shape[0]:
+        _as_f64(wb, _POSE, "T_w_b_capture")
+        _as_f64(bc, _POSE, "T_b_c")
+        _as_pose_batch(proposal, "T_cn_ck")
+    n = shape[0]
     T_w_ck = np.empty((n, 4, 4))
     T_w_bk = np.empty((n, 4, 4))
     yaw = np.empty(n)
-    status = _lift_proposal(
-        _address(wb), _address(bc), _address(proposal), n,
-        _address(T_w_ck), _address(T_w_bk), _address(yaw),
-    )
+    if _POINTER_OFFSET is not None:  # _address inlined: the seven arguments are most of the cost
+        status = _lift_proposal(
+            _pointer_at(_id(wb) + _POINTER_OFFSET), _pointer_at(_id(bc) + _POINTER_OFFSET),
+            _pointer_at(_id(proposal) + _POINTER_OFFSET), n,
+            _pointer_at(_id(T_w_ck) + _POINTER_OFFSET), _pointer_at(_id(T_w_bk) + _POINTER_OFFSET),
+            _pointer_at(_id(yaw) + _POINTER_OFFSET),
+        )
+    else:
+        status = _lift_proposal(
+            _address(wb), _address(bc), _address(proposal), n, _address(T_w_ck), _address(T_w_bk), _address(yaw)
+        )
     if status:
         _raise_for(status)
     return T_w_ck, T_w_bk, yaw
@@ -272,7 +331,7 @@ class PoseHistory:
     def push_many(self, t_s, T_w_b) -> None:
         """Append n samples at once: ``t_s`` (n,) strictly increasing, ``T_w_b`` (n, 4, 4).
         All or nothing: on any error the history is unchanged."""
-        times = np.ascontiguousarray(t_s, dtype=_float64)
+        times = _float64_array(t_s, "t_s")
         if times.ndim != 1 or times.shape[0] == 0:
             raise InvalidSizeError(f"t_s: expected shape (n,) with n >= 1, got {times.shape}")
         poses = _as_pose_batch(T_w_b, "T_w_b", times.shape[0])

@@ -1,4 +1,5 @@
 find_package(GTest REQUIRED)
+find_package(Threads REQUIRED)
 include(GoogleTest)
 
 add_executable(diffwam_core_tests
@@ -7,7 +8,7 @@ add_executable(diffwam_core_tests
   test_lifting.cpp
   test_c_api.cpp
 )
-target_link_libraries(diffwam_core_tests PRIVATE diffwam_core GTest::gtest_main)
+target_link_libraries(diffwam_core_tests PRIVATE diffwam_core GTest::gtest_main Threads::Threads)
 target_compile_options(diffwam_core_tests PRIVATE -Wall -Wextra -Wpedantic)
 gtest_discover_tests(diffwam_core_tests)
 

@@ -2,6 +2,7 @@
 #include <cmath>
 #include <cstring>
 #include <string>
+#include <thread>
 
 #include <gtest/gtest.h>
 
@@ -27,6 +28,24 @@ TEST(CApi, FailureSetsMessageAndWritesNoOutput) {
   EXPECT_EQ(dwm_se3_compose(kIdentity, bad, out), DWM_E_NON_FINITE);
   EXPECT_NE(std::string(dwm_last_error()).find("T_b_c"), std::string::npos) << dwm_last_error();
   for (double v : out) EXPECT_EQ(v, 42.0);
+}
+
+TEST(CApi, LastErrorIsPerThread) {
+  double out[16];
+  ASSERT_EQ(dwm_se3_inverse(nullptr, out), DWM_E_NULL_POINTER);
+  const std::string here = dwm_last_error();
+  std::string there;
+  std::thread other([&] {
+    double bad[16];
+    std::memcpy(bad, kIdentity, sizeof bad);
+    bad[0] = 3.0;
+    dwm_se3_inverse(bad, out);
+    there = dwm_last_error();
+  });
+  other.join();
+  EXPECT_NE(here.find("T_a_b is NULL"), std::string::npos) << here;
+  EXPECT_NE(there.find("not orthonormal"), std::string::npos) << there;
+  EXPECT_EQ(std::string(dwm_last_error()), here);  // the other thread's failure did not touch ours
 }
 
 TEST(CApi, NullPointersAreStatuses) {

@@ -219,3 +219,18 @@ def test_translation_beyond_the_stated_bound_is_rejected():
     core.se3_check(far)
     with pytest.raises(InvalidArgumentError, match="exceeds"):
         core.se3_check(with_value(I4, (1, 3), 1.5 * core.MAX_TRANSLATION_M))
+
+
+@pytest.mark.parametrize("bad", [np.eye(4, dtype=complex), np.eye(4, dtype=bool), np.full((4, 4), "1"), np.full((4, 4), None)])
+def test_non_real_arrays_are_rejected_not_cast(bad):
+    with pytest.raises(InvalidArgumentError, match="expected real numbers"):
+        core.se3_inverse(bad)
+
+
+def test_integer_lists_and_strided_views_are_converted():
+    np.testing.assert_array_equal(core.se3_inverse(np.eye(4, dtype=int).tolist()), np.eye(4))
+    strided = np.zeros((4, 8))
+    strided[:, ::2] = np.eye(4)
+    np.testing.assert_array_equal(core.se3_inverse(strided[:, ::2]), np.eye(4))
+    big_endian = np.eye(4).astype(">f8")
+    np.testing.assert_array_equal(core.se3_compose(big_endian, big_endian), np.eye(4))
