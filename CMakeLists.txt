@@ -25,6 +25,8 @@ add_library(diffwam_core SHARED
   cpp/se3.cpp
   cpp/pose_history.cpp
   cpp/lifting.cpp
+  cpp/reference.cpp
+  cpp/state_propagation.cpp
   cpp/c_api.cpp
 )
 add_library(diffwam::diffwam_core ALIAS diffwam_core)

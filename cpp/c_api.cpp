@@ -4,16 +4,25 @@
 
 #include <cmath>
 #include <exception>
+#include <algorithm>
+#include <array>
 #include <new>
 #include <string>
+#include <vector>
 
 #include "diffwam/error.hpp"
 #include "diffwam/lifting.hpp"
 #include "diffwam/pose_history.hpp"
+#include "diffwam/reference.hpp"
 #include "diffwam/se3.hpp"
+#include "diffwam/state_propagation.hpp"
 
 struct dwm_pose_history {
   diffwam::PoseHistory history;
+};
+
+struct dwm_reference {
+  diffwam::Reference reference;
 };
 
 namespace {
@@ -69,6 +78,7 @@ const char* dwm_status_name(int status) {
     case DWM_E_OUT_OF_RANGE: return "DWM_E_OUT_OF_RANGE";
     case DWM_E_INVALID_ARGUMENT: return "DWM_E_INVALID_ARGUMENT";
     case DWM_E_EMPTY: return "DWM_E_EMPTY";
+    case DWM_E_DISCONTINUOUS: return "DWM_E_DISCONTINUOUS";
     case DWM_E_INTERNAL: return "DWM_E_INTERNAL";
     default: return "unknown status";
   }
@@ -237,6 +247,167 @@ int dwm_lift_proposal(const double* T_w_b_capture, const double* T_b_c, const do
     require(T_w_bk, "T_w_bk");
     require(yaw_ned, "yaw_ned");
     diffwam::lift_proposal(T_w_b_capture, T_b_c, T_cn_ck, n, T_w_ck, T_w_bk, yaw_ned);
+  });
+}
+
+int dwm_reference_create(const double* knots_s, size_t n_segments, const double* coefficients,
+                         dwm_reference** out) {
+  return guarded("dwm_reference_create", [&] {
+    require(knots_s, "knots_s");
+    require(coefficients, "coefficients");
+    require(out, "out");
+    if (n_segments == 0 || n_segments > (size_t{1} << 20)) {
+      throw diffwam::Error(DWM_E_INVALID_SIZE, "segment count " + std::to_string(n_segments) + " outside [1, 2^20]");
+    }
+    const size_t n_coefficients = n_segments * diffwam::kReferenceAxes * diffwam::kCoefficients;
+    *out = new dwm_reference{diffwam::Reference(std::vector<double>(knots_s, knots_s + n_segments + 1),
+                                                std::vector<double>(coefficients, coefficients + n_coefficients))};
+  });
+}
+
+int dwm_reference_create_cubic_spline(const double* t_s, const double* p_ned, const double* yaw_rad,
+                                      size_t n, dwm_reference** out) {
+  return guarded("dwm_reference_create_cubic_spline", [&] {
+    require(t_s, "t_s");
+    require(p_ned, "p_ned");
+    require(yaw_rad, "yaw_rad");
+    require(out, "out");
+    if (n > (size_t{1} << 20)) throw diffwam::Error(DWM_E_INVALID_SIZE, "too many spline samples");
+    *out = new dwm_reference{diffwam::Reference::cubic_spline(t_s, p_ned, yaw_rad, n)};
+  });
+}
+
+void dwm_reference_destroy(dwm_reference* reference) { delete reference; }
+
+int dwm_reference_span(const dwm_reference* reference, double* start_s, double* expiry_s) {
+  return guarded("dwm_reference_span", [&] {
+    require(reference, "reference");
+    require(start_s, "start_s");
+    require(expiry_s, "expiry_s");
+    *start_s = reference->reference.start_s();
+    *expiry_s = reference->reference.expiry_s();
+  });
+}
+
+int dwm_reference_segment_count(const dwm_reference* reference, size_t* n_segments) {
+  return guarded("dwm_reference_segment_count", [&] {
+    require(reference, "reference");
+    require(n_segments, "n_segments");
+    *n_segments = reference->reference.segment_count();
+  });
+}
+
+int dwm_reference_coefficients(const dwm_reference* reference, double* knots_s, size_t knots_length,
+                               double* coefficients, size_t coefficients_length) {
+  return guarded("dwm_reference_coefficients", [&] {
+    require(reference, "reference");
+    require(knots_s, "knots_s");
+    require(coefficients, "coefficients");
+    const auto& knots = reference->reference.knots_s();
+    const auto& values = reference->reference.coefficients();
+    if (knots_length != knots.size() || coefficients_length != values.size()) {
+      throw diffwam::Error(DWM_E_INVALID_SIZE,
+                           "buffers of " + std::to_string(knots_length) + " knots and " +
+                               std::to_string(coefficients_length) + " coefficients for a reference of " +
+                               std::to_string(knots.size()) + " knots and " + std::to_string(values.size()) +
+                               " coefficients");
+    }
+    std::copy(knots.begin(), knots.end(), knots_s);
+    std::copy(values.begin(), values.end(), coefficients);
+  });
+}
+
+int dwm_reference_evaluate(const dwm_reference* reference, double t_s, double* sample) {
+  return guarded("dwm_reference_evaluate", [&] {
+    require(reference, "reference");
+    require(sample, "sample");
+    reference->reference.evaluate(t_s, sample);
+  });
+}
+
+int dwm_reference_evaluate_many(const dwm_reference* reference, const double* t_s, size_t n,
+                                double* samples) {
+  return guarded("dwm_reference_evaluate_many", [&] {
+    require(reference, "reference");
+    require(t_s, "t_s");
+    require(samples, "samples");
+    reference->reference.evaluate_many(t_s, n, samples);
+  });
+}
+
+int dwm_reference_retime(const dwm_reference* reference, double speed_factor, dwm_reference** out) {
+  return guarded("dwm_reference_retime", [&] {
+    require(reference, "reference");
+    require(out, "out");
+    *out = new dwm_reference{reference->reference.retimed(speed_factor)};
+  });
+}
+
+int dwm_reference_concatenate(const dwm_reference* first, const dwm_reference* second,
+                              const dwm_continuity_tolerance* tolerance, dwm_reference** out) {
+  return guarded("dwm_reference_concatenate", [&] {
+    require(first, "first");
+    require(second, "second");
+    require(tolerance, "tolerance");
+    require(out, "out");
+    const double limits[] = {tolerance->position_m, tolerance->velocity_m_s, tolerance->acceleration_m_s2,
+                             tolerance->yaw_rad, tolerance->yaw_rate_rad_s};
+    for (double limit : limits) {
+      if (!(std::isfinite(limit) && limit >= 0.0)) {
+        throw diffwam::Error(DWM_E_INVALID_ARGUMENT, "continuity tolerances must be finite and >= 0");
+      }
+    }
+    const diffwam::ContinuityTolerance limits_cpp{tolerance->position_m, tolerance->velocity_m_s,
+                                                  tolerance->acceleration_m_s2, tolerance->yaw_rad,
+                                                  tolerance->yaw_rate_rad_s};
+    *out = new dwm_reference{
+        diffwam::Reference::concatenate(first->reference, second->reference, limits_cpp)};
+  });
+}
+
+int dwm_tracking_model_second_order(const double* omega_rad_s, const double* zeta,
+                                    const double* accel_lag_s, const double* jerk_noise_psd,
+                                    dwm_tracking_model* out) {
+  return guarded("dwm_tracking_model_second_order", [&] {
+    require(omega_rad_s, "omega_rad_s");
+    require(zeta, "zeta");
+    require(accel_lag_s, "accel_lag_s");
+    require(jerk_noise_psd, "jerk_noise_psd");
+    require(out, "out");
+    auto three = [](const double* v) { return std::array<double, 3>{v[0], v[1], v[2]}; };
+    const diffwam::TrackingModel model = diffwam::TrackingModel::second_order(
+        three(omega_rad_s), three(zeta), three(accel_lag_s), three(jerk_noise_psd));
+    for (int axis = 0; axis < 3; ++axis) {
+      Eigen::Map<Eigen::Matrix<double, 3, 3, Eigen::RowMajor>> A(out->error_dynamics[axis]);
+      A = model.error_dynamics[axis];
+      out->jerk_noise_psd[axis] = model.jerk_noise_psd[axis];
+    }
+  });
+}
+
+int dwm_propagate_state(const dwm_reference* committed, const dwm_tracking_model* model, double t_s,
+                        const double* s, const double* P, double horizon_s, double* s_out,
+                        double* P_out) {
+  return guarded("dwm_propagate_state", [&] {
+    require(committed, "committed");
+    require(model, "model");
+    require(s, "s");
+    require(P, "P");
+    require(s_out, "s_out");
+    require(P_out, "P_out");
+    diffwam::TrackingModel cpp_model;
+    for (int axis = 0; axis < 3; ++axis) {
+      cpp_model.error_dynamics[axis] =
+          Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(model->error_dynamics[axis]);
+      cpp_model.jerk_noise_psd[axis] = model->jerk_noise_psd[axis];
+    }
+    const diffwam::PropagatedState out = diffwam::propagate_state(
+        committed->reference, cpp_model, t_s, Eigen::Map<const diffwam::State>(s),
+        Eigen::Map<const Eigen::Matrix<double, 9, 9, Eigen::RowMajor>>(P), horizon_s);
+    Eigen::Map<diffwam::State> s_result(s_out);
+    Eigen::Map<Eigen::Matrix<double, 9, 9, Eigen::RowMajor>> P_result(P_out);
+    s_result = out.s;
+    P_result = out.P;
   });
 }
 

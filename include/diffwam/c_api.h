@@ -30,7 +30,7 @@ extern "C" {
 #endif
 
 /* Bumped whenever a signature or a status value changes. */
-#define DWM_ABI_VERSION 1
+#define DWM_ABI_VERSION 2
 
 typedef enum dwm_status {
   DWM_OK = 0,
@@ -42,6 +42,7 @@ typedef enum dwm_status {
   DWM_E_OUT_OF_RANGE = -6,     /* a time outside the pose history (beyond its tolerance) */
   DWM_E_INVALID_ARGUMENT = -7, /* any other argument outside its documented domain */
   DWM_E_EMPTY = -8,            /* a query on an empty container */
+  DWM_E_DISCONTINUOUS = -9,    /* a join whose position, velocity, acceleration or yaw jumps */
   DWM_E_INTERNAL = -100        /* an unexpected failure inside the core (a bug): please report */
 } dwm_status;
 
@@ -126,6 +127,80 @@ DWM_API int dwm_pose_history_clear(dwm_pose_history* history);
 DWM_API int dwm_lift_proposal(const double* T_w_b_capture, const double* T_b_c,
                               const double* T_cn_ck, size_t n, double* T_w_ck, double* T_w_bk,
                               double* yaw_ned);
+
+/* ---- Reference trajectories ----------------------------------------------------------------- */
+
+/* A reference: piecewise polynomials in absolute time (s, executor clock) for north, east, down
+ * (m, NED) and unwrapped yaw (rad). Immutable once made; not tied to a thread. */
+typedef struct dwm_reference dwm_reference;
+
+#define DWM_REFERENCE_AXES 4   /* north, east, down, yaw */
+#define DWM_MAX_DEGREE 7
+#define DWM_COEFFICIENTS 8     /* DWM_MAX_DEGREE + 1, ascending powers of (t - segment start) */
+/* One evaluated sample: p[3] v[3] a[3] j[3] (NED; m, m/s, m/s^2, m/s^3), yaw (rad, wrapped to
+ * (-pi, pi]), yaw rate (rad/s). */
+#define DWM_SAMPLE_SIZE 14
+
+/* Largest jumps a join may have and still count as continuous (each > 0 or = 0, finite). */
+typedef struct dwm_continuity_tolerance {
+  double position_m;
+  double velocity_m_s;
+  double acceleration_m_s2;
+  double yaw_rad;
+  double yaw_rate_rad_s;
+} dwm_continuity_tolerance;
+
+/* From explicit polynomials: knots_s (n_segments + 1, strictly increasing) and coefficients
+ * (n_segments * DWM_REFERENCE_AXES * DWM_COEFFICIENTS, segment-major, then axis). */
+DWM_API int dwm_reference_create(const double* knots_s, size_t n_segments, const double* coefficients,
+                                 dwm_reference** out);
+/* C2 cubic spline through n >= 2 samples (t_s strictly increasing, p_ned n*3, yaw_rad n), with
+ * not-a-knot end conditions; yaw is unwrapped across +-pi first. */
+DWM_API int dwm_reference_create_cubic_spline(const double* t_s, const double* p_ned,
+                                              const double* yaw_rad, size_t n, dwm_reference** out);
+/* Accepts NULL. */
+DWM_API void dwm_reference_destroy(dwm_reference* reference);
+/* Start and expiry (s): the reference is defined on [start, expiry] only. */
+DWM_API int dwm_reference_span(const dwm_reference* reference, double* start_s, double* expiry_s);
+DWM_API int dwm_reference_segment_count(const dwm_reference* reference, size_t* n_segments);
+/* Copies the knots and coefficients (as for dwm_reference_create) out; knots_length must be
+ * n_segments + 1 and coefficients_length n_segments * DWM_REFERENCE_AXES * DWM_COEFFICIENTS. */
+DWM_API int dwm_reference_coefficients(const dwm_reference* reference, double* knots_s,
+                                       size_t knots_length, double* coefficients,
+                                       size_t coefficients_length);
+/* One sample (DWM_SAMPLE_SIZE values) at t_s in [start, expiry]. */
+DWM_API int dwm_reference_evaluate(const dwm_reference* reference, double t_s, double* sample);
+/* n samples (n * DWM_SAMPLE_SIZE values) at the times t_s (n values, any order). */
+DWM_API int dwm_reference_evaluate_many(const dwm_reference* reference, const double* t_s, size_t n,
+                                        double* samples);
+/* The same path speed_factor (> 0) times faster from the same start. */
+DWM_API int dwm_reference_retime(const dwm_reference* reference, double speed_factor,
+                                 dwm_reference** out);
+/* first then second, which must start where first expires and join it within `tolerance`;
+ * otherwise DWM_E_DISCONTINUOUS and a message naming the derivative and the jump. */
+DWM_API int dwm_reference_concatenate(const dwm_reference* first, const dwm_reference* second,
+                                      const dwm_continuity_tolerance* tolerance, dwm_reference** out);
+
+/* ---- State propagation Phi (paper eq:prospective_state) ------------------------------------ */
+
+/* Per-axis tracking-error dynamics de/dt = A e + (0, 0, w), e = (p - p_ref, v - v_ref, a - a_ref),
+ * w white jerk noise of PSD q (m^2/s^5). Axes north, east, down; A row-major. */
+typedef struct dwm_tracking_model {
+  double error_dynamics[3][9];
+  double jerk_noise_psd[3];
+} dwm_tracking_model;
+
+/* The default family: second-order loop (omega rad/s, zeta) reached through a first-order
+ * acceleration lag (s): de_a/dt = (-omega^2 e_p - 2 zeta omega e_v - e_a) / lag. 3 values each. */
+DWM_API int dwm_tracking_model_second_order(const double* omega_rad_s, const double* zeta,
+                                            const double* accel_lag_s, const double* jerk_noise_psd,
+                                            dwm_tracking_model* out);
+/* s_out = committed(t_s + horizon) + expm(A horizon) (s - committed(t_s)), per axis, and
+ * P_out = F P F^T + Q(horizon). s: 9 values (p, v, a in NED), P: 81 (row-major, symmetric).
+ * t_s and t_s + horizon_s must lie in the committed reference; horizon_s >= 0. */
+DWM_API int dwm_propagate_state(const dwm_reference* committed, const dwm_tracking_model* model,
+                                double t_s, const double* s, const double* P, double horizon_s,
+                                double* s_out, double* P_out);
 
 #ifdef __cplusplus
 }

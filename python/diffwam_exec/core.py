@@ -30,7 +30,7 @@ ROTATION_TOLERANCE = 1e-6
 MAX_TRANSLATION_M = 1e7
 """Largest translation component (m) the core accepts in a pose (``DWM_MAX_TRANSLATION_M``)."""
 
-EXPECTED_ABI_VERSION = 1
+EXPECTED_ABI_VERSION = 2
 
 _lib = load_library()
 
@@ -66,6 +66,43 @@ _history_span = _declare("dwm_pose_history_span", c_int, c_void_p, POINTER(c_dou
 _history_clear = _declare("dwm_pose_history_clear", c_int, c_void_p)
 _lift_proposal = _declare("dwm_lift_proposal", c_int, _P, _P, _P, c_size_t, _P, _P, _P)
 
+
+class _ContinuityTolerance(ctypes.Structure):
+    _fields_ = [(name, c_double) for name in
+                ("position_m", "velocity_m_s", "acceleration_m_s2", "yaw_rad", "yaw_rate_rad_s")]
+
+
+class _TrackingModel(ctypes.Structure):
+    _fields_ = [("error_dynamics", c_double * 27), ("jerk_noise_psd", c_double * 3)]
+
+
+_HANDLE_OUT = POINTER(c_void_p)
+_reference_create = _declare("dwm_reference_create", c_int, _P, c_size_t, _P, _HANDLE_OUT)
+_reference_create_cubic_spline = _declare("dwm_reference_create_cubic_spline", c_int, _P, _P, _P, c_size_t, _HANDLE_OUT)
+_reference_destroy = _declare("dwm_reference_destroy", None, c_void_p)
+_reference_span = _declare("dwm_reference_span", c_int, c_void_p, POINTER(c_double), POINTER(c_double))
+_reference_segment_count = _declare("dwm_reference_segment_count", c_int, c_void_p, POINTER(c_size_t))
+_reference_coefficients = _declare("dwm_reference_coefficients", c_int, c_void_p, _P, c_size_t, _P, c_size_t)
+_reference_evaluate = _declare("dwm_reference_evaluate", c_int, c_void_p, c_double, _P)
+_reference_evaluate_many = _declare("dwm_reference_evaluate_many", c_int, c_void_p, _P, c_size_t, _P)
+_reference_retime = _declare("dwm_reference_retime", c_int, c_void_p, c_double, _HANDLE_OUT)
+_reference_concatenate = _declare(
+    "dwm_reference_concatenate", c_int, c_void_p, c_void_p, POINTER(_ContinuityTolerance), _HANDLE_OUT
+)
+_tracking_model_second_order = _declare(
+    "dwm_tracking_model_second_order", c_int, _P, _P, _P, _P, POINTER(_TrackingModel)
+)
+_propagate_state = _declare(
+    "dwm_propagate_state", c_int, c_void_p, POINTER(_TrackingModel), c_double, _P, _P, c_double, _P, _P
+)
+
+REFERENCE_AXES = 4
+"""Axes of a reference polynomial: north, east, down (m, NED) and unwrapped yaw (rad)."""
+COEFFICIENTS = 8
+"""Coefficients per axis and segment, ascending powers of (t - segment start); degree <= 7."""
+SAMPLE_SIZE = 14
+"""An evaluated sample: p[0:3] v[3:6] a[6:9] j[9:12] (NED), yaw [12] (wrapped), yaw rate [13]."""
+
 if _abi_version() != EXPECTED_ABI_VERSION:
     raise ImportError(
         f"diffwam core ABI version {_abi_version()} does not match the Python package's "
@@ -74,6 +111,8 @@ if _abi_version() != EXPECTED_ABI_VERSION:
 
 _float64 = np.dtype(np.float64)
 _POSE = (4, 4)
+_STATE = (9,)
+_COVARIANCE = (9, 9)
 _ndarray = np.ndarray
 _ascontiguous = np.ascontiguousarray
 
@@ -366,3 +405,141 @@ class PoseHistory:
         status = _history_clear(self._live_handle())
         if status:
             _raise_for(status)
+
+
+class Reference:
+    """A reference trajectory held by the core: piecewise polynomials in absolute time (s,
+    executor clock) for north, east, down (m, NED) and unwrapped yaw (rad), defined on
+    [``start_s``, ``expiry_s``] only. Immutable; methods that change it return a new one.
+    """
+
+    __slots__ = ("_handle", "start_s", "expiry_s", "__weakref__")
+
+    def __init__(self, handle: c_void_p) -> None:
+        """Takes ownership of a handle from the core; use the class methods to make one."""
+        self._handle = handle
+        start, expiry = c_double(), c_double()
+        status = _reference_span(handle, ctypes.byref(start), ctypes.byref(expiry))
+        if status:
+            _raise_for(status)
+        self.start_s = start.value
+        self.expiry_s = expiry.value
+
+    @classmethod
+    def _made_by(cls, create, *args) -> Reference:
+        handle = c_void_p()
+        status = create(*args, ctypes.byref(handle))
+        if status:
+            _raise_for(status)
+        return cls(handle)
+
+    @classmethod
+    def cubic_spline(cls, t_s, p_ned, yaw_rad) -> Reference:
+        """C2 cubic spline with not-a-knot ends through ``t_s`` (n,) strictly increasing,
+        ``p_ned`` (n, 3) metres and ``yaw_rad`` (n,) (unwrapped across +-pi by the core)."""
+        times = _float64_array(t_s, "t_s")
+        if times.ndim != 1 or times.shape[0] < 2:
+            raise InvalidSizeError(f"t_s: expected shape (n,) with n >= 2, got {times.shape}")
+        n = times.shape[0]
+        positions = _as_f64(p_ned, (n, 3), "p_ned")
+        yaw = _as_f64(yaw_rad, (n,), "yaw_rad")
+        return cls._made_by(_reference_create_cubic_spline, _address(times), _address(positions), _address(yaw), n)
+
+    @classmethod
+    def from_polynomials(cls, knots_s, coefficients) -> Reference:
+        """``knots_s`` (m + 1,) strictly increasing; ``coefficients`` (m, 4, k) with k <= 8
+        ascending powers of (t - knots_s[i]) for north, east, down, yaw."""
+        knots = _float64_array(knots_s, "knots_s")
+        values = _float64_array(coefficients, "coefficients")
+        if knots.ndim != 1 or knots.shape[0] < 2:
+            raise InvalidSizeError(f"knots_s: expected shape (m + 1,) with m >= 1, got {knots.shape}")
+        m = knots.shape[0] - 1
+        if values.ndim != 3 or values.shape[:2] != (m, REFERENCE_AXES) or not 1 <= values.shape[2] <= COEFFICIENTS:
+            raise InvalidSizeError(
+                f"coefficients: expected shape ({m}, {REFERENCE_AXES}, k <= {COEFFICIENTS}), got {values.shape}"
+            )
+        padded = np.zeros((m, REFERENCE_AXES, COEFFICIENTS))
+        padded[:, :, : values.shape[2]] = values
+        return cls._made_by(_reference_create, _address(knots), m, _address(padded))
+
+    def __del__(self) -> None:
+        handle = getattr(self, "_handle", None)
+        if handle:
+            _reference_destroy(handle)
+
+    @property
+    def segment_count(self) -> int:
+        n = c_size_t()
+        status = _reference_segment_count(self._handle, ctypes.byref(n))
+        if status:
+            _raise_for(status)
+        return n.value
+
+    def polynomials(self) -> tuple[np.ndarray, np.ndarray]:
+        """(knots_s (m + 1,), coefficients (m, 4, 8)) as ``from_polynomials`` takes them."""
+        m = self.segment_count
+        knots = np.empty(m + 1)
+        coefficients = np.empty((m, REFERENCE_AXES, COEFFICIENTS))
+        status = _reference_coefficients(self._handle, _address(knots), m + 1, _address(coefficients), coefficients.size)
+        if status:
+            _raise_for(status)
+        return knots, coefficients
+
+    def evaluate(self, t_s: float) -> np.ndarray:
+        """One sample (14,) at ``t_s``: see ``SAMPLE_SIZE`` for the layout."""
+        sample = np.empty(SAMPLE_SIZE)
+        status = _reference_evaluate(self._handle, t_s, _address(sample))
+        if status:
+            _raise_for(status)
+        return sample
+
+    def evaluate_many(self, t_s) -> np.ndarray:
+        """Samples (n, 14) at the times ``t_s`` (n,); all checked before any is computed."""
+        times = _float64_array(t_s, "t_s")
+        if times.ndim != 1:
+            raise InvalidSizeError(f"t_s: expected shape (n,), got {times.shape}")
+        samples = np.empty((times.shape[0], SAMPLE_SIZE))
+        status = _reference_evaluate_many(self._handle, _address(times), times.shape[0], _address(samples))
+        if status:
+            _raise_for(status)
+        return samples
+
+    def retimed(self, speed_factor: float) -> Reference:
+        """The same path ``speed_factor`` times faster (> 0), from the same start time."""
+        return Reference._made_by(_reference_retime, self._handle, speed_factor)
+
+    @staticmethod
+    def concatenate(first: Reference, second: Reference, position_m: float, velocity_m_s: float,
+                    acceleration_m_s2: float, yaw_rad: float, yaw_rate_rad_s: float) -> Reference:
+        """``first`` then ``second``; a jump at the join beyond the tolerances raises
+        ``DiscontinuityError`` naming the derivative and its size."""
+        tolerance = _ContinuityTolerance(position_m, velocity_m_s, acceleration_m_s2, yaw_rad, yaw_rate_rad_s)
+        return Reference._made_by(_reference_concatenate, first._handle, second._handle, ctypes.byref(tolerance))
+
+
+def tracking_model_second_order(omega_rad_s, zeta, accel_lag_s, jerk_noise_psd) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis error dynamics A (3, 3, 3) and jerk PSD (3,) of the default tracking model."""
+    arrays = [_as_f64(np.broadcast_to(np.asarray(v, dtype=_float64), (3,)), (3,), name) for v, name in
+              ((omega_rad_s, "omega_rad_s"), (zeta, "zeta"), (accel_lag_s, "accel_lag_s"), (jerk_noise_psd, "jerk_noise_psd"))]
+    model = _TrackingModel()
+    status = _tracking_model_second_order(*(_address(a) for a in arrays), ctypes.byref(model))
+    if status:
+        _raise_for(status)
+    return np.array(model.error_dynamics).reshape(3, 3, 3), np.array(model.jerk_noise_psd)
+
+
+def propagate_state(committed: Reference, error_dynamics, jerk_noise_psd, t_s: float, s, P,
+                    horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Phi (eq:prospective_state): the state (9,) and covariance (9, 9) at ``t_s + horizon_s``."""
+    A = _as_f64(error_dynamics, (3, 3, 3), "error_dynamics")
+    q = _as_f64(jerk_noise_psd, (3,), "jerk_noise_psd")
+    model = _TrackingModel((c_double * 27)(*A.ravel()), (c_double * 3)(*q))
+    state = _as_f64(s, _STATE, "s")
+    covariance = _as_f64(P, _COVARIANCE, "P")
+    s_out = np.empty(9)
+    P_out = np.empty((9, 9))
+    status = _propagate_state(committed._handle, ctypes.byref(model), t_s, _address(state), _address(covariance),
+                              horizon_s, _address(s_out), _address(P_out))
+    if status:
+        _raise_for(status)
+    return s_out, P_out

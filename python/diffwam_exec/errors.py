@@ -52,6 +52,10 @@ class EmptyError(CoreError, LookupError):
     status, status_name = -8, "DWM_E_EMPTY"
 
 
+class DiscontinuityError(CoreError, ValueError):
+    status, status_name = -9, "DWM_E_DISCONTINUOUS"
+
+
 class InternalError(CoreError, RuntimeError):
     status, status_name = -100, "DWM_E_INTERNAL"
 
@@ -67,6 +71,7 @@ ERROR_BY_STATUS: dict[int, type[CoreError]] = {
         OutOfRangeError,
         InvalidArgumentError,
         EmptyError,
+        DiscontinuityError,
         InternalError,
     )
 }

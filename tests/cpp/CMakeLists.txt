@@ -7,6 +7,8 @@ add_executable(diffwam_core_tests
   test_pose_history.cpp
   test_lifting.cpp
   test_c_api.cpp
+  test_reference.cpp
+  test_state_propagation.cpp
 )
 target_link_libraries(diffwam_core_tests PRIVATE diffwam_core GTest::gtest_main Threads::Threads)
 target_compile_options(diffwam_core_tests PRIVATE -Wall -Wextra -Wpedantic)
