@@ -3,11 +3,14 @@
 Frames (DESIGN.md): camera C is RDF (x right, y down, z forward), body B is FRD, world W is the
 autopilot's local NED frame. A pose ``T_a_b`` is a 4x4 float64 transform mapping frame-b
 coordinates into frame a. Times are float64 seconds on the executor's monotonic clock.
+
+``diffwam_exec.state_estimation`` (filterpy, slow to import) is imported on its own.
 """
 
 from diffwam_exec.errors import (
     CoreError,
     CoreLibraryNotFoundError,
+    DiscontinuityError,
     EmptyError,
     InternalError,
     InvalidArgumentError,
@@ -20,15 +23,27 @@ from diffwam_exec.errors import (
 )
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.lifting import LiftedProposal, lift_proposal, lift_proposal_at_capture
-from diffwam_exec.core import PoseHistory
+from diffwam_exec.core import PoseHistory, Reference
 from diffwam_exec.proposal import Proposal, default_time_offsets
+from diffwam_exec.trajectory import (
+    ContinuityTolerance,
+    PredictedState,
+    ReferenceSample,
+    TrackingModel,
+    concatenate,
+    phi,
+    reference_from_lifted_proposal,
+    sample_reference,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CameraExtrinsic",
+    "ContinuityTolerance",
     "CoreError",
     "CoreLibraryNotFoundError",
+    "DiscontinuityError",
     "EmptyError",
     "InternalError",
     "InvalidArgumentError",
@@ -41,8 +56,16 @@ __all__ = [
     "OutOfRangeError",
     "Pose",
     "PoseHistory",
+    "PredictedState",
     "Proposal",
+    "Reference",
+    "ReferenceSample",
+    "TrackingModel",
+    "concatenate",
     "default_time_offsets",
     "lift_proposal",
     "lift_proposal_at_capture",
+    "phi",
+    "reference_from_lifted_proposal",
+    "sample_reference",
 ]
