@@ -117,4 +117,43 @@ TEST(CApi, InterpolateAndYaw) {
   EXPECT_EQ(yaw, 0.0);
 }
 
+TEST(CApi, ReferenceHandleAndPropagation) {
+  const double t[3] = {0.0, 1.0, 2.0};
+  const double p[9] = {0, 0, 0, 1, 0, 0, 2, 0, 0};
+  const double yaw[3] = {0.0, 0.0, 0.0};
+  dwm_reference* reference = nullptr;
+  ASSERT_EQ(dwm_reference_create_cubic_spline(t, p, yaw, 3, &reference), DWM_OK);
+  double start = -1, expiry = -1;
+  ASSERT_EQ(dwm_reference_span(reference, &start, &expiry), DWM_OK);
+  EXPECT_EQ(start, 0.0);
+  EXPECT_EQ(expiry, 2.0);
+  double sample[DWM_SAMPLE_SIZE];
+  ASSERT_EQ(dwm_reference_evaluate(reference, 1.5, sample), DWM_OK);
+  EXPECT_NEAR(sample[0], 1.5, 1e-15);
+  EXPECT_NEAR(sample[3], 1.0, 1e-15);
+  EXPECT_EQ(dwm_reference_evaluate(reference, 2.5, sample), DWM_E_OUT_OF_RANGE);
+  EXPECT_EQ(dwm_reference_evaluate(nullptr, 1.0, sample), DWM_E_NULL_POINTER);
+
+  dwm_reference* faster = nullptr;
+  EXPECT_EQ(dwm_reference_retime(reference, -2.0, &faster), DWM_E_INVALID_ARGUMENT);
+  EXPECT_EQ(faster, nullptr);
+  dwm_reference* joined = nullptr;
+  const dwm_continuity_tolerance tolerance{1e-6, 1e-6, 1e-6, 1e-6, 1e-6};
+  EXPECT_EQ(dwm_reference_concatenate(reference, reference, &tolerance, &joined), DWM_E_DISCONTINUOUS);
+  EXPECT_NE(std::string(dwm_last_error()).find("not where the first expires"), std::string::npos);
+  const dwm_continuity_tolerance negative{-1.0, 1e-6, 1e-6, 1e-6, 1e-6};
+  EXPECT_EQ(dwm_reference_concatenate(reference, reference, &negative, &joined), DWM_E_INVALID_ARGUMENT);
+
+  const double omega[3] = {2, 2, 2}, zeta[3] = {0.8, 0.8, 0.8}, lag[3] = {0.1, 0.1, 0.1}, q[3] = {0, 0, 0};
+  dwm_tracking_model model;
+  ASSERT_EQ(dwm_tracking_model_second_order(omega, zeta, lag, q, &model), DWM_OK);
+  EXPECT_EQ(model.error_dynamics[0][1], 1.0);
+  EXPECT_NEAR(model.error_dynamics[0][6], -40.0, 1e-12);  // -omega^2 / lag
+  double s[9] = {1.0, 0, 0, 1.0, 0, 0, 0, 0, 0}, P[81] = {0}, s_out[9], P_out[81];
+  ASSERT_EQ(dwm_propagate_state(reference, &model, 1.0, s, P, 0.5, s_out, P_out), DWM_OK);
+  EXPECT_NEAR(s_out[0], 1.5, 1e-12);  // on the reference at t = 1.5
+  EXPECT_EQ(dwm_propagate_state(reference, &model, 1.0, s, P, 1.5, s_out, P_out), DWM_E_OUT_OF_RANGE);
+  dwm_reference_destroy(reference);
+}
+
 }  // namespace
