@@ -27,6 +27,8 @@ add_library(diffwam_core SHARED
   cpp/lifting.cpp
   cpp/reference.cpp
   cpp/state_propagation.cpp
+  cpp/dense_qp.cpp
+  cpp/transition.cpp
   cpp/c_api.cpp
 )
 add_library(diffwam::diffwam_core ALIAS diffwam_core)

@@ -253,6 +253,55 @@ void Reference::evaluate_many(const double* t_s, std::size_t n, double* samples)
   }
 }
 
+std::array<double, 4> Reference::axis_derivatives(double t_s, int axis) const {
+  if (axis < 0 || axis >= kReferenceAxes) throw Error(DWM_E_INVALID_ARGUMENT, "axis must be 0..3");
+  const std::size_t segment = segment_at(t_s);
+  const double x = t_s - knots_s_[segment];
+  const double* c = coefficients_.data() + coefficient_index(segment, axis, 0);
+  double value = c[kMaxDegree], d1 = 0.0, d2 = 0.0, d3 = 0.0;
+  for (int power = kMaxDegree - 1; power >= 0; --power) {
+    d3 = d3 * x + d2;
+    d2 = d2 * x + d1;
+    d1 = d1 * x + value;
+    value = value * x + c[power];
+  }
+  return {value, d1, 2.0 * d2, 6.0 * d3};
+}
+
+Reference Reference::shifted(double dt_s) const {
+  if (!std::isfinite(dt_s)) throw Error(DWM_E_NON_FINITE, "time shift is not finite");
+  std::vector<double> knots = knots_s_;
+  for (double& knot : knots) knot += dt_s;
+  return Reference(std::move(knots), coefficients_);
+}
+
+Reference Reference::sliced(double from_s, double to_s) const {
+  if (!(from_s < to_s)) {
+    std::ostringstream message;
+    message << "slice [" << from_s << ", " << to_s << "] s is empty";
+    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+  }
+  const std::size_t first = segment_at(from_s);
+  std::size_t last = segment_at(to_s);
+  if (last > first && to_s == knots_s_[last]) --last;  // ends exactly on a knot
+  std::vector<double> knots{from_s};
+  for (std::size_t i = first + 1; i <= last; ++i) knots.push_back(knots_s_[i]);
+  knots.push_back(to_s);
+  std::vector<double> coefficients(coefficients_.begin() + static_cast<std::ptrdiff_t>(coefficient_index(first, 0, 0)),
+                                   coefficients_.begin() + static_cast<std::ptrdiff_t>(coefficient_index(last + 1, 0, 0)));
+  // The first segment now starts at from_s: re-expand its polynomials there (a Taylor shift).
+  const double shift = from_s - knots_s_[first];
+  if (shift != 0.0) {
+    for (int axis = 0; axis < kReferenceAxes; ++axis) {
+      double* c = coefficients.data() + coefficient_index(0, axis, 0);
+      for (int i = 0; i < kCoefficients; ++i) {
+        for (int j = kCoefficients - 2; j >= i; --j) c[j] += shift * c[j + 1];
+      }
+    }
+  }
+  return Reference(std::move(knots), std::move(coefficients));
+}
+
 Reference Reference::retimed(double speed_factor) const {
   if (!(std::isfinite(speed_factor) && speed_factor > 0.0)) {
     std::ostringstream message;

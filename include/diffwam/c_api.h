@@ -30,7 +30,7 @@ extern "C" {
 #endif
 
 /* Bumped whenever a signature or a status value changes. */
-#define DWM_ABI_VERSION 2
+#define DWM_ABI_VERSION 3
 
 typedef enum dwm_status {
   DWM_OK = 0,
@@ -43,6 +43,9 @@ typedef enum dwm_status {
   DWM_E_INVALID_ARGUMENT = -7, /* any other argument outside its documented domain */
   DWM_E_EMPTY = -8,            /* a query on an empty container */
   DWM_E_DISCONTINUOUS = -9,    /* a join whose position, velocity, acceleration or yaw jumps */
+  DWM_E_INFEASIBLE = -10,      /* a QP (a transition) whose constraints cannot all hold */
+  DWM_E_NOT_CONVERGED = -11,   /* a QP that did not finish within its iteration limit */
+  DWM_E_NOT_CONVEX = -12,      /* a QP whose P is not positive definite */
   DWM_E_INTERNAL = -100        /* an unexpected failure inside the core (a bug): please report */
 } dwm_status;
 
@@ -141,7 +144,7 @@ typedef struct dwm_reference dwm_reference;
  * (-pi, pi]), yaw rate (rad/s). */
 #define DWM_SAMPLE_SIZE 14
 
-/* Largest jumps a join may have and still count as continuous (each > 0 or = 0, finite). */
+/* Largest jumps a join may have and still count as continuous (each >= 0; +INFINITY skips that check). */
 typedef struct dwm_continuity_tolerance {
   double position_m;
   double velocity_m_s;
@@ -181,6 +184,13 @@ DWM_API int dwm_reference_retime(const dwm_reference* reference, double speed_fa
 DWM_API int dwm_reference_concatenate(const dwm_reference* first, const dwm_reference* second,
                                       const dwm_continuity_tolerance* tolerance, dwm_reference** out);
 
+/* The same motion dt_s later. */
+DWM_API int dwm_reference_shift(const dwm_reference* reference, double dt_s, dwm_reference** out);
+/* The part on [from_s, to_s] (inside the span, from_s < to_s). */
+DWM_API int dwm_reference_slice(const dwm_reference* reference, double from_s, double to_s, dwm_reference** out);
+/* Value (yaw unwrapped), first, second and third derivative of one axis (0..3) at t_s: 4 values. */
+DWM_API int dwm_reference_axis_derivatives(const dwm_reference* reference, double t_s, int axis, double* out);
+
 /* ---- State propagation Phi (paper eq:prospective_state) ------------------------------------ */
 
 /* Per-axis tracking-error dynamics de/dt = A e + (0, 0, w), e = (p - p_ref, v - v_ref, a - a_ref),
@@ -201,6 +211,69 @@ DWM_API int dwm_tracking_model_second_order(const double* omega_rad_s, const dou
 DWM_API int dwm_propagate_state(const dwm_reference* committed, const dwm_tracking_model* model,
                                 double t_s, const double* s, const double* P, double horizon_s,
                                 double* s_out, double* P_out);
+
+/* ---- Dense QP and the transition (paper sec:handoff, eq:handoff_continuity) ---------------- */
+
+/* minimise 1/2 x^T P x + q^T x  s.t.  A_eq x = b_eq,  l_in <= A_in x <= u_in, by a dual active-set
+ * method (Goldfarb-Idnani). Matrices row-major; P (n*n) symmetric positive definite; l_in may hold
+ * -INFINITY and u_in +INFINITY; with m_eq or m_in 0 their pointers may be NULL.
+ * Unlike other calls, `x` and `info` are written also when the status is DWM_E_INFEASIBLE,
+ * DWM_E_NOT_CONVERGED or DWM_E_NOT_CONVEX, so the caller can see the last iterate's residuals. */
+#define DWM_QP_SOLVED 0
+#define DWM_QP_INFEASIBLE 1
+#define DWM_QP_MAX_ITERATIONS 2
+#define DWM_QP_NOT_CONVEX 3
+typedef struct dwm_qp_settings {
+  int max_iterations;           /* e.g. 500 */
+  double feasibility_tolerance; /* relative, e.g. 1e-9 */
+} dwm_qp_settings;
+typedef struct dwm_qp_info {
+  int status;                   /* DWM_QP_... */
+  int iterations;
+  double objective;
+  double max_violation;         /* largest absolute constraint violation at x */
+} dwm_qp_info;
+/* settings may be NULL for the defaults (500 iterations, 1e-9). */
+DWM_API int dwm_qp_solve(size_t n, const double* P, const double* q, size_t m_eq, const double* A_eq,
+                         const double* b_eq, size_t m_in, const double* A_in, const double* l_in,
+                         const double* u_in, const dwm_qp_settings* settings, double* x, dwm_qp_info* info);
+
+/* A transition leaves `committed` at t_h and joins `proposal` (already shifted in time so the
+ * retained part starts at t_h + duration) at t_h + duration, one septic per axis (north, east,
+ * down, yaw) found by a QP: least jerk plus `tracking_weight` times the distance to a smooth
+ * blend from committed to proposal, with p, v (and a) continuous at both ends and |v|, |a|, |j|
+ * within the limits at `bound_samples` evenly spaced points. */
+#define DWM_TRANSITION_COEFFICIENTS 8
+typedef struct dwm_transition_settings {
+  double max_velocity[4];       /* north, east, down (m/s), yaw (rad/s) */
+  double max_acceleration[4];
+  double max_jerk[4];
+  double tracking_weight;       /* > 0, 1/s^6 */
+  int bound_samples;            /* 2..1000, e.g. 20 */
+  int continuous_acceleration;  /* 1: ask for it, fall back to p+v per axis where infeasible */
+  dwm_qp_settings qp;
+} dwm_transition_settings;
+typedef struct dwm_transition_info {
+  int status;                   /* DWM_QP_... of the worst axis */
+  int failed_axis;              /* -1 when every axis was solved */
+  int acceleration_continuous;  /* 0 when some axis needed the p+v-only problem */
+  int iterations;
+  double objective;
+  double max_violation;
+} dwm_transition_info;
+/* The QP of one axis exactly as dwm_transition_plan poses it, for inspection and comparison:
+ * n = 8, P (64), q (8), A_eq (m_eq * 8, m_eq = 6 with acceleration continuity else 4), b_eq,
+ * A_in (3 * bound_samples * 8), l_in, u_in (3 * bound_samples). Buffers sized for m_eq = 6. */
+DWM_API int dwm_transition_qp(const dwm_reference* committed, const dwm_reference* proposal, double t_h,
+                              double duration_s, const dwm_transition_settings* settings, int axis,
+                              double* P, double* q, size_t* m_eq, double* A_eq, double* b_eq,
+                              double* A_in, double* l_in, double* u_in);
+/* Solves the four axes and returns the transition segment on [t_h, t_h + duration_s]; `info` is
+ * written in every case, `*out` only on success (DWM_E_INFEASIBLE, DWM_E_NOT_CONVERGED or
+ * DWM_E_NOT_CONVEX otherwise). */
+DWM_API int dwm_transition_plan(const dwm_reference* committed, const dwm_reference* proposal, double t_h,
+                                double duration_s, const dwm_transition_settings* settings,
+                                dwm_transition_info* info, dwm_reference** out);
 
 #ifdef __cplusplus
 }

@@ -4,6 +4,7 @@
 // downstream execution system").
 #pragma once
 
+#include <array>
 #include <cstddef>
 #include <vector>
 
@@ -51,6 +52,8 @@ class Reference {
 
   // One sample (kSampleSize values) at t_s in [start, expiry]; yaw wrapped to (-pi, pi].
   void evaluate(double t_s, double* sample) const;
+  // Value (yaw unwrapped) and first three derivatives of one axis at t_s in [start, expiry].
+  std::array<double, 4> axis_derivatives(double t_s, int axis) const;
   // n samples; every time is checked before any sample is written.
   void evaluate_many(const double* t_s, std::size_t n, double* samples) const;
 
@@ -64,6 +67,11 @@ class Reference {
   // Error(DWM_E_DISCONTINUOUS) naming the derivative and its size.
   static Reference concatenate(const Reference& first, const Reference& second,
                                const ContinuityTolerance& tolerance);
+
+  // The same motion dt_s later (knots shifted; polynomials unchanged in local time).
+  Reference shifted(double dt_s) const;
+  // The part on [from_s, to_s] (inside the span, from < to): a reference of its own.
+  Reference sliced(double from_s, double to_s) const;
 
  private:
   std::size_t segment_at(double t_s) const;

@@ -30,7 +30,7 @@ ROTATION_TOLERANCE = 1e-6
 MAX_TRANSLATION_M = 1e7
 """Largest translation component (m) the core accepts in a pose (``DWM_MAX_TRANSLATION_M``)."""
 
-EXPECTED_ABI_VERSION = 2
+EXPECTED_ABI_VERSION = 3
 
 _lib = load_library()
 
@@ -95,6 +95,38 @@ _tracking_model_second_order = _declare(
 _propagate_state = _declare(
     "dwm_propagate_state", c_int, c_void_p, POINTER(_TrackingModel), c_double, _P, _P, c_double, _P, _P
 )
+
+class _QpSettings(ctypes.Structure):
+    _fields_ = [("max_iterations", c_int), ("feasibility_tolerance", c_double)]
+
+
+class _QpInfo(ctypes.Structure):
+    _fields_ = [("status", c_int), ("iterations", c_int), ("objective", c_double), ("max_violation", c_double)]
+
+
+class _TransitionSettings(ctypes.Structure):
+    _fields_ = [("max_velocity", c_double * 4), ("max_acceleration", c_double * 4), ("max_jerk", c_double * 4),
+                ("tracking_weight", c_double), ("bound_samples", c_int), ("continuous_acceleration", c_int),
+                ("qp", _QpSettings)]
+
+
+class _TransitionInfo(ctypes.Structure):
+    _fields_ = [("status", c_int), ("failed_axis", c_int), ("acceleration_continuous", c_int), ("iterations", c_int),
+                ("objective", c_double), ("max_violation", c_double)]
+
+
+_reference_shift = _declare("dwm_reference_shift", c_int, c_void_p, c_double, _HANDLE_OUT)
+_reference_slice = _declare("dwm_reference_slice", c_int, c_void_p, c_double, c_double, _HANDLE_OUT)
+_reference_axis_derivatives = _declare("dwm_reference_axis_derivatives", c_int, c_void_p, c_double, c_int, _P)
+_qp_solve = _declare("dwm_qp_solve", c_int, c_size_t, _P, _P, c_size_t, _P, _P, c_size_t, _P, _P, _P,
+                     POINTER(_QpSettings), _P, POINTER(_QpInfo))
+_transition_qp = _declare("dwm_transition_qp", c_int, c_void_p, c_void_p, c_double, c_double,
+                          POINTER(_TransitionSettings), c_int, _P, _P, POINTER(c_size_t), _P, _P, _P, _P, _P)
+_transition_plan = _declare("dwm_transition_plan", c_int, c_void_p, c_void_p, c_double, c_double,
+                            POINTER(_TransitionSettings), POINTER(_TransitionInfo), _HANDLE_OUT)
+
+QP_STATUS_NAMES = {0: "solved", 1: "infeasible", 2: "max_iterations", 3: "not_convex"}
+TRANSITION_COEFFICIENTS = 8
 
 REFERENCE_AXES = 4
 """Axes of a reference polynomial: north, east, down (m, NED) and unwrapped yaw (rad)."""
@@ -504,6 +536,22 @@ class Reference:
             _raise_for(status)
         return samples
 
+    def shifted(self, dt_s: float) -> Reference:
+        """The same motion ``dt_s`` seconds later."""
+        return Reference._made_by(_reference_shift, self._handle, dt_s)
+
+    def sliced(self, from_s: float, to_s: float) -> Reference:
+        """The part on [``from_s``, ``to_s``] as a reference of its own."""
+        return Reference._made_by(_reference_slice, self._handle, from_s, to_s)
+
+    def axis_derivatives(self, t_s: float, axis: int) -> np.ndarray:
+        """(4,): value (yaw unwrapped), first, second and third derivative of axis 0..3 at t_s."""
+        out = np.empty(4)
+        status = _reference_axis_derivatives(self._handle, t_s, axis, _address(out))
+        if status:
+            _raise_for(status)
+        return out
+
     def retimed(self, speed_factor: float) -> Reference:
         """The same path ``speed_factor`` times faster (> 0), from the same start time."""
         return Reference._made_by(_reference_retime, self._handle, speed_factor)
@@ -543,3 +591,91 @@ def propagate_state(committed: Reference, error_dynamics, jerk_noise_psd, t_s: f
     if status:
         _raise_for(status)
     return s_out, P_out
+
+
+def _qp_settings(max_iterations: int, feasibility_tolerance: float) -> _QpSettings:
+    return _QpSettings(max_iterations, feasibility_tolerance)
+
+
+def qp_solve(P, q, A_eq=None, b_eq=None, A_in=None, l_in=None, u_in=None, *, max_iterations: int = 500,
+             feasibility_tolerance: float = 1e-9) -> tuple[np.ndarray, dict]:
+    """The core's dense QP: min 1/2 x'Px + q'x s.t. A_eq x = b_eq, l_in <= A_in x <= u_in.
+
+    Returns (x, info) with info = {status, iterations, objective, max_violation}. An infeasible,
+    non-converged or non-convex problem raises InfeasibleError / NotConvergedError /
+    NotConvexError whose ``info`` and ``x`` attributes hold the last iterate's residuals.
+    """
+    P_ = _float64_array(P, "P")
+    n = P_.shape[0] if P_.ndim == 2 else 0
+    P_ = _as_f64(P_, (n, n), "P")
+    q_ = _as_f64(q, (n,), "q")
+    A_eq_ = _as_f64(np.zeros((0, n)) if A_eq is None else A_eq, (np.shape(A_eq)[0] if A_eq is not None else 0, n), "A_eq")
+    m_eq = A_eq_.shape[0]
+    b_eq_ = _as_f64(np.zeros(0) if b_eq is None else b_eq, (m_eq,), "b_eq")
+    A_in_ = _as_f64(np.zeros((0, n)) if A_in is None else A_in, (np.shape(A_in)[0] if A_in is not None else 0, n), "A_in")
+    m_in = A_in_.shape[0]
+    l_ = _as_f64(np.full(m_in, -np.inf) if l_in is None else l_in, (m_in,), "l_in")
+    u_ = _as_f64(np.full(m_in, np.inf) if u_in is None else u_in, (m_in,), "u_in")
+    x = np.empty(n)
+    info = _QpInfo()
+    settings = _qp_settings(max_iterations, feasibility_tolerance)
+    status = _qp_solve(n, _address(P_), _address(q_), m_eq, _address(A_eq_), _address(b_eq_), m_in, _address(A_in_),
+                       _address(l_), _address(u_), ctypes.byref(settings), _address(x), ctypes.byref(info))
+    result = {"status": QP_STATUS_NAMES.get(info.status, str(info.status)), "iterations": info.iterations,
+              "objective": info.objective, "max_violation": info.max_violation}
+    if status:
+        try:
+            _raise_for(status)
+        except CoreError as error:
+            error.info, error.x = result, x
+            raise
+    return x, result
+
+
+def transition_settings(max_velocity, max_acceleration, max_jerk, tracking_weight: float = 1.0,
+                        bound_samples: int = 20, continuous_acceleration: bool = True,
+                        max_iterations: int = 500, feasibility_tolerance: float = 1e-9) -> _TransitionSettings:
+    """Limits (4,) each: north, east, down (m/s, m/s^2, m/s^3), yaw (rad/s, ...)."""
+    v, a, j = (_as_f64(x, (4,), name) for x, name in
+               ((max_velocity, "max_velocity"), (max_acceleration, "max_acceleration"), (max_jerk, "max_jerk")))
+    return _TransitionSettings((c_double * 4)(*v), (c_double * 4)(*a), (c_double * 4)(*j), tracking_weight,
+                               bound_samples, int(bool(continuous_acceleration)),
+                               _QpSettings(max_iterations, feasibility_tolerance))
+
+
+def transition_qp(committed: Reference, proposal: Reference, t_h: float, duration_s: float,
+                  settings: _TransitionSettings, axis: int) -> dict:
+    """The QP of one axis of a transition, as the core poses it: P, q, A_eq, b_eq, A_in, l_in, u_in."""
+    n = TRANSITION_COEFFICIENTS
+    rows = 3 * settings.bound_samples
+    P, q = np.empty((n, n)), np.empty(n)
+    A_eq, b_eq = np.empty((6, n)), np.empty(6)
+    A_in, l_in, u_in = np.empty((rows, n)), np.empty(rows), np.empty(rows)
+    m_eq = c_size_t()
+    status = _transition_qp(committed._handle, proposal._handle, t_h, duration_s, ctypes.byref(settings), axis,
+                            _address(P), _address(q), ctypes.byref(m_eq), _address(A_eq), _address(b_eq),
+                            _address(A_in), _address(l_in), _address(u_in))
+    if status:
+        _raise_for(status)
+    m = m_eq.value
+    return {"P": P, "q": q, "A_eq": A_eq[:m].copy(), "b_eq": b_eq[:m].copy(), "A_in": A_in, "l_in": l_in, "u_in": u_in}
+
+
+def plan_transition(committed: Reference, proposal: Reference, t_h: float, duration_s: float,
+                    settings: _TransitionSettings) -> tuple[Reference, dict]:
+    """The transition segment on [t_h, t_h + duration_s] and its info; a failure raises
+    InfeasibleError / NotConvergedError / NotConvexError with ``info`` attached."""
+    info = _TransitionInfo()
+    handle = c_void_p()
+    status = _transition_plan(committed._handle, proposal._handle, t_h, duration_s, ctypes.byref(settings),
+                              ctypes.byref(info), ctypes.byref(handle))
+    result = {"status": QP_STATUS_NAMES.get(info.status, str(info.status)), "failed_axis": info.failed_axis,
+              "acceleration_continuous": bool(info.acceleration_continuous), "iterations": info.iterations,
+              "objective": info.objective, "max_violation": info.max_violation}
+    if status:
+        try:
+            _raise_for(status)
+        except CoreError as error:
+            error.info = result
+            raise
+    return Reference(handle), result

@@ -56,6 +56,20 @@ class DiscontinuityError(CoreError, ValueError):
     status, status_name = -9, "DWM_E_DISCONTINUOUS"
 
 
+class InfeasibleError(CoreError, ValueError):
+    """A QP (a transition) whose constraints cannot all hold; ``info`` holds the residuals."""
+
+    status, status_name = -10, "DWM_E_INFEASIBLE"
+
+
+class NotConvergedError(CoreError, RuntimeError):
+    status, status_name = -11, "DWM_E_NOT_CONVERGED"
+
+
+class NotConvexError(CoreError, ValueError):
+    status, status_name = -12, "DWM_E_NOT_CONVEX"
+
+
 class InternalError(CoreError, RuntimeError):
     status, status_name = -100, "DWM_E_INTERNAL"
 
@@ -72,6 +86,9 @@ ERROR_BY_STATUS: dict[int, type[CoreError]] = {
         InvalidArgumentError,
         EmptyError,
         DiscontinuityError,
+        InfeasibleError,
+        NotConvergedError,
+        NotConvexError,
         InternalError,
     )
 }

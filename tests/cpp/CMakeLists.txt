@@ -9,6 +9,7 @@ add_executable(diffwam_core_tests
   test_c_api.cpp
   test_reference.cpp
   test_state_propagation.cpp
+  test_dense_qp.cpp
 )
 target_link_libraries(diffwam_core_tests PRIVATE diffwam_core GTest::gtest_main Threads::Threads)
 target_compile_options(diffwam_core_tests PRIVATE -Wall -Wextra -Wpedantic)

@@ -1,0 +1,253 @@
+"""Handoff planning: from a committed reference and a new lifted proposal to a validated new
+reference, or a machine-readable rejection (paper sec:handoff).
+
+    plan id check -> Phi at t_h (eq:prospective_state) -> proposal within limits (retimed if not)
+    -> progress-aware covered prefix -> candidate (connection index, duration) pairs, each
+    duration at least ruckig's time-optimal bound -> transition QP per candidate (core)
+    -> best feasible -> transition + retained proposal -> acceptance checks on the assembly.
+
+The retained proposal keeps its order and its own timing; only its start moves, by
+``timing_shift_s`` = (t_h + T) - (the connection sample's nominal time), which the candidate cost
+penalises. A prefix is skipped only as far as ``progress.covered_prefix`` allows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from diffwam_exec import core
+from diffwam_exec.core import Reference
+from diffwam_exec.errors import CoreError
+from diffwam_exec.fallback import MotionState, minimum_duration
+from diffwam_exec.lifting import LiftedProposal
+from diffwam_exec.limits import MotionLimits
+from diffwam_exec.progress import ProgressConfig, covered_prefix
+from diffwam_exec.state_estimation import StateEstimate
+from diffwam_exec.trajectory import (
+    ContinuityTolerance,
+    PredictedState,
+    TrackingModel,
+    concatenate,
+    phi,
+    reference_from_lifted_proposal,
+)
+
+# Machine-readable rejection reasons.
+PLAN_SUPERSEDED = "plan_superseded"                # the plan it was built on is no longer committed
+HANDOFF_OUTSIDE_PLAN = "handoff_outside_committed"  # t_h (or the estimate's t_s) not inside the committed plan
+TRACKING_ERROR = "tracking_error"                  # predicted state incompatible with tau^-(t_h)
+NO_CONNECTION = "no_connection"                    # nothing of the proposal left to connect to
+NO_FEASIBLE_TRANSITION = "no_feasible_transition"  # every candidate's QP infeasible or unsolved
+CONTINUITY = "continuity"                          # residual at t_h or the connection above tolerance
+LIMITS = "limits"                                  # the assembled reference exceeds a limit
+
+
+@dataclass(frozen=True)
+class HandoffConfig:
+    """Options of handoff planning (SI units)."""
+
+    limits: MotionLimits = field(default_factory=MotionLimits)
+    tracking_weight: float = 1.0             # 1/s^6: distance to the blend against jerk energy
+    bound_samples: int = 20                  # limit checks per axis inside the QP
+    continuous_acceleration: bool = True
+    connection_offsets: tuple[int, ...] = (1, 2, 3, 5, 8, 12)  # connection samples tried after the covered prefix
+    duration_factors: tuple[float, ...] = (1.1, 1.5, 2.5)  # times ruckig's lower bound, besides the nominal
+    min_duration_s: float = 0.2
+    qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
+    timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing
+    tracking_tolerance_m: float = 1.0        # |p~_h - p^-(t_h)| allowed beyond 3 sigma
+    tracking_tolerance_m_s: float = 1.0
+    tracking_sigmas: float = 3.0
+    continuity_tolerance: float = 1e-9       # m, m/s, m/s^2 at t_h and at the connection
+    validation_step_s: float = 0.01          # dense check of the assembled reference
+    limit_slack: float = 1e-6                # relative
+    allow_prefix_skip: bool = True           # the task context allows skipping a covered prefix
+    progress: ProgressConfig = field(default_factory=ProgressConfig)
+
+
+@dataclass(frozen=True)
+class HandoffPlan:
+    """The outcome: ``accepted`` with ``reference`` (the new plan from t_h: transition then the
+    retained proposal), or a rejection ``reason`` (one of the module's constants) and ``detail``."""
+
+    accepted: bool
+    reason: str | None
+    detail: str
+    t_handoff_s: float
+    reference: Reference | None = None
+    predicted_state: PredictedState | None = None
+    covered_index: int = 0
+    connection_index: int | None = None
+    transition_duration_s: float | None = None
+    minimum_duration_s: float | None = None
+    timing_shift_s: float | None = None
+    proposal_speed_factor: float = 1.0
+    acceleration_continuous: bool | None = None
+    candidates_tried: int = 0
+    transition_info: dict | None = None
+    residuals: dict = field(default_factory=dict)
+
+
+def _state(reference: Reference, t_s: float) -> MotionState:
+    derivatives = [reference.axis_derivatives(t_s, axis) for axis in range(4)]
+    return MotionState(p_ned=[d[0] for d in derivatives[:3]], v_ned=[d[1] for d in derivatives[:3]],
+                       a_ned=[d[2] for d in derivatives[:3]], yaw_rad=derivatives[3][0],
+                       yaw_rate_rad_s=derivatives[3][1], yaw_acceleration_rad_s2=derivatives[3][2])
+
+
+def _peaks(reference: Reference, step_s: float) -> np.ndarray:
+    """(3, 4): peak |v|, |a|, |j| per axis (yaw rate only for yaw's first row) over the span."""
+    times = np.append(np.arange(reference.start_s, reference.expiry_s, step_s), reference.expiry_s)
+    samples = np.abs(reference.evaluate_many(times))
+    peaks = np.zeros((3, 4))
+    peaks[0, :3], peaks[1, :3], peaks[2, :3] = samples[:, 3:6].max(0), samples[:, 6:9].max(0), samples[:, 9:12].max(0)
+    peaks[0, 3] = samples[:, 13].max()
+    return peaks
+
+
+def _within_limits(reference: Reference, limits: MotionLimits, step_s: float, slack: float) -> tuple[bool, str]:
+    peaks = _peaks(reference, step_s)
+    bounds = np.array([limits.velocity, limits.acceleration, limits.jerk])
+    bounds[1:, 3] = np.inf  # yaw acceleration and jerk are not in a sample; the QP bounds them
+    over = peaks > bounds * (1.0 + slack)
+    if not over.any():
+        return True, ""
+    kind, axis = np.argwhere(over)[0]
+    names = (("velocity", "m/s"), ("acceleration", "m/s^2"), ("jerk", "m/s^3"))
+    return False, (f"{('north', 'east', 'down', 'yaw')[axis]} {names[kind][0]} peaks at {peaks[kind, axis]:.6g} "
+                   f"{names[kind][1]}, limit {bounds[kind, axis]:.6g}")
+
+
+def _within_limits_factor(reference: Reference, limits: MotionLimits, step_s: float) -> float:
+    """The speed factor (<= 1) that brings the reference inside the limits when retimed."""
+    peaks = _peaks(reference, step_s)
+    with np.errstate(divide="ignore"):
+        factors = [np.min(limits.velocity / peaks[0]), np.sqrt(np.min(limits.acceleration[:3] / peaks[1, :3])),
+                   np.cbrt(np.min(limits.jerk[:3] / peaks[2, :3]))]
+    return float(min(1.0, *factors))
+
+
+def _tracking_check(predicted: PredictedState, committed: Reference, config: HandoffConfig) -> str:
+    reference_state = committed.evaluate(predicted.t_s)
+    for name, rows, tolerance, unit in (("position", slice(0, 3), config.tracking_tolerance_m, "m"),
+                                        ("velocity", slice(3, 6), config.tracking_tolerance_m_s, "m/s")):
+        error = np.linalg.norm(predicted.s[rows] - reference_state[rows])
+        sigma = np.sqrt(max(np.linalg.eigvalsh(predicted.P[rows, rows]).max(), 0.0))
+        allowed = tolerance + config.tracking_sigmas * sigma
+        if error > allowed:
+            return f"predicted {name} error {error:.3g} {unit} at t_h exceeds {allowed:.3g} {unit}"
+    return ""
+
+
+def _continuity_residuals(before: Reference, after: Reference, t_s: float) -> np.ndarray:
+    """|p|, |v|, |a| jumps (3,) between two references at t_s (NED axes)."""
+    a, b = before.evaluate(t_s), after.evaluate(t_s)
+    return np.array([np.linalg.norm(a[0:3] - b[0:3]), np.linalg.norm(a[3:6] - b[3:6]), np.linalg.norm(a[6:9] - b[6:9])])
+
+
+def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_id: int, lifted: LiftedProposal,
+                 t_handoff_s: float, estimate: StateEstimate, model: TrackingModel,
+                 config: HandoffConfig = HandoffConfig()) -> HandoffPlan:
+    """Plans the handoff at ``t_handoff_s`` from ``committed`` to ``lifted`` (see the module doc)."""
+    t_h = float(t_handoff_s)
+
+    def reject(reason: str, detail: str, **known) -> HandoffPlan:
+        return HandoffPlan(False, reason, detail, t_h, **known)
+
+    if planned_against_id != committed_plan_id:
+        return reject(PLAN_SUPERSEDED, f"planned against plan {planned_against_id}, plan {committed_plan_id} is committed")
+    if not (committed.start_s <= estimate.t_s <= t_h <= committed.expiry_s):
+        return reject(HANDOFF_OUTSIDE_PLAN, f"need start {committed.start_s:.3f} <= t_s {estimate.t_s:.3f} <= "
+                      f"t_h {t_h:.3f} <= expiry {committed.expiry_s:.3f}")
+    predicted = phi(estimate.s, estimate.P, estimate.t_s, committed, model, t_h)
+    mismatch = _tracking_check(predicted, committed, config)
+    if mismatch:
+        return reject(TRACKING_ERROR, mismatch, predicted_state=predicted)
+
+    # The proposal as a reference, slowed down (path unchanged) if it asks for more than the limits.
+    proposal = reference_from_lifted_proposal(lifted)
+    speed_factor = _within_limits_factor(proposal, config.limits, config.validation_step_s)
+    proposal_times = lifted.times_s
+    if speed_factor < 1.0:
+        speed_factor *= 0.98  # margin for peaks between the dense samples
+        proposal = proposal.retimed(speed_factor)
+        proposal_times = lifted.t_capture_s + (lifted.times_s - lifted.t_capture_s) / speed_factor
+
+    # Progress: what of the proposal the motion since the capture time has already covered.
+    t_from = max(lifted.t_capture_s, committed.start_s)
+    executed_t = np.linspace(t_from, t_h, 50) if t_h > t_from else np.array([t_from, t_from + 1e-6])
+    executed = committed.evaluate_many(np.minimum(executed_t, committed.expiry_s))
+    alignment = covered_prefix(executed_t, executed[:, 0:3], executed[:, 12], proposal_times, lifted.p_w_bk,
+                               lifted.yaw_ned_rad, config.allow_prefix_skip, config.progress)
+    covered = alignment.covered_index
+    last = len(proposal_times) - 2  # keep at least one proposal segment after the connection
+    # Spread out, so that one of them lies about where the vehicle's own motion carries it.
+    candidates = [covered + offset for offset in config.connection_offsets if covered + offset <= last]
+    if not candidates:
+        return reject(NO_CONNECTION, f"the executed motion covers the proposal up to sample {covered}",
+                      predicted_state=predicted, covered_index=covered, proposal_speed_factor=speed_factor)
+
+    limits = config.limits
+    inside = 1.0 - config.qp_limit_margin
+    settings = core.transition_settings(inside * limits.velocity, inside * limits.acceleration, inside * limits.jerk,
+                                        config.tracking_weight, config.bound_samples, config.continuous_acceleration)
+    start = _state(committed, t_h)
+    best = None
+    tried = 0
+    last_failure = ""
+    for k in candidates:
+        t_connection = float(proposal_times[k])
+        target = _state(proposal, t_connection)
+        try:
+            t_min = minimum_duration(start, target, limits)
+        except CoreError as error:
+            last_failure = f"sample {k}: no time-optimal profile ({error})"
+            continue
+        # Durations: the one that keeps the proposal's own timing (no shift), and multiples of the
+        # physical lower bound; never below the bound.
+        nominal = t_connection - t_h
+        durations = sorted({max(config.min_duration_s, t_min, d) for d in
+                            [nominal, *(factor * t_min for factor in config.duration_factors)]})
+        for duration in durations:
+            shift = t_h + duration - t_connection
+            shifted = proposal.shifted(shift)
+            tried += 1
+            try:
+                transition, info = core.plan_transition(committed, shifted, t_h, duration, settings)
+            except CoreError as error:
+                last_failure = f"sample {k}, {duration:.3f} s: {error.message}"
+                continue
+            cost = info["objective"] + config.timing_weight * shift**2
+            if best is None or cost < best[0]:
+                best = (cost, k, duration, t_min, shift, shifted, transition, info)
+    if best is None:
+        return reject(NO_FEASIBLE_TRANSITION, last_failure or "no candidate", predicted_state=predicted,
+                      covered_index=covered, candidates_tried=tried, proposal_speed_factor=speed_factor)
+
+    _, k, duration, t_min, shift, shifted, transition, info = best
+    known = dict(predicted_state=predicted, covered_index=covered, connection_index=k, transition_duration_s=duration,
+                 minimum_duration_s=t_min, timing_shift_s=shift, proposal_speed_factor=speed_factor,
+                 acceleration_continuous=info["acceleration_continuous"], candidates_tried=tried, transition_info=info)
+    t_connection = t_h + duration
+    retained = shifted.sliced(t_connection, shifted.expiry_s)
+    acceleration_tolerance = config.continuity_tolerance if info["acceleration_continuous"] else np.inf
+    try:
+        new_reference = concatenate(transition, retained, ContinuityTolerance(
+            config.continuity_tolerance, config.continuity_tolerance, acceleration_tolerance, 1e-9, np.inf))
+    except CoreError as error:
+        return reject(CONTINUITY, f"at the connection: {error.message}", **known)
+
+    # Acceptance: continuity at t_h and at the connection, limits everywhere on the new plan.
+    at_handoff = _continuity_residuals(committed, new_reference, t_h)
+    at_connection = _continuity_residuals(transition, retained, t_connection)
+    residuals = {"handoff": at_handoff.tolist(), "connection": at_connection.tolist()}
+    derivatives = 3 if info["acceleration_continuous"] else 2
+    for where, values in (("t_h", at_handoff), ("connection", at_connection)):
+        if np.any(values[:derivatives] > config.continuity_tolerance):
+            return reject(CONTINUITY, f"residual at {where}: {values[:derivatives].tolist()}", residuals=residuals, **known)
+    ok, detail = _within_limits(new_reference, limits, config.validation_step_s, config.limit_slack)
+    if not ok:
+        return reject(LIMITS, detail, residuals=residuals, **known)
+    return HandoffPlan(True, None, "accepted", t_h, reference=new_reference, residuals=residuals, **known)

@@ -1,0 +1,52 @@
+"""Motion limits of the vehicle's references, per NED axis and for yaw.
+
+Per-axis (box) limits, as the autopilots' own position controllers and ruckig use them; the
+defaults suit a small multirotor and belong in the mission configuration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diffwam_exec.errors import InvalidArgumentError
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """|v|, |a|, |j| per axis north, east, down (m/s, m/s^2, m/s^3) and for yaw (rad/s, rad/s^2,
+    rad/s^3)."""
+
+    max_velocity_m_s: tuple[float, float, float] = (5.0, 5.0, 2.0)
+    max_acceleration_m_s2: tuple[float, float, float] = (3.0, 3.0, 2.0)
+    max_jerk_m_s3: tuple[float, float, float] = (10.0, 10.0, 10.0)
+    max_yaw_rate_rad_s: float = 1.5
+    max_yaw_acceleration_rad_s2: float = 3.0
+    max_yaw_jerk_rad_s3: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("max_velocity_m_s", "max_acceleration_m_s2", "max_jerk_m_s3"):
+            values = np.asarray(getattr(self, name), dtype=float)
+            if values.shape != (3,) or not np.all(np.isfinite(values)) or np.any(values <= 0):
+                raise InvalidArgumentError(f"MotionLimits.{name} must be 3 finite values > 0, got {getattr(self, name)}")
+            object.__setattr__(self, name, tuple(float(v) for v in values))
+        for name in ("max_yaw_rate_rad_s", "max_yaw_acceleration_rad_s2", "max_yaw_jerk_rad_s3"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise InvalidArgumentError(f"MotionLimits.{name} must be finite and > 0, got {value}")
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """(4,): north, east, down, yaw."""
+        return np.array([*self.max_velocity_m_s, self.max_yaw_rate_rad_s])
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        """(4,): north, east, down, yaw."""
+        return np.array([*self.max_acceleration_m_s2, self.max_yaw_acceleration_rad_s2])
+
+    @property
+    def jerk(self) -> np.ndarray:
+        """(4,): north, east, down, yaw."""
+        return np.array([*self.max_jerk_m_s3, self.max_yaw_jerk_rad_s3])

@@ -1,0 +1,258 @@
+"""Progress-aware connection: which prefix of a new proposal the vehicle has already covered
+(paper sec:handoff, "Progress-aware transition requirements"; DESIGN.md, Handoff).
+
+Between the capture time t_n and the handoff t_h the vehicle flew the committed reference tau^-,
+not the new proposal, so elapsed time Delta_n says nothing about how much of the proposal is done.
+A proposal prefix may be skipped only where the motion flown on [t_n, t_h] covered it, checked by
+a *monotone* alignment of progress, never by nearest-point proximity: an orbit returns near its
+start and a figure eight crosses itself, so proximity would skip motion nobody flew.
+
+Progress (metres) is a monotone coordinate along a sampled path. A segment between neighbouring
+samples is *moving* when its mean speed is at least ``stationary_speed_m_s`` and then adds its
+length; otherwise it is *hovering* and adds ``hover_progress_speed_m_s`` x its duration instead
+(the drift of a hover is not task progress, but hovering for a while is, so a proposal that starts
+with a 1 s hover is covered by 1 s of hover and not instantly). There is no separate turning term:
+turning in place is hovering, so it advances progress with time and is checked by comparing yaw.
+
+Alignment: proposal sample k (progress P_k) is compared with the executed path at the same
+progress P_k (linear interpolation over progress). Sample k matches when
+  * the positions differ by at most ``position_tolerance_m``;
+  * k = 0: the yaws differ by at most ``heading_tolerance_rad``;
+  * k >= 1: the proposal segment k-1 -> k and the executed segment that arrives at progress P_k
+    are both moving, and their directions of motion (3-D unit vectors, NED) differ by at most
+    ``heading_tolerance_rad``; or both hover and the yaws at P_k differ by at most that much.
+    One moving while the other hovers is a mismatch: hovering does not fly a segment, and flying
+    does not satisfy a hover.
+The covered index is the largest k such that every j <= k matches and P_k <= executed progress +
+``progress_tolerance_m``. Since progress is monotone on both paths the alignment can never jump
+forward to a later pass through the same place.
+
+Reason codes (``ProgressAlignment.reason``):
+  * ``"skip_not_allowed"``: the task context forbids skipping; covered_index = 0.
+  * ``"diverged_at_k"``: sample ``diverged_index`` (0 = the capture pose itself) did not match;
+    covered_index = max(diverged_index - 1, 0).
+  * ``"no_motion"``: the executed progress does not reach proposal sample 1; covered_index = 0.
+  * ``"covered"``: every sample reached by the executed progress matched; covered_index >= 1 is
+    the last of them and later samples remain.
+  * ``"fully_covered"``: the whole proposal was covered (covered_index = n - 1); nothing of it
+    remains to connect to, so the planner should refresh rather than connect.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NonFiniteError, NotIncreasingError
+
+START_TIME_TOLERANCE_S = 1e-6
+"""How far the executed motion's first time and the proposal's capture time may differ (s): both
+must be t_n, otherwise the executed motion does not start where the proposal does."""
+
+_MODE_PROBE = 1e-9
+"""Relative step (of max(1 m, P_k)) back from P_k to pick the executed segment *arriving* at P_k,
+so that a sample boundary that coincides with P_k up to rounding selects the right segment."""
+
+
+@dataclass(frozen=True)
+class ProgressConfig:
+    """Tolerances of the progress alignment; SI units.
+
+    ``position_tolerance_m`` (0.5 m): largest distance between the executed and the proposed
+    position at equal progress. It has to absorb the tracking error between the estimated capture
+    pose (proposal index 0) and the committed reference at t_n plus the error of a learned
+    proposal; half the 1 m indoor endpoint-success radius keeps a covered prefix well inside what
+    counts as reaching a target.
+    ``heading_tolerance_rad`` (0.35 rad, 20 deg): largest difference in direction of motion
+    (moving) or yaw (hovering, and at the capture pose). Loose enough for the direction jitter of
+    predicted samples 0.13 s apart, tight enough that a turn not taken is caught within a sample
+    or two.
+    ``stationary_speed_m_s`` (0.2 m/s): a segment slower than this hovers. Above position-hold
+    drift and the sample-to-sample jitter of predicted hover poses (2.5 cm per 0.13 s sample),
+    below any speed at which a proposal deliberately flies.
+    ``hover_progress_speed_m_s`` (1.0 m/s): metres of progress per second of hover; must be > 0 so
+    that progress is strictly increasing. Its value fixes what a metre of progress tolerance
+    means while hovering (1 s of hover = 1 m).
+    ``progress_tolerance_m`` (0.02 m): how far a proposal sample's progress may exceed the
+    executed progress and still count as reached: rounding and the chord-versus-arc difference of
+    two differently sampled polylines, not a distance the vehicle may be short by (at 1 m/s of
+    hover progress that is 20 ms of hover).
+    """
+
+    position_tolerance_m: float = 0.5
+    heading_tolerance_rad: float = 0.35
+    stationary_speed_m_s: float = 0.2
+    hover_progress_speed_m_s: float = 1.0
+    progress_tolerance_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        positive = {
+            "position_tolerance_m": self.position_tolerance_m,
+            "heading_tolerance_rad": self.heading_tolerance_rad,
+            "stationary_speed_m_s": self.stationary_speed_m_s,
+            "hover_progress_speed_m_s": self.hover_progress_speed_m_s,
+        }
+        for name, value in positive.items():
+            if not (np.isfinite(value) and value > 0.0):
+                raise InvalidArgumentError(
+                    f"ProgressConfig.{name} must be a positive finite number, got {value}"
+                )
+        if not self.heading_tolerance_rad <= np.pi:
+            raise InvalidArgumentError(
+                f"ProgressConfig.heading_tolerance_rad must be at most pi, got {self.heading_tolerance_rad}"
+            )
+        if not (np.isfinite(self.progress_tolerance_m) and self.progress_tolerance_m >= 0.0):
+            raise InvalidArgumentError(
+                "ProgressConfig.progress_tolerance_m must be a non-negative finite number, "
+                f"got {self.progress_tolerance_m}"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class ProgressAlignment:
+    """Result of :func:`covered_prefix`.
+
+    ``covered_index``: largest proposal index k whose prefix 0..k is covered (0 = nothing skipped;
+    index 0 is the capture pose). ``executed_progress`` (m): progress of the executed motion.
+    ``proposal_progress`` (n,) read-only (m): progress of each proposal sample, 0 at index 0.
+    ``reason``: one of the codes in the module docstring. ``diverged_index``: the first sample that
+    did not match when reason is ``"diverged_at_k"``, else None. ``detail``: human-readable cause.
+    """
+
+    covered_index: int
+    executed_progress: float
+    proposal_progress: np.ndarray
+    reason: str
+    diverged_index: int | None = None
+    detail: str = ""
+
+
+def _check_path(name: str, t_s, p_ned, yaw_rad) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = np.array(t_s, dtype=np.float64, copy=True)
+    p = np.array(p_ned, dtype=np.float64, copy=True)
+    yaw = np.array(yaw_rad, dtype=np.float64, copy=True)
+    if t.ndim != 1 or t.shape[0] < 2:
+        raise InvalidSizeError(f"{name}_t_s: expected shape (m,) with m >= 2, got {t.shape}")
+    m = t.shape[0]
+    if p.shape != (m, 3):
+        raise InvalidSizeError(f"{name}_p_ned: expected shape ({m}, 3), got {p.shape}")
+    if yaw.shape != (m,):
+        raise InvalidSizeError(f"{name}_yaw_rad: expected shape ({m},), got {yaw.shape}")
+    for label, array in ((f"{name}_t_s", t), (f"{name}_p_ned", p), (f"{name}_yaw_rad", yaw)):
+        bad = np.flatnonzero(~np.isfinite(array.reshape(m, -1)).all(axis=1))
+        if bad.size:
+            raise NonFiniteError(f"{label}: NaN or Inf at sample {int(bad[0])}")
+    steps = np.diff(t)
+    if np.any(steps <= 0.0):
+        i = int(np.flatnonzero(steps <= 0.0)[0]) + 1
+        raise NotIncreasingError(
+            f"{name}_t_s must be strictly increasing: t[{i}] = {t[i]} <= t[{i - 1}] = {t[i - 1]}"
+        )
+    return t, p, np.unwrap(yaw)
+
+
+def _progress(
+    t: np.ndarray, p: np.ndarray, config: ProgressConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Progress (m,) in metres, moving flag (m-1,) and unit direction (m-1, 3) of each segment
+    (zero for hovering segments)."""
+    dt = np.diff(t)
+    step = np.diff(p, axis=0)
+    length = np.linalg.norm(step, axis=1)
+    moving = length >= config.stationary_speed_m_s * dt
+    increment = np.where(moving, length, config.hover_progress_speed_m_s * dt)
+    direction = np.zeros_like(step)
+    direction[moving] = step[moving] / length[moving, np.newaxis]
+    return np.concatenate(([0.0], np.cumsum(increment))), moving, direction
+
+
+def _angle_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.abs((a - b + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def covered_prefix(
+    executed_t_s,
+    executed_p_ned,
+    executed_yaw_rad,
+    proposal_t_s,
+    proposal_p_ned,
+    proposal_yaw_rad,
+    allow_skip: bool,
+    config: ProgressConfig = ProgressConfig(),
+) -> ProgressAlignment:
+    """The proposal prefix already covered by the motion flown since the capture time.
+
+    ``executed_*``: samples of the committed reference tau^- on [t_n, t_h]: times (m,) strictly
+    increasing seconds on the executor clock, m >= 2, the first equal to t_n; positions (m, 3) NED
+    metres in the world frame W; yaws (m,) radians in NED, wrapped or not.
+    ``proposal_*``: the lifted proposal's body samples at t_n + delta_k: times (n,) (the first
+    t_n), positions (n, 3) NED metres in W, yaws (n,) radians; index 0 is the capture pose.
+    ``allow_skip``: whether the task context (mission manager) permits skipping at all, e.g. False
+    when a repetition count or a passage must be flown again in full.
+    Raises InvalidSizeError, NonFiniteError, NotIncreasingError for malformed arrays and
+    InvalidArgumentError when the start times differ or ``config`` is not a ProgressConfig.
+    """
+    if not isinstance(config, ProgressConfig):
+        raise InvalidArgumentError(f"config must be a ProgressConfig, got {type(config).__name__}")
+    exec_t, exec_p, exec_yaw = _check_path("executed", executed_t_s, executed_p_ned, executed_yaw_rad)
+    prop_t, prop_p, prop_yaw = _check_path("proposal", proposal_t_s, proposal_p_ned, proposal_yaw_rad)
+    if abs(prop_t[0] - exec_t[0]) > START_TIME_TOLERANCE_S:
+        raise InvalidArgumentError(
+            f"executed motion must start at the capture time: executed_t_s[0] = {exec_t[0]}, "
+            f"proposal_t_s[0] = {prop_t[0]}"
+        )
+
+    exec_s, exec_moving, exec_dir = _progress(exec_t, exec_p, config)
+    prop_s, prop_moving, prop_dir = _progress(prop_t, prop_p, config)
+    prop_s.setflags(write=False)
+    executed_progress = float(exec_s[-1])
+
+    def result(covered: int, reason: str, diverged: int | None = None, detail: str = "") -> ProgressAlignment:
+        return ProgressAlignment(covered, executed_progress, prop_s, reason, diverged, detail)
+
+    if not allow_skip:
+        return result(0, "skip_not_allowed", detail="task context does not allow skipping")
+
+    # Samples whose progress the executed motion reached: a prefix, since progress is monotone.
+    reached = int(np.searchsorted(prop_s, executed_progress + config.progress_tolerance_m, side="right"))
+
+    # Executed path at the proposal's progress values (np.interp clamps at the executed end).
+    at_p = np.stack([np.interp(prop_s[:reached], exec_s, exec_p[:, axis]) for axis in range(3)], axis=1)
+    position_error = np.linalg.norm(at_p - prop_p[:reached], axis=1)
+    yaw_error = _angle_difference(np.interp(prop_s[:reached], exec_s, exec_yaw), prop_yaw[:reached])
+
+    # Executed segment arriving at each P_k (k >= 1), compared with proposal segment k-1 -> k.
+    probe = prop_s[1:reached] - _MODE_PROBE * np.maximum(1.0, prop_s[1:reached])
+    segment = np.clip(np.searchsorted(exec_s, probe, side="left") - 1, 0, exec_s.shape[0] - 2)
+    same_mode = exec_moving[segment] == prop_moving[: reached - 1]
+    both_moving = same_mode & prop_moving[: reached - 1]
+    direction_error = np.arccos(
+        np.clip(np.einsum("ij,ij->i", exec_dir[segment], prop_dir[: reached - 1]), -1.0, 1.0)
+    )
+    heading_error = np.where(both_moving, direction_error, yaw_error[1:])
+
+    for k in range(reached):
+        if position_error[k] > config.position_tolerance_m:
+            detail = f"position differs by {position_error[k]:.3f} m at equal progress {prop_s[k]:.3f} m"
+        elif k == 0 and yaw_error[0] > config.heading_tolerance_rad:
+            detail = f"capture yaw differs from the executed start yaw by {yaw_error[0]:.3f} rad"
+        elif k > 0 and not same_mode[k - 1]:
+            kinds = ("hovers", "moves")
+            detail = (
+                f"proposal {kinds[int(prop_moving[k - 1])]} but the executed motion "
+                f"{kinds[int(exec_moving[segment[k - 1]])]} at progress {prop_s[k]:.3f} m"
+            )
+        elif k > 0 and heading_error[k - 1] > config.heading_tolerance_rad:
+            what = "direction of motion" if both_moving[k - 1] else "yaw"
+            detail = f"{what} differs by {heading_error[k - 1]:.3f} rad at progress {prop_s[k]:.3f} m"
+        else:
+            continue
+        return result(max(k - 1, 0), "diverged_at_k", k, f"sample {k}: {detail}")
+
+    if reached == 1:
+        detail = f"executed progress {executed_progress:.3f} m < sample 1 at {prop_s[1]:.3f} m"
+        return result(0, "no_motion", detail=detail)
+    if reached == prop_s.shape[0]:
+        return result(reached - 1, "fully_covered")
+    return result(reached - 1, "covered")

@@ -1,0 +1,202 @@
+"""Transition QPs and whole handoffs: continuity, limits, timing, rejections with their reasons."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import osqp
+import pytest
+import scipy.sparse as sp
+
+from diffwam_exec import CameraExtrinsic, Pose, Proposal, core, lift_proposal
+from diffwam_exec.core import Reference
+from diffwam_exec.errors import InfeasibleError, OutOfRangeError
+from diffwam_exec.handoff import (
+    NO_FEASIBLE_TRANSITION,
+    PLAN_SUPERSEDED,
+    TRACKING_ERROR,
+    HandoffConfig,
+    plan_handoff,
+)
+from diffwam_exec.limits import MotionLimits
+from diffwam_exec.state_estimation import StateEstimate
+from diffwam_exec.trajectory import TrackingModel, reference_from_lifted_proposal
+
+SPEED = 3.0
+T_CAPTURE = 2.0
+T_HANDOFF = 3.0
+
+
+def straight_committed(speed: float = SPEED) -> Reference:
+    """Level flight north at `speed`, 10 m up, over [0, 10] s."""
+    t = np.linspace(0.0, 10.0, 41)
+    return Reference.cubic_spline(t, np.column_stack([speed * t, np.zeros_like(t), np.full_like(t, -10.0)]),
+                                  np.zeros_like(t))
+
+
+def arc_proposal(speed: float = SPEED, yaw_rate: float = 0.1) -> np.ndarray:
+    """A camera flying forward at `speed` while yawing right at `yaw_rate` (camera frame)."""
+    delta = np.linspace(0.0, 5.0, 39)
+    poses = np.repeat(np.eye(4)[None], 39, axis=0)
+    for k, d in enumerate(delta):
+        h = yaw_rate * d
+        c, s = math.cos(h), math.sin(h)
+        poses[k, :3, :3] = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        radius = speed / yaw_rate
+        poses[k, :3, 3] = [radius * (1 - c), 0.0, radius * s]
+    return poses
+
+
+def scenario(speed=SPEED, proposal_speed=SPEED, yaw_rate=0.1, estimate_offset=0.05):
+    committed = straight_committed(speed)
+    T_w_b = np.eye(4)
+    T_w_b[:3, 3] = committed.evaluate(T_CAPTURE)[:3]
+    lifted = lift_proposal(Proposal(arc_proposal(proposal_speed, yaw_rate)), CameraExtrinsic(), Pose(T_w_b), T_CAPTURE)
+    estimate = StateEstimate(2.9, committed.evaluate(2.9)[:9] + estimate_offset, np.eye(9) * 0.01)
+    return committed, lifted, estimate
+
+
+def test_accepted_handoff_is_continuous_within_limits_and_keeps_the_proposal():
+    committed, lifted, estimate = scenario()
+    config = HandoffConfig()
+    plan = plan_handoff(committed, 7, 7, lifted, T_HANDOFF, estimate, TrackingModel.second_order(), config)
+    assert plan.accepted, plan.detail
+    new = plan.reference
+    assert new.start_s == T_HANDOFF
+    old_h, new_h = committed.evaluate(T_HANDOFF), new.evaluate(T_HANDOFF)
+    np.testing.assert_allclose(new_h[:9], old_h[:9], rtol=0, atol=1e-9)  # p, v, a continuous at t_h
+    assert plan.acceleration_continuous
+    assert max(plan.residuals["handoff"]) < 1e-9 and max(plan.residuals["connection"]) < 1e-9
+    # The duration is never below ruckig's physical lower bound.
+    assert plan.transition_duration_s >= plan.minimum_duration_s
+    # After the connection the plan is the proposal's own spline, moved by the timing shift.
+    proposal = reference_from_lifted_proposal(lifted)
+    t_connection = T_HANDOFF + plan.transition_duration_s
+    times = np.linspace(t_connection, new.expiry_s, 200)
+    np.testing.assert_allclose(new.evaluate_many(times)[:, :12],
+                               proposal.evaluate_many(times - plan.timing_shift_s)[:, :12], atol=1e-9)
+    # The connection keeps the order: it lies after the prefix the executed motion covered.
+    assert plan.connection_index > plan.covered_index >= 1
+    # Every limit holds on the assembled plan, densely.
+    samples = np.abs(new.evaluate_many(np.linspace(new.start_s, new.expiry_s, 2000)))
+    limits = config.limits
+    assert np.all(samples[:, 3:6] <= np.array(limits.max_velocity_m_s) * (1 + 1e-6))
+    assert np.all(samples[:, 6:9] <= np.array(limits.max_acceleration_m_s2) * (1 + 1e-6))
+    assert np.all(samples[:, 9:12] <= np.array(limits.max_jerk_m_s3) * (1 + 1e-6))
+
+
+def test_a_result_planned_against_another_plan_never_activates():
+    committed, lifted, estimate = scenario()
+    plan = plan_handoff(committed, 8, 7, lifted, T_HANDOFF, estimate, TrackingModel.second_order())
+    assert not plan.accepted and plan.reason == PLAN_SUPERSEDED and plan.reference is None
+
+
+def test_a_vehicle_far_from_its_reference_is_rejected_with_its_reason():
+    committed, lifted, estimate = scenario(estimate_offset=3.0)
+    plan = plan_handoff(committed, 1, 1, lifted, T_HANDOFF, estimate, TrackingModel.second_order())
+    assert not plan.accepted and plan.reason == TRACKING_ERROR
+    assert "position error" in plan.detail
+
+
+def test_limits_that_the_current_motion_already_breaks_give_no_feasible_transition():
+    committed, lifted, estimate = scenario()
+    tight = HandoffConfig(limits=MotionLimits(max_velocity_m_s=(2.0, 2.0, 2.0)))  # flying at 3 m/s
+    plan = plan_handoff(committed, 1, 1, lifted, T_HANDOFF, estimate, TrackingModel.second_order(), tight)
+    assert not plan.accepted and plan.reason in (NO_FEASIBLE_TRANSITION,)
+    assert plan.candidates_tried > 0
+
+
+def test_a_too_fast_proposal_is_slowed_along_its_own_path():
+    committed, lifted, estimate = scenario(proposal_speed=8.0)  # 8 m/s proposed, 5 m/s allowed
+    plan = plan_handoff(committed, 1, 1, lifted, T_HANDOFF, estimate, TrackingModel.second_order())
+    assert plan.accepted, plan.detail
+    assert plan.proposal_speed_factor < 5.0 / 8.0 + 1e-9
+    speeds = np.abs(plan.reference.evaluate_many(np.linspace(plan.reference.start_s, plan.reference.expiry_s, 500))[:, 3])
+    assert speeds.max() <= 5.0 * (1 + 1e-6)
+
+
+def settings_for(limits: MotionLimits = MotionLimits(), continuous_acceleration=True):
+    return core.transition_settings(limits.velocity, limits.acceleration, limits.jerk,
+                                    continuous_acceleration=continuous_acceleration)
+
+
+def test_transition_qp_matches_osqp_on_the_same_matrices():
+    committed, lifted, _ = scenario()
+    proposal = reference_from_lifted_proposal(lifted)
+    settings = settings_for()
+    solved = infeasible = 0
+    for duration in (0.5, 0.8, 1.2, 1.6, 2.4):
+        for shift in (-0.3, 0.0, 0.4):
+            shifted = proposal.shifted(shift)
+            for axis in range(4):
+                qp = core.transition_qp(committed, shifted, T_HANDOFF, duration, settings, axis)
+                solver = osqp.OSQP()
+                solver.setup(sp.csc_matrix(np.triu(qp["P"])), qp["q"],
+                             sp.csc_matrix(np.vstack([qp["A_eq"], qp["A_in"]])),
+                             np.concatenate([qp["b_eq"], qp["l_in"]]), np.concatenate([qp["b_eq"], qp["u_in"]]),
+                             eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=200000, verbose=False)
+                reference = solver.solve(raise_error=False)
+                try:
+                    x, _ = core.qp_solve(qp["P"], qp["q"], qp["A_eq"], qp["b_eq"], qp["A_in"], qp["l_in"], qp["u_in"])
+                except InfeasibleError:
+                    assert reference.info.status == "primal infeasible"
+                    infeasible += 1
+                    continue
+                assert reference.info.status == "solved"
+                ours = 0.5 * x @ qp["P"] @ x + qp["q"] @ x
+                assert ours == pytest.approx(reference.info.obj_val, rel=1e-6, abs=1e-6)
+                solved += 1
+    assert solved >= 20 and infeasible >= 1  # both outcomes exercised
+
+
+def test_transition_segment_joins_both_ends():
+    committed, lifted, _ = scenario()
+    proposal = reference_from_lifted_proposal(lifted).shifted(0.1)
+    segment, info = core.plan_transition(committed, proposal, T_HANDOFF, 1.2, settings_for())
+    assert info["status"] == "solved" and info["acceleration_continuous"]
+    np.testing.assert_allclose(segment.evaluate(T_HANDOFF)[:9], committed.evaluate(T_HANDOFF)[:9], atol=1e-9)
+    np.testing.assert_allclose(segment.evaluate(T_HANDOFF + 1.2)[:9], proposal.evaluate(T_HANDOFF + 1.2)[:9], atol=1e-9)
+    assert (segment.start_s, segment.expiry_s) == (T_HANDOFF, T_HANDOFF + 1.2)
+
+
+def polynomial_reference(t0, t1, north_coefficients):
+    coefficients = np.zeros((1, 4, 3))
+    coefficients[0, 0] = north_coefficients
+    coefficients[0, 2, 0] = -10.0
+    return Reference.from_polynomials([t0, t1], coefficients)
+
+
+def test_acceleration_continuity_falls_back_to_position_and_velocity_where_limits_forbid_it():
+    # At t_h = 3 the committed plan brakes at -0.9 m/s^2 (p = 13.95, v = 3.3); the proposal,
+    # joined 0.5 s later, accelerates at +0.9. Swinging the acceleration by 1.8 m/s^2 within
+    # 0.5 s needs 3.6 m/s^3 on average, beyond a 2 m/s^3 jerk limit; a straight segment at
+    # 3.3 m/s still joins position and velocity at both ends.
+    committed = polynomial_reference(0.0, 10.0, [0.0, 6.0, -0.45])
+    proposal = polynomial_reference(3.5, 8.0, [15.6, 3.3, 0.45])
+    limits = MotionLimits(max_velocity_m_s=(10, 10, 10), max_acceleration_m_s2=(5, 5, 5), max_jerk_m_s3=(2.0, 10, 10))
+    segment, info = core.plan_transition(committed, proposal, 3.0, 0.5, settings_for(limits))
+    assert not info["acceleration_continuous"] and info["status"] == "solved"
+    np.testing.assert_allclose(segment.evaluate(3.0)[:6], committed.evaluate(3.0)[:6], atol=1e-9)
+    np.testing.assert_allclose(segment.evaluate(3.5)[:6], proposal.evaluate(3.5)[:6], atol=1e-9)
+    jerk = segment.evaluate_many(np.linspace(3.0, 3.5, 200))[:, 9]
+    assert np.abs(jerk).max() <= 2.0 * (1 + 1e-6) + 1e-9  # bounded at the QP's samples, and here the optimum is a line
+    # With a jerk limit that allows the swing, acceleration stays continuous.
+    relaxed = MotionLimits(max_velocity_m_s=(10, 10, 10), max_acceleration_m_s2=(5, 5, 5), max_jerk_m_s3=(30.0, 10, 10))
+    segment, info = core.plan_transition(committed, proposal, 3.0, 0.5, settings_for(relaxed))
+    assert info["acceleration_continuous"]
+    np.testing.assert_allclose(segment.evaluate(3.0)[:9], committed.evaluate(3.0)[:9], atol=1e-9)
+    # Velocity beyond the limit at t_h leaves no transition at all.
+    slow = MotionLimits(max_velocity_m_s=(3.0, 10, 10), max_acceleration_m_s2=(5, 5, 5), max_jerk_m_s3=(30.0, 10, 10))
+    with pytest.raises(InfeasibleError) as raised:
+        core.plan_transition(committed, proposal, 3.0, 0.5, settings_for(slow))
+    assert raised.value.info["status"] == "infeasible" and raised.value.info["failed_axis"] == 0
+
+
+def test_transition_arguments_are_checked():
+    committed, lifted, _ = scenario()
+    proposal = reference_from_lifted_proposal(lifted)
+    with pytest.raises(OutOfRangeError, match="connection time"):
+        core.plan_transition(committed, proposal, T_HANDOFF, 30.0, settings_for())
+    with pytest.raises(OutOfRangeError, match="handoff time"):
+        core.plan_transition(committed, proposal, 20.0, 1.0, settings_for())
