@@ -146,9 +146,42 @@ QpResult solve_dense_qp(const QpProblem& problem, const QpSettings& settings) {
     return result;
   };
 
-  // Phase 1: the equalities, each reached with a full step of either sign.
+  // Phase 1: the equalities. When they are independent (the usual case), all at once: in the
+  // coordinates y = L^T x the problem is min 1/2 |y|^2 + (J^T q)^T y s.t. B^T y = b_eq with
+  // B = J^T A_eq^T = Q1 R, so y = y0 + Q1 R^-T (b_eq - B^T y0) and the multipliers are
+  // u = R^-1 Q1^T (y - y0). Otherwise one at a time, skipping redundant ones.
+  std::vector<std::size_t> equalities;
   for (std::size_t i = 0; i < m; ++i) {
-    if (!equality[i]) continue;
+    if (equality[i]) equalities.push_back(i);
+  }
+  bool batched = false;
+  if (!equalities.empty() && equalities.size() <= static_cast<std::size_t>(n)) {
+    const Eigen::Index q = static_cast<Eigen::Index>(equalities.size());
+    Eigen::MatrixXd B(n, q);
+    Eigen::VectorXd b(q);
+    for (Eigen::Index k = 0; k < q; ++k) {
+      const Eigen::Index row = static_cast<Eigen::Index>(equalities[static_cast<std::size_t>(k)]);
+      B.col(k) = J.transpose() * C.row(row).transpose();
+      b[k] = bound[row];
+    }
+    const Eigen::HouseholderQR<Eigen::MatrixXd> qr(B);
+    const auto R = qr.matrixQR().topLeftCorner(q, q).triangularView<Eigen::Upper>();
+    const double largest = qr.matrixQR().diagonal().head(q).cwiseAbs().maxCoeff();
+    if (qr.matrixQR().diagonal().head(q).cwiseAbs().minCoeff() > 1e-10 * largest) {
+      const Eigen::MatrixXd Q1 = qr.householderQ() * Eigen::MatrixXd::Identity(n, q);
+      const Eigen::VectorXd y0 = -(J.transpose() * problem.q);
+      const Eigen::VectorXd y = y0 + Q1 * R.transpose().solve(b - B.transpose() * y0);
+      const Eigen::VectorXd u = R.solve(Q1.transpose() * (y - y0));
+      x = J * y;
+      for (Eigen::Index k = 0; k < q; ++k) {
+        active.push_back(equalities[static_cast<std::size_t>(k)]);
+        is_active[equalities[static_cast<std::size_t>(k)]] = 1;
+        dual.push_back(u[k]);
+      }
+      batched = true;
+    }
+  }
+  for (std::size_t i : batched ? std::vector<std::size_t>{} : equalities) {
     const Eigen::VectorXd normal = C.row(static_cast<Eigen::Index>(i)).transpose();
     directions(normal);
     const double curvature = z.dot(normal);

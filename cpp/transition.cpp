@@ -42,18 +42,23 @@ const Quadrature& gauss_legendre() {
 // d-th derivative with respect to s of L_0..L_{n-1} at s, by the recurrences
 //   (k+1) L_{k+1} = (2k+1) u L_k - k L_{k-1},   L_{k+1}^(d) = L_{k-1}^(d) + (2k+1) L_k^(d-1)
 // in u = 2s - 1, then d/ds = 2 d/du.
-Eigen::RowVectorXd basis(double s, int d) {
+using BasisRow = Eigen::Matrix<double, 1, n>;
+
+BasisRow basis(double s, int d) {
   const double u = 2.0 * s - 1.0;
-  Eigen::MatrixXd L = Eigen::MatrixXd::Zero(d + 1, n);  // L(i, k) = d^i L_k / du^i
-  L(0, 0) = 1.0;
-  L(0, 1) = u;
-  for (int k = 1; k + 1 < n; ++k) L(0, k + 1) = ((2 * k + 1) * u * L(0, k) - k * L(0, k - 1)) / (k + 1);
+  double L[4][n] = {};  // L[i][k] = d^i L_k / du^i, i <= 3
+  L[0][0] = 1.0;
+  L[0][1] = u;
+  for (int k = 1; k + 1 < n; ++k) L[0][k + 1] = ((2 * k + 1) * u * L[0][k] - k * L[0][k - 1]) / (k + 1);
   for (int i = 1; i <= d; ++i) {
     for (int k = 0; k + 1 < n; ++k) {
-      L(i, k + 1) = (k >= 1 ? L(i, k - 1) : 0.0) + (2 * k + 1) * L(i - 1, k);
+      L[i][k + 1] = (k >= 1 ? L[i][k - 1] : 0.0) + (2 * k + 1) * L[i - 1][k];
     }
   }
-  return L.row(d) * std::pow(2.0, d);
+  BasisRow row;
+  const double scale = static_cast<double>(1 << d);  // d/ds = 2 d/du
+  for (int k = 0; k < n; ++k) row[k] = L[d][k] * scale;
+  return row;
 }
 
 // Monomial coefficients in s of each shifted Legendre polynomial: row k holds L_k's.
@@ -129,15 +134,15 @@ QpProblem axis_qp(const Reference& committed, const Reference& proposal, double 
   // Jerk energy: integral_0^T (d3p/dt3)^2 dt = T^-5 integral_0^1 (d3p/ds3)^2 ds, exact by the
   // quadrature (a degree-8 integrand, 16 nodes).
   const Quadrature& rule = gauss_legendre();
-  Eigen::MatrixXd H = Eigen::MatrixXd::Zero(n, n);
+  Eigen::Matrix<double, n, n> H = Eigen::Matrix<double, n, n>::Zero();
   for (int i = 0; i < kQuadratureNodes; ++i) {
-    const Eigen::RowVectorXd third = basis(rule.nodes[i], 3);
+    const BasisRow third = basis(rule.nodes[i], 3);
     H += rule.weights[i] * third.transpose() * third;
   }
   H /= std::pow(T, 5);
   // Distance to the blend, by quadrature: w T sum_q omega_q (phi_q c - b_q)^2.
-  Eigen::MatrixXd G = Eigen::MatrixXd::Zero(n, n);
-  Eigen::VectorXd g = Eigen::VectorXd::Zero(n);
+  Eigen::Matrix<double, n, n> G = Eigen::Matrix<double, n, n>::Zero();
+  Eigen::Matrix<double, n, 1> g = Eigen::Matrix<double, n, 1>::Zero();
   double target_energy = 0.0;  // sum omega b^2: makes objectives of different candidates comparable
   for (int i = 0; i < kQuadratureNodes; ++i) {
     const double s = rule.nodes[i];
@@ -146,7 +151,7 @@ QpProblem axis_qp(const Reference& committed, const Reference& proposal, double 
     const double new_value = proposal.axis_derivatives(clamp_to(proposal, t), axis)[0] + turns * 2.0 * kPi;
     const double sigma = smoothstep(s);
     const double target = (1.0 - sigma) * old_value + sigma * new_value;
-    const Eigen::RowVectorXd phi = basis(s, 0);
+    const BasisRow phi = basis(s, 0);
     G += rule.weights[i] * phi.transpose() * phi;
     g += rule.weights[i] * target * phi.transpose();
     target_energy += rule.weights[i] * target * target;

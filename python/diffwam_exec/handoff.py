@@ -52,8 +52,8 @@ class HandoffConfig:
     tracking_weight: float = 1.0             # 1/s^6: distance to the blend against jerk energy
     bound_samples: int = 20                  # limit checks per axis inside the QP
     continuous_acceleration: bool = True
-    connection_offsets: tuple[int, ...] = (1, 2, 3, 5, 8, 12)  # connection samples tried after the covered prefix
-    duration_factors: tuple[float, ...] = (1.1, 1.5, 2.5)  # times ruckig's lower bound, besides the nominal
+    connection_offsets: tuple[int, ...] = (1, 4, 9, 15)  # connection samples tried after the covered prefix
+    duration_factors: tuple[float, ...] = (1.3,)  # times ruckig's lower bound, besides the nominal
     min_duration_s: float = 0.2
     qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
     timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing
