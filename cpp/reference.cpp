@@ -79,6 +79,26 @@ void solve_tridiagonal(std::vector<double> lower, std::vector<double> diagonal,
   }
 }
 
+// Re-expands a polynomial (kCoefficients ascending coefficients, in place) about a point `shift`
+// later: afterwards c holds the coefficients of p(x + shift) in x (a Taylor shift).
+void taylor_shift(double* c, double shift) {
+  for (int i = 0; i < kCoefficients; ++i) {
+    for (int j = kCoefficients - 2; j >= i; --j) c[j] += shift * c[j + 1];
+  }
+}
+
+// Horner's scheme carrying the first three derivatives along: value, P', P'', P''' at x.
+std::array<double, 4> polynomial_derivatives(const double* c, double x) {
+  double value = c[kMaxDegree], d1 = 0.0, d2 = 0.0, d3 = 0.0;  // d2 = P''/2, d3 = P'''/6 in the loop
+  for (int power = kMaxDegree - 1; power >= 0; --power) {
+    d3 = d3 * x + d2;
+    d2 = d2 * x + d1;
+    d1 = d1 * x + value;
+    value = value * x + c[power];
+  }
+  return {value, d1, 2.0 * d2, 6.0 * d3};
+}
+
 double polynomial_value(const double* c, double x) {
   double value = 0.0;
   for (int power = kMaxDegree; power >= 0; --power) value = value * x + c[power];
@@ -213,24 +233,16 @@ std::size_t Reference::segment_at(double t_s) const {
 void Reference::evaluate_in_segment(std::size_t segment, double t_s, double* sample) const {
   const double x = t_s - knots_s_[segment];
   for (int axis = 0; axis < kReferenceAxes; ++axis) {
-    const double* c = coefficients_.data() + coefficient_index(segment, axis, 0);
-    // Horner's scheme carrying the first three derivatives along (d2 and d3 come out as
-    // P''/2 and P'''/6).
-    double value = c[kMaxDegree], d1 = 0.0, d2 = 0.0, d3 = 0.0;
-    for (int power = kMaxDegree - 1; power >= 0; --power) {
-      d3 = d3 * x + d2;
-      d2 = d2 * x + d1;
-      d1 = d1 * x + value;
-      value = value * x + c[power];
-    }
+    const std::array<double, 4> d =
+        polynomial_derivatives(coefficients_.data() + coefficient_index(segment, axis, 0), x);
     if (axis < 3) {
-      sample[kSamplePosition + axis] = value;
-      sample[kSampleVelocity + axis] = d1;
-      sample[kSampleAcceleration + axis] = 2.0 * d2;
-      sample[kSampleJerk + axis] = 6.0 * d3;
+      sample[kSamplePosition + axis] = d[0];
+      sample[kSampleVelocity + axis] = d[1];
+      sample[kSampleAcceleration + axis] = d[2];
+      sample[kSampleJerk + axis] = d[3];
     } else {
-      sample[kSampleYaw] = wrap_angle(value);
-      sample[kSampleYawRate] = d1;
+      sample[kSampleYaw] = wrap_angle(d[0]);
+      sample[kSampleYawRate] = d[1];
     }
   }
 }
@@ -256,16 +268,7 @@ void Reference::evaluate_many(const double* t_s, std::size_t n, double* samples)
 std::array<double, 4> Reference::axis_derivatives(double t_s, int axis) const {
   if (axis < 0 || axis >= kReferenceAxes) throw Error(DWM_E_INVALID_ARGUMENT, "axis must be 0..3");
   const std::size_t segment = segment_at(t_s);
-  const double x = t_s - knots_s_[segment];
-  const double* c = coefficients_.data() + coefficient_index(segment, axis, 0);
-  double value = c[kMaxDegree], d1 = 0.0, d2 = 0.0, d3 = 0.0;
-  for (int power = kMaxDegree - 1; power >= 0; --power) {
-    d3 = d3 * x + d2;
-    d2 = d2 * x + d1;
-    d1 = d1 * x + value;
-    value = value * x + c[power];
-  }
-  return {value, d1, 2.0 * d2, 6.0 * d3};
+  return polynomial_derivatives(coefficients_.data() + coefficient_index(segment, axis, 0), t_s - knots_s_[segment]);
 }
 
 Reference Reference::shifted(double dt_s) const {
@@ -293,10 +296,7 @@ Reference Reference::sliced(double from_s, double to_s) const {
   const double shift = from_s - knots_s_[first];
   if (shift != 0.0) {
     for (int axis = 0; axis < kReferenceAxes; ++axis) {
-      double* c = coefficients.data() + coefficient_index(0, axis, 0);
-      for (int i = 0; i < kCoefficients; ++i) {
-        for (int j = kCoefficients - 2; j >= i; --j) c[j] += shift * c[j + 1];
-      }
+      taylor_shift(coefficients.data() + coefficient_index(0, axis, 0), shift);
     }
   }
   return Reference(std::move(knots), std::move(coefficients));
@@ -388,10 +388,7 @@ Reference Reference::concatenate(const Reference& first, const Reference& second
   if (shift != 0.0 && second.segment_count() > 0) {
     // Re-expand second's first segment about the joined knot (a Taylor shift of the polynomial).
     for (int axis = 0; axis < kReferenceAxes; ++axis) {
-      double* c = coefficients.data() + second_offset + coefficient_index(0, axis, 0);
-      for (int i = 0; i < kCoefficients; ++i) {
-        for (int j = kCoefficients - 2; j >= i; --j) c[j] += shift * c[j + 1];
-      }
+      taylor_shift(coefficients.data() + second_offset + coefficient_index(0, axis, 0), shift);
     }
   }
   return Reference(std::move(knots), std::move(coefficients));

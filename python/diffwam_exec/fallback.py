@@ -163,6 +163,18 @@ def _set_limits(inp: ruckig.InputParameter, limits: MotionLimits) -> None:
     inp.max_jerk = limits.jerk.tolist()
 
 
+def _input_from(state: MotionState, interface, limits: MotionLimits) -> ruckig.InputParameter:
+    """ruckig input for the 4 DOFs starting at ``state``, each DOF time-optimal on its own."""
+    inp = ruckig.InputParameter(DOFS)
+    inp.control_interface = interface
+    inp.synchronization = ruckig.Synchronization.No
+    inp.current_position = state.position().tolist()
+    inp.current_velocity = state.velocity().tolist()
+    inp.current_acceleration = state.acceleration().tolist()
+    _set_limits(inp, limits)
+    return inp
+
+
 def minimum_duration(start: MotionState, target: MotionState, limits: MotionLimits) -> float:
     """A lower bound (s) on any motion from ``start`` to ``target`` (position, velocity and
     acceleration of all 4 DOFs) within the limits: the slowest axis's own time-optimal,
@@ -181,16 +193,10 @@ def minimum_duration(start: MotionState, target: MotionState, limits: MotionLimi
             raise InvalidArgumentError(f"{name}: expected a MotionState, got {type(state).__name__}")
     target_position = target.position()
     target_position[3] = start.yaw_rad + wrap_angle(target.yaw_rad - start.yaw_rad)
-    inp = ruckig.InputParameter(DOFS)
-    inp.control_interface = ruckig.ControlInterface.Position
-    inp.synchronization = ruckig.Synchronization.No
-    inp.current_position = start.position().tolist()
-    inp.current_velocity = start.velocity().tolist()
-    inp.current_acceleration = start.acceleration().tolist()
+    inp = _input_from(start, ruckig.ControlInterface.Position, limits)
     inp.target_position = target_position.tolist()
     inp.target_velocity = target.velocity().tolist()
     inp.target_acceleration = target.acceleration().tolist()
-    _set_limits(inp, limits)
     return float(_calculate(inp).duration)
 
 
@@ -198,15 +204,9 @@ def _brake_trajectory(state: MotionState, limits: MotionLimits) -> ruckig.Trajec
     _check_limits(limits)
     if not isinstance(state, MotionState):
         raise InvalidArgumentError(f"state: expected a MotionState, got {type(state).__name__}")
-    inp = ruckig.InputParameter(DOFS)
-    inp.control_interface = ruckig.ControlInterface.Velocity
-    inp.synchronization = ruckig.Synchronization.No
-    inp.current_position = state.position().tolist()
-    inp.current_velocity = state.velocity().tolist()
-    inp.current_acceleration = state.acceleration().tolist()
+    inp = _input_from(state, ruckig.ControlInterface.Velocity, limits)
     inp.target_velocity = [0.0] * DOFS
     inp.target_acceleration = [0.0] * DOFS
-    _set_limits(inp, limits)
     return _calculate(inp)
 
 

@@ -16,15 +16,14 @@ import platform
 import statistics
 import sys
 import timeit
-from pathlib import Path
 
 import numpy as np
 from numpy.ctypeslib import ndpointer
 
 from diffwam_exec import core
 
-ROOT = Path(__file__).resolve().parents[2]
-MARK_START, MARK_END = "<!-- bench_ctypes:start -->", "<!-- bench_ctypes:end -->"
+from _report import write_section  # this folder's helper (the script's directory is on sys.path)
+
 
 
 def numpy_lift(T_w_b: np.ndarray, T_b_c: np.ndarray, T_cn_ck: np.ndarray):
@@ -131,8 +130,7 @@ def main() -> int:
 
     if args.write:
         rows = "\n".join(f"| {name} | {median * 1e6:.3f} | {best * 1e6:.3f} |" for name, median, best in results)
-        section = f"""{MARK_START}
-## ctypes boundary and lifting (`tools/bench/bench_ctypes.py`)
+        body = f"""## ctypes boundary and lifting (`tools/bench/bench_ctypes.py`)
 
 Command: `.venv/bin/python tools/bench/bench_ctypes.py --write` ({args.repeats} rounds of
 {args.number} calls per case, one process; each round runs every case in turn).
@@ -153,16 +151,8 @@ numpy {np.__version__}, {platform.platform()}.
   {bare * 1e6:.2f} µs (validation, 78 pose products, 39 `atan2`); the rest, about
   {(lift_core - bare) * 1e6:.1f} µs, is Python: converting and shape-checking three inputs, allocating
   three outputs and taking six data pointers (each about 0.15 µs, read from the array object at the
-  offset verified at import; `arr.ctypes.data` would be 0.8 µs each).
-{MARK_END}"""
-        path = ROOT / "docs" / "BENCHMARKS.md"
-        text = path.read_text() if path.exists() else "# Benchmarks\n\nMedians of repeated rounds, measured side by side in one run; machines are shared and noisy, so compare ratios within a run.\n"
-        if MARK_START in text:
-            head, rest = text.split(MARK_START, 1)
-            text = head + section + rest.split(MARK_END, 1)[1]
-        else:
-            text = text.rstrip("\n") + "\n\n" + section + "\n"
-        path.write_text(text)
+  offset verified at import; `arr.ctypes.data` would be 0.8 µs each)."""
+        path = write_section("bench_ctypes", body)
         print(f"wrote {path}")
     return 0
 

@@ -28,11 +28,12 @@ from diffwam_exec import core
 from diffwam_exec.handoff import HandoffConfig, plan_handoff
 from diffwam_exec.trajectory import TrackingModel, reference_from_lifted_proposal
 
+from _report import write_section  # this folder's helper (the script's directory is on sys.path)
+
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "python"))
 from test_handoff import T_HANDOFF, scenario, settings_for  # noqa: E402  (the tests' scenario)
 
-MARK_START, MARK_END = "<!-- bench_handoff:start -->", "<!-- bench_handoff:end -->"
 OSQP_SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=200000, verbose=False)
 
 
@@ -109,8 +110,7 @@ def main() -> int:
         lines = "\n".join(f"- {name}: the core is **{b:.1f}x** faster than OSQP's build-and-solve (target ≥ 10x) and "
                           f"**{w:.1f}x** faster than its warm re-solve (target ≥ 2x); objectives agree to {gap:.1e} "
                           f"(relative), the core's constraint residual is {v:.1e}." for name, b, w, gap, v in ratios)
-        section = f"""{MARK_START}
-## Handoff planning and the transition QP (`tools/bench/bench_handoff.py`)
+        body = f"""## Handoff planning and the transition QP (`tools/bench/bench_handoff.py`)
 
 Command: `.venv/bin/python tools/bench/bench_handoff.py --write` ({args.runs} timed calls per case,
 one process). Machine: {platform.machine()}, CPython {platform.python_version()}, numpy {np.__version__},
@@ -122,16 +122,8 @@ arc proposal, handoff 1 s after capture; {plan.candidates_tried} candidate QPs p
 {table}
 
 - Full handoff planning: **{rows[0][1] / 1e3:.2f} ms** median, **{rows[0][2] / 1e3:.2f} ms** p99 (target p99 < 2 ms).
-{lines}
-{MARK_END}"""
-        path = ROOT / "docs" / "BENCHMARKS.md"
-        text = path.read_text()
-        if MARK_START in text:
-            head, rest = text.split(MARK_START, 1)
-            text = head + section + rest.split(MARK_END, 1)[1]
-        else:
-            text = text.rstrip("\n") + "\n\n" + section + "\n"
-        path.write_text(text)
+{lines}"""
+        path = write_section("bench_handoff", body)
         print(f"wrote {path}")
     return 0
 

@@ -16,7 +16,6 @@ import argparse
 import platform
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import scipy
@@ -26,8 +25,8 @@ from scipy.linalg import expm
 from diffwam_exec.core import Reference
 from diffwam_exec.trajectory import TrackingModel, phi, sample_reference
 
-ROOT = Path(__file__).resolve().parents[2]
-MARK_START, MARK_END = "<!-- bench_reference:start -->", "<!-- bench_reference:end -->"
+from _report import write_section  # this folder's helper (the script's directory is on sys.path)
+
 
 
 def scipy_spline(t, p, yaw) -> CubicSpline:
@@ -122,8 +121,7 @@ def main() -> int:
         ratios = "; ".join(
             f"{names[a].split(':')[0]} **{by_name[names[b]] / by_name[names[a]]:.1f}x**" for a, b in pairs
         )
-        section = f"""{MARK_START}
-## References and Phi (`tools/bench/bench_reference.py`)
+        body = f"""## References and Phi (`tools/bench/bench_reference.py`)
 
 Command: `.venv/bin/python tools/bench/bench_reference.py --write` ({args.calls} timed calls per
 single-evaluation case, {max(args.calls // 10, 100)} per other case, each call timed alone, cases
@@ -136,16 +134,8 @@ interleaved). Machine: {platform.machine()}, CPython {platform.python_version()}
 
 - One evaluation from Python: **{single:.2f} µs** median, **{typed:.2f} µs** as a typed sample
   (target < 5 µs): a 100 Hz loop spends {100 * typed / 1e4:.3f} % of its time there.
-- Core faster than scipy, by median: {ratios}.
-{MARK_END}"""
-        path = ROOT / "docs" / "BENCHMARKS.md"
-        text = path.read_text()
-        if MARK_START in text:
-            head, rest = text.split(MARK_START, 1)
-            text = head + section + rest.split(MARK_END, 1)[1]
-        else:
-            text = text.rstrip("\n") + "\n\n" + section + "\n"
-        path.write_text(text)
+- Core faster than scipy, by median: {ratios}."""
+        path = write_section("bench_reference", body)
         print(f"wrote {path}")
     return 0
 
