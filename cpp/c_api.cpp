@@ -442,6 +442,18 @@ int dwm_reference_axis_derivatives(const dwm_reference* reference, double t_s, i
   });
 }
 
+int dwm_reference_axis_derivatives_many(const dwm_reference* reference, const double* t_s, size_t n, int axis,
+                                        double* out) {
+  return guarded("dwm_reference_axis_derivatives_many", [&] {
+    require(reference, "reference");
+    require(t_s, "t_s");
+    require(out, "out");
+    std::vector<std::array<double, 4>> values(n);
+    for (size_t i = 0; i < n; ++i) values[i] = reference->reference.axis_derivatives(t_s[i], axis);
+    for (size_t i = 0; i < n; ++i) std::copy(values[i].begin(), values[i].end(), out + 4 * i);
+  });
+}
+
 namespace {
 
 using RowMajorMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
@@ -575,13 +587,21 @@ int dwm_transition_plan(const dwm_reference* committed, const dwm_reference* pro
       info->objective = result.objective;
       info->max_violation = result.max_violation;
     };
+    info->status = DWM_QP_NOT_RUN;  // stays so when the arguments are refused before any QP runs
+    info->failed_axis = -1;
+    info->acceleration_continuous = 0;
+    info->iterations = 0;
+    info->objective = 0.0;
+    info->max_violation = 0.0;
+    const diffwam::TransitionSettings checked = transition_settings(settings);
     try {
-      diffwam::Reference segment = diffwam::plan_transition(committed->reference, proposal->reference, t_h,
-                                                            duration_s, transition_settings(settings), result);
+      diffwam::Reference segment =
+          diffwam::plan_transition(committed->reference, proposal->reference, t_h, duration_s, checked, result);
       report();
       *out = new dwm_reference{std::move(segment)};
-    } catch (...) {
-      report();
+    } catch (const diffwam::Error& error) {
+      const dwm_status status = error.status();
+      if (status == DWM_E_INFEASIBLE || status == DWM_E_NOT_CONVERGED || status == DWM_E_NOT_CONVEX) report();
       throw;
     }
   });

@@ -61,6 +61,8 @@ QpResult solve_dense_qp(const QpProblem& problem, const QpSettings& settings) {
   if (cholesky.info() != Eigen::Success) {
     result.status = QpStatus::kNotConvex;
     result.x = Eigen::VectorXd::Zero(n);
+    result.objective = problem.constant;
+    result.max_violation = max_constraint_violation(problem, result.x);  // the residual at x = 0
     return result;
   }
   // J = L^-T with P = L L^T, so that P^-1 = J J^T: the method works in the coordinates J^T.
@@ -136,13 +138,17 @@ QpResult solve_dense_qp(const QpProblem& problem, const QpSettings& settings) {
   };
   // A "solution" whose constraints do not hold (rounding beyond repair on a badly conditioned
   // problem) is reported as not converged, never as solved.
-  double scale = 1.0;
-  for (Eigen::Index i = 0; i < bound.size(); ++i) scale = std::max(scale, std::abs(bound[i]));
+  // The check allows what the per-row tolerance allows (largest row), or 1e-7 relative.
+  double largest_bound = 0.0;
+  for (Eigen::Index i = 0; i < bound.size(); ++i) largest_bound = std::max(largest_bound, std::abs(bound[i]));
+  const double largest_norm = row_norm.size() > 0 ? row_norm.maxCoeff() : 0.0;
   auto finish = [&](QpStatus status) {
     result.x = x;
     result.objective = 0.5 * x.dot(problem.P * x) + problem.q.dot(x) + problem.constant;
     result.max_violation = max_constraint_violation(problem, x);
-    result.status = status == QpStatus::kSolved && result.max_violation > 1e-7 * scale ? QpStatus::kMaxIterations : status;
+    const double allowed = std::max(1e-7, 10.0 * settings.feasibility_tolerance) *
+                           (1.0 + largest_bound + largest_norm * x.norm());
+    result.status = status == QpStatus::kSolved && result.max_violation > allowed ? QpStatus::kMaxIterations : status;
     return result;
   };
 

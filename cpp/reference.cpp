@@ -279,6 +279,7 @@ Reference Reference::shifted(double dt_s) const {
 }
 
 Reference Reference::sliced(double from_s, double to_s) const {
+  if (!std::isfinite(from_s) || !std::isfinite(to_s)) throw Error(DWM_E_NON_FINITE, "slice bounds are not finite");
   if (!(from_s < to_s)) {
     std::ostringstream message;
     message << "slice [" << from_s << ", " << to_s << "] s is empty";

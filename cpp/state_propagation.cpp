@@ -127,6 +127,11 @@ PropagatedState propagate_state(const Reference& committed, const TrackingModel&
   out.s = reference_at_handoff + transition * error_at_estimate;
   out.P = transition * P * transition.transpose() + process_noise;
   out.P = 0.5 * (out.P + out.P.transpose());
+  if (!out.s.allFinite() || !out.P.allFinite()) {  // an unstable model over a long horizon overflows
+    std::ostringstream message;
+    message << "state propagation over " << horizon_s << " s overflowed (is the tracking model unstable?)";
+    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+  }
   return out;
 }
 

@@ -89,6 +89,7 @@ double smoothstep(double s) { return s * s * s * (10.0 + s * (-15.0 + 6.0 * s));
 
 void check_settings(const Reference& committed, const Reference& proposal, double t_h, double duration_s,
                     const TransitionSettings& settings) {
+  if (!std::isfinite(t_h)) throw Error(DWM_E_NON_FINITE, "handoff time is not finite");
   if (!(std::isfinite(duration_s) && duration_s > 0.0)) {
     throw Error(DWM_E_INVALID_ARGUMENT, "transition duration must be finite and > 0, got " + std::to_string(duration_s));
   }

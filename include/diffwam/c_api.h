@@ -30,7 +30,7 @@ extern "C" {
 #endif
 
 /* Bumped whenever a signature or a status value changes. */
-#define DWM_ABI_VERSION 3
+#define DWM_ABI_VERSION 4
 
 typedef enum dwm_status {
   DWM_OK = 0,
@@ -190,6 +190,9 @@ DWM_API int dwm_reference_shift(const dwm_reference* reference, double dt_s, dwm
 DWM_API int dwm_reference_slice(const dwm_reference* reference, double from_s, double to_s, dwm_reference** out);
 /* Value (yaw unwrapped), first, second and third derivative of one axis (0..3) at t_s: 4 values. */
 DWM_API int dwm_reference_axis_derivatives(const dwm_reference* reference, double t_s, int axis, double* out);
+/* The same at n times (t_s, n values): out holds n * 4 values; every time is checked first. */
+DWM_API int dwm_reference_axis_derivatives_many(const dwm_reference* reference, const double* t_s, size_t n,
+                                                int axis, double* out);
 
 /* ---- State propagation Phi (paper eq:prospective_state) ------------------------------------ */
 
@@ -219,6 +222,7 @@ DWM_API int dwm_propagate_state(const dwm_reference* committed, const dwm_tracki
  * -INFINITY and u_in +INFINITY; with m_eq or m_in 0 their pointers may be NULL.
  * Unlike other calls, `x` and `info` are written also when the status is DWM_E_INFEASIBLE,
  * DWM_E_NOT_CONVERGED or DWM_E_NOT_CONVEX, so the caller can see the last iterate's residuals. */
+#define DWM_QP_NOT_RUN (-1)  /* dwm_transition_info.status when the arguments were refused */
 #define DWM_QP_SOLVED 0
 #define DWM_QP_INFEASIBLE 1
 #define DWM_QP_MAX_ITERATIONS 2
@@ -254,9 +258,10 @@ typedef struct dwm_transition_settings {
   dwm_qp_settings qp;
 } dwm_transition_settings;
 typedef struct dwm_transition_info {
-  int status;                   /* DWM_QP_... of the worst axis */
+  int status;                   /* DWM_QP_... of the first axis not solved (DWM_QP_SOLVED if all were) */
   int failed_axis;              /* -1 when every axis was solved */
-  int acceleration_continuous;  /* 0 when some axis needed the p+v-only problem */
+  int acceleration_continuous;  /* 1 when every axis joins in acceleration too; 0 when some axis
+                                   needed the p+v-only problem or continuity was not asked for */
   int iterations;
   double objective;
   double max_violation;
@@ -269,8 +274,8 @@ DWM_API int dwm_transition_qp(const dwm_reference* committed, const dwm_referenc
                               double* P, double* q, size_t* m_eq, double* A_eq, double* b_eq,
                               double* A_in, double* l_in, double* u_in);
 /* Solves the four axes and returns the transition segment on [t_h, t_h + duration_s]; `info` is
- * written in every case, `*out` only on success (DWM_E_INFEASIBLE, DWM_E_NOT_CONVERGED or
- * DWM_E_NOT_CONVEX otherwise). */
+ * written in every case (status DWM_QP_NOT_RUN when the arguments are refused), `*out` only on
+ * success (DWM_E_INFEASIBLE, DWM_E_NOT_CONVERGED or DWM_E_NOT_CONVEX when a QP fails). */
 DWM_API int dwm_transition_plan(const dwm_reference* committed, const dwm_reference* proposal, double t_h,
                                 double duration_s, const dwm_transition_settings* settings,
                                 dwm_transition_info* info, dwm_reference** out);

@@ -37,7 +37,7 @@ QpProblem transition_qp(const Reference& committed, const Reference& proposal, d
                         const TransitionSettings& settings, int axis);
 
 struct TransitionResult {
-  QpStatus status = QpStatus::kNotConvex;  // the worst axis's
+  QpStatus status = QpStatus::kSolved;     // the first failing axis's
   int failed_axis = -1;                    // first axis not solved, -1 if all were
   bool acceleration_continuous = false;    // false: the p+v-only problem was needed
   double objective = 0.0;                  // jerk energy + weighted blend distance, summed over axes
@@ -48,8 +48,8 @@ struct TransitionResult {
 // Solves the four axes; when the acceleration-continuous problem is infeasible on an axis and
 // settings.continuous_acceleration is set, solves again with position and velocity continuity
 // only (reported in acceleration_continuous). Returns the segment on [t_h, t_h + T] only when
-// every axis was solved; otherwise throws Error(DWM_E_INFEASIBLE or DWM_E_NOT_CONVERGED) after
-// filling `result`.
+// every axis was solved; otherwise throws Error(DWM_E_INFEASIBLE, DWM_E_NOT_CONVERGED or
+// DWM_E_NOT_CONVEX) after filling `result`.
 Reference plan_transition(const Reference& committed, const Reference& proposal, double t_h, double duration_s,
                           const TransitionSettings& settings, TransitionResult& result);
 

@@ -30,7 +30,7 @@ ROTATION_TOLERANCE = 1e-6
 MAX_TRANSLATION_M = 1e7
 """Largest translation component (m) the core accepts in a pose (``DWM_MAX_TRANSLATION_M``)."""
 
-EXPECTED_ABI_VERSION = 3
+EXPECTED_ABI_VERSION = 4
 
 _lib = load_library()
 
@@ -118,6 +118,7 @@ class _TransitionInfo(ctypes.Structure):
 _reference_shift = _declare("dwm_reference_shift", c_int, c_void_p, c_double, _HANDLE_OUT)
 _reference_slice = _declare("dwm_reference_slice", c_int, c_void_p, c_double, c_double, _HANDLE_OUT)
 _reference_axis_derivatives = _declare("dwm_reference_axis_derivatives", c_int, c_void_p, c_double, c_int, _P)
+_reference_axis_derivatives_many = _declare("dwm_reference_axis_derivatives_many", c_int, c_void_p, _P, c_size_t, c_int, _P)
 _qp_solve = _declare("dwm_qp_solve", c_int, c_size_t, _P, _P, c_size_t, _P, _P, c_size_t, _P, _P, _P,
                      POINTER(_QpSettings), _P, POINTER(_QpInfo))
 _transition_qp = _declare("dwm_transition_qp", c_int, c_void_p, c_void_p, c_double, c_double,
@@ -125,7 +126,7 @@ _transition_qp = _declare("dwm_transition_qp", c_int, c_void_p, c_void_p, c_doub
 _transition_plan = _declare("dwm_transition_plan", c_int, c_void_p, c_void_p, c_double, c_double,
                             POINTER(_TransitionSettings), POINTER(_TransitionInfo), _HANDLE_OUT)
 
-QP_STATUS_NAMES = {0: "solved", 1: "infeasible", 2: "max_iterations", 3: "not_convex"}
+QP_STATUS_NAMES = {-1: "not_run", 0: "solved", 1: "infeasible", 2: "max_iterations", 3: "not_convex"}
 TRANSITION_COEFFICIENTS = 8
 
 REFERENCE_AXES = 4
@@ -246,6 +247,7 @@ def noop3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     with nothing done in C, for benchmarks of the wrapper's own overhead."""
     a = _as_f64(a, (4, 4), "a")
     b = _as_f64(b, (4, 4), "b")
+    out = _as_f64(out, (4, 4), "out")
     status = _noop3(_address(a), _address(b), _address(out))
     if status:
         _raise_for(status)
@@ -552,6 +554,17 @@ class Reference:
             _raise_for(status)
         return out
 
+    def axis_derivatives_many(self, t_s, axis: int) -> np.ndarray:
+        """(n, 4): ``axis_derivatives`` at each of the times ``t_s`` (n,)."""
+        times = _float64_array(t_s, "t_s")
+        if times.ndim != 1:
+            raise InvalidSizeError(f"t_s: expected shape (n,), got {times.shape}")
+        out = np.empty((times.shape[0], 4))
+        status = _reference_axis_derivatives_many(self._handle, _address(times), times.shape[0], axis, _address(out))
+        if status:
+            _raise_for(status)
+        return out
+
     def retimed(self, speed_factor: float) -> Reference:
         """The same path ``speed_factor`` times faster (> 0), from the same start time."""
         return Reference._made_by(_reference_retime, self._handle, speed_factor)
@@ -636,6 +649,8 @@ def transition_settings(max_velocity, max_acceleration, max_jerk, tracking_weigh
                         bound_samples: int = 20, continuous_acceleration: bool = True,
                         max_iterations: int = 500, feasibility_tolerance: float = 1e-9) -> _TransitionSettings:
     """Limits (4,) each: north, east, down (m/s, m/s^2, m/s^3), yaw (rad/s, ...)."""
+    if not isinstance(bound_samples, (int, np.integer)) or not 2 <= bound_samples <= 1000:
+        raise InvalidArgumentError(f"bound_samples must be an int in [2, 1000], got {bound_samples!r}")
     v, a, j = (_as_f64(x, (4,), name) for x, name in
                ((max_velocity, "max_velocity"), (max_acceleration, "max_acceleration"), (max_jerk, "max_jerk")))
     return _TransitionSettings((c_double * 4)(*v), (c_double * 4)(*a), (c_double * 4)(*j), tracking_weight,

@@ -57,6 +57,7 @@ class HandoffConfig:
     min_duration_s: float = 0.2
     qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
     timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing
+    acceleration_jump_weight: float = 20.0   # cost per (m/s^2)^2 of a p+v-only join's acceleration jump
     tracking_tolerance_m: float = 1.0        # |p~_h - p^-(t_h)| allowed beyond 3 sigma
     tracking_tolerance_m_s: float = 1.0
     tracking_sigmas: float = 3.0
@@ -98,19 +99,20 @@ def _state(reference: Reference, t_s: float) -> MotionState:
 
 
 def _peaks(reference: Reference, step_s: float) -> np.ndarray:
-    """(3, 4): peak |v|, |a|, |j| per axis (yaw rate only for yaw's first row) over the span."""
+    """(3, 4): peak |v|, |a|, |j| (rows) per axis north, east, down, yaw (columns) over the span,
+    sampled every ``step_s`` and at the expiry."""
     times = np.append(np.arange(reference.start_s, reference.expiry_s, step_s), reference.expiry_s)
     samples = np.abs(reference.evaluate_many(times))
-    peaks = np.zeros((3, 4))
-    peaks[0, :3], peaks[1, :3], peaks[2, :3] = samples[:, 3:6].max(0), samples[:, 6:9].max(0), samples[:, 9:12].max(0)
-    peaks[0, 3] = samples[:, 13].max()
+    yaw = np.abs(reference.axis_derivatives_many(times, 3))
+    peaks = np.empty((3, 4))
+    peaks[:, :3] = [samples[:, 3:6].max(0), samples[:, 6:9].max(0), samples[:, 9:12].max(0)]
+    peaks[:, 3] = yaw[:, 1:4].max(0)
     return peaks
 
 
 def _within_limits(reference: Reference, limits: MotionLimits, step_s: float, slack: float) -> tuple[bool, str]:
     peaks = _peaks(reference, step_s)
     bounds = np.array([limits.velocity, limits.acceleration, limits.jerk])
-    bounds[1:, 3] = np.inf  # yaw acceleration and jerk are not in a sample; the QP bounds them
     over = peaks > bounds * (1.0 + slack)
     if not over.any():
         return True, ""
@@ -123,9 +125,9 @@ def _within_limits(reference: Reference, limits: MotionLimits, step_s: float, sl
 def _within_limits_factor(reference: Reference, limits: MotionLimits, step_s: float) -> float:
     """The speed factor (<= 1) that brings the reference inside the limits when retimed."""
     peaks = _peaks(reference, step_s)
-    with np.errstate(divide="ignore"):
-        factors = [np.min(limits.velocity / peaks[0]), np.sqrt(np.min(limits.acceleration[:3] / peaks[1, :3])),
-                   np.cbrt(np.min(limits.jerk[:3] / peaks[2, :3]))]
+    with np.errstate(divide="ignore"):  # a zero peak allows any speed
+        factors = [np.min(limits.velocity / peaks[0]), np.sqrt(np.min(limits.acceleration / peaks[1])),
+                   np.cbrt(np.min(limits.jerk / peaks[2]))]
     return float(min(1.0, *factors))
 
 
@@ -220,6 +222,10 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
                 last_failure = f"sample {k}, {duration:.3f} s: {error.message}"
                 continue
             cost = info["objective"] + config.timing_weight * shift**2
+            if not info["acceleration_continuous"]:
+                jumps = [np.linalg.norm(committed.evaluate(t_h)[6:9] - transition.evaluate(t_h)[6:9]),
+                         np.linalg.norm(transition.evaluate(t_h + duration)[6:9] - shifted.evaluate(t_h + duration)[6:9])]
+                cost += config.acceleration_jump_weight * max(jumps) ** 2
             if best is None or cost < best[0]:
                 best = (cost, k, duration, t_min, shift, shifted, transition, info)
     if best is None:

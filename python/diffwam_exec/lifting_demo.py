@@ -1,9 +1,11 @@
-"""The lifting demo that ``diffwam-exec --sim`` runs until the executor exists.
+"""The demo that ``diffwam-exec --sim`` runs until the MAVLink executor exists.
 
 A simulated vehicle flies a level circle; its body poses fill a pose history at the telemetry
 rate. An image is captured at t_n, a synthetic proposal (the camera flying a gentle arc) arrives
 ``latency_s`` later, and is lifted into NED with the pose at the capture time, as the paper
 requires, and, for contrast, with the pose at arrival, which misplaces the whole proposal.
+Then the handoff from the circle (the committed reference) to the lifted proposal is planned:
+Phi, the covered prefix, the transition QP, and the acceptance checks.
 """
 
 from __future__ import annotations
@@ -13,10 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffwam_exec.core import PoseHistory
+from diffwam_exec.core import PoseHistory, Reference
+from diffwam_exec.handoff import HandoffPlan, plan_handoff
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.lifting import LiftedProposal, lift_proposal, lift_proposal_at_capture
 from diffwam_exec.proposal import Proposal, default_time_offsets
+from diffwam_exec.state_estimation import StateEstimate
+from diffwam_exec.trajectory import TrackingModel
 
 
 @dataclass(frozen=True)
@@ -62,15 +67,26 @@ def run(t_capture_s: float = 10.0, latency_s: float = 1.0, telemetry_hz: float =
     times = np.arange(0.0, t_arrival_s + 1e-9, 1.0 / telemetry_hz)
     history.push_many(times, np.stack([flight.T_w_b(t) for t in times]))
 
-    proposal = synthetic_arc_proposal()
+    proposal = synthetic_arc_proposal(speed_m_s=5.0, yaw_rate_rad_s=0.2)  # roughly the flight's own motion
     at_capture = lift_proposal_at_capture(proposal, extrinsic, history, t_capture_s)
     at_arrival = lift_proposal(proposal, extrinsic, Pose(history.at(t_arrival_s)), t_capture_s)
     return at_capture, at_arrival
 
 
+def plan_demo_handoff(lifted: LiftedProposal, t_handoff_s: float) -> HandoffPlan:
+    """The handoff at ``t_handoff_s`` from the circle, flown with a small tracking error."""
+    flight = CircleFlight()
+    times = np.arange(0.0, t_handoff_s + 10.0, 0.25)
+    poses = np.stack([flight.T_w_b(t) for t in times])
+    committed = Reference.cubic_spline(times, poses[:, :3, 3], np.arctan2(poses[:, 1, 0], poses[:, 0, 0]))
+    t_estimate = t_handoff_s - 0.1
+    estimate = StateEstimate(t_estimate, committed.evaluate(t_estimate)[:9] + 0.05, np.eye(9) * 0.01)
+    return plan_handoff(committed, 1, 1, lifted, t_handoff_s, estimate, TrackingModel.second_order())
+
+
 def main(t_capture_s: float = 10.0, latency_s: float = 1.0) -> int:
     at_capture, at_arrival = run(t_capture_s, latency_s)
-    print("diffwam-exec --sim: capture-time lifting demo (the MAVLink executor is not built yet)")
+    print("diffwam-exec --sim: capture-time lifting and handoff demo (the MAVLink executor is not built yet)")
     print("  simulated vehicle: level circle r=20 m at 5 m/s, 10 m up; forward camera 0.10 m ahead, 0.05 m below the body origin")
     print(f"  image captured at t_n = {t_capture_s:.2f} s; proposal of {len(at_capture)} poses arrives at "
           f"{t_capture_s + latency_s:.2f} s")
@@ -82,4 +98,16 @@ def main(t_capture_s: float = 10.0, latency_s: float = 1.0) -> int:
     yaw_error = np.degrees(np.abs(np.angle(np.exp(1j * (at_arrival.yaw_ned_rad - at_capture.yaw_ned_rad)))))
     print(f"  lifting with the arrival-time pose instead would misplace the proposal by "
           f"{offset.min():.2f}-{offset.max():.2f} m and {yaw_error.max():.1f} deg of yaw")
+    t_handoff = t_capture_s + latency_s + 0.1
+    plan = plan_demo_handoff(at_capture, t_handoff)
+    if not plan.accepted:
+        print(f"  handoff at {t_handoff:.2f} s rejected: {plan.reason} ({plan.detail})")
+        return 1
+    print(f"  handoff at t_h = {t_handoff:.2f} s accepted: prefix covered up to sample {plan.covered_index}, "
+          f"transition of {plan.transition_duration_s:.2f} s (ruckig bound {plan.minimum_duration_s:.2f} s) "
+          f"to sample {plan.connection_index}, proposal timing moved by {plan.timing_shift_s:+.2f} s")
+    joined = 3 if plan.acceleration_continuous else 2
+    names = ("position", "velocity", "acceleration")[:joined]
+    print(f"  continuity ({', '.join(names)}) at t_h: {max(plan.residuals['handoff'][:joined]):.1e}, at the connection: "
+          f"{max(plan.residuals['connection'][:joined]):.1e}; new plan until {plan.reference.expiry_s:.2f} s")
     return 0

@@ -200,3 +200,39 @@ def test_transition_arguments_are_checked():
         core.plan_transition(committed, proposal, T_HANDOFF, 30.0, settings_for())
     with pytest.raises(OutOfRangeError, match="handoff time"):
         core.plan_transition(committed, proposal, 20.0, 1.0, settings_for())
+
+
+def test_yaw_acceleration_and_jerk_limits_hold_on_the_assembled_plan():
+    """A proposal whose yaw swings sharply after the connection is slowed until yaw rate,
+    acceleration and jerk are all inside the limits (found by review: the retained part's yaw
+    derivatives were not checked)."""
+    committed, _, estimate = scenario()
+    poses = arc_proposal(yaw_rate=1e-3)
+    for k in (31, 33):  # a 0.25 rad yaw blip late in the proposal
+        c, s = math.cos(0.25), math.sin(0.25)
+        poses[k, :3, :3] = poses[k, :3, :3] @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    T_w_b = np.eye(4)
+    T_w_b[:3, 3] = committed.evaluate(T_CAPTURE)[:3]
+    lifted = lift_proposal(Proposal(poses), CameraExtrinsic(), Pose(T_w_b), T_CAPTURE)
+    config = HandoffConfig()
+    plan = plan_handoff(committed, 1, 1, lifted, T_HANDOFF, estimate, TrackingModel.second_order(), config)
+    assert plan.accepted, plan.detail
+    assert plan.proposal_speed_factor < 1.0
+    times = np.linspace(plan.reference.start_s, plan.reference.expiry_s, 4000)
+    yaw = np.abs(plan.reference.axis_derivatives_many(times, 3))
+    limits = config.limits
+    assert yaw[:, 1].max() <= limits.max_yaw_rate_rad_s * (1 + 1e-6)
+    assert yaw[:, 2].max() <= limits.max_yaw_acceleration_rad_s2 * (1 + 1e-3)  # between the 10 ms checks
+    assert yaw[:, 3].max() <= limits.max_yaw_jerk_rad_s3 * (1 + 1e-3)
+
+
+def test_refused_transition_arguments_report_no_qp_status():
+    committed, lifted, _ = scenario()
+    proposal = reference_from_lifted_proposal(lifted)
+    from diffwam_exec.errors import InvalidArgumentError
+
+    with pytest.raises(InvalidArgumentError) as raised:
+        core.plan_transition(committed, proposal, T_HANDOFF, -1.0, settings_for())
+    with pytest.raises(InvalidArgumentError, match="bound_samples"):
+        core.transition_settings(np.ones(4), np.ones(4), np.ones(4), bound_samples=-3)
+    assert not hasattr(raised.value, "info") or raised.value.info["status"] == "not_run"

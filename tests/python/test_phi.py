@@ -92,3 +92,10 @@ def test_bad_inputs():
         phi(s, asymmetric, 12.0, reference, model, 13.0)
     with pytest.raises(InvalidArgumentError):
         TrackingModel.second_order(omega_rad_s=0.0)
+
+
+def test_an_unstable_model_that_overflows_is_an_error_not_nan():
+    reference = committed_reference()
+    unstable = TrackingModel(np.stack([100.0 * np.eye(3)] * 3), np.zeros(3))
+    with pytest.raises(InvalidArgumentError, match="overflowed"):
+        phi(reference.evaluate(10.0)[:9] + 1.0, np.eye(9), 10.0, reference, unstable, 19.9)

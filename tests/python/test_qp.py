@@ -57,19 +57,36 @@ def random_problem(rng: np.random.Generator, feasible: bool = True):
     return P, q, A_eq, b_eq, A_in, l_in, u_in
 
 
+def slsqp_objective(P, q, A_eq, b_eq, A_in, l_in, u_in) -> float:
+    """scipy's SLSQP, the second opinion where OSQP stalls (it does on a few degenerate instances)."""
+    from scipy.optimize import LinearConstraint, minimize
+
+    constraints = [LinearConstraint(A_in, l_in, u_in)] if A_in.shape[0] else []
+    if A_eq.shape[0]:
+        constraints.append(LinearConstraint(A_eq, b_eq, b_eq))
+    result = minimize(lambda z: 0.5 * z @ P @ z + q @ z, np.zeros(q.shape[0]), jac=lambda z: P @ z + q,
+                      constraints=constraints, method="SLSQP", options=dict(ftol=1e-15, maxiter=2000))
+    assert result.success, result.message
+    assert violation(result.x, A_eq, b_eq, A_in, l_in, u_in) <= 1e-8
+    return float(result.fun)
+
+
 @settings(max_examples=500, deadline=None)
 @given(st.integers(0, 2**32 - 1))
 def test_matches_osqp_on_random_feasible_problems(seed):
     P, q, A_eq, b_eq, A_in, l_in, u_in = random_problem(np.random.default_rng(seed))
     x, info = core.qp_solve(P, q, A_eq, b_eq, A_in, l_in, u_in)
     reference = osqp_solve(P, q, A_eq, b_eq, A_in, l_in, u_in)
-    assert reference.info.status == "solved"
+    scale = 1.0 + np.abs(np.concatenate([b_eq, l_in[np.isfinite(l_in)], u_in[np.isfinite(u_in)]])).max(initial=0.0)
+    if reference.info.status == "solved":
+        expected = reference.info.obj_val
+        assert violation(reference.x, A_eq, b_eq, A_in, l_in, u_in) <= 1e-6 * scale
+    else:  # e.g. "maximum iterations reached" on a degenerate vertex
+        expected = slsqp_objective(P, q, A_eq, b_eq, A_in, l_in, u_in)
     objective = 0.5 * x @ P @ x + q @ x
     assert info["objective"] == pytest.approx(objective, rel=1e-12, abs=1e-12)
-    assert objective == pytest.approx(reference.info.obj_val, rel=1e-6, abs=1e-6)
-    scale = 1.0 + np.abs(np.concatenate([b_eq, l_in[np.isfinite(l_in)], u_in[np.isfinite(u_in)]])).max(initial=0.0)
+    assert objective == pytest.approx(expected, rel=1e-6, abs=1e-6)
     assert violation(x, A_eq, b_eq, A_in, l_in, u_in) <= 1e-6 * scale
-    assert violation(reference.x, A_eq, b_eq, A_in, l_in, u_in) <= 1e-6 * scale
     assert info["max_violation"] <= 1e-8 * scale  # ours holds its constraints to rounding
 
 
@@ -104,3 +121,17 @@ def test_known_solution():
     x, info = core.qp_solve(2 * np.eye(2), [-6.0, -2.0], [[1.0, 1.0]], [2.0], [[1.0, 0.0]], [-np.inf], [1.5])
     np.testing.assert_allclose(x, [1.5, 0.5], atol=1e-14)
     assert info["status"] == "solved"
+
+
+def test_a_looser_feasibility_tolerance_still_solves():
+    # Found by review: the final check used a fixed 1e-7, so tolerances above it reported
+    # "not converged" for a solution inside the tolerance asked for.
+    x, info = core.qp_solve(np.eye(1), [-0.99999], A_in=[[1.0]], l_in=[-np.inf], u_in=[0.99998],
+                            feasibility_tolerance=1e-4)
+    assert info["status"] == "solved" and x[0] == pytest.approx(0.99999, abs=2e-5)
+
+
+def test_not_convex_reports_the_residual_at_its_iterate():
+    with pytest.raises(NotConvexError) as raised:
+        core.qp_solve(-np.eye(1), [0.0], A_eq=[[1.0]], b_eq=[5.0])
+    assert raised.value.info["max_violation"] == pytest.approx(5.0)
