@@ -66,11 +66,12 @@ def cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "diffwam_exec.cli", *args], capture_output=True, text=True, timeout=120)
 
 
-def test_cli_sim_runs_the_lifting_demo():
+def test_cli_sim_runs_the_lifting_and_handoff_demo():
     result = cli("--sim")
     assert result.returncode == 0, result.stderr
-    assert "capture-time lifting demo" in result.stdout
+    assert "capture-time lifting and handoff demo" in result.stdout
     assert "misplace the proposal by" in result.stdout
+    assert "accepted: prefix covered up to sample" in result.stdout
 
 
 def test_cli_without_a_job_is_a_usage_error():
