@@ -101,7 +101,9 @@ def _state(reference: Reference, t_s: float) -> MotionState:
 def _peaks(reference: Reference, step_s: float) -> np.ndarray:
     """(3, 4): peak |v|, |a|, |j| (rows) per axis north, east, down, yaw (columns) over the span,
     sampled every ``step_s`` and at the expiry."""
-    times = np.append(np.arange(reference.start_s, reference.expiry_s, step_s), reference.expiry_s)
+    # arange's last value can round past the expiry: clip it back inside the span.
+    times = np.minimum(np.append(np.arange(reference.start_s, reference.expiry_s, step_s), reference.expiry_s),
+                       reference.expiry_s)
     samples = np.abs(reference.evaluate_many(times))
     yaw = np.abs(reference.axis_derivatives_many(times, 3))
     peaks = np.empty((3, 4))

@@ -1,0 +1,253 @@
+"""The FastDreamer scheduler: flight-time compute admission, scheduled handoff and the fallback
+deadline (paper sec:fastdreamer, sec:rewrite, fig:async; DESIGN.md "The scheduler's
+timestamps"), as a deterministic state machine.
+
+Events come in with the executor clock's time ``now_s`` (tests drive a whole flight in
+milliseconds; a real flight feeds the same events from threads and sockets): ``on_frame`` (an
+image captured at t_n: maybe launch a request), ``on_result`` (a proposal ready at r_n),
+``on_tick`` (a control tick: activate at t_h, time requests out, enter the fallback at e - R).
+Each returns the actions to carry out; every request ends in exactly one recorded outcome.
+
+Per request, with the committed plan expiring at e_n:
+    admit at launch u_n iff L^ + M + R <= B = e_n - u_n       (eq:budget)
+    choose t_h = u_n + L^ + M, within [u_n + L^ + M, e_n - R], before planning
+    early result (r_n <= t_h): plan for t_h now, activate at the first tick >= t_h after
+      rechecking that the plan it was built on is still the committed one
+    late result (r_n > t_h): re-plan for r_n + replan_margin if that is still <= e_n - R,
+      else "missed_handoff"; never activate with a stale boundary state
+    nothing valid by e_n - R: enter the validated fallback (brake and hold)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from diffwam_exec.core import Reference
+from diffwam_exec.fallback import MotionState, brake_and_hold, reserve_s
+from diffwam_exec.handoff import HandoffConfig, HandoffPlan, plan_handoff
+from diffwam_exec.latency import LatencyModel, admit, uncovered_time_s
+from diffwam_exec.lifting import LiftedProposal
+from diffwam_exec.state_estimation import StateEstimate
+from diffwam_exec.trajectory import TrackingModel
+
+# Request outcomes (exactly one per request).
+ACCEPTED = "accepted"            # activated; t_activated_s recorded beside t_h
+REJECTED = "rejected"            # the handoff planner refused it; reason = the planner's
+MISSED_HANDOFF = "missed_handoff"  # ready too late to hand off before e - R
+UNFINISHED = "unfinished"        # failed, timed out, or still open when the flight ended
+SUPERSEDED = "superseded"        # the plan it was planned against is no longer committed
+
+
+@dataclass(frozen=True)
+class SchedulerConfig:
+    """Timing options (s)."""
+
+    max_in_flight: int = 1
+    request_timeout_s: float = 5.0      # a request with no result by then is unfinished
+    replan_margin_s: float = 0.05       # a late result is planned for its arrival plus this
+    tick_period_s: float = 0.02         # the control loop's period: the fallback starts a tick early, not late
+    hold_s: float = 30.0                # the fallback's hover after braking
+    handoff: HandoffConfig = field(default_factory=HandoffConfig)
+
+
+@dataclass
+class RequestRecord:
+    """One request's timestamps (executor clock, s) and outcome, in the paper's notation."""
+
+    request_id: int
+    mission_id: str
+    planned_against_plan_id: int
+    t_capture_s: float                  # t_n
+    t_launch_s: float                   # u_n
+    t_expiry_s: float                   # e_n: the committed plan's expiry at launch
+    t_handoff_s: float                  # t_h (rescheduled for a late result)
+    budget_s: float                     # B_n = e_n - u_n
+    L_hat_s: float
+    margin_s: float                     # M_n
+    reserve_s: float                    # R_n
+    t_ready_s: float | None = None      # r_n
+    preparation_s: float | None = None  # d_n = r_n - u_n
+    delta_s: float | None = None        # Delta_n = t_h - t_n
+    uncovered_s: float | None = None    # g_n = max(0, d_n - B_n)
+    outcome: str | None = None
+    reason: str | None = None
+    t_activated_s: float | None = None  # the actual activation time, >= t_h
+    rescheduled: bool = False
+
+
+@dataclass(frozen=True)
+class Launch:
+    request_id: int
+    t_capture_s: float
+
+
+@dataclass(frozen=True)
+class Activated:
+    plan_id: int
+    reference: Reference
+    t_s: float
+    request_id: int
+
+
+@dataclass(frozen=True)
+class FallbackEntered:
+    plan_id: int
+    reference: Reference
+    t_s: float
+    reason: str
+
+
+@dataclass
+class _Pending:
+    record: RequestRecord
+    plan: HandoffPlan
+
+
+class Scheduler:
+    """See the module docstring. ``lift(result_proposal, t_capture_s)`` lifts a proposal at its
+    capture time (the pose history lives with the caller); ``estimate()`` gives the latest state
+    estimate; ``planner`` is ``handoff.plan_handoff`` unless a test injects another."""
+
+    def __init__(self, initial_plan: Reference, latency: LatencyModel, model: TrackingModel,
+                 lift: Callable[[object, float], LiftedProposal], estimate: Callable[[], StateEstimate],
+                 config: SchedulerConfig = SchedulerConfig(), mission_id: str = "mission",
+                 planner: Callable[..., HandoffPlan] = plan_handoff) -> None:
+        self.config = config
+        self.latency = latency
+        self.model = model
+        self.mission_id = mission_id
+        self._lift = lift
+        self._estimate = estimate
+        self._planner = planner
+        self.committed = initial_plan
+        self.committed_plan_id = 0
+        self.in_fallback = False
+        self.records: list[RequestRecord] = []
+        self.fallback_intervals: list[list[float]] = []  # [start, end] while in the fallback
+        self._open: dict[int, RequestRecord] = {}         # launched, no result yet
+        self._pending: _Pending | None = None             # planned, waiting for t_h
+
+    # -- the reserve and the deadline ---------------------------------------------------------
+
+    def reserve_for(self, plan: Reference) -> float:
+        """R: how long the fallback needs to stop from the plan's state at its expiry (0 when it
+        already ends at rest)."""
+        state = MotionState.from_reference(plan, plan.expiry_s)
+        if np.allclose(state.velocity(), 0.0, atol=1e-9) and np.allclose(state.acceleration(), 0.0, atol=1e-9):
+            return 0.0
+        return reserve_s(state, self.config.handoff.limits)
+
+    def fallback_deadline_s(self) -> float:
+        """e - R of the committed plan."""
+        return self.committed.expiry_s - self.reserve_for(self.committed)
+
+    # -- events -----------------------------------------------------------------------------------
+
+    def on_frame(self, now_s: float, t_capture_s: float) -> list[Launch]:
+        """An image captured at ``t_capture_s`` is available at ``now_s``: launch a request if
+        one may be in flight and the budget admits it."""
+        if len(self._open) >= self.config.max_in_flight or self._pending is not None:
+            return []
+        estimate = self.latency.estimate()
+        reserve = self.reserve_for(self.committed)
+        admitted, window = admit(estimate.L_hat_s, estimate.margin_s, reserve, now_s, self.committed.expiry_s)
+        if not admitted:
+            return []
+        record = RequestRecord(
+            request_id=len(self.records), mission_id=self.mission_id, planned_against_plan_id=self.committed_plan_id,
+            t_capture_s=t_capture_s, t_launch_s=now_s, t_expiry_s=self.committed.expiry_s, t_handoff_s=window[0],
+            budget_s=self.committed.expiry_s - now_s, L_hat_s=estimate.L_hat_s, margin_s=estimate.margin_s,
+            reserve_s=reserve)
+        self.records.append(record)
+        self._open[record.request_id] = record
+        return [Launch(record.request_id, t_capture_s)]
+
+    def on_result(self, now_s: float, request_id: int, proposal, stage_timings_s=None, failed: str = "") -> list:
+        """The result of ``request_id`` is ready at ``now_s`` (r_n): ``proposal`` (a Proposal) or
+        ``failed`` (why not). Plans the handoff; activation waits for t_h."""
+        record = self._open.pop(request_id, None)
+        if record is None:
+            return []  # timed out already, or unknown: its outcome is recorded
+        record.t_ready_s = now_s
+        record.preparation_s = now_s - record.t_launch_s
+        record.uncovered_s = uncovered_time_s(record.preparation_s, record.budget_s)
+        if stage_timings_s is not None:
+            self.latency.record(stage_timings_s)
+        if failed or proposal is None:
+            return self._close(record, UNFINISHED, failed or "no proposal")
+        if record.planned_against_plan_id != self.committed_plan_id:
+            return self._close(record, SUPERSEDED, f"plan {self.committed_plan_id} committed since launch")
+        if now_s > record.t_handoff_s:  # late: realign and revalidate, or give up
+            t_h = now_s + self.config.replan_margin_s
+            if t_h > self.fallback_deadline_s():
+                return self._close(record, MISSED_HANDOFF, f"ready at {now_s:.3f} s, after e - R")
+            record.t_handoff_s = t_h
+            record.rescheduled = True
+        record.delta_s = record.t_handoff_s - record.t_capture_s
+        plan = self._planner(self.committed, self.committed_plan_id, record.planned_against_plan_id,
+                             self._lift(proposal, record.t_capture_s), record.t_handoff_s, self._estimate(),
+                             self.model, self.config.handoff)
+        if not plan.accepted:
+            return self._close(record, REJECTED, plan.reason)
+        self._pending = _Pending(record, plan)
+        return []
+
+    def on_tick(self, now_s: float) -> list:
+        """A control tick: activate a pending plan at t_h, time out open requests, and enter the
+        fallback when nothing valid can take over before e - R."""
+        actions: list = []
+        for record in [r for r in self._open.values() if now_s - r.t_launch_s > self.config.request_timeout_s]:
+            del self._open[record.request_id]
+            actions += self._close(record, UNFINISHED, "timeout")
+        pending = self._pending
+        if pending is not None and now_s >= pending.record.t_handoff_s:
+            self._pending = None
+            if pending.record.planned_against_plan_id != self.committed_plan_id:
+                actions += self._close(pending.record, SUPERSEDED, "plan changed before t_h")
+            else:
+                self._leave_fallback(now_s)
+                self.committed = pending.plan.reference
+                self.committed_plan_id += 1
+                pending.record.t_activated_s = now_s
+                actions += self._close(pending.record, ACCEPTED, None)
+                actions.append(Activated(self.committed_plan_id, self.committed, now_s, pending.record.request_id))
+        # The last tick before e - R enters the fallback unless a validated plan is about to take
+        # over (its t_h was chosen <= e - R when it was planned).
+        if not self.in_fallback and self._pending is None and now_s + self.config.tick_period_s > self.fallback_deadline_s():
+            actions.append(self._enter_fallback(now_s, "no valid update by e - R"))
+        return actions
+
+    def finish(self, now_s: float) -> None:
+        """End of flight: every request still open or pending is recorded as unfinished."""
+        for record in list(self._open.values()):
+            self._close(record, UNFINISHED, "flight ended")
+        self._open.clear()
+        if self._pending is not None:
+            self._close(self._pending.record, UNFINISHED, "flight ended before t_h")
+            self._pending = None
+        self._leave_fallback(now_s)
+
+    # -- internals --------------------------------------------------------------------------------
+
+    def _close(self, record: RequestRecord, outcome: str, reason: str | None) -> list:
+        assert record.outcome is None, f"request {record.request_id} already ended as {record.outcome}"
+        record.outcome = outcome
+        record.reason = reason
+        return []
+
+    def _enter_fallback(self, now_s: float, reason: str) -> FallbackEntered:
+        state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
+        fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
+        self.committed = fallback.reference
+        self.committed_plan_id += 1
+        self.in_fallback = True
+        self.fallback_intervals.append([now_s, np.inf])
+        return FallbackEntered(self.committed_plan_id, self.committed, now_s, reason)
+
+    def _leave_fallback(self, now_s: float) -> None:
+        if self.in_fallback:
+            self.in_fallback = False
+            self.fallback_intervals[-1][1] = now_s
