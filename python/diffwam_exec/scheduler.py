@@ -50,6 +50,13 @@ class SchedulerConfig:
     replan_margin_s: float = 0.05       # a late result is planned for its arrival plus this
     tick_period_s: float = 0.02         # the control loop's period: the fallback starts a tick early, not late
     hold_s: float = 30.0                # the fallback's hover after braking
+    # "fastdreamer": prepare the next proposal while the committed plan is flown. "stop_and_wait",
+    # the baseline: request only once the plan has ended and the vehicle holds in the fallback.
+    policy: str = "fastdreamer"
+
+    def __post_init__(self) -> None:
+        if self.policy not in ("fastdreamer", "stop_and_wait"):
+            raise ValueError(f"policy must be 'fastdreamer' or 'stop_and_wait', got {self.policy!r}")
     handoff: HandoffConfig = field(default_factory=HandoffConfig)
 
 
@@ -150,6 +157,8 @@ class Scheduler:
         """An image captured at ``t_capture_s`` is available at ``now_s``: launch a request if
         one may be in flight and the budget admits it."""
         if len(self._open) >= self.config.max_in_flight or self._pending is not None:
+            return []
+        if self.config.policy == "stop_and_wait" and not self.in_fallback:
             return []
         estimate = self.latency.estimate()
         reserve = self.reserve_for(self.committed)

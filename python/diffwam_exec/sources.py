@@ -31,14 +31,13 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from diffwam_exec.errors import EmptyError, InvalidArgumentError, InvalidSizeError, NonFiniteError
+from diffwam_exec.latency import BACKBONE, CONDITIONING, GEOMETRY, HEAD, REWRITE, THOR_FLASH_P50_S, THOR_FLASH_P95_S
 from diffwam_exec.proposal import DIFFWAM_POSE_COUNT, Proposal, check_time_offsets, default_time_offsets
 
-STAGE_REWRITE = "rewrite"
-STAGE_CONDITIONING = "conditioning"
-STAGE_BACKBONE = "backbone"
-STAGE_GEOMETRY = "geometry"
-STAGE_HEAD = "head"
-STAGES = (STAGE_REWRITE, STAGE_CONDITIONING, STAGE_BACKBONE, STAGE_GEOMETRY, STAGE_HEAD)
+SOURCE_STAGES = (REWRITE, CONDITIONING, BACKBONE, GEOMETRY, HEAD)
+"""The stages a source reports (names shared with ``diffwam_exec.latency``); input, output,
+planner, validation and communication are the executor's, and the transfers are folded into the
+backbone and geometry stages."""
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
@@ -53,15 +52,15 @@ _CRITICAL_PATH_TOLERANCE_S = 1e-9
 ParamValue = float | str | tuple[float, float, float]
 
 
-def critical_path_s(stage_timings_s: Mapping[str, float]) -> float:
-    """``max(rewrite + conditioning + backbone, geometry) + head`` in seconds (eq:criticalpath
-    without input/output handling, which belong to the executor)."""
-    missing = [name for name in STAGES if name not in stage_timings_s]
+def inference_critical_path_s(stage_timings_s: Mapping[str, float]) -> float:
+    """``max(rewrite + conditioning + backbone, geometry) + head`` in seconds: the source's part of
+    eq:criticalpath (``diffwam_exec.latency.critical_path_s`` adds the executor's stages)."""
+    missing = [name for name in SOURCE_STAGES if name not in stage_timings_s]
     if missing:
         raise InvalidArgumentError(f"stage timings lack {missing}")
     t = stage_timings_s
-    prediction = t[STAGE_REWRITE] + t[STAGE_CONDITIONING] + t[STAGE_BACKBONE]
-    return max(prediction, t[STAGE_GEOMETRY]) + t[STAGE_HEAD]
+    prediction = t[REWRITE] + t[CONDITIONING] + t[BACKBONE]
+    return max(prediction, t[GEOMETRY]) + t[HEAD]
 
 
 def _finite(name: str, value: float) -> float:
@@ -155,9 +154,9 @@ class ProposalResult:
     usable proposal) or ``"timeout"`` (no answer; the caller gave up). ``t_capture_s``: capture time
     t_n of the image, executor clock. ``latency_s``: seconds from launch to the result being ready;
     for a timeout, the time after which the caller gives up. ``stage_timings_s``: read-only
-    per-stage durations (seconds, keys ``STAGES``), empty where unknown (a timeout, a recording
-    without timings); when present their critical path equals ``latency_s``. ``error``: why a
-    non-ok result has no proposal.
+    per-stage durations (seconds, keys ``SOURCE_STAGES``), empty where unknown (a timeout, a
+    recording without timings); when present their critical path equals ``latency_s``.
+    ``error``: why a non-ok result has no proposal.
     """
 
     status: str
@@ -183,11 +182,11 @@ class ProposalResult:
         timings = {str(name): _non_negative(f"stage_timings_s[{name!r}]", value)
                    for name, value in self.stage_timings_s.items()}
         if timings:
-            unknown = sorted(set(timings) - set(STAGES))
+            unknown = sorted(set(timings) - set(SOURCE_STAGES))
             if unknown:
-                raise InvalidArgumentError(f"unknown stages {unknown}; expected {STAGES}")
+                raise InvalidArgumentError(f"unknown stages {unknown}; expected {SOURCE_STAGES}")
             if self.status != STATUS_TIMEOUT:
-                path = critical_path_s(timings)
+                path = inference_critical_path_s(timings)
                 if abs(path - self.latency_s) > _CRITICAL_PATH_TOLERANCE_S:
                     raise InvalidArgumentError(
                         f"stage timings' critical path {path} s differs from latency_s {self.latency_s} s"
@@ -228,8 +227,8 @@ class LatencyDistribution:
     with ``timeout_probability``; any answer later than ``timeout_s`` is a timeout too.
     """
 
-    p50_s: float = 1.080
-    p95_s: float = 1.101
+    p50_s: float = THOR_FLASH_P50_S
+    p95_s: float = THOR_FLASH_P95_S
     head_fraction: float = 0.035
     conditioning_fraction: float = 0.1
     geometry_ratio: float = 0.55
@@ -276,11 +275,11 @@ class LatencyDistribution:
             prediction, geometry = parallel / self.geometry_ratio, parallel
         conditioning = self.conditioning_fraction * prediction
         return {
-            STAGE_REWRITE: self.rewrite_s,
-            STAGE_CONDITIONING: conditioning,
-            STAGE_BACKBONE: prediction - conditioning,
-            STAGE_GEOMETRY: geometry,
-            STAGE_HEAD: head,
+            REWRITE: self.rewrite_s,
+            CONDITIONING: conditioning,
+            BACKBONE: prediction - conditioning,
+            GEOMETRY: geometry,
+            HEAD: head,
         }
 
     def sample_stage_timings(self, rng: np.random.Generator) -> dict[str, float]:
@@ -541,18 +540,20 @@ def _land(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarray:
     return _poses(positions, np.zeros_like(delta_s))
 
 
+# Whether a maneuver has a target: target_c required; an orbit's target_c, or radius_m meaning a
+# target that far straight ahead; no target.
+_TARGET_REQUIRED, _TARGET_ORBIT, _TARGET_NONE = "required", "orbit", "none"
+
+
 @dataclass(frozen=True)
 class _ManeuverSpec:
     function: _Maneuver
     parameters: frozenset[str]
-    # "required": reads target_c; "orbit": target_c, or radius_m meaning a target straight ahead;
-    # "none": no target.
-    target: str
+    target: str  # one of the _TARGET_* kinds
 
 
 _LINEAR_PARAMS = frozenset({"speed_m_s", "distance_m", "decel_m_s2"})
 _ORBIT_PARAMS = frozenset({"direction", "target_c", "radius_m"})  # target_c or radius_m
-_TARGET_REQUIRED, _TARGET_ORBIT, _TARGET_NONE = "required", "orbit", "none"
 
 MANEUVERS: Mapping[str, _ManeuverSpec] = MappingProxyType({
     "forward": _ManeuverSpec(_linear((0.0, 0.0, 1.0), 1.0), _LINEAR_PARAMS, _TARGET_NONE),
@@ -678,7 +679,7 @@ class ScriptedSource:
         noise = self._rng.standard_normal((2, 3))
 
         poses = self._poses(condition, heading, noise)  # bad parameters raise even for a failed draw
-        latency_s = critical_path_s(timings)
+        latency_s = inference_critical_path_s(timings)
         timeout_s = self.latency.timeout_s
         if outcome < self.latency.timeout_probability:
             return ProposalResult(STATUS_TIMEOUT, None, t_capture_s, timeout_s, error="no answer (simulated timeout)")
@@ -715,7 +716,7 @@ _RECORDING_KEYS = ("poses", "delta_s", "latency_s", "status")
 def save_recording(path: str | os.PathLike, results: Sequence[ProposalResult]) -> None:
     """Write ``results`` to an .npz file: ``poses`` (N, 39, 4, 4) and ``delta_s`` (N, 39) (NaN for
     results without a proposal), ``latency_s`` (N,), ``status`` (N,) strings, plus ``error`` (N,)
-    strings and ``stage_timings_s`` (N, 5) in ``STAGES`` order (NaN where unknown)."""
+    strings and ``stage_timings_s`` (N, 5) in ``SOURCE_STAGES`` order (NaN where unknown)."""
     if len(results) == 0:
         raise EmptyError("a recording needs at least one result")
     n_poses = DIFFWAM_POSE_COUNT
@@ -725,7 +726,7 @@ def save_recording(path: str | os.PathLike, results: Sequence[ProposalResult]) -
             break
     poses = np.full((len(results), n_poses, 4, 4), np.nan)
     delta = np.full((len(results), n_poses), np.nan)
-    timings = np.full((len(results), len(STAGES)), np.nan)
+    timings = np.full((len(results), len(SOURCE_STAGES)), np.nan)
     for i, result in enumerate(results):
         if not isinstance(result, ProposalResult):
             raise InvalidArgumentError(f"results[{i}] is a {type(result).__name__}, not a ProposalResult")
@@ -735,7 +736,7 @@ def save_recording(path: str | os.PathLike, results: Sequence[ProposalResult]) -
             poses[i] = result.proposal.poses_cn_ck
             delta[i] = result.proposal.delta_s
         if result.stage_timings_s:
-            timings[i] = [result.stage_timings_s.get(name, np.nan) for name in STAGES]
+            timings[i] = [result.stage_timings_s.get(name, np.nan) for name in SOURCE_STAGES]
     np.savez(
         path,
         poses=poses,
@@ -768,7 +769,7 @@ class RecordedSource:
         if poses.ndim != 4 or poses.shape[0] != n or poses.shape[2:] != (4, 4):
             raise InvalidSizeError(f"{path}: poses must be ({n}, N, 4, 4), got {poses.shape}")
         expected = {"delta_s": (n, poses.shape[1]), "latency_s": (n,), "status": (n,), "error": (n,),
-                    "stage_timings_s": (n, len(STAGES))}
+                    "stage_timings_s": (n, len(SOURCE_STAGES))}
         for name, array in (("delta_s", delta), ("status", status), ("error", error), ("stage_timings_s", timings)):
             if array is not None and array.shape != expected[name]:
                 raise InvalidSizeError(f"{path}: {name} must be {expected[name]}, got {array.shape}")
@@ -778,7 +779,7 @@ class RecordedSource:
             if state not in STATUSES:
                 raise InvalidArgumentError(f"{path}: status[{i}] is {state!r}, not one of {STATUSES}")
             proposal = Proposal(poses[i], delta[i]) if state == STATUS_OK else None
-            stage = {} if timings is None or np.isnan(timings[i]).any() else dict(zip(STAGES, map(float, timings[i])))
+            stage = {} if timings is None or np.isnan(timings[i]).any() else dict(zip(SOURCE_STAGES, map(float, timings[i])))
             message = str(error[i]) if error is not None else ""
             if state != STATUS_OK and not message:
                 message = f"recorded {state}"

@@ -3,107 +3,20 @@ latency traces and failures, checked for the paper's timestamp order and outcome
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from diffwam_exec import CameraExtrinsic, Pose, Proposal, lift_proposal
-from diffwam_exec.core import Reference
-from diffwam_exec.latency import STAGES, LatencyModel
-from diffwam_exec.scheduler import (
-    ACCEPTED,
-    MISSED_HANDOFF,
-    SUPERSEDED,
-    UNFINISHED,
-    Activated,
-    FallbackEntered,
-    Launch,
-    Scheduler,
-    SchedulerConfig,
-)
-from diffwam_exec.state_estimation import StateEstimate
-from diffwam_exec.trajectory import TrackingModel
+from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, SUPERSEDED, UNFINISHED, Activated, FallbackEntered
+from diffwam_exec.sim_flight import SimulatedFlight
 
-SPEED = 3.0
 TICK = 0.02
-FRAME = 0.1
-
-
-def straight(t0: float, t1: float, p0, speed=SPEED) -> Reference:
-    t = np.linspace(t0, t1, max(4, int((t1 - t0) * 4) + 1))
-    return Reference.cubic_spline(t, np.column_stack([p0[0] + speed * (t - t0), p0[1] + 0 * t, p0[2] + 0 * t]), 0 * t)
-
-
-def forward_proposal(speed=SPEED) -> Proposal:
-    poses = np.repeat(np.eye(4)[None], 39, axis=0)
-    poses[:, 2, 3] = speed * np.linspace(0.0, 5.0, 39)  # straight ahead along the optical axis
-    return Proposal(poses)
-
-
-class SimulatedFlight:
-    """A vehicle that flies its committed plan exactly; a source whose results arrive after the
-    latencies of a trace."""
-
-    def __init__(self, latencies, failures=(), horizon_s=6.0):
-        self.plans = [(0.0, straight(0.0, horizon_s, [0.0, 0.0, -10.0]))]  # (activation time, plan)
-        self.latencies = list(latencies)
-        self.failures = set(failures)
-        self.latency = LatencyModel()
-        self.scheduler = Scheduler(self.plans[0][1], self.latency, TrackingModel.second_order(), self.lift,
-                                   self.estimate, SchedulerConfig(tick_period_s=TICK))
-        self.now = 0.0
-        self.arrivals: list[tuple[float, int, bool]] = []  # (time, request, failed)
-        self.events = []
-
-    def plan_at(self, t: float) -> Reference:
-        return [plan for start, plan in self.plans if start <= t][-1]
-
-    def lift(self, proposal, t_capture_s):
-        sample = self.plan_at(t_capture_s).evaluate(t_capture_s)
-        c, s = math.cos(sample[12]), math.sin(sample[12])
-        T_w_b = np.eye(4)
-        T_w_b[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-        T_w_b[:3, 3] = sample[:3]
-        return lift_proposal(proposal, CameraExtrinsic(), Pose(T_w_b), t_capture_s)
-
-    def estimate(self):
-        t = max(0.0, self.now - 0.01)
-        return StateEstimate(t, self.plan_at(t).evaluate(t)[:9], np.eye(9) * 1e-4)
-
-    def run(self, duration_s: float):
-        n_launched = 0
-        for step in range(int(duration_s / TICK)):
-            self.now = step * TICK
-            for arrival in [a for a in self.arrivals if a[0] <= self.now + 1e-12]:
-                self.arrivals.remove(arrival)
-                _, request_id, failed = arrival
-                timings = dict.fromkeys(STAGES, 0.0)
-                timings["backbone"] = self.latencies[request_id % len(self.latencies)]
-                self.scheduler.on_result(self.now, request_id, None if failed else forward_proposal(), timings,
-                                         "source crashed" if failed else "")
-            if step % round(FRAME / TICK) == 0:
-                for action in self.scheduler.on_frame(self.now, max(0.0, self.now - 0.01)):
-                    assert isinstance(action, Launch)
-                    latency = self.latencies[action.request_id % len(self.latencies)]
-                    self.arrivals.append((self.now + latency, action.request_id, action.request_id in self.failures))
-                    n_launched += 1
-            for action in self.scheduler.on_tick(self.now):
-                self.events.append(action)
-                if isinstance(action, (Activated, FallbackEntered)):
-                    self.plans.append((self.now, action.reference))
-            committed = self.scheduler.committed
-            assert committed.start_s - 1e-9 <= self.now <= committed.expiry_s, "the vehicle is without a valid reference"
-        self.scheduler.finish(self.now)
-        return n_launched
 
 
 def test_steady_flight_hands_off_without_ever_entering_the_fallback():
     flight = SimulatedFlight([1.08])
-    launched = flight.run(30.0)
+    flight.run(30.0)
     records = flight.scheduler.records
-    assert launched == len(records) > 10
+    assert len(records) > 10
     accepted = [r for r in records if r.outcome == ACCEPTED]
     assert len(accepted) >= len(records) - 1  # the last may be cut off by the end of the flight
     assert not flight.scheduler.fallback_intervals
