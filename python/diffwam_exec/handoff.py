@@ -133,7 +133,9 @@ def _within_limits_factor(reference: Reference, limits: MotionLimits, step_s: fl
     return float(min(1.0, *factors))
 
 
-def _tracking_check(predicted: PredictedState, committed: Reference, config: HandoffConfig) -> str:
+def tracking_mismatch(predicted: PredictedState, committed: Reference, config: HandoffConfig) -> str:
+    """Why ``predicted`` (with its covariance) is incompatible with ``committed`` at its time, or
+    "" when it is compatible: position and velocity within the tolerances plus k sigma."""
     reference_state = committed.evaluate(predicted.t_s)
     for name, rows, tolerance, unit in (("position", slice(0, 3), config.tracking_tolerance_m, "m"),
                                         ("velocity", slice(3, 6), config.tracking_tolerance_m_s, "m/s")):
@@ -166,7 +168,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
         return reject(HANDOFF_OUTSIDE_PLAN, f"need start {committed.start_s:.3f} <= t_s {estimate.t_s:.3f} <= "
                       f"t_h {t_h:.3f} <= expiry {committed.expiry_s:.3f}")
     predicted = phi(estimate.s, estimate.P, estimate.t_s, committed, model, t_h)
-    mismatch = _tracking_check(predicted, committed, config)
+    mismatch = tracking_mismatch(predicted, committed, config)
     if mismatch:
         return reject(TRACKING_ERROR, mismatch, predicted_state=predicted)
 

@@ -27,18 +27,21 @@ import numpy as np
 
 from diffwam_exec.core import Reference
 from diffwam_exec.fallback import MotionState, brake_and_hold, reserve_s
-from diffwam_exec.handoff import HandoffConfig, HandoffPlan, plan_handoff
+from diffwam_exec.handoff import HandoffConfig, HandoffPlan, plan_handoff, tracking_mismatch
 from diffwam_exec.latency import LatencyModel, admit, uncovered_time_s
 from diffwam_exec.lifting import LiftedProposal
 from diffwam_exec.state_estimation import StateEstimate
-from diffwam_exec.trajectory import TrackingModel
+from diffwam_exec.trajectory import TrackingModel, phi
 
 # Request outcomes (exactly one per request).
 ACCEPTED = "accepted"            # activated; t_activated_s recorded beside t_h
 REJECTED = "rejected"            # the handoff planner refused it; reason = the planner's
 MISSED_HANDOFF = "missed_handoff"  # ready too late to hand off before e - R
 UNFINISHED = "unfinished"        # failed, timed out, or still open when the flight ended
-SUPERSEDED = "superseded"        # the plan it was planned against is no longer committed
+SUPERSEDED = "superseded"        # the plan it was planned against is no longer committed, or the stage changed
+
+# Rejection reason of the scheduler's own recheck at activation (the planner has its own).
+STATE_MISMATCH = "state_mismatch_at_activation"
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,7 @@ class RequestRecord:
     request_id: int
     mission_id: str
     planned_against_plan_id: int
+    stage_index: int
     t_capture_s: float                  # t_n
     t_launch_s: float                   # u_n
     t_expiry_s: float                   # e_n: the committed plan's expiry at launch
@@ -131,6 +135,7 @@ class Scheduler:
         self._planner = planner
         self.committed = initial_plan
         self.committed_plan_id = 0
+        self.stage_index = 0
         self.in_fallback = False
         self.records: list[RequestRecord] = []
         self.fallback_intervals: list[list[float]] = []  # [start, end] while in the fallback
@@ -167,7 +172,7 @@ class Scheduler:
             return []
         record = RequestRecord(
             request_id=len(self.records), mission_id=self.mission_id, planned_against_plan_id=self.committed_plan_id,
-            t_capture_s=t_capture_s, t_launch_s=now_s, t_expiry_s=self.committed.expiry_s, t_handoff_s=window[0],
+            stage_index=self.stage_index, t_capture_s=t_capture_s, t_launch_s=now_s, t_expiry_s=self.committed.expiry_s, t_handoff_s=window[0],
             budget_s=self.committed.expiry_s - now_s, L_hat_s=estimate.L_hat_s, margin_s=estimate.margin_s,
             reserve_s=reserve)
         self.records.append(record)
@@ -189,6 +194,8 @@ class Scheduler:
             return self._close(record, UNFINISHED, failed or "no proposal")
         if record.planned_against_plan_id != self.committed_plan_id:
             return self._close(record, SUPERSEDED, f"plan {self.committed_plan_id} committed since launch")
+        if record.stage_index != self.stage_index:
+            return self._close(record, SUPERSEDED, f"mission stage {self.stage_index} active since launch")
         if now_s > record.t_handoff_s:  # late: realign and revalidate, or give up
             t_h = now_s + self.config.replan_margin_s
             if t_h > self.fallback_deadline_s():
@@ -216,6 +223,10 @@ class Scheduler:
             self._pending = None
             if pending.record.planned_against_plan_id != self.committed_plan_id:
                 actions += self._close(pending.record, SUPERSEDED, "plan changed before t_h")
+            elif pending.record.stage_index != self.stage_index:
+                actions += self._close(pending.record, SUPERSEDED, "mission stage changed before t_h")
+            elif mismatch := self._recheck(pending.plan, now_s):
+                actions += self._close(pending.record, REJECTED, f"{STATE_MISMATCH}: {mismatch}")
             else:
                 self._leave_fallback(now_s)
                 self.committed = pending.plan.reference
@@ -229,6 +240,27 @@ class Scheduler:
             actions.append(self._enter_fallback(now_s, "no valid update by e - R"))
         return actions
 
+    def on_stage_change(self, now_s: float, stage_index: int) -> None:
+        """The mission moved to ``stage_index``: results of requests launched for another stage
+        never activate (they are recorded as superseded)."""
+        self.stage_index = stage_index
+
+    def summary(self, t_start_s: float, t_end_s: float) -> dict:
+        """Flight-level figures over [t_start, t_end]: outcome counts, preparation latency d_n
+        P50/P95 (s), and the waiting fraction: time braking or holding in the fallback over the
+        flight time (the mission wants motion throughout)."""
+        outcomes = {name: 0 for name in (ACCEPTED, REJECTED, MISSED_HANDOFF, UNFINISHED, SUPERSEDED)}
+        for record in self.records:
+            if record.outcome is not None:
+                outcomes[record.outcome] += 1
+        preparation = [r.preparation_s for r in self.records if r.preparation_s is not None]
+        waited = sum(max(0.0, min(end, t_end_s) - max(start, t_start_s)) for start, end in self.fallback_intervals)
+        duration = t_end_s - t_start_s
+        return {"outcomes": outcomes, "requests": len(self.records),
+                "preparation_p50_s": float(np.percentile(preparation, 50)) if preparation else None,
+                "preparation_p95_s": float(np.percentile(preparation, 95)) if preparation else None,
+                "waiting_fraction": waited / duration if duration > 0 else 0.0}
+
     def finish(self, now_s: float) -> None:
         """End of flight: every request still open or pending is recorded as unfinished."""
         for record in list(self._open.values()):
@@ -240,6 +272,17 @@ class Scheduler:
         self._leave_fallback(now_s)
 
     # -- internals --------------------------------------------------------------------------------
+
+    def _recheck(self, plan: HandoffPlan, now_s: float) -> str:
+        """At activation: is the latest estimate, propagated to now on the committed plan, still
+        compatible with the new plan at now? "" if so, else why not."""
+        estimate = self._estimate()
+        t_s = min(max(estimate.t_s, self.committed.start_s), now_s)
+        if not (self.committed.start_s <= t_s and now_s <= self.committed.expiry_s
+                and plan.reference.start_s <= now_s <= plan.reference.expiry_s):
+            return "activation time outside the plans"
+        predicted = phi(estimate.s, estimate.P, t_s, self.committed, self.model, now_s)
+        return tracking_mismatch(predicted, plan.reference, self.config.handoff)
 
     def _close(self, record: RequestRecord, outcome: str, reason: str | None) -> list:
         assert record.outcome is None, f"request {record.request_id} already ended as {record.outcome}"

@@ -43,13 +43,17 @@ class SimulatedFlight:
 
     def __init__(self, latencies_s: Sequence[float], failures=(), horizon_s: float = 6.0, speed_m_s: float = 3.0,
                  tick_s: float = 0.02, frame_s: float = 0.1, config: SchedulerConfig | None = None,
-                 latency: LatencyModel | None = None) -> None:
+                 latency: LatencyModel | None = None, hang=(), estimate_error=None) -> None:
+        """``hang``: request indices whose result never comes; ``estimate_error(t_s)``: (9,) added
+        to the state estimate (p, v, a), to make the vehicle disagree with its plan."""
         self.speed_m_s = speed_m_s
         self.tick_s = tick_s
         self.frame_s = frame_s
         self.plans: list[tuple[float, Reference]] = [(0.0, straight_plan(0.0, horizon_s, [0.0, 0.0, -10.0], speed_m_s))]
         self.latencies_s = list(latencies_s)
         self.failures = set(failures)
+        self.hang = set(hang)
+        self.estimate_error = estimate_error
         self.latency = latency or LatencyModel()
         self.scheduler = Scheduler(self.plans[0][1], self.latency, TrackingModel.second_order(), self._lift,
                                    self._estimate, config or SchedulerConfig(tick_period_s=tick_s))
@@ -70,7 +74,10 @@ class SimulatedFlight:
 
     def _estimate(self) -> StateEstimate:
         t = max(0.0, self.now_s - 0.01)
-        return StateEstimate(t, self.plan_at(t).evaluate(t)[:9], np.eye(9) * 1e-4)
+        s = self.plan_at(t).evaluate(t)[:9]
+        if self.estimate_error is not None:
+            s = s + self.estimate_error(t)
+        return StateEstimate(t, s, np.eye(9) * 1e-4)
 
     def run(self, duration_s: float) -> None:
         """Flies for ``duration_s``; raises AssertionError if the vehicle is ever left without a
@@ -88,6 +95,8 @@ class SimulatedFlight:
                                          timings, "source crashed" if failed else "")
             if step % frame_every == 0:
                 for launch in self.scheduler.on_frame(self.now_s, max(0.0, self.now_s - 0.01)):
+                    if launch.request_id in self.hang:
+                        continue  # the source never answers
                     latency = self.latencies_s[launch.request_id % len(self.latencies_s)]
                     self._arrivals.append((self.now_s + latency, launch.request_id))
             for action in self.scheduler.on_tick(self.now_s):
@@ -100,5 +109,4 @@ class SimulatedFlight:
 
     def waiting_fraction(self) -> float:
         """Time in the fallback (braking or holding) over the flight time."""
-        waited = sum(min(end, self.now_s) - start for start, end in self.scheduler.fallback_intervals)
-        return waited / self.now_s if self.now_s > 0 else 0.0
+        return self.scheduler.summary(0.0, self.now_s)["waiting_fraction"]

@@ -3,6 +3,7 @@ latency traces and failures, checked for the paper's timestamp order and outcome
 
 from __future__ import annotations
 
+import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -82,3 +83,55 @@ def test_an_early_result_waits_for_t_h_and_a_late_one_is_rescheduled():
     assert first.t_handoff_s >= first.t_ready_s and first.t_activated_s >= first.t_handoff_s
     # The latency model learns from the reported timings: later requests expect the slower source.
     assert late.scheduler.records[-1].L_hat_s > first.L_hat_s or len(late.latency) < late.latency.min_samples
+
+
+def test_a_hanging_source_times_out_and_the_flight_goes_on():
+    from diffwam_exec.scheduler import SchedulerConfig
+
+    flight = SimulatedFlight([1.0], hang={0}, config=SchedulerConfig(tick_period_s=TICK, request_timeout_s=2.0))
+    flight.run(15.0)
+    first = flight.scheduler.records[0]
+    assert first.outcome == UNFINISHED and first.reason == "timeout" and first.t_ready_s is None
+    assert any(r.outcome == ACCEPTED for r in flight.scheduler.records[1:])
+
+
+def test_a_stage_change_mid_request_supersedes_its_result():
+    flight = SimulatedFlight([1.0])
+    original_run_frame = flight.scheduler.on_frame
+
+    def frame_then_change_stage(now_s, t_capture_s):
+        launches = original_run_frame(now_s, t_capture_s)
+        if launches and launches[0].request_id == 2:
+            flight.scheduler.on_stage_change(now_s + 0.5, stage_index=1)  # while request 2 is in flight
+        return launches
+
+    flight.scheduler.on_frame = frame_then_change_stage
+    flight.run(10.0)
+    second = flight.scheduler.records[2]
+    assert second.outcome == SUPERSEDED and "stage" in second.reason
+    assert any(r.outcome == ACCEPTED and r.stage_index == 1 for r in flight.scheduler.records[3:])
+
+
+def test_a_vehicle_that_drifts_off_after_planning_is_rejected_at_activation():
+    from diffwam_exec.scheduler import REJECTED, STATE_MISMATCH
+
+    # 0.4 s latency: planned at ~0.4 s for t_h ~1.1 s; from 0.8 s the estimate is 5 m off.
+    drift = lambda t: np.array([5.0, 0, 0, 0, 0, 0, 0, 0, 0]) if 0.8 <= t < 1.5 else np.zeros(9)  # noqa: E731
+    flight = SimulatedFlight([0.4], estimate_error=drift)
+    flight.run(3.0)
+    first = flight.scheduler.records[0]
+    assert first.outcome == REJECTED and first.reason.startswith(STATE_MISMATCH), (first.outcome, first.reason)
+
+
+def test_flight_summary_counts_every_request_and_measures_waiting():
+    from diffwam_exec.scheduler import SchedulerConfig
+
+    # Never in time: the vehicle brakes and holds while it waits for each 9 s result.
+    flight = SimulatedFlight([9.0], config=SchedulerConfig(tick_period_s=TICK, request_timeout_s=30.0))
+    flight.run(20.0)
+    summary = flight.scheduler.summary(0.0, flight.now_s)
+    assert sum(summary["outcomes"].values()) == summary["requests"] == len(flight.scheduler.records)
+    start = flight.scheduler.fallback_intervals[0][0]
+    assert summary["waiting_fraction"] > (flight.now_s - start - 9.0) / flight.now_s > 0.0
+    ready = [r.preparation_s for r in flight.scheduler.records if r.preparation_s is not None]
+    assert summary["preparation_p50_s"] == np.percentile(ready, 50)
