@@ -17,7 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--sim",
         action="store_true",
-        help="run on the built-in simulated vehicle (for now: the capture-time lifting demo)",
+        help="run on the built-in simulated vehicle (for now: the capture-time lifting and handoff demo)",
     )
     parser.add_argument("--capture-time", type=float, default=10.0, metavar="S",
                         help="with --sim: image capture time t_n in seconds (default 10.0)")
