@@ -61,6 +61,7 @@ class HandoffConfig:
     tracking_tolerance_m: float = 1.0        # |p~_h - p^-(t_h)| allowed beyond 3 sigma
     tracking_tolerance_m_s: float = 1.0
     tracking_sigmas: float = 3.0
+    estimate_age_tolerance_s: float = 0.1    # how far the estimate may predate the committed plan
     continuity_tolerance: float = 1e-9       # m, m/s, m/s^2 at t_h and at the connection
     validation_step_s: float = 0.01          # dense check of the assembled reference
     limit_slack: float = 1e-6                # relative
@@ -164,10 +165,12 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
 
     if planned_against_id != committed_plan_id:
         return reject(PLAN_SUPERSEDED, f"planned against plan {planned_against_id}, plan {committed_plan_id} is committed")
-    if not (committed.start_s <= estimate.t_s <= t_h <= committed.expiry_s):
+    # An estimate a little older than a just-activated plan is propagated from the plan's start.
+    t_s = max(estimate.t_s, committed.start_s)
+    if estimate.t_s < committed.start_s - config.estimate_age_tolerance_s or not (t_s <= t_h <= committed.expiry_s):
         return reject(HANDOFF_OUTSIDE_PLAN, f"need start {committed.start_s:.3f} <= t_s {estimate.t_s:.3f} <= "
                       f"t_h {t_h:.3f} <= expiry {committed.expiry_s:.3f}")
-    predicted = phi(estimate.s, estimate.P, estimate.t_s, committed, model, t_h)
+    predicted = phi(estimate.s, estimate.P, t_s, committed, model, t_h)
     mismatch = tracking_mismatch(predicted, committed, config)
     if mismatch:
         return reject(TRACKING_ERROR, mismatch, predicted_state=predicted)
