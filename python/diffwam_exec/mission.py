@@ -1,0 +1,512 @@
+"""Mission manager and prompt rewriting (paper sec:direct, eq:prompt_rewrite: c_n = Q(I_n, I, h_n)).
+
+A mission is a sequence of ``Stage``s written in WORLD NED (x north, y east, z down, metres). The
+``MissionManager`` holds them and the *verified* progress: it is fed the executed motion
+(``update(t_s, p_ned, yaw_rad)``) and advances only on what that motion shows, never on elapsed
+time (hovering for an hour completes nothing). It alone declares stages and the mission complete.
+A ``PromptRewriter`` turns the active stage into the local ``Condition`` c_n of one request; the
+rule-based one keeps target identity, side, distance, altitude, direction and the remaining
+repetitions, moves world targets into the capture camera frame and never marks anything done.
+
+Completion criteria (each sample is checked against the segment from the previous one; a stage
+is first checked on the sample after the one that activated it, so one sample completes at most
+one stage). ``repetitions`` counts how often the criterion must be met; progress already
+verified stays verified, but motion backwards has to be made good before it counts again:
+
+* ``orbit`` / ``half_orbit``: the net angle the vehicle turned about the vertical line through
+  ``target_w``, from the unwrapped bearing atan2(east, north) of its horizontal offset, signed in
+  the stage's ``direction``; 2 pi (half_orbit: pi) per repetition. Convention as in
+  ``sources._orbit``: with the camera on the target, "left" is clockwise seen from above, i.e. the
+  bearing increases. Only segments with both ends inside the orbit band count (horizontal
+  distance within ``orbit_radius_tolerance_m`` of ``radius_m`` if given, else at least
+  ``orbit_min_radius_m``), and a segment turning more than ``max_angle_step_rad`` is ambiguous and
+  counts nothing.
+* ``rotate_in_place`` / ``forward_turn``: net change of yaw (NED, "right" = yaw increasing, as
+  ``sources`` turns right for psi > 0), ``angle_rad`` per repetition, same step limit.
+* ``forward`` / ``s_shape`` / ``lateral``: displacement from the activation position projected on
+  the commanded horizontal direction, fixed at activation (forward: the yaw then; lateral: its
+  ``direction`` side of that yaw); ``distance_m`` per repetition.
+* ``ascend`` / ``descend``: with ``distance_m``, displacement up (-z) / down (+z) per
+  repetition; with ``altitude_m`` (metres above the NED origin, -z), reaching it once.
+* ``pass_object``: the pass axis is the horizontal direction from the activation position to
+  ``target_w``. The vehicle must cross the line through the object perpendicular to that axis
+  going forwards with its lateral offset on the required side and within ``clearance_m`` +-
+  ``clearance_tolerance_m``, then get ``pass_beyond_m`` beyond it; the latest forward crossing
+  decides, so turning back and passing again (on either side) replaces an earlier attempt.
+  Convention as in ``sources._pass_object``: "pass left" = the vehicle goes by the object's left,
+  the object is on its right. Once only.
+* ``approach``: 3-D distance to ``target_w`` at most ``standoff_m`` (default 2 m, as the
+  scripted source) + ``approach_tolerance_m``. Once only.
+* ``land``: horizontally within ``pad_radius_m`` (default 0.5 m) of the pad ``target_w`` and at
+  most ``touchdown_height_m`` (default 0.3 m) above it. Once only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from diffwam_exec.errors import (
+    EmptyError,
+    InvalidArgumentError,
+    InvalidSizeError,
+    NonFiniteError,
+    NotIncreasingError,
+    NotRotationError,
+)
+from diffwam_exec.sources import MANEUVERS, Condition, ParamValue
+
+ROTATION_TOLERANCE = 1e-6
+"""Largest |R^T R - I| entry and |det R - 1| accepted in a capture pose T_w_c."""
+
+REPETITIONS_REMAINING = "repetitions_remaining"
+"""Condition key of the repetitions the active stage still needs (the rewriter's temporal
+constraint)."""
+
+# Keys every stage accepts: which object it is about, and a flight altitude (m above the NED
+# origin) the rewriter passes on. A stage's own criterion keys are listed in _KINDS.
+_COMMON_KEYS = frozenset({"target_id", "altitude_m"})
+_ORBIT_KINDS = frozenset({"orbit", "half_orbit"})
+
+
+@dataclass(frozen=True)
+class CompletionConfig:
+    """Tolerances of the completion criteria (SI units; see the module docstring).
+
+    ``angle_tolerance_rad`` (0.02): how far short of a full repetition angle still counts; absorbs
+    sampling of a path that closes its circle exactly, far below a tenth of a revolution.
+    ``max_angle_step_rad`` (pi/2): a segment turning more than this about the target (or in yaw)
+    cannot be unwrapped unambiguously and counts nothing: feed samples densely.
+    ``orbit_min_radius_m`` (0.5): below it the bearing about the target is meaningless.
+    ``orbit_radius_tolerance_m`` (1.0): the orbit band about a stage's ``radius_m``.
+    ``distance_tolerance_m`` (0.1): how far short of ``distance_m`` / ``altitude_m`` still counts.
+    ``approach_tolerance_m`` (0.5): beyond the standoff that still counts as arrived.
+    ``clearance_tolerance_m`` (1.0): half-width of the lateral band about ``clearance_m`` in a pass.
+    ``pass_beyond_m`` (1.0): how far along the pass axis beyond the object the vehicle must get.
+    """
+
+    angle_tolerance_rad: float = 0.02
+    max_angle_step_rad: float = math.pi / 2.0
+    orbit_min_radius_m: float = 0.5
+    orbit_radius_tolerance_m: float = 1.0
+    distance_tolerance_m: float = 0.1
+    approach_tolerance_m: float = 0.5
+    clearance_tolerance_m: float = 1.0
+    pass_beyond_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            value = float(getattr(self, name))
+            if not math.isfinite(value):
+                raise NonFiniteError(f"CompletionConfig.{name} is {value}")
+            if value < 0.0:
+                raise InvalidArgumentError(f"CompletionConfig.{name} must be >= 0, got {value}")
+        if not 0.0 < self.max_angle_step_rad < math.pi:
+            raise InvalidArgumentError(f"max_angle_step_rad must be in (0, pi) to unwrap, got {self.max_angle_step_rad}")
+
+
+# --------------------------------------------------------------------------------------------
+# Stages
+
+
+@dataclass(frozen=True)
+class _Kind:
+    required: frozenset[str]
+    optional: frozenset[str]  # criterion keys beyond the scripted maneuver's own parameters
+    repeatable: bool
+
+
+_KINDS: Mapping[str, _Kind] = MappingProxyType({
+    "forward": _Kind(frozenset({"distance_m"}), frozenset(), True),
+    "s_shape": _Kind(frozenset({"distance_m", "direction"}), frozenset({"distance_m"}), True),
+    "lateral": _Kind(frozenset({"distance_m", "direction"}), frozenset(), True),
+    "ascend": _Kind(frozenset(), frozenset(), True),  # distance_m xor altitude_m, checked below
+    "descend": _Kind(frozenset(), frozenset(), True),
+    "rotate_in_place": _Kind(frozenset({"angle_rad", "direction"}), frozenset(), True),
+    "forward_turn": _Kind(frozenset({"angle_rad", "direction"}), frozenset({"angle_rad"}), True),
+    "orbit": _Kind(frozenset({"target_w", "direction"}), frozenset({"target_w"}), True),
+    "half_orbit": _Kind(frozenset({"target_w", "direction"}), frozenset({"target_w"}), True),
+    "pass_object": _Kind(frozenset({"target_w", "side"}), frozenset({"target_w"}), False),
+    "approach": _Kind(frozenset({"target_w"}), frozenset({"target_w"}), False),
+    "land": _Kind(frozenset({"target_w"}), frozenset({"target_w", "pad_radius_m", "touchdown_height_m"}), False),
+})
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One subtask of a mission, in WORLD NED.
+
+    ``maneuver``: a name of ``sources.MANEUVERS``. ``params``: that maneuver's parameters, except
+    that a target is ``target_w`` (3,), world NED metres, instead of ``target_c``; plus
+    ``target_id`` (str, the object's identity), ``altitude_m`` (m above the NED origin) and the
+    criterion keys of the module docstring (``distance_m``, ``angle_rad``, ``pad_radius_m``,
+    ``touchdown_height_m``). ``"left"``/``"right"`` strings for ``side`` and ``direction``.
+    Values are normalised as in ``Condition`` (numbers to float, vectors to tuples, read-only).
+    ``repetitions``: how often the criterion must be met (1 for pass_object, approach, land).
+    """
+
+    maneuver: str
+    params: Mapping[str, ParamValue] = field(default_factory=dict)
+    repetitions: int = 1
+
+    def __post_init__(self) -> None:
+        kind = _KINDS.get(self.maneuver) if isinstance(self.maneuver, str) else None
+        if kind is None:
+            raise InvalidArgumentError(f"unknown maneuver {self.maneuver!r}; known: {sorted(_KINDS)}")
+        params = Condition(self.maneuver, self.params).params  # type and finiteness checks
+        allowed = (MANEUVERS[self.maneuver].parameters - {"target_c"}) | kind.optional | _COMMON_KEYS
+        if "target_c" in params:
+            raise InvalidArgumentError(f"{self.maneuver}: a stage names its target in the world frame (target_w), not target_c")
+        unknown = sorted(set(params) - allowed)
+        if unknown:
+            raise InvalidArgumentError(f"{self.maneuver}: unknown stage parameters {unknown}; allowed {sorted(allowed)}")
+        missing = sorted(kind.required - set(params))
+        if missing:
+            raise InvalidArgumentError(f"{self.maneuver}: stage needs {missing} to know when it is done")
+        if self.maneuver in ("ascend", "descend") and ("distance_m" in params) == ("altitude_m" in params):
+            raise InvalidArgumentError(f"{self.maneuver}: give exactly one of distance_m and altitude_m")
+        for key in ("side", "direction"):
+            if key in params and params[key] not in ("left", "right"):
+                raise InvalidArgumentError(f"{self.maneuver}: {key} must be 'left' or 'right', got {params[key]!r}")
+        if "target_w" in params and not isinstance(params["target_w"], tuple):
+            raise InvalidArgumentError(f"{self.maneuver}: target_w must be a 3-vector, got {params['target_w']!r}")
+        if "target_id" in params and not isinstance(params["target_id"], str):
+            raise InvalidArgumentError(f"{self.maneuver}: target_id must be a string, got {params['target_id']!r}")
+        for key in ("distance_m", "angle_rad", "radius_m", "clearance_m", "pad_radius_m", "touchdown_height_m"):
+            if key in params and not (isinstance(params[key], float) and params[key] > 0.0):
+                raise InvalidArgumentError(f"{self.maneuver}: {key} must be a number > 0, got {params[key]!r}")
+        if "altitude_m" in params and not isinstance(params["altitude_m"], float):
+            raise InvalidArgumentError(f"{self.maneuver}: altitude_m must be a number, got {params['altitude_m']!r}")
+        if "standoff_m" in params and not (isinstance(params["standoff_m"], float) and params["standoff_m"] >= 0.0):
+            raise InvalidArgumentError(f"{self.maneuver}: standoff_m must be a number >= 0, got {params['standoff_m']!r}")
+        if isinstance(self.repetitions, bool) or not isinstance(self.repetitions, (int, np.integer)) or self.repetitions < 1:
+            raise InvalidArgumentError(f"repetitions must be an integer >= 1, got {self.repetitions!r}")
+        # Reaching a place twice needs leaving it in between, which no criterion here verifies.
+        if self.repetitions > 1 and (not kind.repeatable or "altitude_m" in params and self.maneuver in ("ascend", "descend")):
+            raise InvalidArgumentError(f"{self.maneuver}: a target-reaching stage has exactly 1 repetition, got {self.repetitions}")
+        object.__setattr__(self, "params", params)
+        object.__setattr__(self, "repetitions", int(self.repetitions))
+
+    @property
+    def target_w(self) -> np.ndarray | None:
+        """The target (3,), world NED metres, or None for a stage without one."""
+        value = self.params.get("target_w")
+        return None if value is None else np.array(value)
+
+
+@dataclass(frozen=True)
+class StageCompletion:
+    """A stage the mission manager verified: its index, maneuver and the time (s, executor clock)
+    of the sample that completed it."""
+
+    stage_index: int
+    maneuver: str
+    t_s: float
+
+
+# --------------------------------------------------------------------------------------------
+# Progress trackers: each turns executed samples into a count of verified repetitions.
+
+
+def _wrap(angle_rad: float) -> float:
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _sign(word: ParamValue) -> float:
+    return 1.0 if word == "right" else -1.0
+
+
+def _heading_ned(yaw_rad: float) -> np.ndarray:
+    """Horizontal unit vector (3,) of NED yaw ``yaw_rad`` (0 = north, pi/2 = east)."""
+    return np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
+
+
+class _AngleTracker:
+    """Net signed angle, per ``unit_rad`` one repetition: about a target (bearing) or in yaw."""
+
+    def __init__(self, stage: Stage, config: CompletionConfig, p: np.ndarray, yaw_rad: float) -> None:
+        self.config = config
+        if stage.maneuver in _ORBIT_KINDS:
+            self.centre = stage.target_w
+            self.radius_m = stage.params.get("radius_m")
+            # "left" is clockwise from above: the bearing atan2(east, north) increases.
+            self.sign = -_sign(stage.params["direction"])
+            self.unit_rad = 2.0 * math.pi if stage.maneuver == "orbit" else math.pi
+        else:
+            self.centre = None
+            self.sign = _sign(stage.params["direction"])
+            self.unit_rad = float(stage.params["angle_rad"])
+        self.previous = self._angle(p, yaw_rad)
+        self.net_rad = 0.0
+
+    def _angle(self, p: np.ndarray, yaw_rad: float) -> float | None:
+        """The bearing about the centre (None outside the orbit band) or the yaw."""
+        if self.centre is None:
+            return yaw_rad
+        offset = p[:2] - self.centre[:2]
+        distance = math.hypot(offset[0], offset[1])
+        if self.radius_m is not None:
+            inside = abs(distance - self.radius_m) <= self.config.orbit_radius_tolerance_m
+        else:
+            inside = distance >= self.config.orbit_min_radius_m
+        return math.atan2(offset[1], offset[0]) if inside and distance > 0.0 else None
+
+    def step(self, p: np.ndarray, yaw_rad: float) -> int:
+        angle = self._angle(p, yaw_rad)
+        if angle is not None and self.previous is not None:
+            change = _wrap(angle - self.previous)
+            if abs(change) <= self.config.max_angle_step_rad:
+                self.net_rad += self.sign * change
+        self.previous = angle
+        return math.floor((self.net_rad + self.config.angle_tolerance_rad) / self.unit_rad)
+
+
+class _DistanceTracker:
+    """Displacement from the activation position along a direction fixed at activation."""
+
+    def __init__(self, stage: Stage, config: CompletionConfig, p: np.ndarray, yaw_rad: float) -> None:
+        self.tolerance_m = config.distance_tolerance_m
+        self.start = p
+        self.altitude_m = stage.params.get("altitude_m") if stage.maneuver in ("ascend", "descend") else None
+        self.unit_m = stage.params.get("distance_m")
+        if stage.maneuver in ("forward", "s_shape"):
+            self.axis = _heading_ned(yaw_rad)
+        elif stage.maneuver == "lateral":
+            self.axis = _heading_ned(yaw_rad + _sign(stage.params["direction"]) * math.pi / 2.0)
+        else:
+            self.axis = np.array([0.0, 0.0, -1.0 if stage.maneuver == "ascend" else 1.0])
+
+    def step(self, p: np.ndarray, _yaw_rad: float) -> int:
+        if self.altitude_m is not None:
+            # Altitude above the NED origin is -z; the axis sign picks "at least" or "at most".
+            return int(-self.axis[2] * (-p[2] - self.altitude_m) >= -self.tolerance_m)
+        return math.floor((float((p - self.start) @ self.axis) + self.tolerance_m) / self.unit_m)
+
+
+class _PassTracker:
+    """Crossing the object's perpendicular line forwards on the required side, then beyond it."""
+
+    def __init__(self, stage: Stage, config: CompletionConfig, p: np.ndarray, yaw_rad: float) -> None:
+        self.object = stage.target_w
+        towards = self.object[:2] - p[:2]
+        norm = math.hypot(towards[0], towards[1])
+        # Starting on top of the object leaves no direction to it: the heading stands in.
+        self.axis = np.append(towards / norm, 0.0) if norm > 0.0 else _heading_ned(yaw_rad)
+        # Vehicle left of the object (object on its right) = positive: "pass left".
+        self.side = -_sign(stage.params["side"])
+        clearance = float(stage.params.get("clearance_m", 1.5))
+        self.band_m = (clearance - config.clearance_tolerance_m, clearance + config.clearance_tolerance_m)
+        self.beyond_m = config.pass_beyond_m
+        self.previous = p
+        self.crossed_correctly = False
+
+    def _along_left(self, p: np.ndarray) -> tuple[float, float]:
+        """Along-track (beyond the object > 0) and left-of-object (> 0) coordinates, metres."""
+        offset = p - self.object
+        along = float(offset[:2] @ self.axis[:2])
+        left = float(self.axis[1] * offset[0] - self.axis[0] * offset[1])
+        return along, left
+
+    def step(self, p: np.ndarray, _yaw_rad: float) -> int:
+        along0, left0 = self._along_left(self.previous)
+        along1, left1 = self._along_left(p)
+        self.previous = p
+        if along0 < 0.0 <= along1:
+            left = left0 + (left1 - left0) * (-along0) / (along1 - along0)
+            # The latest forward crossing decides: going back and round again re-judges the side.
+            self.crossed_correctly = self.band_m[0] <= self.side * left <= self.band_m[1]
+        return int(self.crossed_correctly and along1 >= self.beyond_m)
+
+
+class _ReachTracker:
+    """Being at the target: approach (3-D standoff) or land (pad radius and touchdown height)."""
+
+    def __init__(self, stage: Stage, config: CompletionConfig, _p: np.ndarray, _yaw_rad: float) -> None:
+        self.target = stage.target_w
+        self.land = stage.maneuver == "land"
+        self.reach_m = float(stage.params.get("standoff_m", 2.0)) + config.approach_tolerance_m
+        self.pad_radius_m = float(stage.params.get("pad_radius_m", 0.5))
+        self.touchdown_height_m = float(stage.params.get("touchdown_height_m", 0.3))
+
+    def step(self, p: np.ndarray, _yaw_rad: float) -> int:
+        offset = p - self.target
+        if self.land:
+            # Height above the pad is pad z - vehicle z in NED (z down).
+            return int(math.hypot(offset[0], offset[1]) <= self.pad_radius_m and -offset[2] <= self.touchdown_height_m)
+        return int(float(np.linalg.norm(offset)) <= self.reach_m)
+
+
+_TRACKERS = {
+    **dict.fromkeys(("orbit", "half_orbit", "rotate_in_place", "forward_turn"), _AngleTracker),
+    **dict.fromkeys(("forward", "s_shape", "lateral", "ascend", "descend"), _DistanceTracker),
+    "pass_object": _PassTracker,
+    "approach": _ReachTracker,
+    "land": _ReachTracker,
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Mission manager
+
+
+class MissionManager:
+    """The stages of one mission and their verified progress (the task context h_n).
+
+    ``update`` feeds executed motion samples; stage 0 becomes active with the first sample, each
+    later stage with the sample that completed the one before. Only the motion moves progress on.
+    """
+
+    def __init__(self, stages: Sequence[Stage], mission_id: str = "", config: CompletionConfig | None = None) -> None:
+        stages = tuple(stages)
+        if not stages:
+            raise EmptyError("a mission needs at least one stage")
+        for i, stage in enumerate(stages):
+            if not isinstance(stage, Stage):
+                raise InvalidArgumentError(f"stages[{i}] is a {type(stage).__name__}, not a Stage")
+        if not isinstance(mission_id, str):
+            raise InvalidArgumentError(f"mission_id must be a string, got {mission_id!r}")
+        self.stages = stages
+        self.mission_id = mission_id
+        self.config = CompletionConfig() if config is None else config
+        self._index = 0
+        self._repetitions_done = 0
+        self._tracker: _AngleTracker | _DistanceTracker | _PassTracker | _ReachTracker | None = None
+        self._t_last_s: float | None = None
+        self._history: list[StageCompletion] = []
+
+    @property
+    def active_index(self) -> int:
+        """Index of the active stage; ``len(stages)`` once the mission is complete."""
+        return self._index
+
+    @property
+    def active_stage(self) -> Stage | None:
+        return self.stages[self._index] if self._index < len(self.stages) else None
+
+    @property
+    def completed(self) -> bool:
+        return self._index >= len(self.stages)
+
+    @property
+    def repetitions_done(self) -> int:
+        """Verified repetitions of the active stage (0 once the mission is complete)."""
+        return self._repetitions_done
+
+    @property
+    def repetitions_remaining(self) -> int:
+        stage = self.active_stage
+        return 0 if stage is None else stage.repetitions - self._repetitions_done
+
+    @property
+    def history(self) -> tuple[StageCompletion, ...]:
+        """Completed stages in order, with the times that completed them."""
+        return tuple(self._history)
+
+    def update(self, t_s: float, p_ned, yaw_rad: float) -> tuple[StageCompletion, ...]:
+        """Feed one executed sample: time ``t_s`` (s, strictly increasing), position ``p_ned``
+        (3,) world NED metres, yaw ``yaw_rad`` (NED, rad). Returns the stage completed by this
+        sample, if any. After completion samples are still checked and otherwise ignored."""
+        t_s = float(t_s)
+        yaw_rad = float(yaw_rad)
+        p = np.array(p_ned, dtype=np.float64)
+        if p.shape != (3,):
+            raise InvalidSizeError(f"p_ned must be (3,), got shape {p.shape}")
+        if not (math.isfinite(t_s) and math.isfinite(yaw_rad) and np.all(np.isfinite(p))):
+            raise NonFiniteError(f"sample has NaN or Inf: t_s={t_s}, p_ned={p}, yaw_rad={yaw_rad}")
+        if self._t_last_s is not None and t_s <= self._t_last_s:
+            raise NotIncreasingError(f"sample time {t_s} s is not after the previous {self._t_last_s} s")
+        self._t_last_s = t_s
+        stage = self.active_stage
+        if stage is None:
+            return ()
+        if self._tracker is None:
+            self._tracker = _TRACKERS[stage.maneuver](stage, self.config, p, yaw_rad)
+            return ()
+        self._repetitions_done = min(stage.repetitions, max(self._repetitions_done, self._tracker.step(p, yaw_rad)))
+        if self._repetitions_done < stage.repetitions:
+            return ()
+        completion = StageCompletion(self._index, stage.maneuver, t_s)
+        self._history.append(completion)
+        self._index += 1
+        self._repetitions_done = 0
+        following = self.active_stage
+        self._tracker = None if following is None else _TRACKERS[following.maneuver](following, self.config, p, yaw_rad)
+        return (completion,)
+
+
+# --------------------------------------------------------------------------------------------
+# Prompt rewriting
+
+
+def _check_camera_pose(T_w_c) -> np.ndarray:
+    T = np.asarray(T_w_c, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise InvalidSizeError(f"T_w_c must be (4, 4), got shape {T.shape}")
+    if not np.all(np.isfinite(T)):
+        raise NonFiniteError(f"T_w_c has NaN or Inf:\n{T}")
+    if not np.array_equal(T[3], [0.0, 0.0, 0.0, 1.0]):
+        raise InvalidArgumentError(f"T_w_c's last row must be [0, 0, 0, 1], got {T[3]}")
+    R = T[:3, :3]
+    if np.max(np.abs(R.T @ R - np.eye(3))) > ROTATION_TOLERANCE or abs(np.linalg.det(R) - 1.0) > ROTATION_TOLERANCE:
+        raise NotRotationError(f"T_w_c's rotation is not orthonormal with det +1:\n{R}")
+    return T
+
+
+def world_to_camera(T_w_c, x_w) -> np.ndarray:
+    """A world NED point (3,) in the capture camera frame (RDF): x_c = R^T (x_w - p), where
+    ``T_w_c`` (4, 4) = [R p] is the camera pose in the world at capture."""
+    T = _check_camera_pose(T_w_c)
+    x = np.asarray(x_w, dtype=np.float64)
+    if x.shape != (3,):
+        raise InvalidSizeError(f"x_w must be (3,), got shape {x.shape}")
+    return T[:3, :3].T @ (x - T[:3, 3])
+
+
+@runtime_checkable
+class PromptRewriter(Protocol):
+    """Q in eq:prompt_rewrite: the local condition c_n for one request from the observation
+    ``image`` (I_n), the mission (its stages are I, its verified progress h_n) and ``history``,
+    the conditions sent earlier in this mission (oldest first). ``T_w_c`` (4, 4) is the camera
+    pose in world NED at capture (camera RDF), which puts world targets into the capture frame.
+    A rewriter reads the mission; it never advances or completes it."""
+
+    def rewrite(self, image: object, mission: MissionManager, history: Sequence[Condition], T_w_c) -> Condition: ...
+
+
+class RuleBasedRewriter:
+    """The active stage as a Condition: its maneuver and parameters, ``target_w`` replaced by
+    ``target_c`` (capture camera frame RDF, metres), ``repetitions_remaining`` added, and the
+    mission id and stage index attached. Target identity, side, distance, altitude and direction
+    are copied unchanged. The image and history are not needed by the rules."""
+
+    def rewrite(self, image: object, mission: MissionManager, history: Sequence[Condition], T_w_c) -> Condition:
+        if not isinstance(mission, MissionManager):
+            raise InvalidArgumentError(f"mission must be a MissionManager, got {type(mission).__name__}")
+        stage = mission.active_stage
+        if stage is None:
+            raise EmptyError(f"mission {mission.mission_id!r} is complete: there is no stage to rewrite")
+        params: dict[str, ParamValue] = {key: value for key, value in stage.params.items() if key != "target_w"}
+        if stage.target_w is not None:
+            params["target_c"] = tuple(float(v) for v in world_to_camera(T_w_c, stage.target_w))
+        else:
+            _check_camera_pose(T_w_c)  # a bad pose is a caller error whether or not it is used
+        params[REPETITIONS_REMAINING] = float(mission.repetitions_remaining)
+        return Condition(stage.maneuver, params, mission.mission_id, mission.active_index)
+
+
+def scripted_condition(condition: Condition) -> Condition:
+    """``condition`` with only the parameters ``sources.ScriptedSource`` accepts for its
+    maneuver (it rejects the rest); an orbit's ``radius_m`` goes when ``target_c`` is there,
+    since a scripted orbit takes one of the two and its radius is the current distance."""
+    if condition.maneuver not in MANEUVERS:
+        raise InvalidArgumentError(f"unknown maneuver {condition.maneuver!r}; known: {sorted(MANEUVERS)}")
+    accepted = set(MANEUVERS[condition.maneuver].parameters)
+    if condition.maneuver in _ORBIT_KINDS and "target_c" in condition.params:
+        accepted.discard("radius_m")
+    params = {key: value for key, value in condition.params.items() if key in accepted}
+    return Condition(condition.maneuver, params, condition.mission_id, condition.stage_index)

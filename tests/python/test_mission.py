@@ -1,0 +1,371 @@
+"""Mission manager and rule-based prompt rewriting, checked on synthesised executed paths.
+
+World NED: x north, y east, z down. Expectations are written from the geometry, not from the
+module: seen from above with north up, "clockwise" runs north -> east -> south, i.e. the bearing
+atan2(east, north) of the vehicle about the target increases; heading north, west is on the left.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from diffwam_exec.errors import (
+    EmptyError,
+    InvalidArgumentError,
+    InvalidSizeError,
+    NonFiniteError,
+    NotIncreasingError,
+    NotRotationError,
+)
+from diffwam_exec.mission import (
+    REPETITIONS_REMAINING,
+    MissionManager,
+    PromptRewriter,
+    RuleBasedRewriter,
+    Stage,
+    scripted_condition,
+)
+from diffwam_exec.sources import Condition, ScriptedSource, maneuver_poses
+
+TREE_W = (10.0, 0.0, -2.0)
+MAT_W = (20.0, 0.0, 0.0)
+# Camera RDF looking north, level: camera x (right) = east, y (down) = down, z (forward) = north.
+R_W_C_NORTH = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+def feed(mission: MissionManager, points, t0_s: float = 0.0, dt_s: float = 0.1, yaw_rad=0.0) -> float:
+    """Feed positions (N, 3) at dt_s spacing from t0_s; returns the next free time."""
+    yaws = np.broadcast_to(yaw_rad, (len(points),))
+    for i, (p, yaw) in enumerate(zip(points, yaws)):
+        mission.update(t0_s + i * dt_s, p, yaw)
+    return t0_s + len(points) * dt_s
+
+
+def circle(centre, radius_m: float, revolutions: float, clockwise: bool, per_rev: int = 100,
+           start_bearing_rad: float = math.pi) -> np.ndarray:
+    """Points on a level circle about ``centre``; includes both ends."""
+    n = round(abs(revolutions) * per_rev)
+    sign = 1.0 if clockwise else -1.0
+    b = start_bearing_rad + sign * 2.0 * math.pi * np.linspace(0.0, abs(revolutions), n + 1)
+    return np.column_stack([centre[0] + radius_m * np.cos(b), centre[1] + radius_m * np.sin(b),
+                            np.full(n + 1, centre[2])])
+
+
+def line(a, b, step_m: float = 0.1) -> np.ndarray:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(1, math.ceil(np.linalg.norm(b - a) / step_m))
+    return a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+
+
+def path(*waypoints) -> np.ndarray:
+    return np.vstack([line(a, b)[1:] if i else line(a, b) for i, (a, b) in enumerate(zip(waypoints, waypoints[1:]))])
+
+
+def orbit_stage(repetitions: int = 2, direction: str = "left") -> Stage:
+    return Stage("orbit", {"target_w": TREE_W, "target_id": "tree", "direction": direction}, repetitions)
+
+
+def two_stage_mission() -> MissionManager:
+    return MissionManager([
+        Stage("pass_object", {"target_w": TREE_W, "target_id": "tree on the right", "side": "left"}),
+        Stage("land", {"target_w": MAT_W, "target_id": "yellow mat"}),
+    ], mission_id="case-iv")
+
+
+# --------------------------------------------------------------------------------------------
+# Orbit: revolutions counted from the executed path
+
+
+def test_orbit_of_two_repetitions_needs_two_full_executed_revolutions():
+    mission = MissionManager([orbit_stage(2, "left")])
+    points = circle(TREE_W, 3.0, 2.0, clockwise=True)  # "left" = clockwise from above
+    feed(mission, points[:191])  # 1.9 revolutions
+    assert not mission.completed and mission.repetitions_done == 1
+    feed(mission, points[191:200], t0_s=19.1)  # 1.99 revolutions: still not two
+    assert not mission.completed and mission.active_index == 0
+    mission.update(20.0, points[200], 0.0)  # the sample closing the second revolution
+    assert mission.completed and mission.active_stage is None
+    assert [(c.stage_index, c.t_s) for c in mission.history] == [(0, 20.0)]
+
+
+def test_orbit_the_wrong_way_round_does_not_count():
+    mission = MissionManager([orbit_stage(1, "left")])
+    feed(mission, circle(TREE_W, 3.0, 2.0, clockwise=False))
+    assert not mission.completed and mission.repetitions_done == 0
+    right = MissionManager([orbit_stage(1, "right")])
+    feed(right, circle(TREE_W, 3.0, 1.0, clockwise=False))
+    assert right.completed
+
+
+def test_orbit_going_back_does_not_count_and_must_be_made_good():
+    mission = MissionManager([orbit_stage(2, "left")])
+    forward = circle(TREE_W, 3.0, 1.0, clockwise=True)
+    back = circle(TREE_W, 3.0, 1.0, clockwise=False, start_bearing_rad=math.pi)
+    t = feed(mission, forward)  # one revolution verified
+    t = feed(mission, back[1:], t0_s=t)  # back round once: net zero
+    t = feed(mission, forward[1:], t0_s=t)  # forward again over the same ground
+    assert mission.repetitions_done == 1 and not mission.completed
+    feed(mission, forward[1:], t0_s=t)
+    assert mission.completed
+
+
+def test_orbit_counts_only_about_its_target():
+    mission = MissionManager([orbit_stage(1, "left")])
+    feed(mission, circle((30.0, 30.0, -2.0), 3.0, 2.0, clockwise=True))  # circling elsewhere
+    assert mission.repetitions_done == 0
+
+
+def test_scripted_half_orbit_left_is_what_the_half_orbit_stage_left_counts():
+    """Cross-check with sources.py's own convention: its "left" half orbit, flown in the world
+    with the camera facing north, completes a "left" half_orbit stage and not a "right" one."""
+    delta_s = np.linspace(0.0, 5.0, 201)
+    poses_c = maneuver_poses("half_orbit", {"direction": "left", "radius_m": 3.0}, delta_s)
+    p0 = np.array([0.0, 0.0, -2.0])
+    points = p0 + poses_c[:, :3, 3] @ R_W_C_NORTH.T
+    target_w = tuple(p0 + R_W_C_NORTH @ np.array([0.0, 0.0, 3.0]))
+    for direction, expected in (("left", True), ("right", False)):
+        mission = MissionManager([Stage("half_orbit", {"target_w": target_w, "direction": direction})])
+        feed(mission, points)
+        assert mission.completed is expected
+
+
+# --------------------------------------------------------------------------------------------
+# Nothing completes from time passing
+
+
+@pytest.mark.parametrize("stage", [
+    orbit_stage(1),
+    Stage("rotate_in_place", {"direction": "right", "angle_rad": math.pi / 2}),
+    Stage("forward", {"distance_m": 2.0}),
+    Stage("pass_object", {"target_w": TREE_W, "side": "left"}),
+    Stage("approach", {"target_w": TREE_W, "standoff_m": 1.0}),
+], ids=lambda s: s.maneuver)
+def test_hovering_near_the_target_for_an_hour_completes_nothing(stage):
+    rng = np.random.default_rng(3)
+    mission = MissionManager([stage])
+    hover = np.array([TREE_W[0], TREE_W[1] - 3.0, TREE_W[2]])  # 3 m west of the tree, beside it
+    for i in range(3600):  # 1 Hz for an hour, 5 cm position and 0.03 rad yaw jitter
+        mission.update(float(i), hover + 0.05 * rng.standard_normal(3), 0.03 * rng.standard_normal())
+    assert not mission.completed and mission.repetitions_done == 0 and mission.history == ()
+
+
+# --------------------------------------------------------------------------------------------
+# Two stages: pass left of the tree, then land on the mat
+
+
+def test_pass_left_then_land_completes_in_order():
+    mission = two_stage_mission()
+    # Heading north 1.5 m west of the tree: the tree is on the vehicle's right.
+    t = feed(mission, path((0, 0, -2), (5, -1.5, -2), (11.5, -1.5, -2)))
+    assert [c.stage_index for c in mission.history] == [0] and mission.active_index == 1
+    t_pass = mission.history[0].t_s
+    feed(mission, path((11.5, -1.5, -2), (20, 0, -2), (20, 0, -1.0)), t0_s=t)
+    assert mission.active_index == 1  # 1 m above the mat is not landed
+    feed(mission, path((20, 0, -1.0), (20, 0, -0.1)), t0_s=t + 100.0)
+    assert mission.completed
+    assert [c.stage_index for c in mission.history] == [0, 1]
+    assert [c.maneuver for c in mission.history] == ["pass_object", "land"]
+    assert t_pass < mission.history[1].t_s
+
+
+@pytest.mark.parametrize("waypoints", [
+    ((0, 0, -2), (5, 1.5, -2), (11.5, 1.5, -2), (20, 0, -2), (20, 0, -0.1)),  # tree on its left
+    ((0, 0, -2), (0, 8, -2), (20, 8, -2), (20, 0, -2), (20, 0, -0.1)),  # far outside the band
+    # alongside on the left but back before getting 1 m beyond; then round wide to the east
+    ((0, 0, -2), (5, -1.5, -2), (10.5, -1.5, -2), (5, -1.5, -2), (5, 6, -2), (20, 6, -2), (20, 0, -2), (20, 0, -0.1)),
+], ids=["wrong_side", "too_far", "turned_back"])
+def test_a_pass_not_flown_as_commanded_keeps_stage_zero_active_even_after_landing(waypoints):
+    mission = two_stage_mission()
+    feed(mission, path(*waypoints))
+    assert mission.active_index == 0 and mission.history == () and not mission.completed
+
+
+def test_landing_before_passing_completes_nothing():
+    mission = two_stage_mission()
+    # The mat is beyond the tree; the vehicle goes round it wide to the east and lands.
+    feed(mission, path((0, 0, -2), (0, 6, -2), (20, 6, -2), (20, 0, -2), (20, 0, -0.1)))
+    assert mission.active_index == 0 and mission.history == () and not mission.completed
+
+
+def test_pass_after_a_wrong_side_attempt_counts_once_flown_correctly():
+    mission = two_stage_mission()
+    t = feed(mission, path((0, 0, -2), (11.5, 1.5, -2), (-1, 1.5, -2)))  # wrong side, then back
+    assert mission.active_index == 0
+    feed(mission, path((-1, 1.5, -2), (5, -1.5, -2), (11.5, -1.5, -2)), t0_s=t)
+    assert mission.active_index == 1
+
+
+# --------------------------------------------------------------------------------------------
+# Distances and turns
+
+
+def test_forward_distance_is_counted_along_the_heading_at_activation():
+    mission = MissionManager([Stage("forward", {"distance_m": 5.0})])
+    east = math.pi / 2
+    t = feed(mission, line((0, 0, -2), (3, 0, -2)), yaw_rad=east)  # north is sideways here
+    assert not mission.completed
+    t = feed(mission, line((3, 0, -2), (3, 4.8, -2)), t0_s=t, yaw_rad=east)
+    assert not mission.completed
+    feed(mission, line((3, 4.8, -2), (3, 5.0, -2)), t0_s=t, yaw_rad=east)
+    assert mission.completed
+
+
+def test_lateral_left_counts_only_movement_to_the_left():
+    mission = MissionManager([Stage("lateral", {"direction": "left", "distance_m": 3.0})])
+    t = feed(mission, line((0, 0, -2), (0, 5, -2)))  # heading north, east is right
+    assert not mission.completed
+    feed(mission, line((0, 5, -2), (0, -3, -2)), t0_s=t)
+    assert mission.completed
+
+
+def test_ascend_to_an_altitude_and_rotate_by_an_angle():
+    mission = MissionManager([
+        Stage("ascend", {"altitude_m": 10.0}),
+        Stage("rotate_in_place", {"direction": "right", "angle_rad": math.pi}, repetitions=2),
+    ])
+    t = feed(mission, line((0, 0, -2), (0, 0, -9.5)))
+    assert mission.active_index == 0
+    t = feed(mission, line((0, 0, -9.5), (0, 0, -10.0)), t0_s=t)
+    assert mission.active_index == 1
+    yaws = np.linspace(0.0, -2.0 * math.pi, 101)  # a full turn left does not count
+    t = feed(mission, np.zeros((101, 3)) + (0, 0, -10), t0_s=t, yaw_rad=yaws)
+    assert mission.repetitions_done == 0
+    feed(mission, np.zeros((201, 3)) + (0, 0, -10), t0_s=t, yaw_rad=np.linspace(-2 * math.pi, 2 * math.pi, 201))
+    assert mission.completed
+
+
+# --------------------------------------------------------------------------------------------
+# Rewriter
+
+
+def random_camera_pose(rng) -> np.ndarray:
+    q, r = np.linalg.qr(rng.standard_normal((3, 3)))
+    q = q @ np.diag(np.sign(np.diag(r)))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = q, rng.uniform(-5.0, 5.0, 3)
+    return T
+
+
+def test_rewriter_keeps_target_side_and_remaining_repetitions():
+    mission = MissionManager([
+        Stage("orbit", {"target_w": TREE_W, "target_id": "tree", "direction": "left", "altitude_m": 2.0}, 3),
+        Stage("pass_object", {"target_w": MAT_W, "target_id": "fan", "side": "left", "clearance_m": 2.0}),
+    ], mission_id="m7")
+    feed(mission, circle(TREE_W, 3.0, 1.2, clockwise=True))
+    rewriter = RuleBasedRewriter()
+    assert isinstance(rewriter, PromptRewriter)
+    T = random_camera_pose(np.random.default_rng(5))
+    condition = rewriter.rewrite(None, mission, [], T)
+    assert (condition.maneuver, condition.mission_id, condition.stage_index) == ("orbit", "m7", 0)
+    assert condition.params["target_id"] == "tree" and condition.params["direction"] == "left"
+    assert condition.params["altitude_m"] == 2.0
+    assert condition.params[REPETITIONS_REMAINING] == 2.0
+    assert "target_w" not in condition.params
+    expected = (np.linalg.inv(T) @ np.append(TREE_W, 1.0))[:3]
+    np.testing.assert_allclose(condition.params["target_c"], expected, atol=1e-12)
+    # Rewriting reads the mission, it does not move it on.
+    rewriter.rewrite(None, mission, [condition], T)
+    assert mission.active_index == 0 and mission.repetitions_done == 1 and mission.history == ()
+
+    feed(mission, circle(TREE_W, 3.0, 1.8, clockwise=True, start_bearing_rad=math.pi + 1.2 * 2 * math.pi)[1:], t0_s=100.0)
+    condition = rewriter.rewrite(None, mission, [condition], T)
+    assert (condition.maneuver, condition.stage_index) == ("pass_object", 1)
+    assert condition.params["side"] == "left" and condition.params["target_id"] == "fan"
+    assert condition.params["clearance_m"] == 2.0 and condition.params[REPETITIONS_REMAINING] == 1.0
+
+
+def test_rewriter_target_in_a_north_facing_camera_by_hand():
+    mission = MissionManager([Stage("approach", {"target_w": (10.0, 2.0, 1.0), "target_id": "rock"})])
+    T = np.eye(4)
+    T[:3, :3] = R_W_C_NORTH
+    condition = RuleBasedRewriter().rewrite(None, mission, [], T)
+    # 10 m north = forward (z), 2 m east = right (x), 1 m below = down (y).
+    assert condition.params["target_c"] == pytest.approx((2.0, 1.0, 10.0))
+
+
+def test_scripted_source_takes_the_rewritten_condition_once_reduced_to_its_parameters():
+    mission = two_stage_mission()
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_W_C_NORTH, (0.0, 0.0, -2.0)
+    condition = RuleBasedRewriter().rewrite(None, mission, [], T)
+    with pytest.raises(InvalidArgumentError):
+        ScriptedSource().request(None, 0.0, condition)  # it knows no target_id
+    reduced = scripted_condition(condition)
+    assert set(reduced.params) == {"target_c", "side"} and reduced.stage_index == 0
+    assert ScriptedSource().request(None, 0.0, reduced).status == "ok"
+
+
+def test_rewriting_a_completed_mission_is_an_error():
+    mission = MissionManager([Stage("forward", {"distance_m": 1.0})])
+    feed(mission, line((0, 0, 0), (2, 0, 0)))
+    assert mission.completed
+    with pytest.raises(EmptyError):
+        RuleBasedRewriter().rewrite(None, mission, [], np.eye(4))
+
+
+# --------------------------------------------------------------------------------------------
+# Bad inputs
+
+
+def test_update_rejects_bad_samples():
+    mission = MissionManager([orbit_stage()])
+    mission.update(1.0, (0.0, 0.0, 0.0), 0.0)
+    with pytest.raises(NotIncreasingError):
+        mission.update(1.0, (0.0, 0.0, 0.0), 0.0)
+    with pytest.raises(NotIncreasingError):
+        mission.update(0.5, (0.0, 0.0, 0.0), 0.0)
+    with pytest.raises(NonFiniteError):
+        mission.update(2.0, (0.0, math.nan, 0.0), 0.0)
+    with pytest.raises(NonFiniteError):
+        mission.update(2.0, (0.0, 0.0, 0.0), math.inf)
+    with pytest.raises(InvalidSizeError):
+        mission.update(2.0, (0.0, 0.0), 0.0)
+
+
+@pytest.mark.parametrize("maneuver, params, repetitions", [
+    ("teleport", {}, 1),
+    ("orbit", {"direction": "left"}, 1),  # no target
+    ("orbit", {"target_c": (0.0, 0.0, 3.0), "direction": "left"}, 1),  # camera frame
+    ("orbit", {"target_w": TREE_W, "direction": "up"}, 1),
+    ("orbit", {"target_w": (1.0, 2.0), "direction": "left"}, 1),
+    ("orbit", {"target_w": TREE_W, "direction": "left"}, 0),
+    ("orbit", {"target_w": TREE_W, "direction": "left"}, True),
+    ("pass_object", {"target_w": TREE_W, "side": "left"}, 2),
+    ("pass_object", {"target_w": TREE_W, "side": "left", "colour": "red"}, 1),
+    ("forward", {}, 1),  # no distance: it could never finish
+    ("forward", {"distance_m": -1.0}, 1),
+    ("ascend", {"distance_m": 1.0, "altitude_m": 5.0}, 1),
+    ("land", {"target_w": MAT_W, "pad_radius_m": 0.0}, 1),
+    ("approach", {"target_w": TREE_W, "standoff_m": -1.0}, 1),
+])
+def test_bad_stages_are_rejected(maneuver, params, repetitions):
+    with pytest.raises(InvalidArgumentError):
+        Stage(maneuver, params, repetitions)
+
+
+def test_bad_missions_and_camera_poses_are_rejected():
+    with pytest.raises(EmptyError):
+        MissionManager([])
+    with pytest.raises(InvalidArgumentError):
+        MissionManager([Condition("forward")])
+    with pytest.raises(NonFiniteError):
+        Stage("orbit", {"target_w": (math.nan, 0.0, 0.0), "direction": "left"})
+    mission = MissionManager([orbit_stage()])
+    rewriter = RuleBasedRewriter()
+    bad_rotation = np.eye(4)
+    bad_rotation[0, 0] = 2.0
+    with pytest.raises(NotRotationError):
+        rewriter.rewrite(None, mission, [], bad_rotation)
+    with pytest.raises(NotRotationError):
+        rewriter.rewrite(None, mission, [], np.diag([1.0, 1.0, -1.0, 1.0]))  # a reflection
+    with pytest.raises(InvalidSizeError):
+        rewriter.rewrite(None, mission, [], np.eye(3))
+    with pytest.raises(NonFiniteError):
+        rewriter.rewrite(None, mission, [], np.full((4, 4), math.nan))
+    with pytest.raises(InvalidArgumentError):
+        rewriter.rewrite(None, "mission", [], np.eye(4))
