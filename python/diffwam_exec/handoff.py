@@ -215,10 +215,11 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
             last_failure = f"sample {k}: no time-optimal profile ({error})"
             continue
         # Durations: the one that keeps the proposal's own timing (no shift), and multiples of the
-        # physical lower bound; never below the bound.
+        # physical lower bound longer than it (a shorter transition than the nominal one only
+        # moves the proposal earlier); never below the bound.
         nominal = t_connection - t_h
         durations = sorted({max(config.min_duration_s, t_min, d) for d in
-                            [nominal, *(factor * t_min for factor in config.duration_factors)]})
+                            [nominal, *(factor * t_min for factor in config.duration_factors if factor * t_min > nominal)]})
         for duration in durations:
             shift = t_h + duration - t_connection
             shifted = proposal.shifted(shift)
