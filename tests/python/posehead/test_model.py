@@ -22,7 +22,13 @@ def sample(config: PoseHeadConfig, batch: int = 2, seed: int = 0) -> PoseHeadInp
     return SyntheticTask(config, seed).sample(batch, torch.Generator().manual_seed(seed))[0]
 
 
-@pytest.mark.parametrize("config", [FLASH, DIFFWAM], ids=["flash", "diffwam"])
+OTHER_SIZES = dict(feature_grid_hw=(2, 5), geometry_grid_hw=(3, 2), pool_tokens_per_slot=3, decoder_blocks=1,
+                   d_model=48, n_heads=6)
+
+
+@pytest.mark.parametrize("config", [FLASH, DIFFWAM, PoseHeadConfig.flash().reduced(**OTHER_SIZES),
+                                    PoseHeadConfig.diffwam().reduced(**OTHER_SIZES)],
+                         ids=["flash", "diffwam", "flash-other-size", "diffwam-other-size"])
 def test_forward_shapes_identity_first_and_rotations(config: PoseHeadConfig) -> None:
     torch.manual_seed(0)
     model = PoseHead(config)
