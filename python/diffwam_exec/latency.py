@@ -94,11 +94,7 @@ about 1 % of the Thor latency and half its P95 − P50 spread (21 ms); a judgeme
 
 def _duration(name: str, value: object) -> float:
     """``value`` as a float duration in seconds, finite and >= 0."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise InvalidArgumentError(f"{name}: expected a real number of seconds, got {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise NonFiniteError(f"{name} must be finite, got {value}")
+    value = _time(name, value)
     if value < 0.0:
         raise InvalidArgumentError(f"{name} must be >= 0 s, got {value}")
     return value
