@@ -81,6 +81,32 @@ const Eigen::MatrixXd& legendre_to_monomial() {
   return M;
 }
 
+// What every transition QP shares: the basis at the quadrature nodes and its Gram matrices
+// (exact: the integrands have degree <= 14, the 16-node rule integrates degree 31).
+struct BasisTables {
+  Eigen::Matrix<double, kQuadratureNodes, n> value_at_nodes;  // L_k(s_q)
+  Eigen::Matrix<double, n, n> value_gram;                    // integral_0^1 L L^T ds
+  Eigen::Matrix<double, n, n> jerk_gram;                     // integral_0^1 L''' L'''^T ds
+};
+
+const BasisTables& basis_tables() {
+  static const BasisTables tables = [] {
+    const Quadrature& rule = gauss_legendre();
+    BasisTables t;
+    t.value_gram.setZero();
+    t.jerk_gram.setZero();
+    for (int i = 0; i < kQuadratureNodes; ++i) {
+      const BasisRow value = basis(rule.nodes[i], 0);
+      const BasisRow third = basis(rule.nodes[i], 3);
+      t.value_at_nodes.row(i) = value;
+      t.value_gram += rule.weights[i] * value.transpose() * value;
+      t.jerk_gram += rule.weights[i] * third.transpose() * third;
+    }
+    return t;
+  }();
+  return tables;
+}
+
 double clamp_to(const Reference& reference, double t) {
   return std::min(std::max(t, reference.start_s()), reference.expiry_s());
 }
@@ -132,17 +158,10 @@ QpProblem axis_qp(const Reference& committed, const Reference& proposal, double 
   end[0] += turns * 2.0 * kPi;
 
   QpProblem qp;
-  // Jerk energy: integral_0^T (d3p/dt3)^2 dt = T^-5 integral_0^1 (d3p/ds3)^2 ds, exact by the
-  // quadrature (a degree-8 integrand, 16 nodes).
+  // Distance to the blend, by quadrature: w T sum_q omega_q (phi_q a - b_q)^2; only the targets
+  // b_q depend on the references (the Gram matrices are the same for every transition).
   const Quadrature& rule = gauss_legendre();
-  Eigen::Matrix<double, n, n> H = Eigen::Matrix<double, n, n>::Zero();
-  for (int i = 0; i < kQuadratureNodes; ++i) {
-    const BasisRow third = basis(rule.nodes[i], 3);
-    H += rule.weights[i] * third.transpose() * third;
-  }
-  H /= std::pow(T, 5);
-  // Distance to the blend, by quadrature: w T sum_q omega_q (phi_q c - b_q)^2.
-  Eigen::Matrix<double, n, n> G = Eigen::Matrix<double, n, n>::Zero();
+  const BasisTables& tables = basis_tables();
   Eigen::Matrix<double, n, 1> g = Eigen::Matrix<double, n, 1>::Zero();
   double target_energy = 0.0;  // sum omega b^2: makes objectives of different candidates comparable
   for (int i = 0; i < kQuadratureNodes; ++i) {
@@ -152,11 +171,12 @@ QpProblem axis_qp(const Reference& committed, const Reference& proposal, double 
     const double new_value = proposal.axis_derivatives(clamp_to(proposal, t), axis)[0] + turns * 2.0 * kPi;
     const double sigma = smoothstep(s);
     const double target = (1.0 - sigma) * old_value + sigma * new_value;
-    const BasisRow phi = basis(s, 0);
-    G += rule.weights[i] * phi.transpose() * phi;
-    g += rule.weights[i] * target * phi.transpose();
+    g += rule.weights[i] * target * tables.value_at_nodes.row(i).transpose();
     target_energy += rule.weights[i] * target * target;
   }
+  // Jerk energy: integral_0^T (d3p/dt3)^2 dt = T^-5 integral_0^1 (d3p/ds3)^2 ds.
+  const Eigen::Matrix<double, n, n> H = tables.jerk_gram / std::pow(T, 5);
+  const Eigen::Matrix<double, n, n>& G = tables.value_gram;
   const double w = settings.tracking_weight * T;
   qp.P = 2.0 * (H + w * G);
   qp.P = 0.5 * (qp.P + qp.P.transpose());
