@@ -30,7 +30,7 @@ extern "C" {
 #endif
 
 /* Bumped whenever a signature or a status value changes. */
-#define DWM_ABI_VERSION 4
+#define DWM_ABI_VERSION 5
 
 typedef enum dwm_status {
   DWM_OK = 0,
@@ -130,6 +130,16 @@ DWM_API int dwm_pose_history_clear(dwm_pose_history* history);
 DWM_API int dwm_lift_proposal(const double* T_w_b_capture, const double* T_b_c,
                               const double* T_cn_ck, size_t n, double* T_w_ck, double* T_w_bk,
                               double* yaw_ned);
+
+/* A lifter for one camera mounting: B_T_C (16 values) validated and inverted once. */
+typedef struct dwm_lifter dwm_lifter;
+DWM_API int dwm_lifter_create(const double* T_b_c, dwm_lifter** out);
+/* Accepts NULL. */
+DWM_API void dwm_lifter_destroy(dwm_lifter* lifter);
+/* As dwm_lift_proposal with the lifter's extrinsic; the outputs in one block `out` of n * 33
+ * values: n poses W_T_Ck (n*16), then n poses W_T_Bk (n*16), then n yaws. */
+DWM_API int dwm_lifter_lift(const dwm_lifter* lifter, const double* T_w_b_capture, const double* T_cn_ck, size_t n,
+                            double* out);
 
 /* ---- Reference trajectories ----------------------------------------------------------------- */
 

@@ -30,7 +30,7 @@ ROTATION_TOLERANCE = 1e-6
 MAX_TRANSLATION_M = 1e7
 """Largest translation component (m) the core accepts in a pose (``DWM_MAX_TRANSLATION_M``)."""
 
-EXPECTED_ABI_VERSION = 4
+EXPECTED_ABI_VERSION = 5
 
 _lib = load_library()
 
@@ -65,6 +65,9 @@ _history_size = _declare("dwm_pose_history_size", c_int, c_void_p, POINTER(c_siz
 _history_span = _declare("dwm_pose_history_span", c_int, c_void_p, POINTER(c_double), POINTER(c_double))
 _history_clear = _declare("dwm_pose_history_clear", c_int, c_void_p)
 _lift_proposal = _declare("dwm_lift_proposal", c_int, _P, _P, _P, c_size_t, _P, _P, _P)
+_lifter_create = _declare("dwm_lifter_create", c_int, _P, POINTER(c_void_p))
+_lifter_destroy = _declare("dwm_lifter_destroy", None, c_void_p)
+_lifter_lift = _declare("dwm_lifter_lift", c_int, c_void_p, _P, _P, c_size_t, _P)
 
 
 class _ContinuityTolerance(ctypes.Structure):
@@ -359,6 +362,52 @@ def lift_proposal_arrays(T_w_b_capture, T_b_c, T_cn_ck) -> tuple[np.ndarray, np.
     if status:
         _raise_for(status)
     return T_w_ck, T_w_bk, yaw
+
+
+class ProposalLifter:
+    """Capture-time lifting for one camera mounting: ``T_b_c`` (4, 4) is validated and inverted
+    once, as befits a calibration that is fixed for a flight."""
+
+    __slots__ = ("_handle", "__weakref__")
+
+    def __init__(self, T_b_c) -> None:
+        extrinsic = _as_f64(T_b_c, _POSE, "T_b_c")
+        self._handle = c_void_p()
+        status = _lifter_create(_address(extrinsic), ctypes.byref(self._handle))
+        if status:
+            _raise_for(status)
+
+    def __del__(self) -> None:
+        handle = getattr(self, "_handle", None)
+        if handle:
+            _lifter_destroy(handle)
+
+    def lift_block(self, T_w_b_capture, T_cn_ck) -> np.ndarray:
+        """The lifted proposal as one (33 n,) block: n poses W_T_Ck (n*16 values), then n poses
+        W_T_Bk, then n yaws; ``lift`` splits it. The executor's hot path."""
+        wb = _float64_array(T_w_b_capture, "T_w_b_capture")
+        proposal = _float64_array(T_cn_ck, "T_cn_ck")
+        shape = proposal.shape
+        if wb.shape != _POSE or len(shape) != 3 or shape[1:] != _POSE or not shape[0]:
+            _as_f64(wb, _POSE, "T_w_b_capture")
+            _as_pose_batch(proposal, "T_cn_ck")
+        n = shape[0]
+        block = np.empty(33 * n)
+        if _POINTER_OFFSET is not None:  # _address inlined: the pointers are much of this call's cost
+            status = _lifter_lift(self._handle, _pointer_at(_id(wb) + _POINTER_OFFSET),
+                                  _pointer_at(_id(proposal) + _POINTER_OFFSET), n,
+                                  _pointer_at(_id(block) + _POINTER_OFFSET))
+        else:
+            status = _lifter_lift(self._handle, _address(wb), _address(proposal), n, _address(block))
+        if status:
+            _raise_for(status)
+        return block
+
+    def lift(self, T_w_b_capture, T_cn_ck) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(T_w_ck, T_w_bk, yaw_ned_rad)`` as ``lift_proposal_arrays`` returns them (views of one block)."""
+        block = self.lift_block(T_w_b_capture, T_cn_ck)
+        n = block.shape[0] // 33
+        return block[: 16 * n].reshape(n, 4, 4), block[16 * n : 32 * n].reshape(n, 4, 4), block[32 * n :]
 
 
 class PoseHistory:

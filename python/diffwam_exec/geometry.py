@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -123,3 +124,8 @@ class CameraExtrinsic:
     @classmethod
     def from_matrix(cls, T_b_c) -> CameraExtrinsic:
         return cls(Pose(T_b_c))
+
+    @cached_property
+    def lifter(self) -> core.ProposalLifter:
+        """The core's lifter for this mounting, made on first use."""
+        return core.ProposalLifter(self.T_b_c.matrix)

@@ -58,9 +58,7 @@ def lift_proposal(
     """Lift with a known body pose ``W_T_B(t_n)``."""
     if not np.isfinite(t_capture_s):
         raise NonFiniteError(f"t_capture_s is {t_capture_s}")
-    T_w_ck, T_w_bk, yaw = core.lift_proposal_arrays(
-        T_w_b_capture.matrix, extrinsic.T_b_c.matrix, proposal.poses_cn_ck
-    )
+    T_w_ck, T_w_bk, yaw = extrinsic.lifter.lift(T_w_b_capture.matrix, proposal.poses_cn_ck)
     times = t_capture_s + proposal.delta_s
     _read_only(T_w_ck, T_w_bk, yaw, times)
     return LiftedProposal(float(t_capture_s), times, T_w_ck, T_w_bk, yaw)

@@ -234,3 +234,21 @@ def test_integer_lists_and_strided_views_are_converted():
     np.testing.assert_array_equal(core.se3_inverse(strided[:, ::2]), np.eye(4))
     big_endian = np.eye(4).astype(">f8")
     np.testing.assert_array_equal(core.se3_compose(big_endian, big_endian), np.eye(4))
+
+
+def test_lifter_bad_inputs():
+    with pytest.raises(NotRotationError, match="B_T_C"):
+        core.ProposalLifter(np.diag([-1.0, 1, 1, 1]))
+    with pytest.raises(InvalidSizeError):
+        core.ProposalLifter(np.eye(3))
+    lifter = core.ProposalLifter(I4)
+    good = proposal_array()
+    with pytest.raises(NonFiniteError, match=r"k = 5"):
+        lifter.lift(I4, with_value(good, (5, 0, 3), np.nan))
+    with pytest.raises(InvalidSizeError):
+        lifter.lift(I4, np.zeros((0, 4, 4)))
+    with pytest.raises(InvalidSizeError):
+        lifter.lift(np.eye(3), good)
+    with pytest.raises(InvalidArgumentError, match="identity"):
+        lifter.lift(I4, with_value(good, (0, 1, 3), 0.5))
+    np.testing.assert_array_equal(lifter.lift(I4, good)[1], good)  # still usable after errors

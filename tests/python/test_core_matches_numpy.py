@@ -103,3 +103,18 @@ def test_pose_history_interpolation(seed):
         np.testing.assert_allclose(history.at(t), ref.interpolate(samples[i], samples[i + 1], alpha), **TOL)
     for i in range(n):  # the samples themselves come back exactly
         np.testing.assert_array_equal(history.at(times[i]), samples[i])
+
+
+@settings(max_examples=500, deadline=None)
+@given(poses(), poses(), proposals())
+def test_lifter_matches_the_per_call_lifting_and_numpy(T_w_b, T_b_c, T_cn_ck):
+    lifter = core.ProposalLifter(T_b_c)
+    T_w_ck, T_w_bk, yaw = lifter.lift(T_w_b, T_cn_ck)
+    per_call = core.lift_proposal_arrays(T_w_b, T_b_c, T_cn_ck)
+    for ours, theirs in zip((T_w_ck, T_w_bk, yaw), per_call):
+        np.testing.assert_array_equal(ours, theirs)
+    ref_w_ck, ref_w_bk, _ = ref.lift(T_w_b, T_b_c, T_cn_ck)
+    np.testing.assert_allclose(T_w_bk, ref_w_bk, **TOL)
+    block = lifter.lift_block(T_w_b, T_cn_ck)  # the documented layout
+    np.testing.assert_array_equal(block[: 16 * 39].reshape(39, 4, 4), T_w_ck)
+    np.testing.assert_array_equal(block[32 * 39 :], yaw)
