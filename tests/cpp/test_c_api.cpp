@@ -117,6 +117,37 @@ TEST(CApi, InterpolateAndYaw) {
   EXPECT_EQ(yaw, 0.0);
 }
 
+TEST(CApi, LifterEqualsPerCallLiftingAndChecksItsInputs) {
+  double T_b_c[16], T_w_b[16], proposal[32];
+  std::memcpy(T_b_c, kIdentity, sizeof T_b_c);
+  T_b_c[3] = 0.1;  // a lever arm
+  std::memcpy(T_w_b, kIdentity, sizeof T_w_b);
+  T_w_b[7] = -3.0;
+  std::memcpy(proposal, kIdentity, sizeof kIdentity);
+  std::memcpy(proposal + 16, kIdentity, sizeof kIdentity);
+  proposal[16 + 11] = 2.0;
+  dwm_lifter* lifter = nullptr;
+  ASSERT_EQ(dwm_lifter_create(T_b_c, &lifter), DWM_OK);
+  double block[66], T_w_ck[32], T_w_bk[32], yaw[2];
+  ASSERT_EQ(dwm_lifter_lift(lifter, T_w_b, proposal, 2, block), DWM_OK);
+  ASSERT_EQ(dwm_lift_proposal(T_w_b, T_b_c, proposal, 2, T_w_ck, T_w_bk, yaw), DWM_OK);
+  for (int i = 0; i < 32; ++i) {
+    EXPECT_EQ(block[i], T_w_ck[i]);
+    EXPECT_EQ(block[32 + i], T_w_bk[i]);
+  }
+  EXPECT_EQ(block[64], yaw[0]);
+  EXPECT_EQ(block[65], yaw[1]);
+  EXPECT_EQ(dwm_lifter_lift(lifter, T_w_b, proposal, 0, block), DWM_E_INVALID_SIZE);
+  dwm_lifter_destroy(lifter);
+  double reflection[16];
+  std::memcpy(reflection, kIdentity, sizeof reflection);
+  reflection[0] = -1.0;
+  dwm_lifter* bad = nullptr;
+  EXPECT_EQ(dwm_lifter_create(reflection, &bad), DWM_E_NOT_ROTATION);
+  EXPECT_EQ(bad, nullptr);
+  dwm_lifter_destroy(nullptr);
+}
+
 TEST(CApi, ReferenceHandleAndPropagation) {
   const double t[3] = {0.0, 1.0, 2.0};
   const double p[9] = {0, 0, 0, 1, 0, 0, 2, 0, 0};
