@@ -23,7 +23,7 @@ from diffwam_exec.errors import (
 )
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.lifting import LiftedProposal, lift_proposal, lift_proposal_at_capture
-from diffwam_exec.core import PoseHistory, Reference
+from diffwam_exec.core import PoseHistory, ProposalLifter, Reference
 from diffwam_exec.proposal import Proposal, default_time_offsets
 from diffwam_exec.trajectory import (
     ContinuityTolerance,
@@ -58,6 +58,7 @@ __all__ = [
     "PoseHistory",
     "PredictedState",
     "Proposal",
+    "ProposalLifter",
     "Reference",
     "ReferenceSample",
     "TrackingModel",
