@@ -44,7 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NonFiniteError, NotIncreasingError
+from diffwam_exec.checks import require_strictly_increasing
+from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NonFiniteError
 
 START_TIME_TOLERANCE_S = 1e-6
 """How far the executed motion's first time and the proposal's capture time may differ (s): both
@@ -143,12 +144,7 @@ def _check_path(name: str, t_s, p_ned, yaw_rad) -> tuple[np.ndarray, np.ndarray,
         bad = np.flatnonzero(~np.isfinite(array.reshape(m, -1)).all(axis=1))
         if bad.size:
             raise NonFiniteError(f"{label}: NaN or Inf at sample {int(bad[0])}")
-    steps = np.diff(t)
-    if np.any(steps <= 0.0):
-        i = int(np.flatnonzero(steps <= 0.0)[0]) + 1
-        raise NotIncreasingError(
-            f"{name}_t_s must be strictly increasing: t[{i}] = {t[i]} <= t[{i - 1}] = {t[i - 1]}"
-        )
+    require_strictly_increasing(t, f"{name}_t_s", "t")
     return t, p, np.unwrap(yaw)
 
 

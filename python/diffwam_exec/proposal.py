@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from diffwam_exec import core
-from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NonFiniteError, NotIncreasingError
+from diffwam_exec.checks import require_strictly_increasing
+from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NonFiniteError
 
 DIFFWAM_POSE_COUNT = 39
 DIFFWAM_HORIZON_S = 5.0
@@ -35,12 +36,7 @@ def check_time_offsets(delta_s: np.ndarray, n_poses: int) -> None:
         raise NonFiniteError(f"delta_s: NaN or Inf at index {int(np.flatnonzero(~np.isfinite(delta_s))[0])}")
     if delta_s[0] != 0.0:
         raise InvalidArgumentError(f"delta_s[0] must be 0 (the capture time), got {delta_s[0]}")
-    steps = np.diff(delta_s)
-    if np.any(steps <= 0.0):
-        k = int(np.flatnonzero(steps <= 0.0)[0]) + 1
-        raise NotIncreasingError(
-            f"delta_s must be strictly increasing: delta_s[{k}] = {delta_s[k]} <= delta_s[{k - 1}] = {delta_s[k - 1]}"
-        )
+    require_strictly_increasing(delta_s, "delta_s")
 
 
 @dataclass(frozen=True, eq=False)
