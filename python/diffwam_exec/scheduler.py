@@ -135,6 +135,7 @@ class Scheduler:
         self._planner = planner
         self.committed = initial_plan
         self.committed_plan_id = 0
+        self._committed_reserve_s = self.reserve_for(initial_plan)  # R of the plan, computed once
         self.stage_index = 0
         self.in_fallback = False
         self.records: list[RequestRecord] = []
@@ -154,7 +155,14 @@ class Scheduler:
 
     def fallback_deadline_s(self) -> float:
         """e - R of the committed plan."""
-        return self.committed.expiry_s - self.reserve_for(self.committed)
+        return self.committed.expiry_s - self._committed_reserve_s
+
+    def _commit(self, plan: Reference) -> None:
+        """Makes ``plan`` the committed one, with a new plan id and its reserve R (a ruckig
+        calculation, done here once rather than on every tick)."""
+        self.committed = plan
+        self.committed_plan_id += 1
+        self._committed_reserve_s = self.reserve_for(plan)
 
     # -- events -----------------------------------------------------------------------------------
 
@@ -166,7 +174,7 @@ class Scheduler:
         if self.config.policy == "stop_and_wait" and not self.in_fallback:
             return []
         estimate = self.latency.estimate()
-        reserve = self.reserve_for(self.committed)
+        reserve = self._committed_reserve_s
         admitted, window = admit(estimate.L_hat_s, estimate.margin_s, reserve, now_s, self.committed.expiry_s)
         if not admitted:
             return []
@@ -229,8 +237,7 @@ class Scheduler:
                 actions += self._close(pending.record, REJECTED, f"{STATE_MISMATCH}: {mismatch}")
             else:
                 self._leave_fallback(now_s)
-                self.committed = pending.plan.reference
-                self.committed_plan_id += 1
+                self._commit(pending.plan.reference)
                 pending.record.t_activated_s = now_s
                 actions += self._close(pending.record, ACCEPTED, None)
                 actions.append(Activated(self.committed_plan_id, self.committed, now_s, pending.record.request_id))
@@ -293,8 +300,7 @@ class Scheduler:
     def _enter_fallback(self, now_s: float, reason: str) -> FallbackEntered:
         state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
         fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
-        self.committed = fallback.reference
-        self.committed_plan_id += 1
+        self._commit(fallback.reference)
         self.in_fallback = True
         self.fallback_intervals.append([now_s, np.inf])
         return FallbackEntered(self.committed_plan_id, self.committed, now_s, reason)
