@@ -101,17 +101,13 @@ class MotionState:
 
         Position, velocity, acceleration and yaw rate are the core's sample. Yaw and yaw
         acceleration are not all in a sample (it wraps yaw and has no yaw acceleration), so they
-        are evaluated exactly from the reference's yaw polynomial, in the segment the core uses
-        at ``t_s``: the unwrapped yaw keeps a fallback continuous with the reference it leaves.
+        come from the core's yaw polynomial itself (``axis_derivatives``): the unwrapped yaw keeps
+        a fallback continuous with the reference it leaves.
         """
         t_s = _real_scalar(t_s, "t_s")
         sample = reference.evaluate(t_s)  # also checks the span
-        knots, coefficients = reference.polynomials()
-        segment = min(int(np.searchsorted(knots, t_s, side="right")) - 1, len(knots) - 2)
-        yaw = np.polynomial.Polynomial(coefficients[segment, 3])
-        x = t_s - knots[segment]
-        return cls(sample[0:3], sample[3:6], sample[6:9], float(yaw(x)), float(sample[13]),
-                   float(yaw.deriv(2)(x)))
+        yaw = reference.axis_derivatives(t_s, 3)  # unwrapped yaw, rate, acceleration, jerk
+        return cls(sample[0:3], sample[3:6], sample[6:9], float(yaw[0]), float(sample[13]), float(yaw[2]))
 
     def position(self) -> np.ndarray:
         """(4,): north, east, down (m), yaw (rad)."""

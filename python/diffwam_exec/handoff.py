@@ -92,13 +92,6 @@ class HandoffPlan:
     residuals: dict = field(default_factory=dict)
 
 
-def _state(reference: Reference, t_s: float) -> MotionState:
-    derivatives = [reference.axis_derivatives(t_s, axis) for axis in range(4)]
-    return MotionState(p_ned=[d[0] for d in derivatives[:3]], v_ned=[d[1] for d in derivatives[:3]],
-                       a_ned=[d[2] for d in derivatives[:3]], yaw_rad=derivatives[3][0],
-                       yaw_rate_rad_s=derivatives[3][1], yaw_acceleration_rad_s2=derivatives[3][2])
-
-
 def _peaks(reference: Reference, step_s: float) -> np.ndarray:
     """(3, 4): peak |v|, |a|, |j| (rows) per axis north, east, down, yaw (columns) over the span,
     sampled every ``step_s`` and at the expiry."""
@@ -202,13 +195,13 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     inside = 1.0 - config.qp_limit_margin
     settings = core.transition_settings(inside * limits.velocity, inside * limits.acceleration, inside * limits.jerk,
                                         config.tracking_weight, config.bound_samples, config.continuous_acceleration)
-    start = _state(committed, t_h)
+    start = MotionState.from_reference(committed, t_h)
     best = None
     tried = 0
     last_failure = ""
     for k in candidates:
         t_connection = float(proposal_times[k])
-        target = _state(proposal, t_connection)
+        target = MotionState.from_reference(proposal, t_connection)
         try:
             t_min = minimum_duration(start, target, limits)
         except CoreError as error:
