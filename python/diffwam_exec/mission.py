@@ -59,7 +59,7 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     NotRotationError,
 )
-from diffwam_exec.sources import MANEUVERS, Condition, ParamValue
+from diffwam_exec.sources import MANEUVERS, Condition, ParamValue, ProposalResult, ProposalSource
 
 ROTATION_TOLERANCE = 1e-6
 """Largest |R^T R - I| entry and |det R - 1| accepted in a capture pose T_w_c."""
@@ -510,3 +510,16 @@ def scripted_condition(condition: Condition) -> Condition:
         accepted.discard("radius_m")
     params = {key: value for key, value in condition.params.items() if key in accepted}
     return Condition(condition.maneuver, params, condition.mission_id, condition.stage_index)
+
+
+class ScriptedStageSource:
+    """A scripted source (``sources.ScriptedSource`` or anything with its contract) answering the
+    rewriter's conditions: each condition goes through ``scripted_condition`` first, since the
+    scripted maneuvers reject the rewriter's bookkeeping keys (``target_id``, ``altitude_m``,
+    ``repetitions_remaining``, criterion keys)."""
+
+    def __init__(self, source: ProposalSource) -> None:
+        self.source = source
+
+    def request(self, image: object, t_capture_s: float, condition: Condition) -> ProposalResult:
+        return self.source.request(image, t_capture_s, scripted_condition(condition))

@@ -20,7 +20,7 @@ Per request, with the committed plan expiring at e_n:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -30,6 +30,7 @@ from diffwam_exec.fallback import MotionState, brake_and_hold, reserve_s
 from diffwam_exec.handoff import HandoffConfig, HandoffPlan, plan_handoff, tracking_mismatch
 from diffwam_exec.latency import LatencyModel, admit, uncovered_time_s
 from diffwam_exec.lifting import LiftedProposal
+from diffwam_exec.recorder import FALLBACK, PLAN, REQUEST, NullRecorder, Recorder
 from diffwam_exec.state_estimation import StateEstimate
 from diffwam_exec.trajectory import TrackingModel, phi
 
@@ -117,6 +118,23 @@ class _Pending:
     plan: HandoffPlan
 
 
+PLAN_SAMPLE_STEP_S = 0.1
+"""Spacing of the dense sample of a committed plan in its ``PLAN`` record (s)."""
+
+
+def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None, reserve_s: float) -> dict:
+    """The ``PLAN`` record of a committed plan: its id, why it was committed ("initial",
+    "handoff" from request ``request_id``, "fallback"), its span, its reserve R and the plan
+    sampled every ``PLAN_SAMPLE_STEP_S`` (and at its expiry): times (s), NED p (m), v (m/s),
+    a (m/s^2) and yaw (rad). A hold of 30 s is 300 samples; the record stays small."""
+    times = plan.start_s + PLAN_SAMPLE_STEP_S * np.arange(int((plan.expiry_s - plan.start_s) / PLAN_SAMPLE_STEP_S) + 1)
+    times = np.append(times[times < plan.expiry_s], plan.expiry_s)
+    samples = plan.evaluate_many(times)
+    return {"plan_id": plan_id, "why": why, "request_id": request_id, "start_s": plan.start_s,
+            "expiry_s": plan.expiry_s, "reserve_s": reserve_s, "t_s": times, "p_ned": samples[:, 0:3],
+            "v_ned": samples[:, 3:6], "a_ned": samples[:, 6:9], "yaw_rad": samples[:, 12]}
+
+
 class Scheduler:
     """See the module docstring. ``lift(result_proposal, t_capture_s)`` lifts a proposal at its
     capture time (the pose history lives with the caller); ``estimate()`` gives the latest state
@@ -125,8 +143,9 @@ class Scheduler:
     def __init__(self, initial_plan: Reference, latency: LatencyModel, model: TrackingModel,
                  lift: Callable[[object, float], LiftedProposal], estimate: Callable[[], StateEstimate],
                  config: SchedulerConfig = SchedulerConfig(), mission_id: str = "mission",
-                 planner: Callable[..., HandoffPlan] = plan_handoff) -> None:
+                 planner: Callable[..., HandoffPlan] = plan_handoff, recorder: Recorder | None = None) -> None:
         self.config = config
+        self.recorder = NullRecorder() if recorder is None else recorder
         self.latency = latency
         self.model = model
         self.mission_id = mission_id
@@ -136,6 +155,8 @@ class Scheduler:
         self.committed = initial_plan
         self.committed_plan_id = 0
         self._committed_reserve_s = self.reserve_for(initial_plan)  # R of the plan, computed once
+        self.recorder.write(PLAN, initial_plan.start_s, plan_message(0, initial_plan, "initial", None,
+                                                                     self._committed_reserve_s))
         self.stage_index = 0
         self.in_fallback = False
         self.records: list[RequestRecord] = []
@@ -157,12 +178,14 @@ class Scheduler:
         """e - R of the committed plan."""
         return self.committed.expiry_s - self._committed_reserve_s
 
-    def _commit(self, plan: Reference) -> None:
+    def _commit(self, now_s: float, plan: Reference, why: str, request_id: int | None) -> None:
         """Makes ``plan`` the committed one, with a new plan id and its reserve R (a ruckig
         calculation, done here once rather than on every tick)."""
         self.committed = plan
         self.committed_plan_id += 1
         self._committed_reserve_s = self.reserve_for(plan)
+        self.recorder.write(PLAN, now_s, plan_message(self.committed_plan_id, plan, why, request_id,
+                                                      self._committed_reserve_s))
 
     # -- events -----------------------------------------------------------------------------------
 
@@ -187,6 +210,10 @@ class Scheduler:
         self._open[record.request_id] = record
         return [Launch(record.request_id, t_capture_s)]
 
+    def open_request(self, request_id: int) -> RequestRecord | None:
+        """The record of ``request_id`` if it is launched and still waiting for its result."""
+        return self._open.get(request_id)
+
     def on_result(self, now_s: float, request_id: int, proposal, stage_timings_s=None, failed: str = "") -> list:
         """The result of ``request_id`` is ready at ``now_s`` (r_n): ``proposal`` (a Proposal) or
         ``failed`` (why not). Plans the handoff; activation waits for t_h."""
@@ -199,15 +226,15 @@ class Scheduler:
         if stage_timings_s is not None:
             self.latency.record(stage_timings_s)
         if failed or proposal is None:
-            return self._close(record, UNFINISHED, failed or "no proposal")
+            return self._close(now_s, record, UNFINISHED, failed or "no proposal")
         if record.planned_against_plan_id != self.committed_plan_id:
-            return self._close(record, SUPERSEDED, f"plan {self.committed_plan_id} committed since launch")
+            return self._close(now_s, record, SUPERSEDED, f"plan {self.committed_plan_id} committed since launch")
         if record.stage_index != self.stage_index:
-            return self._close(record, SUPERSEDED, f"mission stage {self.stage_index} active since launch")
+            return self._close(now_s, record, SUPERSEDED, f"mission stage {self.stage_index} active since launch")
         if now_s > record.t_handoff_s:  # late: realign and revalidate, or give up
             t_h = now_s + self.config.replan_margin_s
             if t_h > self.fallback_deadline_s():
-                return self._close(record, MISSED_HANDOFF, f"ready at {now_s:.3f} s, after e - R")
+                return self._close(now_s, record, MISSED_HANDOFF, f"ready at {now_s:.3f} s, after e - R")
             record.t_handoff_s = t_h
             record.rescheduled = True
         record.delta_s = record.t_handoff_s - record.t_capture_s
@@ -215,7 +242,7 @@ class Scheduler:
                              self._lift(proposal, record.t_capture_s), record.t_handoff_s, self._estimate(),
                              self.model, self.config.handoff)
         if not plan.accepted:
-            return self._close(record, REJECTED, plan.reason)
+            return self._close(now_s, record, REJECTED, plan.reason)
         self._pending = _Pending(record, plan)
         return []
 
@@ -225,21 +252,21 @@ class Scheduler:
         actions: list = []
         for record in [r for r in self._open.values() if now_s - r.t_launch_s > self.config.request_timeout_s]:
             del self._open[record.request_id]
-            actions += self._close(record, UNFINISHED, "timeout")
+            actions += self._close(now_s, record, UNFINISHED, "timeout")
         pending = self._pending
         if pending is not None and now_s >= pending.record.t_handoff_s:
             self._pending = None
             if pending.record.planned_against_plan_id != self.committed_plan_id:
-                actions += self._close(pending.record, SUPERSEDED, "plan changed before t_h")
+                actions += self._close(now_s, pending.record, SUPERSEDED, "plan changed before t_h")
             elif pending.record.stage_index != self.stage_index:
-                actions += self._close(pending.record, SUPERSEDED, "mission stage changed before t_h")
+                actions += self._close(now_s, pending.record, SUPERSEDED, "mission stage changed before t_h")
             elif mismatch := self._recheck(pending.plan, now_s):
-                actions += self._close(pending.record, REJECTED, f"{STATE_MISMATCH}: {mismatch}")
+                actions += self._close(now_s, pending.record, REJECTED, f"{STATE_MISMATCH}: {mismatch}")
             else:
                 self._leave_fallback(now_s)
-                self._commit(pending.plan.reference)
+                self._commit(now_s, pending.plan.reference, "handoff", pending.record.request_id)
                 pending.record.t_activated_s = now_s
-                actions += self._close(pending.record, ACCEPTED, None)
+                actions += self._close(now_s, pending.record, ACCEPTED, None)
                 actions.append(Activated(self.committed_plan_id, self.committed, now_s, pending.record.request_id))
         # The last tick before e - R enters the fallback unless a validated plan is about to take
         # over (its t_h was chosen <= e - R when it was planned).
@@ -271,10 +298,10 @@ class Scheduler:
     def finish(self, now_s: float) -> None:
         """End of flight: every request still open or pending is recorded as unfinished."""
         for record in list(self._open.values()):
-            self._close(record, UNFINISHED, "flight ended")
+            self._close(now_s, record, UNFINISHED, "flight ended")
         self._open.clear()
         if self._pending is not None:
-            self._close(self._pending.record, UNFINISHED, "flight ended before t_h")
+            self._close(now_s, self._pending.record, UNFINISHED, "flight ended before t_h")
             self._pending = None
         self._leave_fallback(now_s)
 
@@ -291,21 +318,26 @@ class Scheduler:
         predicted = phi(estimate.s, estimate.P, t_s, self.committed, self.model, now_s)
         return tracking_mismatch(predicted, plan.reference, self.config.handoff)
 
-    def _close(self, record: RequestRecord, outcome: str, reason: str | None) -> list:
+    def _close(self, now_s: float, record: RequestRecord, outcome: str, reason: str | None) -> list:
         assert record.outcome is None, f"request {record.request_id} already ended as {record.outcome}"
         record.outcome = outcome
         record.reason = reason
+        self.recorder.write(REQUEST, now_s, asdict(record))
         return []
 
     def _enter_fallback(self, now_s: float, reason: str) -> FallbackEntered:
         state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
         fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
-        self._commit(fallback.reference)
+        self._commit(now_s, fallback.reference, "fallback", None)
         self.in_fallback = True
         self.fallback_intervals.append([now_s, np.inf])
+        self.recorder.write(FALLBACK, now_s, {"event": "entered", "reason": reason, "plan_id": self.committed_plan_id,
+                                              "t_rest_s": fallback.t_rest_s,
+                                              "hold_position_ned": fallback.hold_position_ned})
         return FallbackEntered(self.committed_plan_id, self.committed, now_s, reason)
 
     def _leave_fallback(self, now_s: float) -> None:
         if self.in_fallback:
             self.in_fallback = False
             self.fallback_intervals[-1][1] = now_s
+            self.recorder.write(FALLBACK, now_s, {"event": "left", "plan_id": self.committed_plan_id})

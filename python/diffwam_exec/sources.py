@@ -318,11 +318,6 @@ def _smootherstep(u: np.ndarray) -> np.ndarray:
     return u * u * u * (u * (6.0 * u - 15.0) + 10.0)
 
 
-def _smootherstep_slope(u: np.ndarray) -> np.ndarray:
-    inside = (u > 0.0) & (u < 1.0)
-    return np.where(inside, 30.0 * u * u * (u - 1.0) ** 2, 0.0)
-
-
 def _cruise_then_brake(t_s: np.ndarray, distance_m: float, speed_m_s: float, decel_m_s2: float) -> tuple[np.ndarray, float]:
     """Distance travelled (m) at times t_s: constant ``speed_m_s`` from t = 0, then a constant
     deceleration that stops exactly at ``distance_m`` (harder than ``decel_m_s2`` if the distance
@@ -485,25 +480,35 @@ def _pass_object(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.nd
     on the vehicle's right (camera +x) while alongside, as in overtaking on the left. The path
     moves sideways only if needed, to a lateral offset of ``clearance_m`` from the object, holds
     it while within ``clearance_m`` of the object along z, then returns to the original line over
-    the same length: the horizontal distance to the object never drops below ``clearance_m``.
-    The object's height is ignored (the pass is level).
+    the same length: the horizontal distance to the object never drops below ``clearance_m``
+    when the object is at least 2 ``clearance_m`` ahead. The object's height is ignored (the
+    pass is level).
+
+    Continuing a pass: a request made once the object is closer than 2 ``clearance_m`` ahead (or
+    alongside) comes from a pass that earlier proposals began, so the vehicle is normally clear
+    already and the sideways move is nil. The sideways ramp is never shorter than
+    ``clearance_m`` along z (no swerve steeper than that), so a vehicle not yet clear gets there
+    by the ramp's end; the clearance holds from then on. An object behind by more than
+    ``clearance_m`` is passed: the path goes straight on.
+
+    The heading is kept (the vehicle sidesteps, as a multirotor can): a heading that followed
+    the swerve would make each later request's "forward" the swerve's direction, and proposals
+    handed over mid-swerve would turn the line of the pass a little further every time.
     """
     speed = p.positive("speed_m_s", 1.0)
     clearance = p.positive("clearance_m", 1.5)
     sign = p.side("side")
     object_x, object_z = float(target_c[0]), float(target_c[2])
-    ramp_m = object_z - clearance
-    if ramp_m <= 0.0:
-        raise InvalidArgumentError(
-            f"{p.maneuver}: the object must be more than clearance_m = {clearance} m ahead, got z = {object_z} m"
-        )
-    offset = min(0.0, object_x - clearance) if sign < 0 else max(0.0, object_x + clearance)
+    ramp_m = max(object_z - clearance, clearance)
+    if object_z < -clearance:
+        offset = 0.0
+    else:
+        offset = min(0.0, object_x - clearance) if sign < 0 else max(0.0, object_x + clearance)
     z = speed * delta_s
     rejoin_start = object_z + clearance
     x = offset * (_smootherstep(z / ramp_m) - _smootherstep((z - rejoin_start) / ramp_m))
-    dx_dz = offset * (_smootherstep_slope(z / ramp_m) - _smootherstep_slope((z - rejoin_start) / ramp_m)) / ramp_m
     positions = np.column_stack([x, np.zeros_like(z), z])
-    return _poses(positions, np.arctan(dx_dz))
+    return _poses(positions, np.zeros_like(z))
 
 
 def _approach(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarray:
@@ -521,20 +526,39 @@ def _approach(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarr
     return _poses(travelled[:, None] * target_c / range_m, bearing * travelled / distance)
 
 
+def _time_to_travel(travel_m: float, distance_m: float, speed_m_s: float, decel_m_s2: float) -> float:
+    """When ``_cruise_then_brake(t, distance_m, speed_m_s, decel_m_s2)`` reaches ``travel_m``
+    (0 <= travel_m <= distance_m), in seconds: the inverse of its piecewise motion."""
+    if travel_m <= 0.0:
+        return 0.0
+    decel = max(decel_m_s2, speed_m_s * speed_m_s / (2.0 * distance_m))
+    t_brake = (distance_m - speed_m_s * speed_m_s / (2.0 * decel)) / speed_m_s
+    cruise_m = speed_m_s * t_brake
+    if travel_m <= cruise_m:
+        return travel_m / speed_m_s
+    braking_m = min(travel_m, distance_m) - cruise_m  # solve v tau - a tau^2 / 2 = braking_m
+    return t_brake + (speed_m_s - math.sqrt(max(0.0, speed_m_s * speed_m_s - 2.0 * decel * braking_m))) / decel
+
+
 def _land(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarray:
-    """Level flight to above the pad at ``target_c`` (cruise at ``speed_m_s``, brake at
-    ``decel_m_s2``), then down to it at ``descent_speed_m_s``; the heading is kept. The pad must be
-    below the camera (target_c y > 0 in RDF)."""
+    """Level flight towards the point above the pad at ``target_c`` (cruise at ``speed_m_s``,
+    brake at ``decel_m_s2``) and down onto it at ``descent_speed_m_s``; the heading is kept. The
+    descent starts once the pad is within ``descend_within_m`` (default 1 m) horizontally (0:
+    only once above it), so a vehicle close to the pad descends while it corrects its position
+    instead of waiting to be exactly above a pad each new request sees a little elsewhere. The
+    pad must be below the camera (target_c y > 0 in RDF)."""
     speed = p.positive("speed_m_s", 1.0)
     descent = p.positive("descent_speed_m_s", 0.5)
     decel = p.positive("decel_m_s2", 0.5)
+    within_m = _non_negative(f"{p.maneuver}: descend_within_m", p.number("descend_within_m", 1.0))
     drop_m = float(target_c[1])
     if drop_m <= 0.0:
         raise InvalidArgumentError(f"{p.maneuver}: the pad must be below the camera (target_c y > 0), got {drop_m} m")
     horizontal = np.array([target_c[0], 0.0, target_c[2]])
     reach_m = float(np.linalg.norm(horizontal))
-    travelled, t_above = _cruise_then_brake(delta_s, reach_m, speed, decel)
-    descended, _ = _cruise_then_brake(np.maximum(delta_s - t_above, 0.0), drop_m, descent, decel)
+    travelled, _ = _cruise_then_brake(delta_s, reach_m, speed, decel)
+    t_descend = 0.0 if reach_m <= within_m else _time_to_travel(reach_m - within_m, reach_m, speed, decel)
+    descended, _ = _cruise_then_brake(np.maximum(delta_s - t_descend, 0.0), drop_m, descent, decel)
     heading = horizontal / reach_m if reach_m > 0.0 else np.zeros(3)
     positions = travelled[:, None] * heading + descended[:, None] * np.array([0.0, 1.0, 0.0])
     return _poses(positions, np.zeros_like(delta_s))
@@ -567,7 +591,8 @@ MANEUVERS: Mapping[str, _ManeuverSpec] = MappingProxyType({
     "s_shape": _ManeuverSpec(_s_shape, frozenset({"direction", "speed_m_s", "amplitude_m"}), _TARGET_NONE),
     "pass_object": _ManeuverSpec(_pass_object, frozenset({"side", "target_c", "speed_m_s", "clearance_m"}), _TARGET_REQUIRED),
     "approach": _ManeuverSpec(_approach, frozenset({"target_c", "speed_m_s", "standoff_m", "decel_m_s2"}), _TARGET_REQUIRED),
-    "land": _ManeuverSpec(_land, frozenset({"target_c", "speed_m_s", "descent_speed_m_s", "decel_m_s2"}), _TARGET_REQUIRED),
+    "land": _ManeuverSpec(_land, frozenset({"target_c", "speed_m_s", "descent_speed_m_s", "decel_m_s2", "descend_within_m"}),
+                          _TARGET_REQUIRED),
 })
 """Scripted maneuvers by name, each with the parameters it accepts."""
 

@@ -100,13 +100,19 @@ def test_maneuver_is_a_valid_proposal_with_proper_level_rotations(maneuver):
     Proposal(poses)  # the core's own checks
 
 
-@pytest.mark.parametrize("maneuver", ["s_shape", "pass_object", "forward_turn"])
+@pytest.mark.parametrize("maneuver", ["s_shape", "forward_turn"])
 def test_heading_follows_the_path(maneuver):
     delta = np.linspace(0.0, HORIZON_S, 2001)
     poses = poses_of(maneuver, delta, **EXAMPLES[maneuver])
     velocity = np.gradient(positions(poses), delta, axis=0)
     direction = velocity / np.linalg.norm(velocity, axis=1, keepdims=True)
     np.testing.assert_allclose(direction[1:-1], optical_axes(poses)[1:-1], atol=2e-4)
+
+
+def test_a_pass_sidesteps_with_the_heading_kept():
+    poses = poses_of("pass_object", **EXAMPLES["pass_object"])
+    assert np.ptp(positions(poses)[:, 0]) > 0.5  # it does move sideways
+    np.testing.assert_allclose(poses[:, :3, :3], np.broadcast_to(np.eye(3), (39, 3, 3)), atol=0.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -254,6 +260,53 @@ def test_pass_moves_sideways_only_when_needed():
     np.testing.assert_allclose(p[:, 0], 0.0, atol=1e-15)
 
 
+def test_a_pass_continued_from_alongside_goes_straight_on_when_clear():
+    # The vehicle is already 1.5 m left of the object (object on its right), half a metre short.
+    p = positions(poses_of("pass_object", side="left", target_c=(1.5, 0.0, 0.5), clearance_m=1.5))
+    np.testing.assert_allclose(p[:, 0], 0.0, atol=1e-15)
+    assert p[-1, 2] == pytest.approx(5.0)
+
+
+def test_a_pass_with_the_object_behind_goes_straight_on():
+    p = positions(poses_of("pass_object", side="right", target_c=(0.0, 0.0, -2.0), clearance_m=1.5))
+    np.testing.assert_allclose(p[:, 0], 0.0, atol=1e-15)
+
+
+@pytest.mark.parametrize("object_z", [1.0, 2.0, 2.9])
+def test_a_pass_begun_too_close_moves_out_over_a_ramp_of_clearance_and_keeps_it_after(object_z):
+    clearance = 1.5
+    target = np.array([0.5, 0.0, object_z])
+    delta = np.linspace(0.0, HORIZON_S, 4001)
+    poses = poses_of("pass_object", delta, side="left", target_c=tuple(target), clearance_m=clearance, speed_m_s=1.0)
+    p = positions(poses)
+    slope = np.abs(np.diff(p[:, 0]) / np.diff(p[:, 2]))
+    # smootherstep's steepest slope is 15/8 of the mean over the ramp (offset 1 m over 1.5 m)
+    assert slope.max() <= 15.0 / 8.0 * 1.0 / clearance + 1e-6
+    ramp_end = max(object_z - clearance, clearance)
+    after = p[:, 2] >= ramp_end
+    distance = np.linalg.norm(horizontal(p[after] - target), axis=1)
+    assert distance.min() >= clearance - 1e-9
+
+
+def test_consecutive_requests_along_a_pass_agree_on_the_line():
+    """Re-requesting from points of the first pass (in the frame of the camera there) asks for
+    the same line alongside the object: continuing proposals keep the line the first one chose."""
+    target = np.array([0.0, 0.0, 8.0])
+    clearance = 1.5
+    first = poses_of("pass_object", np.linspace(0.0, 12.0, 1201), side="left", target_c=tuple(target),
+                     clearance_m=clearance)
+    line_x = positions(first)[np.argmin(np.abs(positions(first)[:, 2] - target[2])), 0]
+    assert line_x == pytest.approx(-clearance)
+    for k in range(0, 851, 50):  # up to half a metre beyond the object
+        T_0_k = first[k]
+        target_k = T_0_k[:3, :3].T @ (target - T_0_k[:3, 3])
+        ahead = positions(poses_of("pass_object", np.linspace(0.0, 12.0, 1201), side="left",
+                                   target_c=tuple(target_k), clearance_m=clearance))
+        alongside = ahead[np.argmin(np.abs(ahead[:, 2] - target_k[2]))]
+        # the same world line x = -clearance, seen from pose k
+        assert alongside[0] + T_0_k[0, 3] == pytest.approx(line_x, abs=1e-9), k
+
+
 def test_approach_stops_at_the_standoff_facing_the_target():
     target = np.array([1.0, 0.5, 6.0])
     poses = poses_of("approach", target_c=tuple(target), standoff_m=2.0, speed_m_s=1.5)
@@ -266,14 +319,30 @@ def test_approach_stops_at_the_standoff_facing_the_target():
     np.testing.assert_allclose(horizontal(optical_axes(poses)[-1]), bearing, atol=1e-9)
 
 
-def test_land_goes_above_the_pad_then_down_onto_it():
+def test_land_with_descend_within_zero_goes_above_the_pad_then_down_onto_it():
     pad = np.array([0.5, 1.0, 1.5])
-    p = positions(poses_of("land", target_c=tuple(pad), descent_speed_m_s=1.0))
+    p = positions(poses_of("land", target_c=tuple(pad), descent_speed_m_s=1.0, descend_within_m=0.0))
     np.testing.assert_allclose(p[-1], pad, atol=1e-9)
     assert np.all(np.diff(p[:, 1]) >= 0.0)  # never climbs
     descending = p[:, 1] > 0.0
     assert descending.any() and not descending[0]
     np.testing.assert_allclose(horizontal(p[descending]), np.broadcast_to(horizontal(pad), (descending.sum(), 2)), atol=1e-12)
+
+
+@pytest.mark.parametrize("within_m", [0.5, 1.0, 2.0, 10.0])
+def test_land_descends_from_where_the_pad_is_within_descend_within_m(within_m):
+    pad = np.array([2.0, 1.5, 3.0])
+    delta = np.linspace(0.0, 12.0, 6001)
+    p = positions(poses_of("land", delta, target_c=tuple(pad), descend_within_m=within_m))
+    np.testing.assert_allclose(p[-1], pad, atol=1e-9)
+    remaining = np.linalg.norm(horizontal(pad - p), axis=1)
+    level = p[:, 1] <= 0.0
+    # level exactly while the pad is further than within_m (to the grid's step), down after
+    first_descending = int(np.argmin(level))
+    assert np.all(level[:first_descending]) and not np.any(level[first_descending:])
+    assert remaining[first_descending] <= within_m + 1e-3
+    assert first_descending == 1 or remaining[first_descending - 1] >= within_m - 1e-3
+    assert np.all(np.diff(p[:, 1]) >= 0.0) and np.all(np.diff(remaining) <= 1e-12)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -534,7 +603,7 @@ def test_both_sources_are_proposal_sources(tmp_path):
         ("orbit", {"direction": "left", "radius_m": 3.0, "speed_m_s": 1.0, "angular_speed_rad_s": 0.2},
          InvalidArgumentError),
         ("pass_object", {"side": "left"}, InvalidArgumentError),
-        ("pass_object", {"side": "left", "target_c": (0.0, 0.0, 1.0), "clearance_m": 1.5}, InvalidArgumentError),
+        ("pass_object", {"side": "middle", "target_c": (0.0, 0.0, 4.0)}, InvalidArgumentError),
         ("approach", {"target_c": (0.0, 0.0, 3.0), "standoff_m": -1.0}, InvalidArgumentError),
         ("land", {"target_c": (0.0, -1.0, 2.0)}, InvalidArgumentError),
     ],

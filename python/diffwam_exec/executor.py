@@ -1,0 +1,190 @@
+"""The executor's functional core: one mission flown with the FastDreamer scheduler.
+
+``MissionExecutor`` ties together what a flight needs between the autopilot link and the
+proposal source, with no threads, sockets or clocks of its own (the shell feeds it events with
+the executor clock's ``now_s``):
+
+* ``on_pose``: a body pose ``T_w_b`` (world NED, body FRD) at ``t_s`` from the state estimate:
+  goes into the pose history (capture-time lifting) and to the mission manager, whose verified
+  progress alone completes stages;
+* ``on_estimate``: the latest p, v, a estimate (the handoff planner's boundary state);
+* ``on_frame``: an image captured at ``t_capture_s``: if the scheduler admits a request, the
+  rewriter turns the active stage into a condition in the capture camera frame and a
+  ``ProposalRequest`` comes back for the shell to hand to the source;
+* ``on_result``: a ``ProposalResult`` for a request: the scheduler plans its handoff;
+* ``on_tick``: a control tick: the scheduler activates, times out, falls back; the setpoint is
+  the committed reference sampled at ``now_s``.
+
+Every decision goes through the recorder (``recorder.Recorder``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from diffwam_exec.core import PoseHistory, Reference
+from diffwam_exec.errors import InvalidArgumentError, OutOfRangeError
+from diffwam_exec.fallback import MotionState, brake_and_hold
+from diffwam_exec.geometry import CameraExtrinsic, Pose
+from diffwam_exec.latency import COMMUNICATION, STAGES, LatencyModel
+from diffwam_exec.lifting import lift_proposal_at_capture
+from diffwam_exec.mission import MissionManager, PromptRewriter, RuleBasedRewriter, StageCompletion
+from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, NullRecorder, Recorder
+from diffwam_exec.scheduler import Activated, FallbackEntered, Scheduler, SchedulerConfig
+from diffwam_exec.sources import STATUS_OK, Condition, ProposalResult
+from diffwam_exec.state_estimation import StateEstimate
+from diffwam_exec.trajectory import ReferenceSample, TrackingModel, sample_reference
+
+
+@dataclass(frozen=True)
+class ProposalRequest:
+    """What the shell hands to the proposal source: ``source.request(image, t_capture_s,
+    condition)``, and the result back with ``request_id``."""
+
+    request_id: int
+    image: object
+    t_capture_s: float
+    condition: Condition
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One control tick's outcome: the ``setpoint`` to send and the scheduler's actions
+    (``Activated`` / ``FallbackEntered``)."""
+
+    setpoint: ReferenceSample
+    actions: tuple
+
+
+def hold_plan(estimate: StateEstimate, yaw_rad: float, t_s: float, config: SchedulerConfig) -> Reference:
+    """The initial plan: brake from the estimated state at ``t_s`` and hover (the fallback)."""
+    state = MotionState(estimate.s[0:3], estimate.s[3:6], estimate.s[6:9], yaw_rad, 0.0)
+    return brake_and_hold(state, t_s, config.handoff.limits, config.hold_s).reference
+
+
+class MissionExecutor:
+    """See the module docstring. Construct with the first pose and estimate (the initial plan is
+    a hold where the vehicle is); ``extrinsic`` is the camera's ``B_T_C``."""
+
+    def __init__(self, mission: MissionManager, extrinsic: CameraExtrinsic, t_s: float, T_w_b, estimate: StateEstimate,
+                 rewriter: PromptRewriter | None = None, latency: LatencyModel | None = None,
+                 model: TrackingModel | None = None, config: SchedulerConfig | None = None,
+                 recorder: Recorder | None = None, history_capacity: int = 4096,
+                 history_tolerance_s: float = 0.02) -> None:
+        if not isinstance(mission, MissionManager):
+            raise InvalidArgumentError(f"mission must be a MissionManager, got {type(mission).__name__}")
+        self.mission = mission
+        self.extrinsic = extrinsic
+        self.rewriter = RuleBasedRewriter() if rewriter is None else rewriter
+        self.config = SchedulerConfig() if config is None else config
+        self.recorder = NullRecorder() if recorder is None else recorder
+        self.history = PoseHistory(history_capacity, history_tolerance_s)
+        self.conditions: list[Condition] = []  # sent so far, oldest first (the rewriter's history)
+        self._scheduler: Scheduler | None = None  # made below, once the first pose is in
+        self._estimate: StateEstimate | None = None
+        self.t_start_s = float(t_s)
+        self.on_estimate(estimate)
+        self.on_pose(t_s, T_w_b)
+        initial = hold_plan(estimate, Pose(np.asarray(T_w_b, dtype=np.float64)).yaw_ned, t_s, self.config)
+        self._scheduler = Scheduler(initial, LatencyModel() if latency is None else latency,
+                                   TrackingModel.second_order() if model is None else model,
+                                   self._lift, self._latest_estimate, self.config, mission.mission_id,
+                                   recorder=self.recorder)
+
+    # -- inputs from the state estimate ----------------------------------------------------------
+
+    def on_estimate(self, estimate: StateEstimate) -> None:
+        if not isinstance(estimate, StateEstimate):
+            raise InvalidArgumentError(f"estimate must be a StateEstimate, got {type(estimate).__name__}")
+        self._estimate = estimate
+
+    def on_pose(self, t_s: float, T_w_b) -> tuple[StageCompletion, ...]:
+        """Body pose ``T_w_b`` (4, 4) at ``t_s``: into the pose history, then the mission.
+        Returns the stage completed, if any (the scheduler is told at once)."""
+        pose = Pose(np.asarray(T_w_b, dtype=np.float64))  # validated before anything changes
+        self.history.push(t_s, pose.matrix)
+        completions = self.mission.update(t_s, pose.p, pose.yaw_ned)
+        for completion in completions:
+            self.recorder.write(STAGE, t_s, {"event": "completed", "stage_index": completion.stage_index,
+                                             "maneuver": completion.maneuver})
+            if self.mission.completed:
+                self.recorder.write(STAGE, t_s, {"event": "mission_completed", "mission_id": self.mission.mission_id})
+            if self._scheduler is not None:
+                self._scheduler.on_stage_change(t_s, self.mission.active_index)
+        return completions
+
+    @property
+    def scheduler(self) -> Scheduler:
+        return self._scheduler
+
+    # -- proposals -------------------------------------------------------------------------------
+
+    def on_frame(self, now_s: float, t_capture_s: float, image: object) -> list[ProposalRequest]:
+        """A frame captured at ``t_capture_s`` (inside the pose history), available at ``now_s``.
+        Nothing is requested once the mission is complete."""
+        if self.mission.completed:
+            return []
+        T_w_b = self.history.at(t_capture_s)  # OutOfRangeError before the scheduler commits to anything
+        T_w_c = T_w_b @ self.extrinsic.T_b_c.matrix
+        condition = self.rewriter.rewrite(image, self.mission, tuple(self.conditions), T_w_c)
+        requests = []
+        for launch in self.scheduler.on_frame(now_s, t_capture_s):
+            self.conditions.append(condition)
+            self.recorder.write(LAUNCH, now_s, {"request_id": launch.request_id, "t_capture_s": t_capture_s,
+                                                "maneuver": condition.maneuver, "params": dict(condition.params),
+                                                "stage_index": condition.stage_index, "T_w_c": T_w_c})
+            requests.append(ProposalRequest(launch.request_id, image, t_capture_s, condition))
+        return requests
+
+    def on_result(self, now_s: float, request_id: int, result: ProposalResult) -> None:
+        """The source's answer to ``request_id``, ready at ``now_s``. The latency model learns
+        the source's stage timings plus, as communication, whatever of now_s - u_n the source's
+        own latency does not account for (queueing, transport); the executor's input, output,
+        planner and validation stages are not measured here and count 0."""
+        if not isinstance(result, ProposalResult):
+            raise InvalidArgumentError(f"result must be a ProposalResult, got {type(result).__name__}")
+        if result.status == STATUS_OK:
+            self.recorder.write(PROPOSAL, now_s, {"request_id": request_id, "t_capture_s": result.t_capture_s,
+                                                  "delta_s": result.proposal.delta_s,
+                                                  "poses_cn_ck": result.proposal.poses_cn_ck})
+        record = self._scheduler.open_request(request_id)
+        timings = None
+        if result.stage_timings_s and record is not None:
+            timings = dict.fromkeys(STAGES, 0.0)
+            timings.update(result.stage_timings_s)
+            timings[COMMUNICATION] = max(0.0, now_s - record.t_launch_s - result.latency_s)
+        ok = result.status == STATUS_OK
+        self._scheduler.on_result(now_s, request_id, result.proposal if ok else None, timings,
+                                  "" if ok else f"{result.status}: {result.error}")
+
+    # -- control ---------------------------------------------------------------------------------
+
+    def on_tick(self, now_s: float) -> Tick:
+        """Scheduler actions at ``now_s``, then the committed reference there. The committed
+        plan always covers ``now_s`` (the fallback holds for ``hold_s``); if it ever did not,
+        ``OutOfRangeError`` says so rather than sending something unvalidated."""
+        actions = tuple(self.scheduler.on_tick(now_s))
+        committed = self.scheduler.committed
+        if not committed.start_s - 1e-9 <= now_s <= committed.expiry_s:
+            raise OutOfRangeError(f"no committed reference at {now_s} s: plan covers "
+                                  f"[{committed.start_s}, {committed.expiry_s}] s")
+        return Tick(sample_reference(committed, min(max(now_s, committed.start_s), committed.expiry_s)), actions)
+
+    def finish(self, now_s: float) -> dict:
+        """End of flight: open requests are closed; returns the scheduler's summary with the
+        mission's stage history."""
+        self.scheduler.finish(now_s)
+        summary = self.scheduler.summary(self.t_start_s, now_s)
+        summary["stages_completed"] = [c.stage_index for c in self.mission.history]
+        summary["mission_completed"] = self.mission.completed
+        return summary
+
+    # -- internals --------------------------------------------------------------------------------
+
+    def _lift(self, proposal, t_capture_s: float):
+        return lift_proposal_at_capture(proposal, self.extrinsic, self.history, t_capture_s)
+
+    def _latest_estimate(self) -> StateEstimate:
+        return self._estimate

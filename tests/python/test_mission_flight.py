@@ -1,0 +1,165 @@
+"""A whole multi-stage mission through the executor core: mission manager, rule-based rewriter,
+scripted source (with model-like errors, at DiffWAM-Flash latency), scheduler, handoff planner
+and fallback, on a simulated clock (diffwam_exec.mission_flight)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from diffwam_exec.errors import NotRotationError, OutOfRangeError
+from diffwam_exec.limits import MotionLimits
+from diffwam_exec.mission import ScriptedStageSource, Stage
+from diffwam_exec.mission_flight import MissionFlight, body_pose
+from diffwam_exec.recorder import FALLBACK, LAUNCH, PLAN, PROPOSAL, REQUEST, STAGE, MemoryRecorder
+from diffwam_exec.sources import Imperfections, LatencyDistribution, ScriptedSource
+
+TREE_W = (8.0, 0.0, -2.0)   # 8 m north, at flight altitude
+MAT_W = (16.0, 0.0, 0.0)    # on the ground beyond it
+TICK_S = 0.02
+
+
+def pass_then_land() -> list[Stage]:
+    return [Stage("pass_object", {"target_w": TREE_W, "target_id": "tree", "side": "left"}),
+            Stage("land", {"target_w": MAT_W, "target_id": "yellow mat"})]
+
+
+def fly(seed: int, imperfections=None, latency=None, stages=None, max_s: float = 90.0):
+    recorder = MemoryRecorder()
+    source = ScriptedStageSource(ScriptedSource(seed, latency, Imperfections.model_like() if imperfections is None
+                                                else imperfections))
+    flight = MissionFlight(stages or pass_then_land(), source, start_ned=(0.0, 0.0, -2.0), tick_s=TICK_S,
+                           recorder=recorder, mission_id=f"pass-and-land-{seed}")
+    summary = flight.run(max_s)
+    return flight, summary, recorder
+
+
+@pytest.fixture(scope="module", params=[0, 1, 2])
+def flown(request):
+    return fly(request.param)
+
+
+def test_the_mission_completes_its_stages_in_order(flown):
+    flight, summary, recorder = flown
+    assert summary["mission_completed"] and summary["stages_completed"] == [0, 1]
+    events = [m for _, m in recorder.on(STAGE)]
+    assert [e.get("stage_index") for e in events if e["event"] == "completed"] == [0, 1]
+    assert events[-1]["event"] == "mission_completed"
+    assert flight.mission.history[0].t_s < flight.mission.history[1].t_s
+
+
+def test_the_tree_is_passed_on_the_left_and_the_vehicle_lands_on_the_mat(flown):
+    flight, _, _ = flown
+    p = flight.log.positions_ned()
+    # Crossing the tree's east-west line: west of it (left, heading north), within the band.
+    k = int(np.argmax(p[:, 0] >= TREE_W[0]))
+    assert 0.5 <= TREE_W[1] - p[k, 1] <= 2.5
+    assert np.min(np.hypot(p[:, 0] - TREE_W[0], p[:, 1] - TREE_W[1])) >= 0.5  # never into the tree
+    t_landed = flight.mission.history[1].t_s
+    at_landing = p[int(round(t_landed / TICK_S))]
+    assert math.hypot(at_landing[0] - MAT_W[0], at_landing[1] - MAT_W[1]) <= 0.5
+    assert MAT_W[2] - at_landing[2] <= 0.3
+
+
+def test_every_request_ends_in_one_recorded_outcome_in_timestamp_order(flown):
+    flight, summary, recorder = flown
+    records = [m for _, m in recorder.on(REQUEST)]
+    assert sorted(r["request_id"] for r in records) == list(range(summary["requests"]))
+    launched = [m["request_id"] for _, m in recorder.on(LAUNCH)]
+    assert launched == list(range(summary["requests"]))
+    assert sum(summary["outcomes"].values()) == summary["requests"] >= 10
+    accepted = [r for r in records if r["outcome"] == "accepted"]
+    assert len(accepted) >= 0.8 * len(records)
+    for r in accepted:  # t_n <= u_n <= r_n <= t_h <= activation <= e_n - R
+        assert r["t_capture_s"] <= r["t_launch_s"] <= r["t_ready_s"] <= r["t_handoff_s"] + 1e-9
+        assert r["t_handoff_s"] <= r["t_activated_s"] < r["t_handoff_s"] + TICK_S + 1e-9
+        assert r["t_handoff_s"] <= r["t_expiry_s"] - r["reserve_s"] + 1e-9
+
+
+def test_no_result_for_a_stage_no_longer_active_activates(flown):
+    flight, _, recorder = flown
+    completions = [(t, m["stage_index"]) for t, m in recorder.on(STAGE) if m["event"] == "completed"]
+
+    def stage_at(t_s: float) -> int:
+        return sum(1 for t_done, _ in completions if t_done <= t_s)
+
+    for record in (m for _, m in recorder.on(REQUEST)):
+        if record["outcome"] == "accepted":
+            assert record["stage_index"] == stage_at(record["t_activated_s"])
+        if record["outcome"] == "superseded":
+            assert "stage" in record["reason"] or "plan" in record["reason"]
+    plans = [m for _, m in recorder.on(PLAN)]
+    handoffs = [m["request_id"] for m in plans if m["why"] == "handoff"]
+    assert handoffs == [m["request_id"] for _, m in recorder.on(REQUEST) if m["outcome"] == "accepted"]
+    assert plans[0]["why"] == "initial"
+    assert len(recorder.on(PROPOSAL)) >= len(handoffs)
+
+
+def test_the_setpoints_never_jump_beyond_what_the_limits_allow_in_a_tick(flown):
+    flight, _, _ = flown
+    limits = MotionLimits()
+    p, v = flight.log.positions_ned(), flight.log.velocities_ned()
+    assert np.all(np.abs(np.diff(p, axis=0)) <= limits.velocity[:3] * TICK_S * 1.01 + 1e-9)
+    assert np.all(np.abs(np.diff(v, axis=0)) <= limits.acceleration[:3] * TICK_S * 1.01 + 1e-9)
+    assert np.all(np.abs(v) <= limits.velocity[:3] * 1.01)
+
+
+def test_perfect_proposals_fly_the_mission_without_waiting():
+    flight, summary, _ = fly(5, imperfections=Imperfections())
+    assert summary["mission_completed"]
+    assert summary["waiting_fraction"] == 0.0
+    assert summary["outcomes"]["rejected"] == 0 and summary["outcomes"]["missed_handoff"] == 0
+
+
+def test_a_source_that_never_answers_leaves_the_vehicle_holding_and_the_mission_open():
+    silent = LatencyDistribution(timeout_probability=1.0)
+    flight, summary, recorder = fly(3, latency=silent, max_s=20.0)
+    assert not summary["mission_completed"] and summary["stages_completed"] == []
+    assert summary["outcomes"]["unfinished"] == summary["requests"] >= 2
+    p = flight.log.positions_ned()
+    np.testing.assert_allclose(p, np.broadcast_to([0.0, 0.0, -2.0], p.shape), atol=1e-9)  # never moved
+    assert [m["why"] for _, m in recorder.on(PLAN)] == ["initial"]
+
+
+def test_when_the_source_stops_answering_mid_mission_the_fallback_brakes_and_holds():
+    class StopsAfter:
+        def __init__(self, inner, answers):
+            self.inner, self.answers = inner, answers
+
+        def request(self, image, t_capture_s, condition):
+            result = self.inner.request(image, t_capture_s, condition)
+            self.answers -= 1
+            if self.answers >= 0:
+                return result
+            from diffwam_exec.sources import STATUS_TIMEOUT, ProposalResult
+            return ProposalResult(STATUS_TIMEOUT, None, t_capture_s, 2.0, error="source stopped")
+
+    source = StopsAfter(ScriptedStageSource(ScriptedSource(4)), 4)
+    recorder = MemoryRecorder()
+    flight = MissionFlight(pass_then_land(), source, tick_s=TICK_S, recorder=recorder)
+    summary = flight.run(25.0)
+    entered = [(t, m) for t, m in recorder.on(FALLBACK) if m["event"] == "entered"]
+    assert entered, "the fallback was never entered"
+    t_fallback = entered[0][0]
+    v = flight.log.velocities_ned()
+    t = flight.log.times_s()
+    assert np.linalg.norm(v[t < t_fallback - 0.5][-1]) > 0.5  # it was flying
+    assert np.all(np.linalg.norm(v[t > t_fallback + 3.0], axis=1) < 1e-9)  # braked and holds
+    assert not summary["mission_completed"]
+
+
+def test_bad_input_to_the_executor_raises_and_leaves_its_state_alone():
+    flight, _, _ = fly(0, max_s=3.0)
+    executor = flight.executor
+    history_length = len(executor.history)
+    records = len(executor.scheduler.records)
+    bad = body_pose(np.zeros(3), 0.0)
+    bad[:3, :3] *= 1.1
+    with pytest.raises(NotRotationError):
+        executor.on_pose(flight.now_s + 0.01, bad)
+    assert len(executor.history) == history_length
+    with pytest.raises(OutOfRangeError):
+        executor.on_frame(flight.now_s, flight.now_s - 1000.0, None)  # capture long before the history
+    assert len(executor.scheduler.records) == records
