@@ -82,6 +82,10 @@ class MissionExecutor:
         self.recorder = NullRecorder() if recorder is None else recorder
         self.history = PoseHistory(history_capacity, history_tolerance_s)
         self.conditions: list[Condition] = []  # sent so far, oldest first (the rewriter's history)
+        # Requests are launched only while engaged (the autopilot follows our setpoints) and
+        # the state estimate is good; the shell decides both.
+        self.engaged = True
+        self.estimate_ok = True
         self._scheduler: Scheduler | None = None  # made below, once the first pose is in
         self._estimate: StateEstimate | None = None
         self.t_start_s = float(t_s)
@@ -123,8 +127,9 @@ class MissionExecutor:
 
     def on_frame(self, now_s: float, t_capture_s: float, image: object) -> list[ProposalRequest]:
         """A frame captured at ``t_capture_s`` (inside the pose history), available at ``now_s``.
-        Nothing is requested once the mission is complete."""
-        if self.mission.completed:
+        Nothing is requested once the mission is complete, while not engaged or while the
+        estimate is lost."""
+        if self.mission.completed or not self.engaged or not self.estimate_ok:
             return []
         T_w_b = self.history.at(t_capture_s)  # OutOfRangeError before the scheduler commits to anything
         T_w_c = T_w_b @ self.extrinsic.T_b_c.matrix
@@ -158,6 +163,17 @@ class MissionExecutor:
         ok = result.status == STATUS_OK
         self._scheduler.on_result(now_s, request_id, result.proposal if ok else None, timings,
                                   "" if ok else f"{result.status}: {result.error}")
+
+    def on_estimate_lost(self, now_s: float, reason: str) -> FallbackEntered | None:
+        """The estimate (or the link) is lost: enter the fallback now and launch nothing until
+        ``on_estimate_restored``. Returns the fallback entered (None if already in it)."""
+        self.estimate_ok = False
+        return self._scheduler.enter_fallback(now_s, reason)
+
+    def on_estimate_restored(self, now_s: float) -> None:
+        """Good estimates again: requests may be launched; the fallback stays committed until a
+        proposal takes over from it."""
+        self.estimate_ok = True
 
     # -- control ---------------------------------------------------------------------------------
 

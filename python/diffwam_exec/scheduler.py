@@ -274,6 +274,14 @@ class Scheduler:
             actions.append(self._enter_fallback(now_s, "no valid update by e - R"))
         return actions
 
+    def enter_fallback(self, now_s: float, reason: str) -> FallbackEntered | None:
+        """Enter the fallback now (the state estimate or the link is lost): brake from the
+        committed reference at ``now_s`` and hold. A plan waiting for its t_h is then planned
+        against a plan no longer committed and is superseded at t_h. None if already in it."""
+        if self.in_fallback:
+            return None
+        return self._enter_fallback(now_s, reason)
+
     def on_stage_change(self, now_s: float, stage_index: int) -> None:
         """The mission moved to ``stage_index``: results of requests launched for another stage
         never activate (they are recorded as superseded)."""

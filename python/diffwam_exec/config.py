@@ -1,0 +1,236 @@
+"""The executor's TOML configuration (``diffwam-exec --config FILE``).
+
+Every key is optional (the defaults below are the built-in ones); an unknown section or key, a
+value of the wrong type or out of range is an error naming the key (``ConfigError``). Units are
+in the key names. Example (all defaults except the mission)::
+
+    [link]
+    heartbeat_timeout_s = 10.0     # no autopilot heartbeat by then: exit 3
+    estimate_timeout_s = 5.0       # no position estimate by then: exit 4
+    telemetry_loss_s = 0.5         # no accepted position for this long: fallback (brake, hold)
+    telemetry_abort_s = 10.0       # lost this long: stop streaming, the autopilot's failsafe acts; exit 5
+    request_offboard = true        # switch PX4 to OFFBOARD / ArduPilot to GUIDED once streaming
+    arm = false                    # arm (MAV_CMD_COMPONENT_ARM_DISARM) after the mode switch
+    takeoff_altitude_m = 0.0       # > 0: ArduPilot MAV_CMD_NAV_TAKEOFF to this height first
+    land_at_end = true             # MAV_CMD_NAV_LAND once a mission ending in "land" completes
+
+    [rates]
+    setpoint_hz = 50.0             # SET_POSITION_TARGET_LOCAL_NED stream (PX4 needs > 2 Hz)
+    telemetry_hz = 50.0            # requested LOCAL_POSITION_NED / ATTITUDE_QUATERNION rate
+    progress_s = 1.0               # terminal progress line period (0: none)
+
+    [limits]                       # MotionLimits: per axis north, east, down; then yaw
+    max_velocity_m_s = [5.0, 5.0, 2.0]
+    max_acceleration_m_s2 = [3.0, 3.0, 2.0]
+    max_jerk_m_s3 = [10.0, 10.0, 10.0]
+    max_yaw_rate_rad_s = 1.5
+
+    [camera]                       # B_T_C: a forward camera, pitched down, at a lever arm
+    pitch_down_deg = 0.0
+    lever_arm_b_m = [0.0, 0.0, 0.0]
+
+    [source]
+    kind = "scripted"              # "scripted" (closed-form maneuvers) or "recorded" (path = ...npz)
+    seed = 0
+    latency_p50_s = 1.080          # DiffWAM-Flash on AGX Thor
+    latency_p95_s = 1.101
+    failure_probability = 0.0
+    timeout_probability = 0.0
+    imperfections = "model_like"   # or "none"
+
+    [mission]
+    name = "demo"                  # a built-in mission (see missions.py), or give stages:
+    # [[mission.stages]]
+    # maneuver = "pass_object"
+    # target_w = [8.0, 0.0, -2.0]
+    # side = "left"
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+
+from diffwam_exec.errors import InvalidArgumentError
+from diffwam_exec.limits import MotionLimits
+
+
+class ConfigError(InvalidArgumentError):
+    """A configuration file that cannot be used; the message names the file and key."""
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    heartbeat_timeout_s: float = 10.0
+    estimate_timeout_s: float = 5.0
+    telemetry_loss_s: float = 0.5
+    telemetry_abort_s: float = 10.0
+    request_offboard: bool = True
+    arm: bool = False
+    takeoff_altitude_m: float = 0.0
+    land_at_end: bool = True
+
+
+@dataclass(frozen=True)
+class RatesConfig:
+    setpoint_hz: float = 50.0
+    telemetry_hz: float = 50.0
+    progress_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    pitch_down_deg: float = 0.0
+    lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    kind: str = "scripted"
+    path: str = ""
+    seed: int = 0
+    latency_p50_s: float = 1.080
+    latency_p95_s: float = 1.101
+    failure_probability: float = 0.0
+    timeout_probability: float = 0.0
+    imperfections: str = "model_like"
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    name: str = "demo"
+    stages: tuple[Mapping[str, object], ...] = ()
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    link: LinkConfig = field(default_factory=LinkConfig)
+    rates: RatesConfig = field(default_factory=RatesConfig)
+    limits: MotionLimits = field(default_factory=MotionLimits)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    source: SourceConfig = field(default_factory=SourceConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
+
+
+_POSITIVE = {"heartbeat_timeout_s", "estimate_timeout_s", "telemetry_loss_s", "telemetry_abort_s", "setpoint_hz",
+             "telemetry_hz", "latency_p50_s", "latency_p95_s"}
+_NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed"}
+_PROBABILITY = {"failure_probability", "timeout_probability"}
+_CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("model_like", "none")}
+
+
+def _value(where: str, name: str, value: object, default: object) -> object:
+    """``value`` checked against the type of ``default`` and the range rules of ``name``."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}.{name} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}.{name} must be an integer, got {value!r}")
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{where}.{name} must be a finite number, got {value!r}")
+        value = float(value)
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}.{name} must be a string, got {value!r}")
+        if name in _CHOICES and value not in _CHOICES[name]:
+            raise ConfigError(f"{where}.{name} must be one of {_CHOICES[name]}, got {value!r}")
+        return value
+    elif isinstance(default, tuple):
+        if (not isinstance(value, list) or len(value) != len(default)
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
+            raise ConfigError(f"{where}.{name} must be a list of {len(default)} finite numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+    if name in _POSITIVE and not value > 0:
+        raise ConfigError(f"{where}.{name} must be > 0, got {value!r}")
+    if name in _NON_NEGATIVE and not value >= 0:
+        raise ConfigError(f"{where}.{name} must be >= 0, got {value!r}")
+    if name in _PROBABILITY and not 0.0 <= value <= 1.0:
+        raise ConfigError(f"{where}.{name} must be in [0, 1], got {value!r}")
+    return value
+
+
+def _section(where: str, table: object, default):
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"[{where}] must be a table, got {table!r}")
+    known = {f.name: f for f in fields(default)}
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise ConfigError(f"[{where}]: unknown keys {unknown}; known: {sorted(known)}")
+    changes = {name: _value(where, name, value, getattr(default, name)) for name, value in table.items()}
+    return replace(default, **changes)
+
+
+def _limits(table: object) -> MotionLimits:
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"[limits] must be a table, got {table!r}")
+    known = {f.name for f in fields(MotionLimits)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ConfigError(f"[limits]: unknown keys {unknown}; known: {sorted(known)}")
+    try:
+        return MotionLimits(**{k: tuple(v) if isinstance(v, list) else v for k, v in table.items()})
+    except (InvalidArgumentError, TypeError, ValueError) as error:
+        raise ConfigError(f"[limits]: {error}") from None
+
+
+def _mission(table: object) -> MissionConfig:
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"[mission] must be a table, got {table!r}")
+    unknown = sorted(set(table) - {"name", "stages"})
+    if unknown:
+        raise ConfigError(f"[mission]: unknown keys {unknown}; known: ['name', 'stages']")
+    name = table.get("name", "" if "stages" in table else "demo")
+    if not isinstance(name, str):
+        raise ConfigError(f"mission.name must be a string, got {name!r}")
+    stages = table.get("stages", [])
+    if not isinstance(stages, list) or not all(isinstance(s, Mapping) for s in stages):
+        raise ConfigError("mission.stages must be an array of tables ([[mission.stages]])")
+    for i, stage in enumerate(stages):
+        if not isinstance(stage.get("maneuver"), str):
+            raise ConfigError(f"mission.stages[{i}] needs maneuver = \"...\"")
+    return MissionConfig(name, tuple(dict(s) for s in stages))
+
+
+def parse_config(text: str, where: str = "<config>") -> ExecutorConfig:
+    """An ``ExecutorConfig`` from TOML ``text``; ``where`` names it in errors."""
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ConfigError(f"{where}: not valid TOML: {error}") from None
+    config = ExecutorConfig()
+    unknown = sorted(set(document) - {f.name for f in fields(ExecutorConfig)})
+    if unknown:
+        raise ConfigError(f"{where}: unknown sections {unknown}; known: {[f.name for f in fields(ExecutorConfig)]}")
+    try:
+        changes = {}
+        for name in ("link", "rates", "camera", "source"):
+            if name in document:
+                changes[name] = _section(name, document[name], getattr(config, name))
+        if "limits" in document:
+            changes["limits"] = _limits(document["limits"])
+        if "mission" in document:
+            changes["mission"] = _mission(document["mission"])
+    except ConfigError as error:
+        raise ConfigError(f"{where}: {error}") from None
+    config = replace(config, **changes)
+    if config.source.kind == "recorded" and not config.source.path:
+        raise ConfigError(f"{where}: source.kind = \"recorded\" needs source.path")
+    if config.source.latency_p95_s < config.source.latency_p50_s:
+        raise ConfigError(f"{where}: source.latency_p95_s must be >= latency_p50_s")
+    if config.link.telemetry_abort_s < config.link.telemetry_loss_s:
+        raise ConfigError(f"{where}: link.telemetry_abort_s must be >= telemetry_loss_s")
+    return config
+
+
+def load_config(path: str) -> ExecutorConfig:
+    try:
+        with open(path, "rb") as handle:
+            text = handle.read().decode("utf-8")
+    except OSError as error:
+        raise ConfigError(f"cannot read config {path}: {error.strerror}") from None
+    return parse_config(text, path)

@@ -1,0 +1,338 @@
+"""The MAVLink link to a PX4 or ArduPilot autopilot (pymavlink), as a companion computer.
+
+What it does, and nothing more (the executor decides what to send):
+
+* connects with pymavlink's connection strings (``udpin:HOST:PORT`` listens and answers the
+  peers it hears, ``udpout:HOST:PORT`` sends to a fixed address, ``udp:`` is pymavlink's
+  ``udpin``, ``tcp:HOST:PORT`` is a client, ``tcpin:`` a server, a serial device with a baud
+  rate), speaking MAVLink 2 from the first byte (``MAVLINK20=1`` before pymavlink is imported);
+* identifies itself as an onboard computer (component 191) with a 1 Hz heartbeat;
+* waits for the autopilot's heartbeat and tells PX4 from ArduPilot by its ``autopilot`` field;
+* commands with COMMAND_LONG and waits for the matching COMMAND_ACK;
+* maps the autopilot's boot time to the executor's clock (``TimeMapping``: TIMESYNC, or the
+  offset fitted from telemetry arrivals where the autopilot does not answer TIMESYNC);
+* sends SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration and yaw.
+
+Facts it relies on (checked against PX4 and ArduPilot, see issue 6): type_mask bits ignore
+fields; p + v + a + yaw is 2048 (yaw rate ignored) in MAV_FRAME_LOCAL_NED; PX4 OFFBOARD is
+MAV_CMD_DO_SET_MODE with param1 = 1, param2 = 6; ArduCopter GUIDED is custom mode 4.
+
+Thread safety: one thread receives (``receive``), any thread may send (sends are serialised by
+a lock); pymavlink's connection is otherwise not shared.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 from the start
+
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass
+
+from pymavlink import mavutil
+
+from diffwam_exec.clock import Clock
+from diffwam_exec.errors import InvalidArgumentError
+
+mavlink = mavutil.mavlink
+
+ONBOARD_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW = 2048  # only YAW_RATE ignored
+
+PX4 = "px4"
+ARDUPILOT = "ardupilot"
+
+# PX4 main modes (custom_mode = main << 16 | sub << 24); ArduCopter mode numbers.
+PX4_MAIN_MODE_POSCTL = 3
+PX4_MAIN_MODE_OFFBOARD = 6
+ARDUCOPTER_GUIDED = 4
+
+# Messages the executor uses, by id.
+LOCAL_POSITION_NED = 32
+ATTITUDE_QUATERNION = 31
+ODOMETRY = 331
+CAMERA_TRIGGER = 112
+
+
+class LinkError(RuntimeError):
+    """The link or the autopilot did not do what was asked; the message says what and why."""
+
+
+class NoHeartbeatError(LinkError):
+    """No heartbeat from an autopilot within the timeout."""
+
+
+class CommandRejectedError(LinkError):
+    """A COMMAND_LONG was answered with a result other than ACCEPTED, or not answered."""
+
+
+@dataclass(frozen=True)
+class AutopilotInfo:
+    """Who answered: ``kind`` is ``PX4`` or ``ARDUPILOT``; ``system_id``/``component_id`` its
+    MAVLink address; ``vehicle_type`` its MAV_TYPE."""
+
+    kind: str
+    system_id: int
+    component_id: int
+    vehicle_type: int
+
+
+@dataclass(frozen=True)
+class AutopilotMode:
+    """A decoded heartbeat: ``armed``, the raw ``custom_mode`` and, per autopilot, the mode: PX4
+    ``(main, sub)`` from the packed word, ArduPilot its mode number as ``(number, 0)``."""
+
+    armed: bool
+    custom_mode: int
+    mode: tuple[int, int]
+
+    def is_offboard(self, kind: str) -> bool:
+        """In the mode where the autopilot follows our setpoints (PX4 OFFBOARD, ArduPilot GUIDED)."""
+        return self.mode == ((PX4_MAIN_MODE_OFFBOARD, 0) if kind == PX4 else (ARDUCOPTER_GUIDED, 0))
+
+
+def decode_mode(kind: str, base_mode: int, custom_mode: int) -> AutopilotMode:
+    armed = bool(base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    if kind == PX4:
+        return AutopilotMode(armed, custom_mode, ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF))
+    return AutopilotMode(armed, custom_mode, (custom_mode, 0))
+
+
+def autopilot_kind(autopilot_field: int) -> str | None:
+    """PX4 or ARDUPILOT from HEARTBEAT.autopilot, None for anything else (a GCS, a camera)."""
+    if autopilot_field == mavlink.MAV_AUTOPILOT_PX4:
+        return PX4
+    if autopilot_field == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ARDUPILOT
+    return None
+
+
+class TimeMapping:
+    """Autopilot boot time (s) -> executor clock (s): t_exec = t_autopilot + offset.
+
+    From TIMESYNC round trips, the offset is (t_send + t_receive) / 2 - t_autopilot, exact when
+    the two legs take equally long; the sample with the shortest round trip in the last
+    ``window`` is used (the least queueing). Without TIMESYNC answers, it falls back to the
+    telemetry fit: arrival - stamp, whose minimum over the window is the offset plus the
+    shortest one-way delay (so the estimate errs late by that delay, a fraction of a ms on
+    loopback or a wired link)."""
+
+    def __init__(self, window: int = 32) -> None:
+        self._timesync: deque[tuple[float, float]] = deque(maxlen=window)  # (round trip, offset)
+        self._arrivals: deque[float] = deque(maxlen=window * 8)
+
+    @property
+    def synchronised(self) -> bool:
+        return bool(self._timesync or self._arrivals)
+
+    @property
+    def source(self) -> str:
+        return "timesync" if self._timesync else ("telemetry" if self._arrivals else "none")
+
+    def add_timesync(self, t_send_s: float, t_receive_s: float, t_autopilot_s: float) -> None:
+        round_trip = t_receive_s - t_send_s
+        if round_trip >= 0.0 and math.isfinite(t_autopilot_s):
+            self._timesync.append((round_trip, 0.5 * (t_send_s + t_receive_s) - t_autopilot_s))
+
+    def add_arrival(self, t_arrival_s: float, t_autopilot_s: float) -> None:
+        if math.isfinite(t_autopilot_s):
+            self._arrivals.append(t_arrival_s - t_autopilot_s)
+
+    def offset_s(self) -> float:
+        if self._timesync:
+            return min(self._timesync)[1]
+        if self._arrivals:
+            return min(self._arrivals)
+        raise LinkError("no time mapping yet: neither TIMESYNC answers nor stamped telemetry")
+
+    def to_executor_s(self, t_autopilot_s: float) -> float:
+        return t_autopilot_s + self.offset_s()
+
+    def to_autopilot_s(self, t_executor_s: float) -> float:
+        return t_executor_s - self.offset_s()
+
+
+def check_connection_string(url: str) -> str:
+    """A clear error for strings pymavlink would misread; returns ``url`` unchanged. A listening
+    UDP/TCP endpoint must name its address (no silent 0.0.0.0)."""
+    if not isinstance(url, str) or not url:
+        raise InvalidArgumentError(f"connection must be a non-empty string, got {url!r}")
+    scheme, _, rest = url.partition(":")
+    if scheme in ("udp", "udpin", "udpout", "tcp", "tcpin", "udpbcast"):
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise InvalidArgumentError(f"connection {url!r}: expected {scheme}:HOST:PORT with a port in 1..65535")
+        return url
+    if url.startswith("/dev/") or url.upper().startswith("COM"):
+        return url
+    raise InvalidArgumentError(
+        f"connection {url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, "
+        "tcpin:HOST:PORT or a serial device (/dev/ttyACM0, with --baud)")
+
+
+class AutopilotLink:
+    """See the module docstring. ``clock`` gives the executor time of every arrival."""
+
+    def __init__(self, url: str, clock: Clock, baud: int = 57600, system_id: int = 1,
+                 component_id: int = ONBOARD_COMPONENT) -> None:
+        self.url = check_connection_string(url)
+        self.clock = clock
+        self.connection = mavutil.mavlink_connection(url, baud=baud, source_system=system_id,
+                                                     source_component=component_id, autoreconnect=True)
+        self.time = TimeMapping()
+        self.autopilot: AutopilotInfo | None = None
+        self.mode: AutopilotMode | None = None
+        self.t_last_heartbeat_s: float | None = None
+        self._send_lock = threading.Lock()
+        self._acks: dict[int, tuple[int, float]] = {}  # command -> (result, t)
+        self._ack_event = threading.Condition()
+        self._timesync_sent: dict[int, float] = {}    # ts1 (ns) -> executor send time
+
+    # -- sending -------------------------------------------------------------------------------------
+
+    def _send(self, send, *args) -> None:
+        with self._send_lock:
+            send(*args)
+
+    def send_heartbeat(self) -> None:
+        mav = self.connection.mav
+        self._send(mav.heartbeat_send, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                   mavlink.MAV_STATE_ACTIVE)
+
+    def send_timesync(self) -> None:
+        now = self.clock.now_s()
+        ts1 = int(now * 1e9)
+        self._timesync_sent[ts1] = now
+        if len(self._timesync_sent) > 64:
+            self._timesync_sent.pop(next(iter(self._timesync_sent)))
+        self._send(self.connection.mav.timesync_send, 0, ts1)
+
+    def send_setpoint(self, t_s: float, p_ned, v_ned, a_ned, yaw_rad: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED for executor time ``t_s``: NED position (m), velocity
+        (m/s), acceleration (m/s^2) and yaw (rad); yaw rate ignored (type_mask 2048)."""
+        target = self._target()
+        t_boot_ms = max(0, int(round(self.time.to_autopilot_s(t_s) * 1000.0))) & 0xFFFFFFFF
+        self._send(self.connection.mav.set_position_target_local_ned_send, t_boot_ms, target.system_id,
+                   target.component_id, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW,
+                   float(p_ned[0]), float(p_ned[1]), float(p_ned[2]), float(v_ned[0]), float(v_ned[1]),
+                   float(v_ned[2]), float(a_ned[0]), float(a_ned[1]), float(a_ned[2]), float(yaw_rad), 0.0)
+
+    def command(self, command: int, params=(0, 0, 0, 0, 0, 0, 0), timeout_s: float = 3.0,
+                retries: int = 2) -> int:
+        """COMMAND_LONG, retried (confirmation counting up) until acknowledged; returns the
+        MAV_RESULT, raises ``CommandRejectedError`` with no answer. Needs ``receive`` running
+        on another thread (it delivers the ACK)."""
+        target = self._target()
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        for confirmation in range(retries + 1):
+            t_sent = self.clock.now_s()
+            self._send(self.connection.mav.command_long_send, target.system_id, target.component_id, command,
+                       confirmation, *p)
+            deadline = t_sent + timeout_s / (retries + 1)
+            with self._ack_event:
+                while True:
+                    ack = self._acks.get(command)
+                    if ack is not None and ack[1] >= t_sent:
+                        return ack[0]
+                    remaining = deadline - self.clock.now_s()
+                    if remaining <= 0:
+                        break
+                    self._ack_event.wait(min(remaining, 0.05))
+        raise CommandRejectedError(f"command {command} not acknowledged within {timeout_s} s")
+
+    def command_ok(self, command: int, params=(0, 0, 0, 0, 0, 0, 0), what: str = "", timeout_s: float = 3.0) -> None:
+        result = self.command(command, params, timeout_s)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            name = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else str(result)
+            raise CommandRejectedError(f"{what or command}: the autopilot answered {name}")
+
+    def set_message_interval(self, message_id: int, rate_hz: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL; returns the MAV_RESULT (ArduPilot denies ODOMETRY)."""
+        return self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (message_id, 1e6 / rate_hz))
+
+    def request_offboard(self) -> None:
+        """PX4 OFFBOARD (DO_SET_MODE 1, 6) or ArduPilot GUIDED (DO_SET_MODE 1, 4)."""
+        kind = self._target().kind
+        main = PX4_MAIN_MODE_OFFBOARD if kind == PX4 else ARDUCOPTER_GUIDED
+        self.command_ok(mavlink.MAV_CMD_DO_SET_MODE, (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main),
+                        "switch to OFFBOARD" if kind == PX4 else "switch to GUIDED")
+
+    def arm(self) -> None:
+        self.command_ok(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,), "arm")
+
+    def takeoff(self, altitude_m: float) -> None:
+        """MAV_CMD_NAV_TAKEOFF, param7 = altitude above home (ArduCopter's relative altitude)."""
+        self.command_ok(mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, math.nan, 0, 0, altitude_m), "take off")
+
+    def land(self) -> None:
+        self.command_ok(mavlink.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), "land")
+
+    # -- receiving -----------------------------------------------------------------------------------
+
+    def receive(self, timeout_s: float = 0.05):
+        """One message (or None within ``timeout_s``), with its executor arrival time:
+        ``(message, t_arrival_s)``. Heartbeats, ACKs and TIMESYNC answers are handled here
+        and also returned."""
+        message = self.connection.recv_match(blocking=True, timeout=timeout_s)
+        if message is None:
+            return None
+        now = self.clock.now_s()
+        kind = message.get_type()
+        if kind == "BAD_DATA":
+            return message, now
+        if kind == "HEARTBEAT":
+            self._on_heartbeat(message, now)
+        elif kind == "COMMAND_ACK":
+            with self._ack_event:
+                self._acks[message.command] = (message.result, now)
+                self._ack_event.notify_all()
+        elif kind == "TIMESYNC" and message.tc1 != 0:
+            t_send = self._timesync_sent.pop(message.ts1, None)
+            if t_send is not None:
+                self.time.add_timesync(t_send, now, message.tc1 * 1e-9)
+        elif hasattr(message, "time_boot_ms") and self.from_autopilot(message):
+            self.time.add_arrival(now, message.time_boot_ms * 1e-3)
+        return message, now
+
+    def wait_heartbeat(self, timeout_s: float) -> AutopilotInfo:
+        """Heartbeats out at 1 Hz while waiting for an autopilot's; ``NoHeartbeatError`` if none."""
+        deadline = self.clock.now_s() + timeout_s
+        next_heartbeat = self.clock.now_s()
+        while self.autopilot is None:
+            now = self.clock.now_s()
+            if now >= deadline:
+                raise NoHeartbeatError(f"no autopilot heartbeat on {self.url} within {timeout_s:.0f} s "
+                                       "(is the autopilot running, and sending to this address?)")
+            if now >= next_heartbeat:
+                self.send_heartbeat()
+                next_heartbeat = now + 1.0
+            self.receive(0.05)
+        return self.autopilot
+
+    def close(self) -> None:
+        self.connection.close()
+
+    # -- internals -----------------------------------------------------------------------------------
+
+    def _target(self) -> AutopilotInfo:
+        if self.autopilot is None:
+            raise LinkError("no autopilot yet: wait for its heartbeat first")
+        return self.autopilot
+
+    def from_autopilot(self, message) -> bool:
+        """Whether ``message`` comes from the autopilot we talk to (its system id)."""
+        return self.autopilot is not None and message.get_srcSystem() == self.autopilot.system_id
+
+    def _on_heartbeat(self, message, now: float) -> None:
+        kind = autopilot_kind(message.autopilot)
+        if kind is None:
+            return  # a GCS, a camera, ourselves
+        if self.autopilot is None:
+            self.autopilot = AutopilotInfo(kind, message.get_srcSystem(), message.get_srcComponent(), message.type)
+        elif message.get_srcSystem() != self.autopilot.system_id:
+            return  # another vehicle on the same link: not ours
+        self.mode = decode_mode(kind, message.base_mode, message.custom_mode)
+        self.t_last_heartbeat_s = now

@@ -1,0 +1,101 @@
+"""Built-in missions and building the mission and the proposal source from a configuration.
+
+Built-in missions are laid out relative to where the vehicle is when the executor engages
+(position ``p0_ned`` and heading ``yaw0_rad``), so that they fly the same wherever it starts:
+"ahead" is along the heading, "left" 90 degrees anticlockwise of it seen from above. Stages
+given in a configuration file name their targets in world NED (``target_w``) as they are.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from diffwam_exec.config import ConfigError, ExecutorConfig, MissionConfig
+from diffwam_exec.errors import InvalidArgumentError
+from diffwam_exec.mission import ScriptedStageSource, Stage
+from diffwam_exec.sources import Imperfections, LatencyDistribution, ProposalSource, RecordedSource, ScriptedSource
+
+
+def _at(p0_ned: np.ndarray, yaw0_rad: float, ahead_m: float, right_m: float, height_m: float | None) -> tuple:
+    """A point ``ahead_m`` along the heading and ``right_m`` to its right, at ``height_m``
+    above the NED origin (the ground at home), or at the start's height if None."""
+    c, s = math.cos(yaw0_rad), math.sin(yaw0_rad)
+    north = p0_ned[0] + c * ahead_m - s * right_m
+    east = p0_ned[1] + s * ahead_m + c * right_m
+    down = p0_ned[2] if height_m is None else -height_m
+    return (float(north), float(east), float(down))
+
+
+def _demo(p0: np.ndarray, yaw0: float) -> list[Stage]:
+    """Pass left of a tree 8 m ahead, orbit it once clockwise, land on a pad beyond it."""
+    tree = _at(p0, yaw0, 8.0, 0.0, None)
+    return [
+        Stage("pass_object", {"target_w": tree, "target_id": "tree", "side": "left"}),
+        Stage("orbit", {"target_w": tree, "target_id": "tree", "direction": "right"}),
+        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 4.0, 0.0), "target_id": "landing pad"}),
+    ]
+
+
+def _pass_and_land(p0: np.ndarray, yaw0: float) -> list[Stage]:
+    """Pass left of a tree 8 m ahead, then land on a mat 16 m ahead."""
+    return [
+        Stage("pass_object", {"target_w": _at(p0, yaw0, 8.0, 0.0, None), "target_id": "tree", "side": "left"}),
+        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 0.0, 0.0), "target_id": "yellow mat"}),
+    ]
+
+
+def _square(p0: np.ndarray, yaw0: float) -> list[Stage]:
+    """Forward 5 m and turn right 90 degrees, four times (no landing)."""
+    stages = []
+    for _ in range(4):
+        stages.append(Stage("forward", {"distance_m": 5.0}))
+        stages.append(Stage("rotate_in_place", {"direction": "right", "angle_rad": math.pi / 2.0}))
+    return stages
+
+
+BUILT_IN_MISSIONS = {"demo": _demo, "pass-and-land": _pass_and_land, "square": _square}
+"""Built-in missions by name: a function of the start position (NED) and heading."""
+
+
+def _stage_from_table(i: int, table: Mapping[str, object]) -> Stage:
+    params = {key: (tuple(value) if isinstance(value, list) else value) for key, value in table.items()
+              if key not in ("maneuver", "repetitions")}
+    try:
+        return Stage(str(table["maneuver"]), params, int(table.get("repetitions", 1)))
+    except (InvalidArgumentError, TypeError, ValueError) as error:
+        raise ConfigError(f"mission.stages[{i}]: {error}") from None
+
+
+def mission_stages(mission: MissionConfig, p0_ned, yaw0_rad: float) -> list[Stage]:
+    """The stages of ``mission``: its own stages if it has them, else the built-in by name."""
+    if mission.stages:
+        return [_stage_from_table(i, table) for i, table in enumerate(mission.stages)]
+    build = BUILT_IN_MISSIONS.get(mission.name)
+    if build is None:
+        raise ConfigError(f"unknown mission {mission.name!r}; built in: {sorted(BUILT_IN_MISSIONS)}")
+    return build(np.asarray(p0_ned, dtype=np.float64), float(yaw0_rad))
+
+
+def proposal_source(config: ExecutorConfig) -> ProposalSource:
+    """The configured source, answering the rewriter's conditions."""
+    source = config.source
+    if source.kind == "recorded":
+        return RecordedSource(source.path)
+    latency = LatencyDistribution(p50_s=source.latency_p50_s, p95_s=source.latency_p95_s,
+                                  failure_probability=source.failure_probability,
+                                  timeout_probability=source.timeout_probability)
+    imperfections = Imperfections.model_like() if source.imperfections == "model_like" else Imperfections()
+    return ScriptedStageSource(ScriptedSource(source.seed, latency, imperfections))
+
+
+def describe(stages: Sequence[Stage]) -> list[str]:
+    """One line per stage for the terminal."""
+    lines = []
+    for i, stage in enumerate(stages):
+        what = ", ".join(f"{k}={v}" for k, v in stage.params.items() if k != "target_w")
+        where = "" if stage.target_w is None else " at NED (" + ", ".join(f"{v:.1f}" for v in stage.target_w) + ")"
+        lines.append(f"  {i}: {stage.maneuver}{where}" + (f" [{what}]" if what else ""))
+    return lines

@@ -1,0 +1,139 @@
+"""The TOML configuration: defaults, every key read, and a clear error for every bad value."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from diffwam_exec.config import ConfigError, ExecutorConfig, load_config, parse_config
+from diffwam_exec.missions import BUILT_IN_MISSIONS, mission_stages, proposal_source
+from diffwam_exec.config import MissionConfig
+from diffwam_exec.sources import RecordedSource, ScriptedSource
+
+FULL = """
+[link]
+heartbeat_timeout_s = 4.0
+estimate_timeout_s = 2.0
+telemetry_loss_s = 0.3
+telemetry_abort_s = 6.0
+request_offboard = false
+arm = true
+takeoff_altitude_m = 2.5
+land_at_end = false
+
+[rates]
+setpoint_hz = 100
+telemetry_hz = 25.0
+progress_s = 0
+
+[limits]
+max_velocity_m_s = [2.0, 2.0, 1.0]
+max_acceleration_m_s2 = [1.0, 1.0, 1.0]
+max_jerk_m_s3 = [5.0, 5.0, 5.0]
+max_yaw_rate_rad_s = 0.5
+
+[camera]
+pitch_down_deg = 15.0
+lever_arm_b_m = [0.1, 0.0, 0.05]
+
+[source]
+kind = "scripted"
+seed = 7
+latency_p50_s = 0.8
+latency_p95_s = 0.9
+failure_probability = 0.1
+timeout_probability = 0.05
+imperfections = "none"
+
+[mission]
+[[mission.stages]]
+maneuver = "pass_object"
+target_w = [8.0, 0.0, -2.0]
+side = "left"
+[[mission.stages]]
+maneuver = "orbit"
+target_w = [8.0, 0.0, -2.0]
+direction = "right"
+repetitions = 2
+"""
+
+
+def test_an_empty_file_is_the_defaults():
+    assert parse_config("") == ExecutorConfig()
+
+
+def test_every_key_is_read():
+    config = parse_config(FULL)
+    assert config.link.heartbeat_timeout_s == 4.0 and config.link.arm and not config.link.request_offboard
+    assert config.link.takeoff_altitude_m == 2.5 and not config.link.land_at_end
+    assert config.rates.setpoint_hz == 100.0 and isinstance(config.rates.setpoint_hz, float)
+    assert config.rates.progress_s == 0.0
+    assert config.limits.max_velocity_m_s == (2.0, 2.0, 1.0) and config.limits.max_yaw_rate_rad_s == 0.5
+    assert config.camera.pitch_down_deg == 15.0 and config.camera.lever_arm_b_m == (0.1, 0.0, 0.05)
+    assert config.source.seed == 7 and config.source.imperfections == "none"
+    stages = mission_stages(config.mission, (0.0, 0.0, 0.0), 0.0)
+    assert [s.maneuver for s in stages] == ["pass_object", "orbit"] and stages[1].repetitions == 2
+    assert stages[0].target_w.tolist() == [8.0, 0.0, -2.0]
+    source = proposal_source(config)
+    assert isinstance(source.source, ScriptedSource) and source.source.latency.p50_s == 0.8
+
+
+@pytest.mark.parametrize("text, names", [
+    ("[lnk]\n", "lnk"),
+    ("[link]\nheartbeat_timeout = 3\n", "heartbeat_timeout"),
+    ("[link]\nheartbeat_timeout_s = -1.0\n", "heartbeat_timeout_s"),
+    ("[link]\nheartbeat_timeout_s = \"soon\"\n", "heartbeat_timeout_s"),
+    ("[link]\narm = 1\n", "arm"),
+    ("[link]\ntelemetry_loss_s = 2.0\ntelemetry_abort_s = 1.0\n", "telemetry_abort_s"),
+    ("[rates]\nsetpoint_hz = 0\n", "setpoint_hz"),
+    ("[rates]\nsetpoint_hz = nan\n", "setpoint_hz"),
+    ("[limits]\nmax_velocity_m_s = [1.0, 2.0]\n", "max_velocity_m_s"),
+    ("[limits]\nmax_velocity_m_s = [1.0, -2.0, 1.0]\n", "max_velocity_m_s"),
+    ("[camera]\nlever_arm_b_m = [0, 0]\n", "lever_arm_b_m"),
+    ("[source]\nkind = \"neural\"\n", "kind"),
+    ("[source]\nfailure_probability = 1.5\n", "failure_probability"),
+    ("[source]\nlatency_p50_s = 2.0\nlatency_p95_s = 1.0\n", "latency_p95_s"),
+    ("[source]\nkind = \"recorded\"\n", "source.path"),
+    ("[mission]\nstages = 3\n", "mission.stages"),
+    ("[mission]\n[[mission.stages]]\nside = \"left\"\n", "maneuver"),
+    ("this is not toml", "TOML"),
+])
+def test_bad_values_are_errors_that_name_the_key(text, names):
+    with pytest.raises(ConfigError, match=names):
+        parse_config(text, "flight.toml")
+
+
+def test_a_bad_stage_is_an_error_naming_it():
+    config = parse_config('[mission]\n[[mission.stages]]\nmaneuver = "orbit"\ndirection = "up"\n')
+    with pytest.raises(ConfigError, match=r"mission.stages\[0\]"):
+        mission_stages(config.mission, (0.0, 0.0, 0.0), 0.0)
+    with pytest.raises(ConfigError, match="unknown mission"):
+        mission_stages(MissionConfig(name="moon"), (0.0, 0.0, 0.0), 0.0)
+
+
+def test_a_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(str(tmp_path / "missing.toml"))
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2, -2.0])
+def test_built_in_missions_are_laid_out_from_the_start_pose(yaw):
+    for name in BUILT_IN_MISSIONS:
+        stages = mission_stages(MissionConfig(name=name), (3.0, -4.0, -2.0), yaw)
+        assert stages
+    demo = mission_stages(MissionConfig(name="demo"), (3.0, -4.0, -2.0), yaw)
+    tree = demo[0].target_w
+    assert tree[0] == pytest.approx(3.0 + 8.0 * math.cos(yaw)) and tree[1] == pytest.approx(-4.0 + 8.0 * math.sin(yaw))
+    assert tree[2] == -2.0 and demo[-1].target_w[2] == 0.0  # the pad is on the ground
+
+
+def test_a_recorded_source_is_built_from_its_path(tmp_path):
+    from diffwam_exec.proposal import Proposal
+    from diffwam_exec.sources import STATUS_OK, ProposalResult, save_recording
+    import numpy as np
+
+    path = tmp_path / "r.npz"
+    save_recording(path, [ProposalResult(STATUS_OK, Proposal(np.repeat(np.eye(4)[None], 39, axis=0)), 0.0, 1.0)])
+    config = parse_config(f'[source]\nkind = "recorded"\npath = "{path}"\n')
+    assert isinstance(proposal_source(config), RecordedSource)

@@ -1,0 +1,214 @@
+"""The MAVLink link against a raw pymavlink peer on loopback (independent of the simulated
+vehicle): heartbeat and autopilot detection, commands and ACKs, TIMESYNC, the setpoint's
+fields and type_mask as the autopilot decodes them."""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import pytest
+from pymavlink import mavutil
+
+from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.errors import InvalidArgumentError
+from diffwam_exec.mavlink_link import (
+    ARDUPILOT,
+    PX4,
+    AutopilotLink,
+    CommandRejectedError,
+    NoHeartbeatError,
+    TimeMapping,
+    autopilot_kind,
+    check_connection_string,
+    decode_mode,
+)
+
+mavlink = mavutil.mavlink
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class FakeAutopilot:
+    """Heartbeats as ``autopilot``, answers TIMESYNC with its boot time, ACKs commands with
+    ``result``, and keeps every SET_POSITION_TARGET_LOCAL_NED it gets."""
+
+    def __init__(self, port: int, autopilot: int, result: int = 0, custom_mode: int = 0x00060000, answer=True):
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+        self.autopilot, self.result, self.custom_mode, self.answer = autopilot, result, custom_mode, answer
+        self.boot = time.monotonic() - 100.0  # booted 100 s ago
+        self.setpoints, self.commands = [], []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.run, daemon=True)
+        self.thread.start()
+
+    def run(self):
+        t_beat = 0.0
+        while not self.stop.is_set():
+            now = time.monotonic()
+            if now - t_beat > 0.2:
+                self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, self.autopilot,
+                                             mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
+                                             self.custom_mode, mavlink.MAV_STATE_ACTIVE)
+                self.conn.mav.local_position_ned_send(int((now - self.boot) * 1000), 1, 2, -3, 0, 0, 0)
+                t_beat = now
+            msg = self.conn.recv_match(blocking=True, timeout=0.02)
+            if msg is None:
+                continue
+            kind = msg.get_type()
+            if kind == "SET_POSITION_TARGET_LOCAL_NED":
+                self.setpoints.append(msg)
+            elif kind == "COMMAND_LONG":
+                self.commands.append(msg)
+                if self.answer:
+                    self.conn.mav.command_ack_send(msg.command, self.result)
+            elif kind == "TIMESYNC" and msg.tc1 == 0:
+                self.conn.mav.timesync_send(int((time.monotonic() - self.boot) * 1e9), msg.ts1)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(1.0)
+        self.conn.close()
+
+
+@pytest.fixture
+def pair(request):
+    autopilot, result, answer = getattr(request, "param", (mavlink.MAV_AUTOPILOT_PX4, 0, True))
+    port = free_port()
+    clock = MonotonicClock()
+    link = AutopilotLink(f"udpin:127.0.0.1:{port}", clock)
+    fake = FakeAutopilot(port, autopilot, result, answer=answer)
+    receiving = threading.Event()
+
+    def receive():
+        while not receiving.is_set():
+            link.receive(0.02)
+
+    link.wait_heartbeat(5.0)
+    thread = threading.Thread(target=receive, daemon=True)
+    thread.start()
+    yield link, fake, clock
+    receiving.set()
+    thread.join(1.0)
+    fake.close()
+    link.close()
+
+
+def test_heartbeat_tells_px4_and_decodes_its_packed_mode(pair):
+    link, fake, _ = pair
+    assert link.autopilot.kind == PX4 and link.autopilot.system_id == 1
+    assert link.mode.mode == (6, 0) and link.mode.is_offboard(PX4) and link.mode.armed
+
+
+@pytest.mark.parametrize("pair", [(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, True)], indirect=True)
+def test_heartbeat_tells_ardupilot(pair):
+    link, _, _ = pair
+    assert link.autopilot.kind == ARDUPILOT
+
+
+def test_commands_are_acknowledged_and_the_mode_command_carries_small_integers(pair):
+    link, fake, _ = pair
+    link.request_offboard()
+    command = [c for c in fake.commands if c.command == mavlink.MAV_CMD_DO_SET_MODE][-1]
+    assert (command.param1, command.param2) == (1.0, 6.0)  # not the packed word
+    assert link.set_message_interval(32, 50.0) == mavlink.MAV_RESULT_ACCEPTED
+    interval = [c for c in fake.commands if c.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL][-1]
+    assert (interval.param1, interval.param2) == (32.0, 20000.0)
+
+
+@pytest.mark.parametrize("pair", [(mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_RESULT_DENIED, True)], indirect=True)
+def test_a_denied_command_raises_naming_the_result(pair):
+    link, _, _ = pair
+    with pytest.raises(CommandRejectedError, match="DENIED"):
+        link.arm()
+
+
+@pytest.mark.parametrize("pair", [(mavlink.MAV_AUTOPILOT_PX4, 0, False)], indirect=True)
+def test_an_unanswered_command_raises_after_retries(pair):
+    link, fake, _ = pair
+    with pytest.raises(CommandRejectedError, match="not acknowledged"):
+        link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,), timeout_s=0.6)
+    arms = [c for c in fake.commands if c.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert [c.confirmation for c in arms] == [0, 1, 2]
+
+
+def test_timesync_maps_the_autopilot_boot_time_to_the_executor_clock(pair):
+    link, fake, clock = pair
+    for _ in range(5):
+        link.send_timesync()
+        time.sleep(0.02)
+    deadline = time.monotonic() + 2.0
+    while link.time.source != "timesync" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert link.time.source == "timesync"
+    # executor time = monotonic - epoch; autopilot time = monotonic - boot
+    expected = fake.boot - clock.epoch_s
+    assert link.time.offset_s() == pytest.approx(expected, abs=2e-3)
+
+
+def test_the_setpoint_arrives_with_all_fields_and_type_mask_2048(pair):
+    link, fake, clock = pair
+    deadline = time.monotonic() + 2.0
+    while not link.time.synchronised and time.monotonic() < deadline:  # from the fake's telemetry
+        time.sleep(0.01)
+    link.send_setpoint(clock.now_s(), (1.0, 2.0, -3.0), (0.5, -0.5, 0.1), (0.2, 0.3, -0.4), 1.25)
+    deadline = time.monotonic() + 2.0
+    while not fake.setpoints and time.monotonic() < deadline:
+        time.sleep(0.01)
+    sp = fake.setpoints[-1]
+    assert sp.type_mask == 2048 and sp.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+    assert (sp.target_system, sp.target_component) == (1, 1)
+    got = [sp.x, sp.y, sp.z, sp.vx, sp.vy, sp.vz, sp.afx, sp.afy, sp.afz, sp.yaw]
+    assert got == pytest.approx([1.0, 2.0, -3.0, 0.5, -0.5, 0.1, 0.2, 0.3, -0.4, 1.25], abs=1e-6)
+    # its time_boot_ms is the autopilot's clock now
+    assert sp.time_boot_ms / 1000.0 == pytest.approx(time.monotonic() - fake.boot, abs=0.1)
+
+
+def test_no_heartbeat_is_a_clear_error():
+    link = AutopilotLink(f"udpin:127.0.0.1:{free_port()}", MonotonicClock())
+    try:
+        with pytest.raises(NoHeartbeatError, match="no autopilot heartbeat"):
+            link.wait_heartbeat(0.3)
+    finally:
+        link.close()
+
+
+def test_time_mapping_prefers_the_shortest_round_trip_and_falls_back_to_telemetry():
+    mapping = TimeMapping()
+    assert not mapping.synchronised
+    mapping.add_arrival(10.003, 5.0)
+    mapping.add_arrival(10.101, 5.1)  # 1 ms less delay
+    assert mapping.source == "telemetry" and mapping.offset_s() == pytest.approx(5.001)
+    mapping.add_timesync(20.0, 20.010, 15.0)   # 10 ms round trip: offset 5.005
+    mapping.add_timesync(21.0, 21.002, 16.0)   # 2 ms: offset 5.001
+    assert mapping.source == "timesync" and mapping.offset_s() == pytest.approx(5.001)
+    assert mapping.to_autopilot_s(mapping.to_executor_s(3.0)) == pytest.approx(3.0)
+
+
+def test_modes_and_autopilots_decode():
+    assert decode_mode(PX4, 0, 3 << 16).mode == (3, 0)
+    assert decode_mode(PX4, 0, (4 << 16) | (3 << 24)).mode == (4, 3)
+    assert decode_mode(ARDUPILOT, mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 4).is_offboard(ARDUPILOT)
+    assert not decode_mode(ARDUPILOT, 0, 5).is_offboard(ARDUPILOT)
+    assert autopilot_kind(mavlink.MAV_AUTOPILOT_GENERIC) is None
+
+
+@pytest.mark.parametrize("url", ["udpin:127.0.0.1:14540", "udpout:10.0.0.2:14550", "tcp:127.0.0.1:5760",
+                                 "/dev/ttyACM0"])
+def test_connection_strings_accepted(url):
+    assert check_connection_string(url) == url
+
+
+@pytest.mark.parametrize("url", ["", "udpin::14540", "udpin:127.0.0.1", "udpin:127.0.0.1:99999", "http://x",
+                                 "udp:localhost:port"])
+def test_bad_connection_strings_are_clear_errors(url):
+    with pytest.raises(InvalidArgumentError, match="connection"):
+        check_connection_string(url)
