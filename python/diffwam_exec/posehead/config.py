@@ -141,22 +141,34 @@ class PoseHeadConfig:
         return replace(self, **small)  # type: ignore[arg-type]
 
 
+ROBUST_PENALTIES = ("huber", "l2", "l1")
+
+
 @dataclass(frozen=True)
 class LossConfig:
-    """eq:training_objective. ``rho`` = Huber with threshold ``huber_delta`` on s0-normalised errors."""
+    """eq:training_objective. Defaults: ``rho`` = Huber with threshold ``huber_delta`` on
+    s0-normalised errors, lambda_R = 0.03 (the paper's selected recipe). The other fields are the
+    loss axes of tab:simple_loss_pilot: the penalty, and whether position errors are divided by
+    sg(s0) ("depth-normalised") or taken in metres ("unnormalised")."""
 
     rotation_weight: float = 0.03
     """lambda_R (paper's selected recipe)."""
     huber_delta: float = 0.1
-    """In units of the scene scale s0: quadratic below 10 % of s0, linear above."""
+    """In units of the scene scale s0 (metres when not depth-normalised): quadratic below, linear above."""
     geodesic_margin: float = 1e-6
     """Margin on sin^2(theta/2) below 1 where the squared geodesic continues linearly (near pi)."""
+    rho: str = "huber"
+    """Position penalty: "huber" (delta = ``huber_delta``), "l2" (r^2 / 2) or "l1" (|r|)."""
+    depth_normalised: bool = True
+    """Divide position residuals by sg(s0) (eq:position_objective); False: residuals in metres."""
 
     def __post_init__(self) -> None:
         if not self.rotation_weight >= 0:
             raise InvalidArgumentError(f"rotation_weight must be >= 0, got {self.rotation_weight}")
         if not self.huber_delta > 0:
             raise InvalidArgumentError(f"huber_delta must be > 0, got {self.huber_delta}")
+        if self.rho not in ROBUST_PENALTIES:
+            raise InvalidArgumentError(f"rho must be one of {ROBUST_PENALTIES}, got {self.rho!r}")
         if not 0 < self.geodesic_margin < 0.5:
             raise InvalidArgumentError(f"geodesic_margin must be in (0, 0.5), got {self.geodesic_margin}")
 

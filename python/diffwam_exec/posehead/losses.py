@@ -5,7 +5,9 @@ excluded; every future pose has equal weight), averaged over the batch:
 
 * ``L_pos = 1/(3T) sum_t sum_j rho((p_hat_tj - p*_tj) / sg(s0))`` with rho the Huber penalty
   ``rho(r) = r^2/2 if |r| <= delta else delta (|r| - delta/2)``, delta = ``LossConfig.huber_delta``
-  (0.1, i.e. 10 % of the scene scale) - the paper leaves rho open.
+  (0.1, i.e. 10 % of the scene scale) - the paper leaves rho open. ``LossConfig.rho`` selects
+  "l2" (r^2/2) or "l1" (|r|) instead, and ``depth_normalised=False`` drops the division by sg(s0)
+  (residuals in metres): the loss axes of tab:simple_loss_pilot.
 * ``L_rot = 1/T sum_t d_SO(3)(R_hat_t, R*_t)^2`` in rad^2 (``rotations.squared_geodesic``).
 """
 
@@ -33,6 +35,15 @@ def huber(residual: torch.Tensor, delta: float) -> torch.Tensor:
     return torch.where(magnitude <= delta, 0.5 * residual**2, delta * (magnitude - 0.5 * delta))
 
 
+def robust_penalty(residual: torch.Tensor, config: LossConfig) -> torch.Tensor:
+    """rho of ``LossConfig.rho`` applied elementwise."""
+    if config.rho == "huber":
+        return huber(residual, config.huber_delta)
+    if config.rho == "l2":
+        return 0.5 * residual**2
+    return residual.abs()
+
+
 def pose_loss(
     rotations: torch.Tensor,
     positions_m: torch.Tensor,
@@ -53,8 +64,9 @@ def pose_loss(
     check_shape("scene_scale_m", scene_scale_m, (batch,), ("B",))
     check_finite("target_positions_m", target_positions_m)
     check_finite("target_rotations", target_rotations)
-    scale = scene_scale_m.detach()[:, None, None]
-    residual = (positions_m[:, 1:] - target_positions_m[:, 1:]) / scale
-    position = huber(residual, config.huber_delta).mean()
+    residual = positions_m[:, 1:] - target_positions_m[:, 1:]
+    if config.depth_normalised:
+        residual = residual / scene_scale_m.detach()[:, None, None]
+    position = robust_penalty(residual, config).mean()
     rotation = squared_geodesic(rotations[:, 1:], target_rotations[:, 1:], config.geodesic_margin).mean()
     return PoseLoss(total=position + config.rotation_weight * rotation, position=position, rotation=rotation)

@@ -80,7 +80,8 @@ class StateFusion(nn.Module):
 
     def forward(self, states: torch.Tensor, noise_levels: torch.Tensor) -> torch.Tensor:
         batch, n_states, slots, cells, d = states.shape
-        noise = self.noise_mlp(sinusoidal_embedding(1000.0 * noise_levels, self.noise_dim)).to(states.dtype)
+        embedding = sinusoidal_embedding(1000.0 * noise_levels, self.noise_dim)  # float32
+        noise = self.noise_mlp(embedding.to(self.noise_mlp[0].weight.dtype)).to(states.dtype)  # weights may be bf16
         tokens = (
             states
             + self.state_embedding[None, :, None, None, :]
