@@ -81,6 +81,7 @@ class MissionExecutor:
         self.config = SchedulerConfig() if config is None else config
         self.recorder = NullRecorder() if recorder is None else recorder
         self.history = PoseHistory(history_capacity, history_tolerance_s)
+        self.history_tolerance_s = float(history_tolerance_s)
         self.conditions: list[Condition] = []  # sent so far, oldest first (the rewriter's history)
         # Requests are launched only while engaged (the autopilot follows our setpoints) and
         # the state estimate is good; the shell decides both.

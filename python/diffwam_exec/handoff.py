@@ -13,6 +13,7 @@ penalises. A prefix is skipped only as far as ``progress.covered_prefix`` allows
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,6 +43,7 @@ NO_CONNECTION = "no_connection"                    # nothing of the proposal lef
 NO_FEASIBLE_TRANSITION = "no_feasible_transition"  # every candidate's QP infeasible or unsolved
 CONTINUITY = "continuity"                          # residual at t_h or the connection above tolerance
 LIMITS = "limits"                                  # the assembled reference exceeds a limit
+CAPTURE_UNCOVERED = "capture_before_known_plans"   # the capture predates every plan kept: progress unknown
 
 
 @dataclass(frozen=True)
@@ -147,10 +149,30 @@ def _continuity_residuals(before: Reference, after: Reference, t_s: float) -> np
     return np.array([np.linalg.norm(a[0:3] - b[0:3]), np.linalg.norm(a[3:6] - b[3:6]), np.linalg.norm(a[6:9] - b[6:9])])
 
 
+def _executed_motion(committed: Reference, earlier_plans: Sequence[Reference], t_capture_s: float,
+                     t_h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples (times, core samples) of the motion flown on [t_n, t_h]: each time from the plan
+    in force then (the latest-starting one that covers it). Times before every plan's start are
+    dropped, so the samples start at t_n only when the plans reach back to it."""
+    plans = sorted([committed, *earlier_plans], key=lambda plan: plan.start_s)
+    t_from = max(t_capture_s, plans[0].start_s)
+    times = np.linspace(t_from, t_h, 50) if t_h > t_from else np.array([t_from, t_from + 1e-6])
+    samples = np.empty((times.shape[0], 14))
+    for plan in plans:  # later plans overwrite earlier ones from their start on
+        inside = times >= plan.start_s
+        if np.any(inside):
+            samples[inside] = plan.evaluate_many(np.minimum(times[inside], plan.expiry_s))
+    return times, samples
+
+
 def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_id: int, lifted: LiftedProposal,
                  t_handoff_s: float, estimate: StateEstimate, model: TrackingModel,
-                 config: HandoffConfig = HandoffConfig()) -> HandoffPlan:
-    """Plans the handoff at ``t_handoff_s`` from ``committed`` to ``lifted`` (see the module doc)."""
+                 config: HandoffConfig = HandoffConfig(), earlier_plans: Sequence[Reference] = ()) -> HandoffPlan:
+    """Plans the handoff at ``t_handoff_s`` from ``committed`` to ``lifted`` (see the module doc).
+
+    ``earlier_plans``: the plans committed before ``committed`` (any order), which the vehicle
+    flew between the capture time and ``committed``'s start when the capture predates it: the
+    executed motion since capture is read from the plan in force at each time."""
     t_h = float(t_handoff_s)
 
     def reject(reason: str, detail: str, **known) -> HandoffPlan:
@@ -178,9 +200,10 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
         proposal_times = lifted.t_capture_s + (lifted.times_s - lifted.t_capture_s) / speed_factor
 
     # Progress: what of the proposal the motion since the capture time has already covered.
-    t_from = max(lifted.t_capture_s, committed.start_s)
-    executed_t = np.linspace(t_from, t_h, 50) if t_h > t_from else np.array([t_from, t_from + 1e-6])
-    executed = committed.evaluate_many(np.minimum(executed_t, committed.expiry_s))
+    executed_t, executed = _executed_motion(committed, earlier_plans, lifted.t_capture_s, t_h)
+    if executed_t[0] > lifted.t_capture_s + 1e-9:
+        return reject(CAPTURE_UNCOVERED, f"capture at {lifted.t_capture_s:.3f} s, the plans kept start at "
+                      f"{executed_t[0]:.3f} s", predicted_state=predicted)
     alignment = covered_prefix(executed_t, executed[:, 0:3], executed[:, 12], proposal_times, lifted.p_w_bk,
                                lifted.yaw_ned_rad, config.allow_prefix_skip, config.progress)
     covered = alignment.covered_index

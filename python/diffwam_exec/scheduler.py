@@ -20,12 +20,14 @@ Per request, with the committed plan expiring at e_n:
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from diffwam_exec.core import Reference
+from diffwam_exec.errors import CoreError
 from diffwam_exec.fallback import MotionState, brake_and_hold, reserve_s
 from diffwam_exec.handoff import HandoffConfig, HandoffPlan, plan_handoff, tracking_mismatch
 from diffwam_exec.latency import LatencyModel, admit, uncovered_time_s
@@ -43,6 +45,8 @@ SUPERSEDED = "superseded"        # the plan it was planned against is no longer 
 
 # Rejection reason of the scheduler's own recheck at activation (the planner has its own).
 STATE_MISMATCH = "state_mismatch_at_activation"
+# The proposal could not be lifted or planned at all (bad poses, capture outside the pose history).
+PLANNING_ERROR = "planning_error"
 
 
 @dataclass(frozen=True)
@@ -154,6 +158,8 @@ class Scheduler:
         self._planner = planner
         self.committed = initial_plan
         self.committed_plan_id = 0
+        # The last few plans before the committed one: a capture may predate the committed plan.
+        self._earlier_plans: deque[Reference] = deque(maxlen=4)
         self._committed_reserve_s = self.reserve_for(initial_plan)  # R of the plan, computed once
         self.recorder.write(PLAN, initial_plan.start_s, plan_message(0, initial_plan, "initial", None,
                                                                      self._committed_reserve_s))
@@ -181,6 +187,7 @@ class Scheduler:
     def _commit(self, now_s: float, plan: Reference, why: str, request_id: int | None) -> None:
         """Makes ``plan`` the committed one, with a new plan id and its reserve R (a ruckig
         calculation, done here once rather than on every tick)."""
+        self._earlier_plans.append(self.committed)
         self.committed = plan
         self.committed_plan_id += 1
         self._committed_reserve_s = self.reserve_for(plan)
@@ -238,9 +245,12 @@ class Scheduler:
             record.t_handoff_s = t_h
             record.rescheduled = True
         record.delta_s = record.t_handoff_s - record.t_capture_s
-        plan = self._planner(self.committed, self.committed_plan_id, record.planned_against_plan_id,
-                             self._lift(proposal, record.t_capture_s), record.t_handoff_s, self._estimate(),
-                             self.model, self.config.handoff)
+        try:
+            plan = self._planner(self.committed, self.committed_plan_id, record.planned_against_plan_id,
+                                 self._lift(proposal, record.t_capture_s), record.t_handoff_s, self._estimate(),
+                                 self.model, self.config.handoff, tuple(self._earlier_plans))
+        except (CoreError, ValueError) as error:  # a bad proposal or lift is a rejection, never a crash
+            return self._close(now_s, record, REJECTED, f"{PLANNING_ERROR}: {type(error).__name__}: {error}")
         if not plan.accepted:
             return self._close(now_s, record, REJECTED, plan.reason)
         self._pending = _Pending(record, plan)
