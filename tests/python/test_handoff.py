@@ -236,3 +236,34 @@ def test_refused_transition_arguments_report_no_qp_status():
     with pytest.raises(InvalidArgumentError, match="bound_samples"):
         core.transition_settings(np.ones(4), np.ones(4), np.ones(4), bound_samples=-3)
     assert not hasattr(raised.value, "info") or raised.value.info["status"] == "not_run"
+
+
+# ---------------------------------------------------------------------------------------------
+# A capture older than the committed plan: the executed motion spans the plans in force
+
+
+def split_at(plan: Reference, t_split_s: float) -> tuple[Reference, Reference]:
+    """``plan`` as two plans: the first committed until ``t_split_s``, the second from then on
+    (the same motion, as when a handoff re-commits what the vehicle is flying anyway)."""
+    return plan, plan.sliced(t_split_s, plan.expiry_s)
+
+
+def test_a_capture_before_the_committed_plan_reads_the_earlier_plan_and_plans_the_same():
+    committed, lifted, estimate = scenario()
+    model, config = TrackingModel.second_order(), HandoffConfig()
+    whole = plan_handoff(committed, 7, 7, lifted, T_HANDOFF, estimate, model, config)
+    earlier, later = split_at(committed, 2.5)  # activated after the capture at 2.0 s
+    split = plan_handoff(later, 8, 8, lifted, T_HANDOFF, estimate, model, config, earlier_plans=(earlier,))
+    assert whole.accepted and split.accepted, (whole.detail, split.detail)
+    assert split.covered_index == whole.covered_index and split.connection_index == whole.connection_index
+    times = np.linspace(T_HANDOFF, whole.reference.expiry_s, 100)
+    np.testing.assert_allclose(split.reference.evaluate_many(times), whole.reference.evaluate_many(times), atol=1e-9)
+
+
+def test_a_capture_before_every_plan_kept_is_rejected_not_raised():
+    from diffwam_exec.handoff import CAPTURE_UNCOVERED
+
+    committed, lifted, estimate = scenario()
+    _, later = split_at(committed, 2.5)
+    plan = plan_handoff(later, 8, 8, lifted, T_HANDOFF, estimate, TrackingModel.second_order(), HandoffConfig())
+    assert not plan.accepted and plan.reason == CAPTURE_UNCOVERED

@@ -135,3 +135,25 @@ def test_flight_summary_counts_every_request_and_measures_waiting():
     assert summary["waiting_fraction"] > (flight.now_s - start - 9.0) / flight.now_s > 0.0
     ready = [r.preparation_s for r in flight.scheduler.records if r.preparation_s is not None]
     assert summary["preparation_p50_s"] == np.percentile(ready, 50)
+
+
+def test_a_proposal_that_cannot_be_lifted_is_rejected_and_the_flight_goes_on():
+    from diffwam_exec.errors import OutOfRangeError
+    from diffwam_exec.scheduler import PLANNING_ERROR, REJECTED
+
+    flight = SimulatedFlight([1.0])
+    lift = flight.scheduler._lift
+    calls = []
+
+    def lift_failing_first(proposal, t_capture_s):
+        calls.append(t_capture_s)
+        if len(calls) == 1:
+            raise OutOfRangeError("capture time outside the pose history")
+        return lift(proposal, t_capture_s)
+
+    flight.scheduler._lift = lift_failing_first
+    flight.run(8.0)
+    first = flight.scheduler.records[0]
+    assert first.outcome == REJECTED and first.reason.startswith(PLANNING_ERROR)
+    assert "OutOfRangeError" in first.reason
+    assert ACCEPTED in [r.outcome for r in flight.scheduler.records[1:]]
