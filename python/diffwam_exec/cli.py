@@ -1,45 +1,179 @@
-"""The ``diffwam-exec`` command."""
+"""The ``diffwam-exec`` command.
+
+    diffwam-exec --mavlink URL [--baud N] [--config FILE] [--mission NAME] [--duration S]
+    diffwam-exec --sim [--autopilot px4|ardupilot] [--transport udp|tcp] [--speedup X] [...]
+    diffwam-exec --lifting-demo [--capture-time S] [--latency S]
+    diffwam-exec posehead {generate,train,evaluate} ...   (see docs/POSEHEAD.md)
+
+Exit codes are ``mavlink_executor.EXIT_*`` (0 mission complete, 1 incomplete, 2 usage or
+configuration error, 3 no heartbeat, 4 no estimate, 5 estimate lost, 6 mode or arming refused,
+130 interrupted).
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
+import socket
+import subprocess
 import sys
+import time
 
 from diffwam_exec import __version__
+
+DEFAULT_MAVLINK = "udpin:127.0.0.1:14540"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="diffwam-exec",
-        description="Real-time trajectory executor of DiffWAM / FastDreamer.",
+        description="Real-time trajectory executor of DiffWAM / FastDreamer: flies a mission with proposals from "
+                    "a (scripted or learned) proposal source, streaming setpoints to a PX4 or ArduPilot autopilot.",
+        epilog="The pose head's tools: diffwam-exec posehead {generate,train,evaluate} --help. Exit codes: 0 mission complete, 1 stopped before completion, 2 usage/config error, 3 no autopilot "
+               "heartbeat, 4 no position estimate, 5 estimate lost (stream stopped), 6 mode switch or arming "
+               "refused, 130 interrupted. The TOML configuration's keys are listed in the README.",
     )
     parser.add_argument("--version", action="version", version=f"diffwam-exec {__version__}")
-    parser.add_argument(
-        "--sim",
-        action="store_true",
-        help="run on the built-in simulated vehicle (for now: the capture-time lifting and handoff demo)",
-    )
-    parser.add_argument("--capture-time", type=float, default=10.0, metavar="S",
-                        help="with --sim: image capture time t_n in seconds (default 10.0)")
-    parser.add_argument("--latency", type=float, default=1.0, metavar="S",
-                        help="with --sim: proposal latency after capture in seconds (default 1.0)")
+    job = parser.add_mutually_exclusive_group()
+    job.add_argument("--mavlink", metavar="URL", nargs="?", const=DEFAULT_MAVLINK,
+                     help="fly on a MAVLink link: udpin:HOST:PORT (listen; PX4 SITL sends to 14540), "
+                          "udpout:HOST:PORT, udp:HOST:PORT (= udpin), tcp:HOST:PORT, tcpin:HOST:PORT, or a serial "
+                          f"device such as /dev/ttyACM0 with --baud (default when given alone: {DEFAULT_MAVLINK})")
+    job.add_argument("--sim", action="store_true",
+                     help="start the built-in simulated vehicle on loopback and fly the mission on it over MAVLink")
+    job.add_argument("--lifting-demo", action="store_true",
+                     help="the capture-time lifting and handoff demo (no link)")
+    parser.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600)")
+    parser.add_argument("--config", metavar="FILE", help="TOML configuration (all keys optional; see the README)")
+    parser.add_argument("--mission", metavar="NAME",
+                        help="built-in mission: demo (pass left of a tree, orbit it, land on a pad), pass-and-land, "
+                             "square (default: the config's, else demo)")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="give up after S seconds of flight (default: 300 with --sim, none with --mavlink)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines, only the summary and errors")
+    sim = parser.add_argument_group("with --sim")
+    sim.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                     help="what the simulated vehicle presents itself as (default px4)")
+    sim.add_argument("--transport", choices=("udp", "tcp"), default="udp", help="loopback transport (default udp)")
+    sim.add_argument("--speedup", type=float, default=1.0,
+                     help="run the simulated vehicle and the executor this many times faster than real time")
+    demo = parser.add_argument_group("with --lifting-demo")
+    demo.add_argument("--capture-time", type=float, default=10.0, metavar="S",
+                      help="image capture time t_n in seconds (default 10.0)")
+    demo.add_argument("--latency", type=float, default=1.0, metavar="S",
+                      help="proposal latency after capture in seconds (default 1.0)")
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    if not args.sim:
-        build_parser().print_usage(sys.stderr)
-        print("diffwam-exec: error: nothing to do; use --sim (the MAVLink executor is not built yet)",
-              file=sys.stderr)
-        return 2
-    from diffwam_exec import lifting_demo
+def _error(message: str) -> int:
+    print(f"diffwam-exec: error: {message}", file=sys.stderr)
+    return 2
 
-    if not (0.0 < args.latency <= args.capture_time):
-        print("diffwam-exec: error: --latency must be in (0, --capture-time]", file=sys.stderr)
-        return 2
-    return lifting_demo.main(args.capture_time, args.latency)
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _load(args):
+    from diffwam_exec.config import ExecutorConfig, load_config
+    from dataclasses import replace
+
+    config = load_config(args.config) if args.config else ExecutorConfig()
+    if args.mission:
+        config = replace(config, mission=replace(config.mission, name=args.mission, stages=()))
+    if args.quiet:
+        config = replace(config, rates=replace(config.rates, progress_s=0.0))
+    from diffwam_exec.missions import mission_stages
+
+    mission_stages(config.mission, (0.0, 0.0, 0.0), 0.0)  # a bad mission is an error before connecting
+    return config
+
+
+def _fly(url: str, config, clock, duration_s, baud: int = 57600) -> int:
+    from diffwam_exec.mavlink_executor import MavlinkExecutor
+    from diffwam_exec.mavlink_link import AutopilotLink
+
+    link = AutopilotLink(url, clock, baud=baud)
+    executor = MavlinkExecutor(link, config, clock, max_duration_s=duration_s)
+    previous = signal.signal(signal.SIGTERM, lambda *_: executor.stop())
+    try:
+        return executor.run()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        link.close()
+
+
+def _run_sim(args, config) -> int:
+    from diffwam_exec.clock import MonotonicClock
+
+    port = _free_port()
+    clock = MonotonicClock(args.speedup)
+    vehicle_url, executor_url = ((f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{port}") if args.transport == "udp"
+                                 else (f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"))
+    command = [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", vehicle_url, "--autopilot",
+               args.autopilot, "--speedup", str(args.speedup), "--epoch", repr(clock.epoch_s),
+               # Hovering at 2 m in the autopilot's own hold mode, as after a manual take-off.
+               "--start-ned", "0,0,-2", "--start-airborne", "--start-armed",
+               "--start-mode", "posctl" if args.autopilot == "px4" else "loiter"]
+    vehicle = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        if args.transport == "tcp":
+            time.sleep(0.3)  # the vehicle's server must listen before the client connects
+        print(f"simulated {args.autopilot} vehicle on {vehicle_url} (pid {vehicle.pid}), executor on {executor_url}"
+              + (f", {args.speedup:g}x real time" if args.speedup != 1.0 else ""), flush=True)
+        duration = 300.0 if args.duration is None else args.duration
+        return _fly(executor_url, config, clock, duration)
+    finally:
+        vehicle.send_signal(signal.SIGTERM)
+        try:
+            _, stderr = vehicle.communicate(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            vehicle.kill()
+            _, stderr = vehicle.communicate()
+        if vehicle.returncode not in (0, -signal.SIGTERM) and stderr:
+            print(f"simulated vehicle exited with {vehicle.returncode}:\n{stderr}", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["posehead"]:  # the pose head's own tools: generate, train, evaluate
+        from diffwam_exec.posehead.cli import main as posehead_main
+
+        return posehead_main(argv[1:])
+    args = build_parser().parse_args(argv)
+    if args.lifting_demo:
+        from diffwam_exec import lifting_demo
+
+        if not (0.0 < args.latency <= args.capture_time):
+            return _error("--latency must be in (0, --capture-time]")
+        return lifting_demo.main(args.capture_time, args.latency)
+    if not (args.sim or args.mavlink):
+        build_parser().print_usage(sys.stderr)
+        return _error("nothing to do; use --sim, --mavlink URL or --lifting-demo")
+    if not (args.speedup > 0.0 and args.speedup < 100.0):
+        return _error("--speedup must be in (0, 100)")
+    if args.duration is not None and not args.duration > 0.0:
+        return _error("--duration must be > 0")
+    from diffwam_exec.errors import InvalidArgumentError
+
+    try:
+        config = _load(args)
+        if args.sim:
+            return _run_sim(args, config)
+        from diffwam_exec.clock import MonotonicClock
+        from diffwam_exec.mavlink_link import check_connection_string
+
+        check_connection_string(args.mavlink)
+        return _fly(args.mavlink, config, MonotonicClock(), args.duration, args.baud)
+    except InvalidArgumentError as error:
+        return _error(str(error))
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":
+    os.environ.setdefault("MAVLINK20", "1")
     sys.exit(main())

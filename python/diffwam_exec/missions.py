@@ -30,20 +30,20 @@ def _at(p0_ned: np.ndarray, yaw0_rad: float, ahead_m: float, right_m: float, hei
 
 
 def _demo(p0: np.ndarray, yaw0: float) -> list[Stage]:
-    """Pass left of a tree 8 m ahead, orbit it once clockwise, land on a pad beyond it."""
+    """Pass left of a tree 8 m ahead, orbit it once clockwise, land on a pad (2 m across) beyond it."""
     tree = _at(p0, yaw0, 8.0, 0.0, None)
     return [
         Stage("pass_object", {"target_w": tree, "target_id": "tree", "side": "left"}),
         Stage("orbit", {"target_w": tree, "target_id": "tree", "direction": "right"}),
-        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 4.0, 0.0), "target_id": "landing pad"}),
+        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 4.0, 0.0), "target_id": "landing pad", "pad_radius_m": 1.0}),
     ]
 
 
 def _pass_and_land(p0: np.ndarray, yaw0: float) -> list[Stage]:
-    """Pass left of a tree 8 m ahead, then land on a mat 16 m ahead."""
+    """Pass left of a tree 8 m ahead, then land on a mat (2 m across) 16 m ahead."""
     return [
         Stage("pass_object", {"target_w": _at(p0, yaw0, 8.0, 0.0, None), "target_id": "tree", "side": "left"}),
-        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 0.0, 0.0), "target_id": "yellow mat"}),
+        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 0.0, 0.0), "target_id": "yellow mat", "pad_radius_m": 1.0}),
     ]
 
 

@@ -30,7 +30,7 @@ def test_installed_package_carries_its_library():
     assert result.stdout.strip() == diffwam_exec.__version__
     console_script = Path(sys.executable).with_name("diffwam-exec")
     assert console_script.is_file(), "pip install did not create the diffwam-exec command"
-    sim = subprocess.run([str(console_script), "--sim"], capture_output=True, text=True, timeout=120)
+    sim = subprocess.run([str(console_script), "--lifting-demo"], capture_output=True, text=True, timeout=120)
     assert sim.returncode == 0, sim.stderr
 
 
@@ -66,8 +66,8 @@ def cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "diffwam_exec.cli", *args], capture_output=True, text=True, timeout=120)
 
 
-def test_cli_sim_runs_the_lifting_and_handoff_demo():
-    result = cli("--sim")
+def test_cli_runs_the_lifting_and_handoff_demo():
+    result = cli("--lifting-demo")
     assert result.returncode == 0, result.stderr
     assert "capture-time lifting and handoff demo" in result.stdout
     assert "misplace the proposal by" in result.stdout
@@ -77,6 +77,10 @@ def test_cli_sim_runs_the_lifting_and_handoff_demo():
 def test_cli_without_a_job_is_a_usage_error():
     result = cli()
     assert result.returncode == 2
-    assert "use --sim" in result.stderr
-    assert cli("--sim", "--latency", "-1").returncode == 2
+    assert "use --sim, --mavlink URL or --lifting-demo" in result.stderr
+    assert cli("--lifting-demo", "--latency", "-1").returncode == 2
+    assert cli("--sim", "--speedup", "0").returncode == 2
+    bad_mission = cli("--sim", "--mission", "moon")
+    assert bad_mission.returncode == 2 and "unknown mission 'moon'" in bad_mission.stderr
+    assert cli("--mavlink", "udpin:127.0.0.1").returncode == 2
     assert diffwam_exec.__version__ in cli("--version").stdout

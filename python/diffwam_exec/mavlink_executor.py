@@ -1,0 +1,475 @@
+"""The executor on a MAVLink link: the imperative shell around ``executor.MissionExecutor``.
+
+Threads, each with one job:
+
+* receive (``_receive_loop``): telemetry into the state estimator (filterpy), poses and
+  estimates into the core, camera trigger times into the frame queue, heartbeats, ACKs;
+* control (the caller's thread, ``run``): at ``rates.setpoint_hz`` on the clock: tick the core,
+  send the setpoint, then (after the send, so planning never delays a setpoint) hand results and
+  frames to the core, watch telemetry and the autopilot's mode, print progress;
+* proposal source (``SourceWorker``): runs the source's blocking ``request`` off the control
+  thread and delivers each result no earlier than launch + its reported latency (so a scripted
+  source's simulated latency is real on the clock, and a real one's is what it took);
+* commander: the mode switch and arming, which wait for ACKs while the setpoint stream goes on
+  (PX4 accepts OFFBOARD only after setpoints have streamed for a second).
+
+The core is touched under one lock. Exit codes: see ``EXIT_*``.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import sys
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from diffwam_exec.clock import Clock
+from diffwam_exec.config import ExecutorConfig
+from diffwam_exec.errors import CoreError
+from diffwam_exec.executor import MissionExecutor, ProposalRequest
+from diffwam_exec.geometry import CameraExtrinsic, Pose
+from diffwam_exec.mavlink_link import (
+    ARDUPILOT,
+    ATTITUDE_QUATERNION,
+    LOCAL_POSITION_NED,
+    PX4,
+    AutopilotLink,
+    CommandRejectedError,
+    LinkError,
+    NoHeartbeatError,
+)
+from diffwam_exec.mission import MissionManager
+from diffwam_exec.missions import describe, mission_stages, proposal_source
+from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, NullRecorder, Recorder
+from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
+from diffwam_exec.handoff import HandoffConfig
+from diffwam_exec.sources import STATUS_FAILED, ProposalResult, ProposalSource
+from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
+
+EXIT_OK = 0                 # mission complete
+EXIT_INCOMPLETE = 1         # stopped (time limit) before the mission completed
+EXIT_USAGE = 2              # bad command line or configuration
+EXIT_NO_HEARTBEAT = 3       # no autopilot heartbeat
+EXIT_NO_ESTIMATE = 4        # no position estimate to start from
+EXIT_ESTIMATE_LOST = 5      # telemetry lost beyond telemetry_abort_s: stream stopped, autopilot failsafe
+EXIT_MODE_REFUSED = 6       # the autopilot refused OFFBOARD/GUIDED or arming
+EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsafe
+
+
+class SourceWorker:
+    """Runs ``source.request`` on its own thread, one request at a time in launch order. A
+    source that raises gives a failed result (the exception's message); results become ready
+    at max(the call's return, launch + ``result.latency_s``) on ``clock``."""
+
+    def __init__(self, source: ProposalSource, clock: Clock) -> None:
+        self.source = source
+        self.clock = clock
+        self._requests: queue.Queue = queue.Queue()
+        self._ready: deque[tuple[int, ProposalResult]] = deque()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="proposal-source", daemon=True)
+        self._thread.start()
+
+    def submit(self, t_launch_s: float, request: ProposalRequest) -> None:
+        self._requests.put((t_launch_s, request))
+
+    def take_ready(self) -> list[tuple[int, ProposalResult]]:
+        with self._lock:
+            ready = list(self._ready)
+            self._ready.clear()
+        return ready
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                t_launch, request = self._requests.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            try:
+                result = self.source.request(request.image, request.t_capture_s, request.condition)
+            except Exception as error:  # a crashing source is a failed request, not a crashed executor
+                took = max(0.0, self.clock.now_s() - t_launch)
+                result = ProposalResult(STATUS_FAILED, None, request.t_capture_s, took,
+                                        error=f"source raised {type(error).__name__}: {error}")
+            deliver_at = t_launch + result.latency_s
+            while not self._stop.is_set() and self.clock.now_s() < deliver_at:
+                self._stop.wait(0.002)
+            with self._lock:
+                self._ready.append((request.request_id, result))
+
+
+@dataclass
+class FlightStats:
+    """What the shell measured: tick lateness against the schedule (s), the longest gap between
+    setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
+
+    tick_lateness_s: list[float] = field(default_factory=list)
+    tick_work_s: list[float] = field(default_factory=list)
+    max_setpoint_gap_s: float = 0.0
+    setpoints_sent: int = 0
+    ticks_skipped: int = 0
+
+
+class MavlinkExecutor:
+    """One flight: ``run()`` returns an exit code (``EXIT_*``) and leaves ``summary`` set.
+
+    ``stages``: the mission's stages (default: the configured mission, laid out from where the
+    vehicle is when the core starts). ``source``: default the configured one. ``max_duration_s``:
+    clock seconds after the core starts before giving up (None: until the mission completes).
+    ``settle_s``: after completion, how long to keep streaming before landing/stopping."""
+
+    def __init__(self, link: AutopilotLink, config: ExecutorConfig, clock: Clock, recorder: Recorder | None = None,
+                 source: ProposalSource | None = None, stages=None, max_duration_s: float | None = None,
+                 settle_s: float = 2.0, out=sys.stdout) -> None:
+        self.link = link
+        self.config = config
+        self.clock = clock
+        self.recorder = NullRecorder() if recorder is None else recorder
+        self.source = proposal_source(config) if source is None else source
+        self._stages = stages
+        self.max_duration_s = max_duration_s
+        self.settle_s = settle_s
+        self.out = out
+        self.estimator = StateEstimator(EstimatorConfig(max_gap_s=config.link.telemetry_loss_s))
+        camera = config.camera
+        self.extrinsic = CameraExtrinsic.forward(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
+        self.scheduler_config = SchedulerConfig(tick_period_s=1.0 / config.rates.setpoint_hz,
+                                                handoff=HandoffConfig(limits=config.limits))
+        self.core: MissionExecutor | None = None
+        self.stats = FlightStats()
+        self.summary: dict | None = None
+        self.frames_dropped = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._frames: deque[float] = deque(maxlen=64)  # capture times, executor clock
+        self._t_last_position_s: float | None = None
+        self._fatal: tuple[int, str] | None = None
+        self._threads: list[threading.Thread] = []
+
+    # -- the flight ----------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        try:
+            return self._run()
+        except KeyboardInterrupt:
+            self._say("interrupted: setpoint stream stopped, the autopilot's own failsafe takes over")
+            return EXIT_INTERRUPTED
+        finally:
+            self._stop.set()
+            for thread in self._threads:
+                thread.join(timeout=1.0)
+            if self.core is not None and self.summary is None:
+                self.summary = self.core.finish(self.clock.now_s())
+
+    def stop(self) -> None:
+        """Ask ``run`` to stop streaming and return (from another thread)."""
+        self._stop.set()
+
+    def _run(self) -> int:
+        link_cfg = self.config.link
+        try:
+            info = self.link.wait_heartbeat(link_cfg.heartbeat_timeout_s)
+        except NoHeartbeatError as error:
+            self._say(f"error: {error}")
+            return EXIT_NO_HEARTBEAT
+        self.recorder.write(LINK, self.clock.now_s(), {"event": "heartbeat", "autopilot": info.kind,
+                                                       "system_id": info.system_id})
+        self._say(f"autopilot: {info.kind} (system {info.system_id}, component {info.component_id}) on {self.link.url}")
+        if link_cfg.takeoff_altitude_m > 0.0 and info.kind == PX4:
+            self._say("error: takeoff_altitude_m is for ArduPilot (MAV_CMD_NAV_TAKEOFF in GUIDED); "
+                      "with PX4, take off first and let the executor take over in the air")
+            return EXIT_USAGE
+        self._start_thread(self._receive_loop, "mavlink-receive")
+        for message_id in (LOCAL_POSITION_NED, ATTITUDE_QUATERNION):
+            try:
+                self.link.set_message_interval(message_id, self.config.rates.telemetry_hz)
+            except CommandRejectedError as error:
+                self._say(f"warning: telemetry rate request for message {message_id} unanswered ({error})")
+        for _ in range(5):
+            self.link.send_timesync()
+            self._sleep(0.05)
+        if info.kind == ARDUPILOT and link_cfg.takeoff_altitude_m > 0.0:
+            code = self._ardupilot_takeoff(link_cfg.takeoff_altitude_m)
+            if code != EXIT_OK:
+                return code
+        start = self._wait_for_estimate(link_cfg.estimate_timeout_s)
+        if start is None:
+            self._say(f"error: no position estimate within {link_cfg.estimate_timeout_s:.0f} s (is the autopilot "
+                      "sending LOCAL_POSITION_NED and ATTITUDE_QUATERNION?)")
+            return EXIT_NO_ESTIMATE
+        return self._fly(*start)
+
+    def _fly(self, t0_s: float, T_w_b: np.ndarray, estimate) -> int:
+        pose = Pose(T_w_b)
+        stages = self._stages if self._stages is not None else mission_stages(self.config.mission, pose.p, pose.yaw_ned)
+        self.recorder.write(CONFIG, t0_s, {"config": self.config, "autopilot": self.link.autopilot.kind,
+                                           "stages": [{"maneuver": s.maneuver, "params": dict(s.params),
+                                                       "repetitions": s.repetitions} for s in stages]})
+        with self._lock:
+            self.core = MissionExecutor(MissionManager(stages, self.config.mission.name or "mission"), self.extrinsic,
+                                        t0_s, T_w_b, estimate, config=self.scheduler_config, recorder=self.recorder)
+            self.core.engaged = False
+        self._say("mission:\n" + "\n".join(describe(stages)))
+        worker = SourceWorker(self.source, self.clock)
+        self._start_thread(self._commander, "mavlink-commander")
+        try:
+            return self._control_loop(t0_s, worker)
+        finally:
+            worker.stop()
+
+    def _control_loop(self, t0_s: float, worker: SourceWorker) -> int:
+        period = 1.0 / self.config.rates.setpoint_hz
+        t_next = self.clock.now_s()
+        t_last_sent = None
+        t_heartbeat = t_progress = -math.inf
+        t_completed = None
+        lost_since = None
+        while not self._stop.is_set():
+            self.clock.sleep_until(t_next)
+            now = self.clock.now_s()
+            self.stats.tick_lateness_s.append(now - t_next)
+            with self._lock:
+                tick = self.core.on_tick(now)
+            sp = tick.setpoint
+            self.link.send_setpoint(now, sp.p_ned, sp.v_ned, sp.a_ned, sp.yaw_rad)
+            self.stats.tick_work_s.append(self.clock.now_s() - now)
+            if t_last_sent is not None:
+                self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, now - t_last_sent)
+            t_last_sent = now
+            self.stats.setpoints_sent += 1
+            self.recorder.write(SETPOINT, now, {"p_ned": sp.p_ned, "v_ned": sp.v_ned, "a_ned": sp.a_ned,
+                                                "yaw_rad": sp.yaw_rad})
+            # After the send: heartbeats, results and frames (planning happens here), checks.
+            if now - t_heartbeat >= 1.0:
+                self.link.send_heartbeat()
+                self.link.send_timesync()
+                t_heartbeat = now
+            self._deliver(now, worker)
+            lost_since = self._watch_telemetry(now, lost_since)
+            if self._fatal is not None:
+                self._say(f"error: {self._fatal[1]}")
+                return self._fatal[0]
+            if lost_since is not None and now - lost_since > self.config.link.telemetry_abort_s:
+                self._say(f"error: estimate lost for {now - lost_since:.1f} s: setpoint stream stopped, the "
+                          "autopilot's own failsafe takes over")
+                return EXIT_ESTIMATE_LOST
+            if self.config.rates.progress_s > 0 and now - t_progress >= self.config.rates.progress_s:
+                self._say(self.progress_line(now))
+                t_progress = now
+            if t_completed is None and self.core.mission.completed:
+                t_completed = now
+                self._say(f"[{now - t0_s:6.1f} s] mission complete")
+            if t_completed is not None and now - t_completed >= self.settle_s:
+                return self._finish(now, complete=True)
+            if self.max_duration_s is not None and now - t0_s >= self.max_duration_s:
+                self._say(f"[{now - t0_s:6.1f} s] time limit reached before the mission completed")
+                return self._finish(now, complete=False)
+            t_next += period
+            if self.clock.now_s() - t_next > period:  # overran a whole period: skip, keep the phase
+                skipped = math.floor((self.clock.now_s() - t_next) / period)
+                self.stats.ticks_skipped += skipped
+                t_next += skipped * period
+        return self._finish(self.clock.now_s(), complete=bool(self.core.mission.completed))
+
+    def _finish(self, now: float, complete: bool) -> int:
+        with self._lock:
+            self.summary = self.core.finish(now)
+        self.summary["tick_lateness_p50_ms"] = 1e3 * float(np.percentile(self.stats.tick_lateness_s, 50))
+        self.summary["tick_lateness_p99_ms"] = 1e3 * float(np.percentile(self.stats.tick_lateness_s, 99))
+        self.summary["max_setpoint_gap_s"] = self.stats.max_setpoint_gap_s
+        if complete and self.config.link.land_at_end and self.core.mission.stages[-1].maneuver == "land":
+            try:
+                self.link.land()
+                self._say("landing: MAV_CMD_NAV_LAND accepted")
+            except LinkError as error:
+                self._say(f"warning: land command: {error}")
+        self._say(self.summary_table())
+        return EXIT_OK if complete else EXIT_INCOMPLETE
+
+    # -- pieces of the control tick --------------------------------------------------------------------
+
+    def _deliver(self, now: float, worker: SourceWorker) -> None:
+        for request_id, result in worker.take_ready():
+            with self._lock:
+                self.core.on_result(now, request_id, result)
+        history_end = None
+        while self._frames:
+            t_capture = self._frames[0]
+            with self._lock:
+                if history_end is None:
+                    history_end = self.core.history.span()[1] if len(self.core.history) else -math.inf
+                if t_capture > history_end + self.core.history_tolerance_s:
+                    if now - t_capture > 0.5:  # telemetry for it never came
+                        self._frames.popleft()
+                        self.frames_dropped += 1
+                        continue
+                    break  # wait for the telemetry that covers the capture time
+                self._frames.popleft()
+                try:
+                    requests = self.core.on_frame(now, t_capture, None)
+                except CoreError:
+                    self.frames_dropped += 1  # capture older than the pose history
+                    continue
+            for request in requests:
+                worker.submit(now, request)
+
+    def _watch_telemetry(self, now: float, lost_since: float | None) -> float | None:
+        t_last = self._t_last_position_s
+        lost = t_last is None or now - t_last > self.config.link.telemetry_loss_s
+        mode = self.link.mode
+        engaged = mode is not None and mode.is_offboard(self.link.autopilot.kind) and mode.armed
+        with self._lock:
+            if engaged != self.core.engaged:
+                self.core.engaged = engaged
+                self._say(f"autopilot {'follows the executor' if engaged else 'is not following the executor'} "
+                          f"(mode {mode.mode if mode else None}, {'armed' if mode and mode.armed else 'disarmed'})")
+                self.recorder.write(LINK, now, {"event": "engaged" if engaged else "disengaged"})
+            if lost and lost_since is None:
+                self.core.on_estimate_lost(now, "telemetry lost")
+                self._say(f"telemetry lost (no position for {self.config.link.telemetry_loss_s} s): fallback, holding")
+                self.recorder.write(LINK, now, {"event": "telemetry_lost"})
+                return now
+            if not lost and lost_since is not None:
+                self.core.on_estimate_restored(now)
+                self._say(f"telemetry restored after {now - lost_since:.1f} s")
+                self.recorder.write(LINK, now, {"event": "telemetry_restored", "lost_s": now - lost_since})
+                return None
+        return lost_since
+
+    # -- other threads ---------------------------------------------------------------------------------
+
+    def _receive_loop(self) -> None:
+        mavlink_time = self.link.time
+        while not self._stop.is_set():
+            try:
+                received = self.link.receive(0.05)
+            except (OSError, LinkError):
+                continue  # pymavlink reconnects; a loss shows as missing telemetry
+            if received is None:
+                continue
+            message, t_arrival = received
+            kind = message.get_type()
+            if not self.link.from_autopilot(message) or not mavlink_time.synchronised:
+                continue
+            if kind == "LOCAL_POSITION_NED":
+                t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
+                if self.estimator.update_position_velocity(t_s, (message.x, message.y, message.z),
+                                                           (message.vx, message.vy, message.vz), t_arrival):
+                    self._t_last_position_s = t_arrival
+                    self._feed_core(t_s)
+            elif kind == "ATTITUDE_QUATERNION":
+                t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
+                self.estimator.update_attitude(t_s, (message.q1, message.q2, message.q3, message.q4), t_arrival)
+            elif kind == "CAMERA_TRIGGER":
+                self._frames.append(mavlink_time.to_executor_s(message.time_usec * 1e-6))
+
+    def _feed_core(self, t_s: float) -> None:
+        estimate = self.estimator.estimate()
+        history = self.estimator.pose_history
+        if self.core is None or not len(history) or history.span()[1] != t_s:
+            return
+        T_w_b = history.at(t_s)
+        self.recorder.write(ESTIMATE, t_s, {"s": estimate.s, "p_std_m": np.sqrt(np.diag(estimate.P)[:3])})
+        with self._lock:
+            try:
+                self.core.on_estimate(estimate)
+                self.core.on_pose(t_s, T_w_b)
+            except CoreError as error:
+                self.recorder.write(LINK, t_s, {"event": "pose_rejected", "error": str(error)})
+
+    def _commander(self) -> None:
+        """Mode switch and arming while the stream runs (PX4 wants > 1 s of setpoints first)."""
+        link_cfg = self.config.link
+        self._sleep(1.2)
+        mode = self.link.mode
+        kind = self.link.autopilot.kind
+        try:
+            if link_cfg.request_offboard and not (mode is not None and mode.is_offboard(kind)):
+                self.link.request_offboard()
+                self._say("mode: " + ("OFFBOARD" if kind == PX4 else "GUIDED") + " accepted")
+            if link_cfg.arm and not (self.link.mode is not None and self.link.mode.armed):
+                self.link.arm()
+                self._say("armed")
+        except LinkError as error:
+            self._fatal = (EXIT_MODE_REFUSED, str(error))
+
+    def _ardupilot_takeoff(self, altitude_m: float) -> int:
+        try:
+            self.link.request_offboard()
+            if not (self.link.mode is not None and self.link.mode.armed):
+                self.link.arm()
+            self.link.takeoff(altitude_m)
+        except LinkError as error:
+            self._say(f"error: {error}")
+            return EXIT_MODE_REFUSED
+        self._say(f"taking off to {altitude_m:.1f} m")
+        deadline = self.clock.now_s() + 30.0
+        while self.clock.now_s() < deadline:
+            estimate = self.estimator.estimate()
+            if estimate is not None and -estimate.s[2] >= 0.95 * altitude_m and abs(estimate.s[5]) < 0.2:
+                return EXIT_OK
+            self._sleep(0.1)
+        self._say("error: takeoff did not reach its altitude within 30 s")
+        return EXIT_MODE_REFUSED
+
+    # -- helpers -----------------------------------------------------------------------------------------
+
+    def _wait_for_estimate(self, timeout_s: float):
+        deadline = self.clock.now_s() + timeout_s
+        while self.clock.now_s() < deadline and not self._stop.is_set():
+            estimate = self.estimator.estimate()
+            history = self.estimator.pose_history
+            if estimate is not None and len(history):
+                t_s = history.span()[1]
+                return t_s, history.at(t_s), estimate
+            self._sleep(0.05)
+        return None
+
+    def _start_thread(self, target, name: str) -> None:
+        thread = threading.Thread(target=target, name=name, daemon=True)
+        thread.start()
+        self._threads.append(thread)
+
+    def _sleep(self, duration_s: float) -> None:
+        self.clock.sleep_until(self.clock.now_s() + duration_s)
+
+    def _say(self, line: str) -> None:
+        print(line, file=self.out, flush=True)
+
+    def progress_line(self, now: float) -> str:
+        core = self.core
+        mission = core.mission
+        stage = mission.active_stage
+        counts = {name: 0 for name in (ACCEPTED, REJECTED, MISSED_HANDOFF, UNFINISHED, SUPERSEDED)}
+        for record in core.scheduler.records:
+            if record.outcome is not None:
+                counts[record.outcome] += 1
+        waited = sum(min(end, now) - start for start, end in core.scheduler.fallback_intervals)
+        where = "complete" if stage is None else f"{mission.active_index}/{len(mission.stages)} {stage.maneuver}"
+        return (f"[{now - core.t_start_s:6.1f} s] stage {where:<18} | requests {len(core.scheduler.records):3d}: "
+                f"{counts[ACCEPTED]} accepted, {counts[REJECTED]} rejected, {counts[MISSED_HANDOFF]} missed, "
+                f"{counts[UNFINISHED]} unfinished, {counts[SUPERSEDED]} superseded | waiting {waited:4.1f} s")
+
+    def summary_table(self) -> str:
+        s = self.summary
+        rows = [("mission completed", "yes" if s["mission_completed"] else "no"),
+                ("stages completed", ", ".join(str(i) for i in s["stages_completed"]) or "none"),
+                ("requests", str(s["requests"]))]
+        rows += [(f"  {name}", str(count)) for name, count in s["outcomes"].items()]
+        rows += [("preparation P50 / P95", "-" if s["preparation_p50_s"] is None else
+                  f"{s['preparation_p50_s']:.3f} / {s['preparation_p95_s']:.3f} s"),
+                 ("waiting fraction", f"{100 * s['waiting_fraction']:.1f} %"),
+                 ("setpoints sent", str(self.stats.setpoints_sent)),
+                 ("tick lateness P50 / P99", f"{s['tick_lateness_p50_ms']:.2f} / {s['tick_lateness_p99_ms']:.2f} ms"),
+                 ("longest setpoint gap", f"{1e3 * s['max_setpoint_gap_s']:.1f} ms")]
+        width = max(len(name) for name, _ in rows)
+        return "summary\n" + "\n".join(f"  {name:<{width}}  {value}" for name, value in rows)

@@ -1,0 +1,262 @@
+"""End to end over real loopback sockets: the executor (this process) and the simulated vehicle
+(its own process), both personas. Clocks run 4x real time on both sides (same epoch)."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+from dataclasses import replace
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+import pytest
+
+from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig
+from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
+from diffwam_exec.mavlink_link import AutopilotLink
+from diffwam_exec.mission import ScriptedStageSource
+from diffwam_exec.recorder import ESTIMATE, FALLBACK, LINK, PLAN, REQUEST, SETPOINT, STAGE, MemoryRecorder
+from diffwam_exec.sources import STATUS_TIMEOUT, ProposalResult, ScriptedSource
+
+SPEEDUP = 4.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class UdpRelay:
+    """Forwards datagrams between a vehicle (which sends to ``vehicle_port``) and an executor
+    listening on ``executor_port``; ``drop_telemetry`` drops everything vehicle -> executor."""
+
+    def __init__(self, executor_port: int) -> None:
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.vehicle_port = self.vehicle_side.getsockname()[1]
+        self.executor_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.executor_side.bind(("127.0.0.1", 0))
+        self.executor_address = ("127.0.0.1", executor_port)
+        self.vehicle_address = None
+        self.drop_telemetry = threading.Event()
+        self.dropped = 0
+        self._stop = threading.Event()
+        for sock in (self.vehicle_side, self.executor_side):
+            sock.settimeout(0.05)
+        self._threads = [threading.Thread(target=self._up, daemon=True), threading.Thread(target=self._down, daemon=True)]
+        for thread in self._threads:
+            thread.start()
+
+    def _up(self) -> None:  # vehicle -> executor
+        while not self._stop.is_set():
+            try:
+                data, self.vehicle_address = self.vehicle_side.recvfrom(65536)
+            except socket.timeout:
+                continue
+            if self.drop_telemetry.is_set():
+                self.dropped += 1
+            else:
+                self.executor_side.sendto(data, self.executor_address)
+
+    def _down(self) -> None:  # executor -> vehicle
+        while not self._stop.is_set():
+            try:
+                data, _ = self.executor_side.recvfrom(65536)
+            except socket.timeout:
+                continue
+            if self.vehicle_address is not None:
+                self.vehicle_side.sendto(data, self.vehicle_address)
+
+    def close(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(1.0)
+        self.vehicle_side.close()
+        self.executor_side.close()
+
+
+def start_vehicle(autopilot: str, url: str, clock: MonotonicClock) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", url, "--autopilot", autopilot,
+         "--speedup", str(SPEEDUP), "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2", "--start-airborne",
+         "--start-armed", "--start-mode", "posctl" if autopilot == "px4" else "loiter"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def stop(process: subprocess.Popen) -> None:
+    process.terminate()
+    try:
+        process.wait(5.0)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+def config(mission: str = "pass-and-land", **link) -> ExecutorConfig:
+    return ExecutorConfig(link=replace(LinkConfig(), **link), rates=RatesConfig(progress_s=0.0),
+                          mission=MissionConfig(name=mission))
+
+
+class Flight:
+    """One executor flight against a simulated vehicle, through a relay."""
+
+    def __init__(self, autopilot: str, cfg: ExecutorConfig, source=None, max_duration_s: float = 120.0):
+        self.clock = MonotonicClock(SPEEDUP)
+        port = free_port()
+        self.relay = UdpRelay(port)
+        self.vehicle = start_vehicle(autopilot, f"udpout:127.0.0.1:{self.relay.vehicle_port}", self.clock)
+        self.link = AutopilotLink(f"udpin:127.0.0.1:{port}", self.clock)
+        self.recorder = MemoryRecorder()
+        self.lines: list[str] = []
+        out = type("Out", (), {"write": lambda _, text: self.lines.append(text), "flush": lambda _: None})()
+        self.executor = MavlinkExecutor(self.link, cfg, self.clock, self.recorder, source=source,
+                                        max_duration_s=max_duration_s, out=out)
+
+    def run(self) -> int:
+        try:
+            return self.executor.run()
+        finally:
+            self.link.close()
+            stop(self.vehicle)
+            self.relay.close()
+
+    def output(self) -> str:
+        return "".join(self.lines)
+
+
+@pytest.fixture(scope="module", params=["px4", "ardupilot"])
+def mission_flight(request):
+    flight = Flight(request.param, config())
+    code = flight.run()
+    return request.param, flight, code
+
+
+def test_the_mission_completes_its_stages_in_order_over_mavlink(mission_flight):
+    autopilot, flight, code = mission_flight
+    assert code == EXIT_OK, flight.output()
+    assert flight.executor.summary["stages_completed"] == [0, 1]
+    completions = [m["stage_index"] for _, m in flight.recorder.on(STAGE) if m["event"] == "completed"]
+    assert completions == [0, 1]
+    assert f"autopilot: {autopilot}" in flight.output()
+    assert ("OFFBOARD" if autopilot == "px4" else "GUIDED") + " accepted" in flight.output()
+
+
+def test_handoffs_happened_and_the_setpoints_are_continuous(mission_flight):
+    _, flight, _ = mission_flight
+    handoffs = [m for _, m in flight.recorder.on(PLAN) if m["why"] == "handoff"]
+    assert len(handoffs) >= 10
+    setpoints = flight.recorder.on(SETPOINT)
+    t = np.array([ts for ts, _ in setpoints])
+    p = np.array([m["p_ned"] for _, m in setpoints])
+    v = np.array([m["v_ned"] for _, m in setpoints])
+    limits = flight.executor.config.limits
+    dt = np.diff(t)[:, None]
+    # No jump beyond what the limits allow between consecutive setpoints (small slack for the
+    # reference's own sampling), at handoffs included.
+    assert np.all(np.abs(np.diff(p, axis=0)) <= np.asarray(limits.max_velocity_m_s) * dt * 1.02 + 1e-6)
+    assert np.all(np.abs(np.diff(v, axis=0)) <= np.asarray(limits.max_acceleration_m_s2) * dt * 1.02 + 1e-6)
+
+
+def test_the_vehicle_tracked_the_reference(mission_flight):
+    _, flight, _ = mission_flight
+    setpoints = flight.recorder.on(SETPOINT)
+    t_sp = np.array([ts for ts, _ in setpoints])
+    p_sp = np.array([m["p_ned"] for _, m in setpoints])
+    # Airborne (the ground stops a vehicle whose reference, from a proposal with a scale error,
+    # ends a little below the pad) and while the stream lasts.
+    estimates = [(ts, m["s"][:3]) for ts, m in flight.recorder.on(ESTIMATE)
+                 if t_sp[0] + 2.0 < ts < t_sp[-1] and m["s"][2] < -0.5]
+    t_est = np.array([ts for ts, _ in estimates])
+    p_est = np.array([p for _, p in estimates])
+    # The setpoint in force when the estimate was taken, per axis.
+    k = np.searchsorted(t_sp, t_est) - 1
+    error = np.linalg.norm(p_est - p_sp[k], axis=1)
+    assert np.median(error) < 0.2 and np.percentile(error, 99) < 0.6
+
+
+def test_every_request_has_one_outcome_and_latency_is_flash_like(mission_flight):
+    _, flight, _ = mission_flight
+    summary = flight.executor.summary
+    records = [m for _, m in flight.recorder.on(REQUEST)]
+    assert len(records) == summary["requests"] == sum(summary["outcomes"].values())
+    assert len({r["request_id"] for r in records}) == len(records)
+    assert 1.05 <= summary["preparation_p50_s"] <= 1.25
+    assert summary["waiting_fraction"] < 0.05
+
+
+class StopsAnswering:
+    """Answers ``answers`` requests, then times out every one (a source that went silent)."""
+
+    def __init__(self, answers: int) -> None:
+        self.inner = ScriptedStageSource(ScriptedSource(0))
+        self.answers = answers
+
+    def request(self, image, t_capture_s, condition):
+        self.answers -= 1
+        if self.answers >= 0:
+            return self.inner.request(image, t_capture_s, condition)
+        return ProposalResult(STATUS_TIMEOUT, None, t_capture_s, 2.0, error="source stopped answering")
+
+
+def test_when_the_source_stops_answering_the_fallback_brakes_and_holds():
+    flight = Flight("px4", config(), source=StopsAnswering(4), max_duration_s=25.0)
+    flight.run()
+    entered = [t for t, m in flight.recorder.on(FALLBACK) if m["event"] == "entered"]
+    assert entered, flight.output()
+    estimates = flight.recorder.on(ESTIMATE)
+    speed_before = [np.linalg.norm(m["s"][3:6]) for t, m in estimates if entered[0] - 1.0 < t < entered[0]]
+    speed_after = [np.linalg.norm(m["s"][3:6]) for t, m in estimates if t > entered[0] + 4.0]
+    assert max(speed_before) > 0.5 and max(speed_after) < 0.1  # it was flying; it holds
+
+
+def test_telemetry_loss_puts_the_executor_on_its_fallback_and_it_recovers():
+    flight = Flight("ardupilot", config(), max_duration_s=40.0)
+
+    def drop_for_a_while():
+        # wall seconds: the flight is under way after ~3 s of clock time
+        threading.Event().wait(12.0 / SPEEDUP)
+        flight.relay.drop_telemetry.set()
+        threading.Event().wait(2.0 / SPEEDUP)  # 2 s of clock time without telemetry
+        flight.relay.drop_telemetry.clear()
+
+    threading.Thread(target=drop_for_a_while, daemon=True).start()
+    code = flight.run()
+    events = [m["event"] for _, m in flight.recorder.on(LINK)]
+    assert "telemetry_lost" in events and "telemetry_restored" in events, flight.output()
+    lost_at = [t for t, m in flight.recorder.on(LINK) if m["event"] == "telemetry_lost"][0]
+    fallbacks = [t for t, m in flight.recorder.on(FALLBACK) if m["event"] == "entered"]
+    assert any(abs(t - lost_at) < 0.1 for t in fallbacks)  # the fallback at once, not at e - R
+    assert "telemetry lost" in flight.output()
+    assert code == EXIT_OK  # and the mission went on to complete after the telemetry came back
+    assert flight.relay.dropped > 0
+
+
+def test_no_heartbeat_exits_3_with_a_message():
+    clock = MonotonicClock()
+    link = AutopilotLink(f"udpin:127.0.0.1:{free_port()}", clock)
+    lines = []
+    out = type("Out", (), {"write": lambda _, text: lines.append(text), "flush": lambda _: None})()
+    executor = MavlinkExecutor(link, config(heartbeat_timeout_s=0.5), clock, out=out)
+    try:
+        assert executor.run() == EXIT_NO_HEARTBEAT
+    finally:
+        link.close()
+    assert "no autopilot heartbeat" in "".join(lines)
+
+
+@pytest.mark.parametrize("autopilot, transport", [("px4", "udp"), ("ardupilot", "tcp")])
+def test_the_command_line_flies_the_mission_on_the_built_in_vehicle(autopilot, transport):
+    result = subprocess.run([sys.executable, "-m", "diffwam_exec.cli", "--sim", "--autopilot", autopilot,
+                             "--transport", transport, "--speedup", str(SPEEDUP), "--mission", "pass-and-land",
+                             "--duration", "120"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "mission complete" in result.stdout and "mission completed        yes" in result.stdout
+    assert "stage 1/2 land" in result.stdout  # live progress
+    assert "waiting fraction" in result.stdout

@@ -1,0 +1,159 @@
+#!/usr/bin/env python3
+"""The control tick over a real MAVLink link: tick work and lateness at 50 and 200 Hz.
+
+The executor (this process) flies an endless orbit on the built-in simulated vehicle (its own
+process, PX4 persona, real time) for --duration seconds per case. Cases, run one after the other
+in one invocation so that they share the machine's state:
+
+* scripted: the scripted source (answers at once, latency simulated on the clock);
+* torch: each request also runs a pose-head forward pass on the CPU in the source thread
+  (torch releases the GIL inside its kernels);
+* python: each request also runs ~0.3 s of pure-Python work in the source thread (holds the GIL
+  between the interpreter's switch points: the worst case for a thread-based source).
+
+Tick work = the core's tick (activation, fallback checks, reference sample) plus the setpoint
+send. Lateness = wake-up time minus the tick's scheduled time. The longest gap between two
+setpoints sent is the stream's silence (target: below PX4's COM_OF_LOSS_T, 1 s).
+
+    .venv/bin/python tools/bench/bench_control_tick.py --write
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import subprocess
+import sys
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+
+from _report import write_section  # this folder's helper
+from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.config import ExecutorConfig, RatesConfig
+from diffwam_exec.mavlink_executor import MavlinkExecutor
+from diffwam_exec.mavlink_link import AutopilotLink
+from diffwam_exec.mission import ScriptedStageSource, Stage
+from diffwam_exec.sources import ScriptedSource
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class BusySource:
+    """The scripted source plus CPU work per request: ``work()`` runs before the answer."""
+
+    def __init__(self, work) -> None:
+        self.inner = ScriptedStageSource(ScriptedSource(0))
+        self.work = work
+        self.busy_s: list[float] = []
+
+    def request(self, image, t_capture_s, condition):
+        t0 = time.perf_counter()
+        self.work()
+        self.busy_s.append(time.perf_counter() - t0)
+        return self.inner.request(image, t_capture_s, condition)
+
+
+def torch_work():
+    import torch
+
+    from diffwam_exec.posehead import PoseHead, PoseHeadConfig
+    from diffwam_exec.posehead.synthetic import SyntheticTask
+
+    config = PoseHeadConfig.flash().reduced()
+    head = PoseHead(config).eval()
+    inputs = SyntheticTask(config).sample(1, torch.Generator().manual_seed(0))[0]
+
+    def work():
+        with torch.no_grad():
+            for _ in range(40):  # a few hundred ms of torch kernels
+                head(inputs)
+
+    return work
+
+
+def python_work():
+    def work():
+        deadline = time.perf_counter() + 0.3
+        x = 0
+        while time.perf_counter() < deadline:
+            x += 1
+
+    return work
+
+
+def fly(rate_hz: float, duration_s: float, source) -> dict:
+    clock = MonotonicClock()
+    port = free_port()
+    vehicle = subprocess.Popen(
+        [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot",
+         "px4", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2", "--start-airborne", "--start-armed",
+         "--start-mode", "posctl"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    link = AutopilotLink(f"udpin:127.0.0.1:{port}", clock)
+    stages = [Stage("orbit", {"target_w": (6.0, 0.0, -2.0), "direction": "right"}, repetitions=1000)]
+    config = ExecutorConfig(rates=RatesConfig(setpoint_hz=rate_hz, progress_s=0.0))
+    executor = MavlinkExecutor(link, config, clock, source=source, stages=stages, max_duration_s=duration_s,
+                               out=open(os.devnull, "w"))
+    try:
+        executor.run()
+    finally:
+        link.close()
+        vehicle.terminate()
+        vehicle.wait(5.0)
+    late = np.array(executor.stats.tick_lateness_s[50:]) * 1e3
+    work = np.array(executor.stats.tick_work_s[50:]) * 1e6
+    return {"ticks": late.size, "work_p50_us": np.percentile(work, 50), "work_p99_us": np.percentile(work, 99),
+            "late_p50_ms": np.percentile(late, 50), "late_p99_ms": np.percentile(late, 99),
+            "late_p999_ms": np.percentile(late, 99.9), "late_max_ms": late.max(),
+            "gap_max_ms": 1e3 * executor.stats.max_setpoint_gap_s,
+            "accepted": executor.summary["outcomes"]["accepted"], "requests": executor.summary["requests"]}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds per case (default 60)")
+    parser.add_argument("--rates", default="50,200", help="setpoint rates in Hz (default 50,200)")
+    parser.add_argument("--cases", default="scripted,torch,python", help="sources (default all three)")
+    parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
+    args = parser.parse_args()
+    makers = {"scripted": lambda: ScriptedStageSource(ScriptedSource(0)),
+              "torch": lambda: BusySource(torch_work()), "python": lambda: BusySource(python_work())}
+    rows = []
+    for rate in (float(r) for r in args.rates.split(",")):
+        for case in args.cases.split(","):
+            source = makers[case]()
+            result = fly(rate, args.duration, source)
+            busy = getattr(source, "busy_s", None)
+            result["busy_ms"] = 1e3 * float(np.median(busy)) if busy else 0.0
+            rows.append((rate, case, result))
+            print(f"{rate:5.0f} Hz {case:8s} " + " ".join(f"{k}={v:.3g}" for k, v in result.items()), flush=True)
+    table = ["| rate | source (busy per request) | ticks | tick work P50 / P99 | lateness P50 / P99 | P99.9 / max | "
+             "longest setpoint gap | accepted / requests |", "|---|---|---|---|---|---|---|---|"]
+    for rate, case, r in rows:
+        busy = f" ({r['busy_ms']:.0f} ms)" if r["busy_ms"] else ""
+        table.append(f"| {rate:.0f} Hz | {case}{busy} | {r['ticks']} | {r['work_p50_us']:.0f} / {r['work_p99_us']:.0f} µs | "
+                     f"{r['late_p50_ms']:.3f} / {r['late_p99_ms']:.3f} ms | {r['late_p999_ms']:.2f} / "
+                     f"{r['late_max_ms']:.1f} ms | {r['gap_max_ms']:.1f} ms | {r['accepted']} / {r['requests']} |")
+    body = "\n".join([
+        "## Control tick over MAVLink (`tools/bench/bench_control_tick.py`)", "",
+        f"`.venv/bin/python tools/bench/bench_control_tick.py --duration {args.duration:g} --write`: the executor flies an "
+        "endless orbit on the simulated PX4 vehicle (its own process) in real time over UDP loopback; "
+        f"{args.duration:g} s per case, one case after the other in one run. Tick work is the core's tick plus "
+        "the setpoint send; lateness is against the tick's schedule (sleep, then spin the last 0.5 ms). Judge P99; "
+        "P99.9 and max include the virtual machine's own stalls.", "", *table])
+    print(body)
+    if args.write:
+        write_section("bench_control_tick", body)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
