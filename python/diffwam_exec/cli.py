@@ -3,6 +3,7 @@
     diffwam-exec --mavlink URL [--baud N] [--config FILE] [--mission NAME] [--duration S]
     diffwam-exec --sim [--autopilot px4|ardupilot] [--transport udp|tcp] [--speedup X] [...]
     diffwam-exec --lifting-demo [--capture-time S] [--latency S]
+    diffwam-exec report RECORD [--out DIR]                 figures and summary of a flight record
     diffwam-exec posehead {generate,train,evaluate} ...   (see docs/POSEHEAD.md)
 
 Exit codes are ``mavlink_executor.EXIT_*`` (0 mission complete, 1 incomplete, 2 usage or
@@ -52,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, metavar="S",
                         help="give up after S seconds of flight (default: 300 with --sim, none with --mavlink)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines, only the summary and errors")
+    parser.add_argument("--record", metavar="PATH",
+                        help="the flight record (MCAP; default runs/<sim|flight>-<UTC time>.mcap); after --sim its "
+                             "figures go beside it (diffwam-exec report RECORD makes them for any record)")
     sim = parser.add_argument_group("with --sim")
     sim.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
                      help="what the simulated vehicle presents itself as (default px4)")
@@ -92,18 +96,46 @@ def _load(args):
     return config
 
 
-def _fly(url: str, config, clock, duration_s, baud: int = 57600) -> int:
+def _record_path(args, kind: str) -> str:
+    return args.record or os.path.join("runs", f"{kind}-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}.mcap")
+
+
+def _versions() -> dict:
+    import platform
+
+    import pymavlink
+
+    from diffwam_exec import core
+
+    return {"diffwam_exec": __version__, "diffwam_core": core.version(), "python": platform.python_version(),
+            "pymavlink": getattr(pymavlink, "__version__", "?"), "command": " ".join(sys.argv)}
+
+
+def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 57600) -> int:
+    from diffwam_exec.flight_record import McapRecorder
     from diffwam_exec.mavlink_executor import MavlinkExecutor
     from diffwam_exec.mavlink_link import AutopilotLink
 
     link = AutopilotLink(url, clock, baud=baud)
-    executor = MavlinkExecutor(link, config, clock, max_duration_s=duration_s)
+    recorder = McapRecorder(record_path, _versions())
+    executor = MavlinkExecutor(link, config, clock, recorder, max_duration_s=duration_s)
     previous = signal.signal(signal.SIGTERM, lambda *_: executor.stop())
     try:
         return executor.run()
     finally:
         signal.signal(signal.SIGTERM, previous)
         link.close()
+        recorder.close()
+        print(f"flight record: {record_path} ({recorder.written} events)", flush=True)
+
+
+def _die_with_parent() -> None:
+    """In the vehicle's child process: SIGTERM when the executor dies, even by SIGKILL
+    (prctl PR_SET_PDEATHSIG), so no simulated vehicle is left behind."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def _run_sim(args, config) -> int:
@@ -118,14 +150,22 @@ def _run_sim(args, config) -> int:
                # Hovering at 2 m in the autopilot's own hold mode, as after a manual take-off.
                "--start-ned", "0,0,-2", "--start-airborne", "--start-armed",
                "--start-mode", "posctl" if args.autopilot == "px4" else "loiter"]
-    vehicle = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    vehicle = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=_die_with_parent if sys.platform == "linux" else None)
     try:
         if args.transport == "tcp":
             time.sleep(0.3)  # the vehicle's server must listen before the client connects
         print(f"simulated {args.autopilot} vehicle on {vehicle_url} (pid {vehicle.pid}), executor on {executor_url}"
               + (f", {args.speedup:g}x real time" if args.speedup != 1.0 else ""), flush=True)
         duration = 300.0 if args.duration is None else args.duration
-        return _fly(executor_url, config, clock, duration)
+        record_path = _record_path(args, "sim")
+        code = _fly(executor_url, config, clock, duration, record_path)
+        from diffwam_exec.report import make_figures
+        from diffwam_exec.flight_record import read_record
+
+        figures = make_figures(read_record(record_path), os.path.splitext(record_path)[0])
+        print("figures:\n" + "\n".join(f"  {path}" for path in figures), flush=True)
+        return code
     finally:
         vehicle.send_signal(signal.SIGTERM)
         try:
@@ -143,6 +183,10 @@ def main(argv: list[str] | None = None) -> int:
         from diffwam_exec.posehead.cli import main as posehead_main
 
         return posehead_main(argv[1:])
+    if argv[:1] == ["report"]:  # figures and summary from a flight record
+        from diffwam_exec.report import main as report_main
+
+        return report_main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.lifting_demo:
         from diffwam_exec import lifting_demo
@@ -167,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
         from diffwam_exec.mavlink_link import check_connection_string
 
         check_connection_string(args.mavlink)
-        return _fly(args.mavlink, config, MonotonicClock(), args.duration, args.baud)
+        return _fly(args.mavlink, config, MonotonicClock(), args.duration, _record_path(args, "flight"), args.baud)
     except InvalidArgumentError as error:
         return _error(str(error))
     except KeyboardInterrupt:

@@ -36,7 +36,8 @@ in the key names. Example (all defaults except the mission)::
     latency_p95_s = 1.101
     failure_probability = 0.0
     timeout_probability = 0.0
-    imperfections = "model_like"   # or "none"
+    imperfections = "mild"         # "mild" (0.1 m noise, 3 % scale, 0.15 m target disagreement),
+                                   # "model_like" (0.25 m, 8 %, 0.5 m: DiffWAM-sized errors) or "none"
 
     [mission]
     name = "demo"                  # a built-in mission (see missions.py), or give stages:
@@ -95,7 +96,7 @@ class SourceConfig:
     latency_p95_s: float = 1.101
     failure_probability: float = 0.0
     timeout_probability: float = 0.0
-    imperfections: str = "model_like"
+    imperfections: str = "mild"
 
 
 @dataclass(frozen=True)
@@ -118,7 +119,7 @@ _POSITIVE = {"heartbeat_timeout_s", "estimate_timeout_s", "telemetry_loss_s", "t
              "telemetry_hz", "latency_p50_s", "latency_p95_s"}
 _NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed"}
 _PROBABILITY = {"failure_probability", "timeout_probability"}
-_CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("model_like", "none")}
+_CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_like", "none")}
 
 
 def _value(where: str, name: str, value: object, default: object) -> object:

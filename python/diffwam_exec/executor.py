@@ -25,13 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from diffwam_exec.core import PoseHistory, Reference
-from diffwam_exec.errors import InvalidArgumentError, OutOfRangeError
+from diffwam_exec.errors import CoreError, InvalidArgumentError, OutOfRangeError
 from diffwam_exec.fallback import MotionState, brake_and_hold
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.latency import COMMUNICATION, STAGES, LatencyModel
 from diffwam_exec.lifting import lift_proposal_at_capture
 from diffwam_exec.mission import MissionManager, PromptRewriter, RuleBasedRewriter, StageCompletion
-from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, NullRecorder, Recorder
+from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
 from diffwam_exec.scheduler import Activated, FallbackEntered, Scheduler, SchedulerConfig
 from diffwam_exec.sources import STATUS_OK, Condition, ProposalResult
 from diffwam_exec.state_estimation import StateEstimate
@@ -151,10 +151,17 @@ class MissionExecutor:
         planner and validation stages are not measured here and count 0."""
         if not isinstance(result, ProposalResult):
             raise InvalidArgumentError(f"result must be a ProposalResult, got {type(result).__name__}")
+        message = {"request_id": request_id, "status": result.status, "t_capture_s": result.t_capture_s,
+                   "latency_s": result.latency_s, "stage_timings_s": dict(result.stage_timings_s),
+                   "error": result.error}
         if result.status == STATUS_OK:
-            self.recorder.write(PROPOSAL, now_s, {"request_id": request_id, "t_capture_s": result.t_capture_s,
-                                                  "delta_s": result.proposal.delta_s,
-                                                  "poses_cn_ck": result.proposal.poses_cn_ck})
+            message.update(delta_s=result.proposal.delta_s, poses_cn_ck=result.proposal.poses_cn_ck)
+            try:  # as lifted for the record; the scheduler lifts again (3 us) for planning
+                lifted = self._lift(result.proposal, result.t_capture_s)
+                message.update(p_w_bk=lifted.p_w_bk, yaw_ned_rad=lifted.yaw_ned_rad)
+            except CoreError as error:
+                message.update(lift_error=str(error))
+        self.recorder.write(PROPOSAL, now_s, message)
         record = self._scheduler.open_request(request_id)
         timings = None
         if result.stage_timings_s and record is not None:
@@ -189,13 +196,17 @@ class MissionExecutor:
                                   f"[{committed.start_s}, {committed.expiry_s}] s")
         return Tick(sample_reference(committed, min(max(now_s, committed.start_s), committed.expiry_s)), actions)
 
-    def finish(self, now_s: float) -> dict:
-        """End of flight: open requests are closed; returns the scheduler's summary with the
-        mission's stage history."""
+    def finish(self, now_s: float, extra: dict | None = None) -> dict:
+        """End of flight: open requests are closed; returns (and records) the scheduler's summary
+        with the mission's stage history, the flight's span and ``extra`` (the shell's own
+        figures)."""
         self.scheduler.finish(now_s)
         summary = self.scheduler.summary(self.t_start_s, now_s)
         summary["stages_completed"] = [c.stage_index for c in self.mission.history]
         summary["mission_completed"] = self.mission.completed
+        summary["t_start_s"], summary["t_end_s"] = self.t_start_s, now_s
+        summary.update(extra or {})
+        self.recorder.write(SUMMARY, now_s, summary)
         return summary
 
     # -- internals --------------------------------------------------------------------------------

@@ -281,11 +281,12 @@ class MavlinkExecutor:
         return self._finish(self.clock.now_s(), complete=bool(self.core.mission.completed))
 
     def _finish(self, now: float, complete: bool) -> int:
+        stats = {"tick_lateness_p50_ms": 1e3 * float(np.percentile(self.stats.tick_lateness_s, 50)),
+                 "tick_lateness_p99_ms": 1e3 * float(np.percentile(self.stats.tick_lateness_s, 99)),
+                 "max_setpoint_gap_s": self.stats.max_setpoint_gap_s, "setpoints_sent": self.stats.setpoints_sent,
+                 "frames_dropped": self.frames_dropped}
         with self._lock:
-            self.summary = self.core.finish(now)
-        self.summary["tick_lateness_p50_ms"] = 1e3 * float(np.percentile(self.stats.tick_lateness_s, 50))
-        self.summary["tick_lateness_p99_ms"] = 1e3 * float(np.percentile(self.stats.tick_lateness_s, 99))
-        self.summary["max_setpoint_gap_s"] = self.stats.max_setpoint_gap_s
+            self.summary = self.core.finish(now, stats)
         if complete and self.config.link.land_at_end and self.core.mission.stages[-1].maneuver == "land":
             try:
                 self.link.land()

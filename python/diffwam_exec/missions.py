@@ -87,7 +87,8 @@ def proposal_source(config: ExecutorConfig) -> ProposalSource:
     latency = LatencyDistribution(p50_s=source.latency_p50_s, p95_s=source.latency_p95_s,
                                   failure_probability=source.failure_probability,
                                   timeout_probability=source.timeout_probability)
-    imperfections = Imperfections.model_like() if source.imperfections == "model_like" else Imperfections()
+    imperfections = {"mild": Imperfections.mild, "model_like": Imperfections.model_like,
+                     "none": Imperfections}[source.imperfections]()
     return ScriptedStageSource(ScriptedSource(source.seed, latency, imperfections))
 
 

@@ -29,7 +29,8 @@ STAGE = "stage"              # a mission stage verified complete / the mission c
 SETPOINT = "setpoint"        # a setpoint sent to the autopilot
 ESTIMATE = "estimate"        # a state estimate received / formed
 LINK = "link"                # link events: heartbeat, mode, loss, restore
-CHANNELS = (CONFIG, REQUEST, LAUNCH, PROPOSAL, PLAN, FALLBACK, STAGE, SETPOINT, ESTIMATE, LINK)
+SUMMARY = "summary"          # the executor's flight summary, when the flight ends
+CHANNELS = (CONFIG, REQUEST, LAUNCH, PROPOSAL, PLAN, FALLBACK, STAGE, SETPOINT, ESTIMATE, LINK, SUMMARY)
 
 
 def to_json_compatible(value: object) -> object:
@@ -38,6 +39,8 @@ def to_json_compatible(value: object) -> object:
     valid JSON; anything else raises ``InvalidArgumentError``."""
     if value is None or isinstance(value, (bool, str)):
         return value
+    if isinstance(value, np.bool_):
+        return bool(value)
     if isinstance(value, (int, np.integer)):
         return int(value)
     if isinstance(value, (float, np.floating)):

@@ -126,17 +126,25 @@ PLAN_SAMPLE_STEP_S = 0.1
 """Spacing of the dense sample of a committed plan in its ``PLAN`` record (s)."""
 
 
-def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None, reserve_s: float) -> dict:
+def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None, reserve_s: float,
+                 handoff: HandoffPlan | None = None) -> dict:
     """The ``PLAN`` record of a committed plan: its id, why it was committed ("initial",
     "handoff" from request ``request_id``, "fallback"), its span, its reserve R and the plan
     sampled every ``PLAN_SAMPLE_STEP_S`` (and at its expiry): times (s), NED p (m), v (m/s),
-    a (m/s^2) and yaw (rad). A hold of 30 s is 300 samples; the record stays small."""
+    a (m/s^2) and yaw (rad). A hold of 30 s is 300 samples; the record stays small. A handoff's
+    plan also carries its transition: duration (s, from t_h = start_s), the proposal samples it
+    skipped as covered and connected to, and its timing shift."""
     times = plan.start_s + PLAN_SAMPLE_STEP_S * np.arange(int((plan.expiry_s - plan.start_s) / PLAN_SAMPLE_STEP_S) + 1)
     times = np.append(times[times < plan.expiry_s], plan.expiry_s)
     samples = plan.evaluate_many(times)
-    return {"plan_id": plan_id, "why": why, "request_id": request_id, "start_s": plan.start_s,
-            "expiry_s": plan.expiry_s, "reserve_s": reserve_s, "t_s": times, "p_ned": samples[:, 0:3],
-            "v_ned": samples[:, 3:6], "a_ned": samples[:, 6:9], "yaw_rad": samples[:, 12]}
+    message = {"plan_id": plan_id, "why": why, "request_id": request_id, "start_s": plan.start_s,
+               "expiry_s": plan.expiry_s, "reserve_s": reserve_s, "t_s": times, "p_ned": samples[:, 0:3],
+               "v_ned": samples[:, 3:6], "a_ned": samples[:, 6:9], "yaw_rad": samples[:, 12]}
+    if handoff is not None:
+        message.update(transition_duration_s=handoff.transition_duration_s, covered_index=handoff.covered_index,
+                       connection_index=handoff.connection_index, timing_shift_s=handoff.timing_shift_s,
+                       acceleration_continuous=handoff.acceleration_continuous)
+    return message
 
 
 class Scheduler:
@@ -184,7 +192,8 @@ class Scheduler:
         """e - R of the committed plan."""
         return self.committed.expiry_s - self._committed_reserve_s
 
-    def _commit(self, now_s: float, plan: Reference, why: str, request_id: int | None) -> None:
+    def _commit(self, now_s: float, plan: Reference, why: str, request_id: int | None,
+                handoff: HandoffPlan | None = None) -> None:
         """Makes ``plan`` the committed one, with a new plan id and its reserve R (a ruckig
         calculation, done here once rather than on every tick)."""
         self._earlier_plans.append(self.committed)
@@ -192,7 +201,7 @@ class Scheduler:
         self.committed_plan_id += 1
         self._committed_reserve_s = self.reserve_for(plan)
         self.recorder.write(PLAN, now_s, plan_message(self.committed_plan_id, plan, why, request_id,
-                                                      self._committed_reserve_s))
+                                                      self._committed_reserve_s, handoff))
 
     # -- events -----------------------------------------------------------------------------------
 
@@ -274,7 +283,7 @@ class Scheduler:
                 actions += self._close(now_s, pending.record, REJECTED, f"{STATE_MISMATCH}: {mismatch}")
             else:
                 self._leave_fallback(now_s)
-                self._commit(now_s, pending.plan.reference, "handoff", pending.record.request_id)
+                self._commit(now_s, pending.plan.reference, "handoff", pending.record.request_id, pending.plan)
                 pending.record.t_activated_s = now_s
                 actions += self._close(now_s, pending.record, ACCEPTED, None)
                 actions.append(Activated(self.committed_plan_id, self.committed, now_s, pending.record.request_id))

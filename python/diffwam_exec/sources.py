@@ -668,6 +668,12 @@ class Imperfections:
         _non_negative("disagreement_m", self.disagreement_m)
 
     @classmethod
+    def mild(cls) -> Imperfections:
+        """Errors of a model whose consecutive proposals mostly agree: 0.1 m noise, 3 % scale,
+        0.15 m target disagreement."""
+        return cls(noise_std_m=0.1, scale_bias=1.03, disagreement_m=0.15)
+
+    @classmethod
     def model_like(cls) -> Imperfections:
         """Errors of the order DiffWAM shows (trajectory RMSE about 0.35 m on DiffWAM-1000)."""
         return cls(noise_std_m=0.25, scale_bias=1.08, disagreement_m=0.5)

@@ -72,6 +72,7 @@ def test_every_key_is_read():
     assert config.limits.max_velocity_m_s == (2.0, 2.0, 1.0) and config.limits.max_yaw_rate_rad_s == 0.5
     assert config.camera.pitch_down_deg == 15.0 and config.camera.lever_arm_b_m == (0.1, 0.0, 0.05)
     assert config.source.seed == 7 and config.source.imperfections == "none"
+    assert parse_config("").source.imperfections == "mild"
     stages = mission_stages(config.mission, (0.0, 0.0, 0.0), 0.0)
     assert [s.maneuver for s in stages] == ["pass_object", "orbit"] and stages[1].repetitions == 2
     assert stages[0].target_w.tolist() == [8.0, 0.0, -2.0]
