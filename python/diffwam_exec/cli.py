@@ -116,7 +116,12 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
     from diffwam_exec.mavlink_executor import MavlinkExecutor
     from diffwam_exec.mavlink_link import AutopilotLink
 
-    link = AutopilotLink(url, clock, baud=baud)
+    from diffwam_exec.signing import read_signing_key
+
+    link_config = config.link
+    key = read_signing_key(link_config.signing_key_file) if link_config.signing_key_file else None
+    link = AutopilotLink(url, clock, baud=baud, signing_key=key, require_signing=link_config.require_signing,
+                         allowed_ids=link_config.allowed_pairs())
     recorder = McapRecorder(record_path, _versions())
     executor = MavlinkExecutor(link, config, clock, recorder, max_duration_s=duration_s)
     previous = signal.signal(signal.SIGTERM, lambda *_: executor.stop())

@@ -13,6 +13,11 @@ in the key names. Example (all defaults except the mission)::
     arm = false                    # arm (MAV_CMD_COMPONENT_ARM_DISARM) after the mode switch
     takeoff_altitude_m = 0.0       # > 0: ArduPilot MAV_CMD_NAV_TAKEOFF to this height first
     land_at_end = true             # MAV_CMD_NAV_LAND once a mission ending in "land" completes
+    reengage = false               # after the autopilot left OFFBOARD/GUIDED (its failsafe, a pilot),
+                                   # request it again once the link is healthy (else: stay out)
+    signing_key_file = ""          # MAVLink 2 signing key (64 hex characters, chmod 600): sign all sent
+    require_signing = false        # with a key: accept only signed messages
+    allowed_ids = []               # "SYSTEM:COMPONENT" senders to accept; empty: the autopilot's own
 
     [rates]
     setpoint_hz = 50.0             # SET_POSITION_TARGET_LOCAL_NED stream (PX4 needs > 2 Hz)
@@ -72,6 +77,14 @@ class LinkConfig:
     arm: bool = False
     takeoff_altitude_m: float = 0.0
     land_at_end: bool = True
+    reengage: bool = False
+    signing_key_file: str = ""
+    require_signing: bool = False
+    allowed_ids: tuple[str, ...] = ()
+
+    def allowed_pairs(self) -> list[tuple[int, int]]:
+        """``allowed_ids`` as (system, component) pairs."""
+        return [tuple(int(part) for part in text.split(":")) for text in self.allowed_ids]
 
 
 @dataclass(frozen=True)
@@ -122,6 +135,11 @@ _PROBABILITY = {"failure_probability", "timeout_probability"}
 _CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_like", "none")}
 
 
+def _is_id_pair(text: str) -> bool:
+    parts = text.split(":")
+    return len(parts) == 2 and all(p.isdigit() and 0 <= int(p) <= 255 for p in parts)
+
+
 def _value(where: str, name: str, value: object, default: object) -> object:
     """``value`` checked against the type of ``default`` and the range rules of ``name``."""
     if isinstance(default, bool):
@@ -141,6 +159,11 @@ def _value(where: str, name: str, value: object, default: object) -> object:
         if name in _CHOICES and value not in _CHOICES[name]:
             raise ConfigError(f"{where}.{name} must be one of {_CHOICES[name]}, got {value!r}")
         return value
+    elif name == "allowed_ids":
+        if not isinstance(value, list) or not all(isinstance(v, str) and _is_id_pair(v) for v in value):
+            raise ConfigError(f"{where}.{name} must be a list of \"SYSTEM:COMPONENT\" strings with ids in 0..255, "
+                              f"got {value!r}")
+        return tuple(value)
     elif isinstance(default, tuple):
         if (not isinstance(value, list) or len(value) != len(default)
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
@@ -223,6 +246,8 @@ def parse_config(text: str, where: str = "<config>") -> ExecutorConfig:
         raise ConfigError(f"{where}: source.kind = \"recorded\" needs source.path")
     if config.source.latency_p95_s < config.source.latency_p50_s:
         raise ConfigError(f"{where}: source.latency_p95_s must be >= latency_p50_s")
+    if config.link.require_signing and not config.link.signing_key_file:
+        raise ConfigError(f"{where}: link.require_signing needs link.signing_key_file")
     if config.link.telemetry_abort_s < config.link.telemetry_loss_s:
         raise ConfigError(f"{where}: link.telemetry_abort_s must be >= telemetry_loss_s")
     return config

@@ -33,7 +33,7 @@ from diffwam_exec.lifting import lift_proposal_at_capture
 from diffwam_exec.mission import MissionManager, PromptRewriter, RuleBasedRewriter, StageCompletion
 from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
 from diffwam_exec.scheduler import Activated, FallbackEntered, Scheduler, SchedulerConfig
-from diffwam_exec.sources import STATUS_OK, Condition, ProposalResult
+from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource
 from diffwam_exec.state_estimation import StateEstimate
 from diffwam_exec.trajectory import ReferenceSample, TrackingModel, sample_reference
 
@@ -56,6 +56,21 @@ class Tick:
 
     setpoint: ReferenceSample
     actions: tuple
+
+
+def ask_source(source: ProposalSource, request: ProposalRequest, elapsed_s) -> ProposalResult:
+    """``source.request`` for ``request``, with an exception turned into a failed result (its
+    type and message; ``elapsed_s()`` gives the latency to report): a crashing source is a
+    failed request, never a crashed executor. A result for another capture time is refused
+    the same way."""
+    try:
+        result = source.request(request.image, request.t_capture_s, request.condition)
+        if not isinstance(result, ProposalResult):
+            raise InvalidArgumentError(f"the source returned a {type(result).__name__}, not a ProposalResult")
+        return result
+    except Exception as error:  # noqa: BLE001 - any failure of the source is the request's failure
+        return ProposalResult(STATUS_FAILED, None, request.t_capture_s, max(0.0, float(elapsed_s())),
+                              error=f"source raised {type(error).__name__}: {error}")
 
 
 def hold_plan(estimate: StateEstimate, yaw_rad: float, t_s: float, config: SchedulerConfig) -> Reference:

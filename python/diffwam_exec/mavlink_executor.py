@@ -19,7 +19,6 @@ The core is touched under one lock. Exit codes: see ``EXIT_*``.
 from __future__ import annotations
 
 import math
-import queue
 import sys
 import threading
 from collections import deque
@@ -30,7 +29,7 @@ import numpy as np
 from diffwam_exec.clock import Clock
 from diffwam_exec.config import ExecutorConfig
 from diffwam_exec.errors import CoreError
-from diffwam_exec.executor import MissionExecutor, ProposalRequest
+from diffwam_exec.executor import MissionExecutor, ProposalRequest, ask_source
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.mavlink_link import (
     ARDUPILOT,
@@ -61,22 +60,33 @@ EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsa
 
 
 class SourceWorker:
-    """Runs ``source.request`` on its own thread, one request at a time in launch order. A
-    source that raises gives a failed result (the exception's message); results become ready
-    at max(the call's return, launch + ``result.latency_s``) on ``clock``."""
+    """Runs ``source.request`` off the control thread, each request on a thread of its own, so
+    that a source hanging on one request does not block the next (the scheduler times the hung
+    one out). At most ``max_calls`` calls run at once; a request beyond that fails at once
+    ("source busy"). A source that raises gives a failed result. Results become ready at
+    max(the call's return, launch + ``result.latency_s``) on ``clock``."""
 
-    def __init__(self, source: ProposalSource, clock: Clock) -> None:
+    def __init__(self, source: ProposalSource, clock: Clock, max_calls: int = 4) -> None:
         self.source = source
         self.clock = clock
-        self._requests: queue.Queue = queue.Queue()
+        self.max_calls = max_calls
         self._ready: deque[tuple[int, ProposalResult]] = deque()
         self._lock = threading.Lock()
+        self._running = 0
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="proposal-source", daemon=True)
-        self._thread.start()
 
     def submit(self, t_launch_s: float, request: ProposalRequest) -> None:
-        self._requests.put((t_launch_s, request))
+        with self._lock:
+            busy = self._running >= self.max_calls
+            if not busy:
+                self._running += 1
+        if busy:
+            self._deliver(request.request_id, ProposalResult(
+                STATUS_FAILED, None, request.t_capture_s, 0.0,
+                error=f"source busy: {self.max_calls} earlier calls have not returned"))
+            return
+        threading.Thread(target=self._call, args=(t_launch_s, request), name=f"proposal-{request.request_id}",
+                         daemon=True).start()
 
     def take_ready(self) -> list[tuple[int, ProposalResult]]:
         with self._lock:
@@ -84,27 +94,28 @@ class SourceWorker:
             self._ready.clear()
         return ready
 
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
+    @property
+    def running(self) -> int:
+        """Calls that have not returned (a hanging source shows here)."""
+        with self._lock:
+            return self._running
 
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                t_launch, request = self._requests.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            try:
-                result = self.source.request(request.image, request.t_capture_s, request.condition)
-            except Exception as error:  # a crashing source is a failed request, not a crashed executor
-                took = max(0.0, self.clock.now_s() - t_launch)
-                result = ProposalResult(STATUS_FAILED, None, request.t_capture_s, took,
-                                        error=f"source raised {type(error).__name__}: {error}")
-            deliver_at = t_launch + result.latency_s
-            while not self._stop.is_set() and self.clock.now_s() < deliver_at:
-                self._stop.wait(0.002)
-            with self._lock:
-                self._ready.append((request.request_id, result))
+    def stop(self) -> None:
+        """Stop delivering; calls still inside the source are abandoned (daemon threads)."""
+        self._stop.set()
+
+    def _call(self, t_launch_s: float, request: ProposalRequest) -> None:
+        result = ask_source(self.source, request, lambda: self.clock.now_s() - t_launch_s)
+        with self._lock:
+            self._running -= 1
+        deliver_at = t_launch_s + result.latency_s
+        while not self._stop.is_set() and self.clock.now_s() < deliver_at:
+            self._stop.wait(0.002)
+        self._deliver(request.request_id, result)
+
+    def _deliver(self, request_id: int, result: ProposalResult) -> None:
+        with self._lock:
+            self._ready.append((request_id, result))
 
 
 @dataclass
@@ -154,6 +165,8 @@ class MavlinkExecutor:
         self._t_last_position_s: float | None = None
         self._fatal: tuple[int, str] | None = None
         self._threads: list[threading.Thread] = []
+        self._ever_engaged = False
+        self._t_reengage_s = -math.inf
 
     # -- the flight ----------------------------------------------------------------------------------
 
@@ -328,6 +341,13 @@ class MavlinkExecutor:
         lost = t_last is None or now - t_last > self.config.link.telemetry_loss_s
         mode = self.link.mode
         engaged = mode is not None and mode.is_offboard(self.link.autopilot.kind) and mode.armed
+        if engaged:
+            self._ever_engaged = True
+        elif (self.config.link.reengage and self._ever_engaged and not lost and mode is not None and mode.armed
+              and not self._commander_running() and now - self._t_reengage_s > 3.0):
+            self._t_reengage_s = now  # the autopilot's failsafe (or a pilot) took over; ask again
+            self._say("requesting the setpoint mode again (reengage = true)")
+            self._start_thread(lambda: self._commander(fatal=False), "mavlink-commander")
         with self._lock:
             if engaged != self.core.engaged:
                 self.core.engaged = engaged
@@ -387,8 +407,9 @@ class MavlinkExecutor:
             except CoreError as error:
                 self.recorder.write(LINK, t_s, {"event": "pose_rejected", "error": str(error)})
 
-    def _commander(self) -> None:
-        """Mode switch and arming while the stream runs (PX4 wants > 1 s of setpoints first)."""
+    def _commander(self, fatal: bool = True) -> None:
+        """Mode switch and arming while the stream runs (PX4 wants > 1 s of setpoints first). A
+        refusal ends the flight (exit 6) at start; when re-engaging it is reported only."""
         link_cfg = self.config.link
         self._sleep(1.2)
         mode = self.link.mode
@@ -401,7 +422,10 @@ class MavlinkExecutor:
                 self.link.arm()
                 self._say("armed")
         except LinkError as error:
-            self._fatal = (EXIT_MODE_REFUSED, str(error))
+            if fatal:
+                self._fatal = (EXIT_MODE_REFUSED, str(error))
+            else:
+                self._say(f"warning: {error}")
 
     def _ardupilot_takeoff(self, altitude_m: float) -> int:
         try:
@@ -434,6 +458,9 @@ class MavlinkExecutor:
                 return t_s, history.at(t_s), estimate
             self._sleep(0.05)
         return None
+
+    def _commander_running(self) -> bool:
+        return any(t.name == "mavlink-commander" and t.is_alive() for t in self._threads)
 
     def _start_thread(self, target, name: str) -> None:
         thread = threading.Thread(target=target, name=name, daemon=True)

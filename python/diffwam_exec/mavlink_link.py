@@ -29,13 +29,16 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 from the 
 
 import math
 import threading
-from collections import deque
+import time
+from collections import Counter, deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from pymavlink import mavutil
 
 from diffwam_exec.clock import Clock
 from diffwam_exec.errors import InvalidArgumentError
+from diffwam_exec.signing import setup_signing
 
 mavlink = mavutil.mavlink
 
@@ -177,11 +180,22 @@ class AutopilotLink:
     """See the module docstring. ``clock`` gives the executor time of every arrival."""
 
     def __init__(self, url: str, clock: Clock, baud: int = 57600, system_id: int = 1,
-                 component_id: int = ONBOARD_COMPONENT) -> None:
+                 component_id: int = ONBOARD_COMPONENT, signing_key: bytes | None = None,
+                 require_signing: bool = False, allowed_ids: Iterable[tuple[int, int]] = ()) -> None:
+        """``signing_key``: MAVLink 2 signing of everything sent; with ``require_signing`` only
+        signed messages are accepted. ``allowed_ids``: the (system, component) pairs whose
+        heartbeats, telemetry and ACKs count; empty: the first autopilot heard, and only it."""
         self.url = check_connection_string(url)
         self.clock = clock
+        if require_signing and signing_key is None:
+            raise InvalidArgumentError("require_signing needs a signing key")
+        self.allowed_ids = frozenset((int(s), int(c)) for s, c in allowed_ids)
         self.connection = mavutil.mavlink_connection(url, baud=baud, source_system=system_id,
                                                      source_component=component_id, autoreconnect=True)
+        if signing_key is not None:
+            setup_signing(self.connection, signing_key, require_signing)
+        self.signing = signing_key is not None
+        self.rejected: Counter[str] = Counter()  # messages dropped, by reason
         self.time = TimeMapping()
         self.autopilot: AutopilotInfo | None = None
         self.mode: AutopilotMode | None = None
@@ -276,20 +290,33 @@ class AutopilotLink:
         """One message (or None within ``timeout_s``), with its executor arrival time:
         ``(message, t_arrival_s)``. Heartbeats, ACKs and TIMESYNC answers are handled here
         and also returned."""
-        message = self.connection.recv_match(blocking=True, timeout=timeout_s)
-        if message is None:
-            return None
+        # recv_msg, not recv_match: recv_match drops BAD_DATA (malformed, unsigned) silently,
+        # and those are counted here.
+        deadline = time.monotonic() + timeout_s
+        while True:
+            message = self.connection.recv_msg()
+            if message is not None:
+                break
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return None
+            self.connection.select(min(remaining, 0.05))
         now = self.clock.now_s()
         kind = message.get_type()
         if kind == "BAD_DATA":
+            reason = str(getattr(message, "reason", ""))
+            self.rejected["bad_signature_or_unsigned" if "signature" in reason.lower() else "malformed"] += 1
+            return message, now
+        if not self._allowed(message):
+            self.rejected["unexpected_sender"] += 1
             return message, now
         if kind == "HEARTBEAT":
             self._on_heartbeat(message, now)
-        elif kind == "COMMAND_ACK":
+        elif kind == "COMMAND_ACK" and self.from_autopilot(message):
             with self._ack_event:
                 self._acks[message.command] = (message.result, now)
                 self._ack_event.notify_all()
-        elif kind == "TIMESYNC" and message.tc1 != 0:
+        elif kind == "TIMESYNC" and message.tc1 != 0 and self.from_autopilot(message):
             t_send = self._timesync_sent.pop(message.ts1, None)
             if t_send is not None:
                 self.time.add_timesync(t_send, now, message.tc1 * 1e-9)
@@ -323,8 +350,22 @@ class AutopilotLink:
         return self.autopilot
 
     def from_autopilot(self, message) -> bool:
-        """Whether ``message`` comes from the autopilot we talk to (its system id)."""
-        return self.autopilot is not None and message.get_srcSystem() == self.autopilot.system_id
+        """Whether ``message`` comes from the autopilot we talk to: an allowed (system, component)
+        if an allowlist is set, else exactly the autopilot's own."""
+        if self.autopilot is None:
+            return False
+        source = (message.get_srcSystem(), message.get_srcComponent())
+        if self.allowed_ids:
+            return source in self.allowed_ids
+        return source == (self.autopilot.system_id, self.autopilot.component_id)
+
+    def _allowed(self, message) -> bool:
+        """Before the autopilot is known, any sender may be heard (its heartbeat picks the
+        autopilot, from the allowlist if there is one); after, only the autopilot."""
+        source = (message.get_srcSystem(), message.get_srcComponent())
+        if self.autopilot is None:
+            return not self.allowed_ids or source in self.allowed_ids
+        return self.from_autopilot(message)
 
     def _on_heartbeat(self, message, now: float) -> None:
         kind = autopilot_kind(message.autopilot)
@@ -332,7 +373,7 @@ class AutopilotLink:
             return  # a GCS, a camera, ourselves
         if self.autopilot is None:
             self.autopilot = AutopilotInfo(kind, message.get_srcSystem(), message.get_srcComponent(), message.type)
-        elif message.get_srcSystem() != self.autopilot.system_id:
+        elif not self.from_autopilot(message):
             return  # another vehicle on the same link: not ours
         self.mode = decode_mode(kind, message.base_mode, message.custom_mode)
         self.t_last_heartbeat_s = now

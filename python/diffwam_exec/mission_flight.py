@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from diffwam_exec.executor import MissionExecutor, ProposalRequest
+from diffwam_exec.executor import MissionExecutor, ProposalRequest, ask_source
 from diffwam_exec.geometry import CameraExtrinsic
 from diffwam_exec.mission import MissionManager, Stage
 from diffwam_exec.recorder import Recorder
@@ -106,7 +106,7 @@ class MissionFlight:
         self.log.setpoints.append(self.executor.on_tick(now).setpoint)
 
     def _launch(self, now_s: float, request: ProposalRequest) -> None:
-        result = self.source.request(request.image, request.t_capture_s, request.condition)
+        result = ask_source(self.source, request, lambda: 0.0)
         self._arrivals.append((now_s + result.latency_s, request.request_id, result))
 
     def run(self, max_duration_s: float, settle_s: float = 2.0) -> dict:

@@ -108,7 +108,8 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported: speak MAV
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from diffwam_exec.clock import MonotonicClock  # noqa: E402
+from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.signing import read_signing_key, setup_signing  # noqa: E402
 from diffwam_exec.errors import InvalidArgumentError  # noqa: E402
 
 __all__ = ["AUTOPILOTS", "CameraFrame", "CommandRecord", "Setpoint", "SetpointCounts", "SimulatedVehicle",
@@ -257,6 +258,10 @@ class VehicleConfig:
     preflight_disarm_s: float = math.inf
     """Disarm when armed on the ground this long without taking off (the autopilots use 10 s;
     off by default so that tests and demos can take their time)."""
+    signing_key: Optional[bytes] = None
+    """MAVLink 2 signing key (32 bytes): sign everything sent; None: no signing."""
+    require_signing: bool = False
+    """With a key: accept only signed messages (an autopilot with signing required)."""
     setpoint_system: Optional[int] = None
     """The executor's MAVLink system id: setpoints from other systems are ignored. None: the
     first system whose setpoint is accepted."""
@@ -697,6 +702,8 @@ class SimulatedVehicle:
                                        f"time now ({clock.now_s()})")
         self.conn = mavutil.mavlink_connection(connection, source_system=self.config.system_id,
                                                source_component=self.config.component_id, dialect="ardupilotmega")
+        if self.config.signing_key is not None:
+            setup_signing(self.conn, self.config.signing_key, self.config.require_signing)
 
     # -- accessors --------------------------------------------------------------------------
 
@@ -1386,6 +1393,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="telemetry velocity noise sigma, m/s (default %(default)s)")
     parser.add_argument("--seed", type=int, default=defaults.seed, help="noise seed (default %(default)s)")
     parser.add_argument("--tilt", action="store_true", help="report roll/pitch from the acceleration")
+    parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
+    parser.add_argument("--require-signing", action="store_true", help="with --signing-key: drop unsigned messages")
     parser.add_argument("--offboard-loss-timeout", type=float, default=defaults.offboard_loss_timeout_s,
                         help="PX4 COM_OF_LOSS_T, s (default %(default)s)")
     parser.add_argument("--guided-timeout", type=float, default=defaults.guided_timeout_s,
@@ -1409,7 +1418,9 @@ def main(argv: Optional[list[str]] = None) -> int:
             odometry_rate_hz=args.odometry_rate, camera_rate_hz=args.camera_rate, latency_s=args.latency,
             position_noise_m=args.position_noise, velocity_noise_m_s=args.velocity_noise, seed=args.seed,
             tilt=args.tilt, offboard_loss_timeout_s=args.offboard_loss_timeout,
-            guided_timeout_s=args.guided_timeout, auto_disarm_s=args.auto_disarm)
+            guided_timeout_s=args.guided_timeout, auto_disarm_s=args.auto_disarm,
+            signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
+            require_signing=args.require_signing)
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise InvalidArgumentError(f"--duration must be > 0, got {args.duration}")
         vehicle = SimulatedVehicle(args.connect, args.autopilot, clock, config)
