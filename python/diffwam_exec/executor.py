@@ -193,6 +193,14 @@ class MissionExecutor:
         self.estimate_ok = False
         return self._scheduler.enter_fallback(now_s, reason)
 
+    def on_estimate_jump(self, now_s: float, estimate: StateEstimate, yaw_rad: float) -> FallbackEntered:
+        """The estimate jumped and stayed (an EKF reset upstream moved the local frame): the
+        committed reference is in the old frame, so brake from the new estimate and hold there;
+        requests planned before are superseded (the plan changed)."""
+        self.on_estimate(estimate)
+        state = MotionState(estimate.s[0:3], estimate.s[3:6], estimate.s[6:9], yaw_rad, 0.0)
+        return self._scheduler.enter_fallback(now_s, "estimate jumped", state)
+
     def on_estimate_restored(self, now_s: float) -> None:
         """Good estimates again: requests may be launched; the fallback stays committed until a
         proposal takes over from it."""

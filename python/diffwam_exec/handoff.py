@@ -68,6 +68,7 @@ class HandoffConfig:
     validation_step_s: float = 0.01          # dense check of the assembled reference
     limit_slack: float = 1e-6                # relative
     allow_prefix_skip: bool = True           # the task context allows skipping a covered prefix
+    max_velocity_ratio: float = 3.0          # a proposal faster than this x the velocity limits is refused, not slowed
     progress: ProgressConfig = field(default_factory=ProgressConfig)
 
 
@@ -120,9 +121,9 @@ def _within_limits(reference: Reference, limits: MotionLimits, step_s: float, sl
                    f"{names[kind][1]}, limit {bounds[kind, axis]:.6g}")
 
 
-def _within_limits_factor(reference: Reference, limits: MotionLimits, step_s: float) -> float:
-    """The speed factor (<= 1) that brings the reference inside the limits when retimed."""
-    peaks = _peaks(reference, step_s)
+def _within_limits_factor(peaks: np.ndarray, limits: MotionLimits) -> float:
+    """The speed factor (<= 1) that brings a reference with these ``_peaks`` inside the limits
+    when retimed."""
     with np.errstate(divide="ignore"):  # a zero peak allows any speed
         factors = [np.min(limits.velocity / peaks[0]), np.sqrt(np.min(limits.acceleration / peaks[1])),
                    np.cbrt(np.min(limits.jerk / peaks[2]))]
@@ -192,7 +193,13 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
 
     # The proposal as a reference, slowed down (path unchanged) if it asks for more than the limits.
     proposal = reference_from_lifted_proposal(lifted)
-    speed_factor = _within_limits_factor(proposal, config.limits, config.validation_step_s)
+    peaks = _peaks(proposal, config.validation_step_s)
+    velocity_ratio = float(np.max(peaks[0] / config.limits.velocity))
+    if velocity_ratio > config.max_velocity_ratio:
+        # Far outside the limits: not a motion the model meant at a slower pace, but a bad proposal.
+        return reject(LIMITS, f"the proposal is {velocity_ratio:.1f}x as fast as the velocity limits "
+                      f"(refused beyond {config.max_velocity_ratio:g}x)", predicted_state=predicted)
+    speed_factor = _within_limits_factor(peaks, config.limits)
     proposal_times = lifted.times_s
     if speed_factor < 1.0:
         speed_factor *= 0.98  # margin for peaks between the dense samples

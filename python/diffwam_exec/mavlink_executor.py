@@ -166,6 +166,7 @@ class MavlinkExecutor:
         self._fatal: tuple[int, str] | None = None
         self._threads: list[threading.Thread] = []
         self._ever_engaged = False
+        self._resets_seen = 0
         self._t_reengage_s = -math.inf
 
     # -- the flight ----------------------------------------------------------------------------------
@@ -348,6 +349,15 @@ class MavlinkExecutor:
             self._t_reengage_s = now  # the autopilot's failsafe (or a pilot) took over; ask again
             self._say("requesting the setpoint mode again (reengage = true)")
             self._start_thread(lambda: self._commander(fatal=False), "mavlink-commander")
+        if self.estimator.resets > self._resets_seen:
+            self._resets_seen = self.estimator.resets
+            estimate = self.estimator.estimate()
+            history = self.estimator.pose_history
+            yaw = Pose(history.at(history.span()[1])).yaw_ned if len(history) else 0.0
+            with self._lock:
+                self.core.on_estimate_jump(now, estimate, yaw)
+            self._say("the position estimate jumped and stayed (EKF reset?): holding where the vehicle now is")
+            self.recorder.write(LINK, now, {"event": "estimate_jump", "resets": self.estimator.resets})
         with self._lock:
             if engaged != self.core.engaged:
                 self.core.engaged = engaged

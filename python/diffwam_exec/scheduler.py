@@ -293,13 +293,17 @@ class Scheduler:
             actions.append(self._enter_fallback(now_s, "no valid update by e - R"))
         return actions
 
-    def enter_fallback(self, now_s: float, reason: str) -> FallbackEntered | None:
+    def enter_fallback(self, now_s: float, reason: str, state: MotionState | None = None) -> FallbackEntered | None:
         """Enter the fallback now (the state estimate or the link is lost): brake from the
         committed reference at ``now_s`` and hold. A plan waiting for its t_h is then planned
-        against a plan no longer committed and is superseded at t_h. None if already in it."""
-        if self.in_fallback:
+        against a plan no longer committed and is superseded at t_h. None if already in it.
+        ``state``: brake from this state instead (the estimate jumped: the committed reference
+        is in a frame the autopilot left), even when already in the fallback."""
+        if self.in_fallback and state is None:
             return None
-        return self._enter_fallback(now_s, reason)
+        if self.in_fallback:
+            self._leave_fallback(now_s)
+        return self._enter_fallback(now_s, reason, state)
 
     def on_stage_change(self, now_s: float, stage_index: int) -> None:
         """The mission moved to ``stage_index``: results of requests launched for another stage
@@ -352,8 +356,9 @@ class Scheduler:
         self.recorder.write(REQUEST, now_s, asdict(record))
         return []
 
-    def _enter_fallback(self, now_s: float, reason: str) -> FallbackEntered:
-        state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
+    def _enter_fallback(self, now_s: float, reason: str, state: MotionState | None = None) -> FallbackEntered:
+        if state is None:
+            state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
         fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
         self._commit(now_s, fallback.reference, "fallback", None)
         self.in_fallback = True

@@ -46,6 +46,8 @@ class EstimatorConfig:
     attitude_max_age_s: float = 0.05     # attitude this close to a position sample forms a pose
     history_capacity: int = 4096
     history_tolerance_s: float = 0.02
+    innovation_gate: float = 40.0        # Mahalanobis d^2 of a p, v measurement beyond which it is a jump
+    jump_reset_count: int = 5            # this many jumps in a row: the source moved (EKF reset): restart
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
@@ -84,6 +86,8 @@ class StateEstimator:
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
         self.estimate_losses = 0
+        self.resets = 0                      # restarts after a persistent jump (an EKF reset upstream)
+        self._jumps_in_a_row = 0
         self.pose_samples = 0
         self.pose_samples_without_attitude = 0
         self._filter: KalmanFilter | None = None
@@ -113,11 +117,27 @@ class StateEstimator:
             self._start(t_s, z, R)
         else:
             dt = t_s - self._t_s
-            self._filter.predict(F=_constant_acceleration_transition(dt),
-                                 Q=Q_continuous_white_noise(dim=3, dt=dt, spectral_density=self.config.jerk_noise_psd,
-                                                            block_size=3, order_by_dim=False))
-            self._filter.update(z.reshape(6, 1), R=R, H=_H_POSITION_VELOCITY)
-            self._t_s = t_s
+            F = _constant_acceleration_transition(dt)
+            Q = Q_continuous_white_noise(dim=3, dt=dt, spectral_density=self.config.jerk_noise_psd, block_size=3,
+                                         order_by_dim=False)
+            # Gate before changing anything: a measurement this far from the prediction is a jump.
+            x_prior = F @ self._filter.x
+            P_prior = F @ self._filter.P @ F.T + Q
+            innovation = z.reshape(6, 1) - _H_POSITION_VELOCITY @ x_prior
+            S = _H_POSITION_VELOCITY @ P_prior @ _H_POSITION_VELOCITY.T + R
+            d2 = float((innovation.T @ np.linalg.solve(S, innovation))[0, 0])
+            if d2 > self.config.innovation_gate:
+                self.rejected["jump"] += 1
+                self._jumps_in_a_row += 1
+                if self._jumps_in_a_row < self.config.jump_reset_count:
+                    return False
+                self.resets += 1  # it persists: the source itself moved; start again from it
+                self._start(t_s, z, R)
+            else:
+                self._filter.predict(F=F, Q=Q)
+                self._filter.update(z.reshape(6, 1), R=R, H=_H_POSITION_VELOCITY)
+                self._t_s = t_s
+        self._jumps_in_a_row = 0
         self.accepted += 1
         self._push_pose(t_s)
         return True

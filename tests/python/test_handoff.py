@@ -116,6 +116,14 @@ def test_a_too_fast_proposal_is_slowed_along_its_own_path():
     assert speeds.max() <= 5.0 * (1 + 1e-6)
 
 
+def test_a_proposal_far_outside_the_limits_is_refused_not_slowed():
+    from diffwam_exec.handoff import LIMITS
+
+    committed, lifted, estimate = scenario(proposal_speed=30.0)  # 6x the 5 m/s allowed
+    plan = plan_handoff(committed, 1, 1, lifted, T_HANDOFF, estimate, TrackingModel.second_order())
+    assert not plan.accepted and plan.reason == LIMITS and "6.0x as fast" in plan.detail
+
+
 def settings_for(limits: MotionLimits = MotionLimits(), continuous_acceleration=True):
     return core.transition_settings(limits.velocity, limits.acceleration, limits.jerk,
                                     continuous_acceleration=continuous_acceleration)

@@ -163,3 +163,18 @@ def test_bad_input_to_the_executor_raises_and_leaves_its_state_alone():
     with pytest.raises(OutOfRangeError):
         executor.on_frame(flight.now_s, flight.now_s - 1000.0, None)  # capture long before the history
     assert len(executor.scheduler.records) == records
+
+
+def test_an_estimate_jump_holds_where_the_new_estimate_is():
+    from diffwam_exec.state_estimation import StateEstimate
+
+    flight, _, recorder = fly(0, max_s=6.0)
+    executor = flight.executor
+    now = flight.now_s + TICK_S
+    moved = executor.scheduler.committed.evaluate(now)[0:9].copy()
+    moved[0:3] += [0.0, 3.0, 0.0]  # the local frame moved 3 m east under the vehicle
+    entered = executor.on_estimate_jump(now, StateEstimate(now, moved, np.eye(9) * 1e-4), 0.0)
+    assert entered.reason == "estimate jumped"
+    tick = executor.on_tick(now + 10.0)  # braked and holding
+    np.testing.assert_allclose(tick.setpoint.v_ned, 0.0, atol=1e-9)
+    assert np.linalg.norm(tick.setpoint.p_ned[:2] - moved[:2]) < 2.0  # near the new estimate, not the old plan

@@ -140,3 +140,26 @@ def test_config_is_validated():
         EstimatorConfig(max_gap_s=0.0)
     with pytest.raises(ValueError, match="position_std_m"):
         EstimatorConfig(position_std_m=float("nan"))
+
+
+def test_a_single_jump_is_rejected_and_a_persistent_one_restarts_the_filter():
+    config = EstimatorConfig()
+    estimator = StateEstimator(config)
+    times = np.arange(0.0, 1.0, 0.02)
+    for t in times:
+        p, v, _ = truth(t)
+        assert estimator.update_position_velocity(t, p, v)
+    before = estimator.estimate()
+    p, v, _ = truth(1.0)
+    assert not estimator.update_position_velocity(1.0, p + [5.0, 0.0, 0.0], v)  # one outlier, 50 sigma
+    assert estimator.rejected["jump"] == 1
+    np.testing.assert_array_equal(estimator.estimate().s, before.s)  # untouched
+    assert estimator.update_position_velocity(1.02, *truth(1.02)[:2])  # the next good one is fine
+    # An EKF reset upstream: every sample from now on is 3 m east.
+    accepted = [estimator.update_position_velocity(t, truth(t)[0] + [0.0, 3.0, 0.0], truth(t)[1])
+                for t in np.arange(1.04, 1.2, 0.02)]
+    assert accepted[:config.jump_reset_count - 1] == [False] * (config.jump_reset_count - 1)
+    assert all(accepted[config.jump_reset_count - 1:])
+    assert estimator.resets == 1
+    t_last = np.arange(1.04, 1.2, 0.02)[-1]
+    np.testing.assert_allclose(estimator.estimate().s[:3], truth(t_last)[0] + [0.0, 3.0, 0.0], atol=0.05)
