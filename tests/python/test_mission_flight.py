@@ -178,3 +178,41 @@ def test_an_estimate_jump_holds_where_the_new_estimate_is():
     tick = executor.on_tick(now + 10.0)  # braked and holding
     np.testing.assert_allclose(tick.setpoint.v_ned, 0.0, atol=1e-9)
     assert np.linalg.norm(tick.setpoint.p_ned[:2] - moved[:2]) < 2.0  # near the new estimate, not the old plan
+
+
+@pytest.mark.parametrize("corrupt", ["nan_pose", "not_rotation", "delta_not_increasing", "wrong_count", "not_a_result"])
+def test_a_source_returning_garbage_is_a_recorded_failure_and_the_flight_goes_on(corrupt):
+    from diffwam_exec.proposal import Proposal
+    from diffwam_exec.sources import STATUS_OK, ProposalResult
+
+    class Corrupting:
+        def __init__(self):
+            self.inner = ScriptedStageSource(ScriptedSource(2))
+            self.calls = 0
+
+        def request(self, image, t_capture_s, condition):
+            self.calls += 1
+            result = self.inner.request(image, t_capture_s, condition)
+            if self.calls > 2:
+                return result
+            poses, delta = result.proposal.poses_cn_ck.copy(), result.proposal.delta_s.copy()
+            if corrupt == "nan_pose":
+                poses[10, 0, 3] = np.nan
+            elif corrupt == "not_rotation":
+                poses[5, :3, :3] *= 1.01
+            elif corrupt == "delta_not_increasing":
+                delta[20] = delta[19]
+            elif corrupt == "wrong_count":
+                delta = delta[:20]  # 39 poses, 20 offsets
+            else:
+                return {"poses": poses}
+            return ProposalResult(STATUS_OK, Proposal(poses, delta), t_capture_s, result.latency_s,
+                                  result.stage_timings_s)
+
+    recorder = MemoryRecorder()
+    flight = MissionFlight(pass_then_land(), Corrupting(), tick_s=TICK_S, recorder=recorder)
+    summary = flight.run(60.0)
+    first_two = [m for _, m in recorder.on(REQUEST)][:2]
+    assert [r["outcome"] for r in first_two] in (["unfinished", "unfinished"], ["rejected", "rejected"])
+    assert all(("Error" in r["reason"]) or ("source" in r["reason"]) for r in first_two), first_two
+    assert summary["mission_completed"]  # later, good proposals fly the mission
