@@ -8,8 +8,9 @@ Crash safety: messages are written unchunked, straight to the file, by a writer 
 flushes after every batch it takes from its queue (at least every ``FLUSH_PERIOD_S``), so a
 process killed with SIGKILL leaves a file whose every complete message reads back
 (``read_record`` stops at the first incomplete record instead of failing). A record closed
-normally also has MCAP's summary and footer. ``write`` never blocks on the disk: the control
-thread only enqueues.
+normally also has MCAP's summary and footer. ``write`` never blocks on the disk or on JSON
+encoding: the control thread only enqueues; the writer thread converts and writes. A message
+that cannot be converted is written as ``{"unrecordable": repr}`` (nothing is dropped).
 """
 
 from __future__ import annotations
@@ -92,8 +93,9 @@ class McapRecorder:
             raise InvalidArgumentError(f"unknown record channel {channel!r}; known: {CHANNELS}")
         if self._closed:
             raise InvalidArgumentError(f"the record {self.path} is closed")
-        # Converted here, on the caller's thread: the message may be mutated after write returns.
-        self._queue.put((channel, float(t_s), json.dumps(to_json_compatible(message)).encode()))
+        # Converted on the writer thread, off the control loop: callers hand over fresh messages
+        # and do not change them afterwards (every call site in the package builds a new one).
+        self._queue.put((channel, float(t_s), message))
 
     def close(self) -> None:
         """Writes everything queued, the summary and the footer; idempotent."""
@@ -130,7 +132,11 @@ class McapRecorder:
                     if item is None:
                         done = True
                         break
-                    channel, t_s, data = item
+                    channel, t_s, message = item
+                    try:
+                        data = json.dumps(to_json_compatible(message)).encode()
+                    except (InvalidArgumentError, TypeError, ValueError) as error:
+                        data = json.dumps({"unrecordable": repr(message)[:2000], "error": str(error)}).encode()
                     t_ns = max(0, int(round(t_s * 1e9)))
                     self._writer.add_message(self._channels[channel], t_ns, data, t_ns, self._sequence)
                     self._sequence += 1
