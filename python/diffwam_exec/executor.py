@@ -20,6 +20,7 @@ Every decision goes through the recorder (``recorder.Recorder``).
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +37,11 @@ from diffwam_exec.scheduler import Activated, FallbackEntered, Scheduler, Schedu
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource
 from diffwam_exec.state_estimation import StateEstimate
 from diffwam_exec.trajectory import ReferenceSample, TrackingModel, sample_reference
+
+
+CONDITION_HISTORY = 64
+"""How many past conditions the rewriter sees (eq:prompt_rewrite's h_n keeps the mission's
+progress itself; the conditions are context)."""
 
 
 @dataclass(frozen=True)
@@ -97,7 +103,8 @@ class MissionExecutor:
         self.recorder = NullRecorder() if recorder is None else recorder
         self.history = PoseHistory(history_capacity, history_tolerance_s)
         self.history_tolerance_s = float(history_tolerance_s)
-        self.conditions: list[Condition] = []  # sent so far, oldest first (the rewriter's history)
+        # The conditions sent so far, oldest first (the rewriter's history), the last 64.
+        self.conditions: deque[Condition] = deque(maxlen=CONDITION_HISTORY)
         # Requests are launched only while engaged (the autopilot follows our setpoints) and
         # the state estimate is good; the shell decides both.
         self.engaged = True
@@ -149,9 +156,14 @@ class MissionExecutor:
             return []
         T_w_b = self.history.at(t_capture_s)  # OutOfRangeError before the scheduler commits to anything
         T_w_c = T_w_b @ self.extrinsic.T_b_c.matrix
-        condition = self.rewriter.rewrite(image, self.mission, tuple(self.conditions), T_w_c)
         requests = []
-        for launch in self.scheduler.on_frame(now_s, t_capture_s):
+        for launch in self.scheduler.on_frame(now_s, t_capture_s):  # rewrite only what is launched
+            try:
+                condition = self.rewriter.rewrite(image, self.mission, tuple(self.conditions), T_w_c)
+            except Exception as error:  # noqa: BLE001 - the request fails, recorded; the flight goes on
+                self.scheduler.on_result(now_s, launch.request_id, None, None,
+                                         f"rewrite failed: {type(error).__name__}: {error}")
+                continue
             self.conditions.append(condition)
             self.recorder.write(LAUNCH, now_s, {"request_id": launch.request_id, "t_capture_s": t_capture_s,
                                                 "maneuver": condition.maneuver, "params": dict(condition.params),

@@ -288,9 +288,13 @@ class Scheduler:
                 actions += self._close(now_s, pending.record, ACCEPTED, None)
                 actions.append(Activated(self.committed_plan_id, self.committed, now_s, pending.record.request_id))
         # The last tick before e - R enters the fallback unless a validated plan is about to take
-        # over (its t_h was chosen <= e - R when it was planned).
-        if not self.in_fallback and self._pending is None and now_s + self.config.tick_period_s > self.fallback_deadline_s():
-            actions.append(self._enter_fallback(now_s, "no valid update by e - R"))
+        # over (its t_h was chosen <= e - R when it was planned). In the fallback, the hold is
+        # extended the same way before it runs out: the vehicle is never without a reference.
+        if self._pending is None and now_s + self.config.tick_period_s > self.fallback_deadline_s():
+            if self.in_fallback:
+                actions.append(self._extend_hold(now_s))
+            else:
+                actions.append(self._enter_fallback(now_s, "no valid update by e - R"))
         return actions
 
     def enter_fallback(self, now_s: float, reason: str, state: MotionState | None = None) -> FallbackEntered | None:
@@ -367,6 +371,16 @@ class Scheduler:
                                               "t_rest_s": fallback.t_rest_s,
                                               "hold_position_ned": fallback.hold_position_ned})
         return FallbackEntered(self.committed_plan_id, self.committed, now_s, reason)
+
+    def _extend_hold(self, now_s: float) -> FallbackEntered:
+        """Still nothing valid at the end of the hold: a new brake-and-hold from the committed
+        state (at rest, so a hold), without leaving the fallback interval."""
+        state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
+        fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
+        self._commit(now_s, fallback.reference, "fallback", None)
+        self.recorder.write(FALLBACK, now_s, {"event": "extended", "plan_id": self.committed_plan_id,
+                                              "hold_position_ned": fallback.hold_position_ned})
+        return FallbackEntered(self.committed_plan_id, self.committed, now_s, "hold extended")
 
     def _leave_fallback(self, now_s: float) -> None:
         if self.in_fallback:

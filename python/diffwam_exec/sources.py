@@ -545,16 +545,16 @@ def _land(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarray:
     brake at ``decel_m_s2``) and down onto it at ``descent_speed_m_s``; the heading is kept. The
     descent starts once the pad is within ``descend_within_m`` (default 1 m) horizontally (0:
     only once above it), so a vehicle close to the pad descends while it corrects its position
-    instead of waiting to be exactly above a pad each new request sees a little elsewhere. The
-    pad must not be above the camera (target_c y >= 0 in RDF; level: a move over it, as when
-    the vehicle is down but beside it)."""
+    instead of waiting to be exactly above a pad each new request sees a little elsewhere. A pad
+    level with or above the camera (target_c y <= 0 in RDF, as when the vehicle is down beside
+    it) gives a level move over it."""
     speed = p.positive("speed_m_s", 1.0)
     descent = p.positive("descent_speed_m_s", 0.5)
     decel = p.positive("decel_m_s2", 0.5)
     within_m = _non_negative(f"{p.maneuver}: descend_within_m", p.number("descend_within_m", 1.0))
-    drop_m = float(target_c[1])
-    if drop_m < 0.0:
-        raise InvalidArgumentError(f"{p.maneuver}: the pad must not be above the camera (target_c y >= 0), got {drop_m} m")
+    # A pad above the camera (the vehicle sank below it beside it): a level move over it; the
+    # landing's descent comes from the next request, once above. Never a climb to land.
+    drop_m = max(0.0, float(target_c[1]))
     horizontal = np.array([target_c[0], 0.0, target_c[2]])
     reach_m = float(np.linalg.norm(horizontal))
     travelled, _ = _cruise_then_brake(delta_s, reach_m, speed, decel)

@@ -216,3 +216,14 @@ def test_a_source_returning_garbage_is_a_recorded_failure_and_the_flight_goes_on
     assert [r["outcome"] for r in first_two] in (["unfinished", "unfinished"], ["rejected", "rejected"])
     assert all(("Error" in r["reason"]) or ("source" in r["reason"]) for r in first_two), first_two
     assert summary["mission_completed"]  # later, good proposals fly the mission
+
+
+def test_a_source_silent_for_longer_than_the_hold_leaves_the_vehicle_holding():
+    from diffwam_exec.recorder import FALLBACK
+
+    flight, summary, recorder = fly(3, latency=LatencyDistribution(timeout_probability=1.0),
+                                    stages=[Stage("forward", {"distance_m": 5.0})], max_s=100.0)
+    extended = [m for _, m in recorder.on(FALLBACK) if m["event"] == "extended"]
+    assert len(extended) >= 2  # the 30 s hold was renewed, never run out
+    p = flight.log.positions_ned()
+    np.testing.assert_allclose(p, np.broadcast_to([0.0, 0.0, -2.0], p.shape), atol=1e-9)

@@ -329,8 +329,9 @@ def test_land_with_descend_within_zero_goes_above_the_pad_then_down_onto_it():
     np.testing.assert_allclose(horizontal(p[descending]), np.broadcast_to(horizontal(pad), (descending.sum(), 2)), atol=1e-12)
 
 
-def test_land_level_with_the_pad_moves_over_it_without_descending():
-    p = positions(poses_of("land", target_c=(1.0, 0.0, 2.0)))
+@pytest.mark.parametrize("pad_y", [0.0, -0.4])
+def test_land_level_with_or_below_the_pad_moves_over_it_without_climbing(pad_y):
+    p = positions(poses_of("land", target_c=(1.0, pad_y, 2.0)))
     np.testing.assert_allclose(p[-1], [1.0, 0.0, 2.0], atol=1e-9)
     np.testing.assert_allclose(p[:, 1], 0.0, atol=1e-15)
 
@@ -611,7 +612,6 @@ def test_both_sources_are_proposal_sources(tmp_path):
         ("pass_object", {"side": "left"}, InvalidArgumentError),
         ("pass_object", {"side": "middle", "target_c": (0.0, 0.0, 4.0)}, InvalidArgumentError),
         ("approach", {"target_c": (0.0, 0.0, 3.0), "standoff_m": -1.0}, InvalidArgumentError),
-        ("land", {"target_c": (0.0, -1.0, 2.0)}, InvalidArgumentError),
         ("land", {"target_c": (0.0, 1.0, 2.0), "descend_within_m": -1.0}, InvalidArgumentError),
     ],
 )
