@@ -123,7 +123,12 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
     link = AutopilotLink(url, clock, baud=baud, signing_key=key, require_signing=link_config.require_signing,
                          allowed_ids=link_config.allowed_pairs())
     recorder = McapRecorder(record_path, _versions())
-    executor = MavlinkExecutor(link, config, clock, recorder, max_duration_s=duration_s)
+    from functools import partial
+
+    from diffwam_exec.missions import proposal_source
+
+    factory = partial(proposal_source, config) if config.source.process else None
+    executor = MavlinkExecutor(link, config, clock, recorder, max_duration_s=duration_s, source_factory=factory)
     previous = signal.signal(signal.SIGTERM, lambda *_: executor.stop())
     try:
         return executor.run()

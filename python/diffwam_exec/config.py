@@ -41,6 +41,7 @@ in the key names. Example (all defaults except the mission)::
     latency_p95_s = 1.101
     failure_probability = 0.0
     timeout_probability = 0.0
+    process = true                 # run the source in its own process (the GIL: see the README)
     imperfections = "mild"         # "mild" (0.1 m noise, 3 % scale, 0.15 m target disagreement),
                                    # "model_like" (0.25 m, 8 %, 0.5 m: DiffWAM-sized errors) or "none"
 
@@ -110,6 +111,7 @@ class SourceConfig:
     failure_probability: float = 0.0
     timeout_probability: float = 0.0
     imperfections: str = "mild"
+    process: bool = True
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
+from array import array
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -48,6 +49,8 @@ from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDE
 from diffwam_exec.handoff import HandoffConfig
 from diffwam_exec.sources import STATUS_FAILED, ProposalResult, ProposalSource
 from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
+
+GIL_SWITCH_INTERVAL_S = 0.0005  # see MavlinkExecutor.run
 
 EXIT_OK = 0                 # mission complete
 EXIT_INCOMPLETE = 1         # stopped (time limit) before the mission completed
@@ -123,8 +126,9 @@ class FlightStats:
     """What the shell measured: tick lateness against the schedule (s), the longest gap between
     setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
 
-    tick_lateness_s: list[float] = field(default_factory=list)
-    tick_work_s: list[float] = field(default_factory=list)
+    # Compact float64 arrays: 8 bytes a tick (1.4 MB an hour at 50 Hz), not Python lists.
+    tick_lateness_s: array = field(default_factory=lambda: array("d"))
+    tick_work_s: array = field(default_factory=lambda: array("d"))
     max_setpoint_gap_s: float = 0.0
     setpoints_sent: int = 0
     ticks_skipped: int = 0
@@ -136,16 +140,21 @@ class MavlinkExecutor:
     ``stages``: the mission's stages (default: the configured mission, laid out from where the
     vehicle is when the core starts). ``source``: default the configured one. ``max_duration_s``:
     clock seconds after the core starts before giving up (None: until the mission completes).
-    ``settle_s``: after completion, how long to keep streaming before landing/stopping."""
+    ``settle_s``: after completion, how long to keep streaming before landing/stopping.
+    ``source_factory``: a picklable callable making the source, to run it in its own process
+    (``source_process``; the setpoint stream then never waits for the source's GIL); without
+    it ``source`` runs on threads of this process."""
 
     def __init__(self, link: AutopilotLink, config: ExecutorConfig, clock: Clock, recorder: Recorder | None = None,
                  source: ProposalSource | None = None, stages=None, max_duration_s: float | None = None,
-                 settle_s: float = 2.0, out=sys.stdout) -> None:
+                 settle_s: float = 2.0, out=sys.stdout, source_factory=None) -> None:
         self.link = link
         self.config = config
         self.clock = clock
         self.recorder = NullRecorder() if recorder is None else recorder
-        self.source = proposal_source(config) if source is None else source
+        self.source_factory = source_factory
+        self._worker = None  # the process worker, when there is a factory
+        self.source = None if source_factory is not None else (proposal_source(config) if source is None else source)
         self._stages = stages
         self.max_duration_s = max_duration_s
         self.settle_s = settle_s
@@ -172,12 +181,19 @@ class MavlinkExecutor:
     # -- the flight ----------------------------------------------------------------------------------
 
     def run(self) -> int:
+        # Python hands the GIL between threads every 5 ms by default: a receive or source thread
+        # busy in Python could hold the control thread that long past its tick. 0.5 ms bounds it.
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         try:
             return self._run()
         except KeyboardInterrupt:
             self._say("interrupted: setpoint stream stopped, the autopilot's own failsafe takes over")
             return EXIT_INTERRUPTED
         finally:
+            sys.setswitchinterval(switch_interval)
+            if self._worker is not None:
+                self._worker.stop()
             self._stop.set()
             for thread in self._threads:
                 thread.join(timeout=1.0)
@@ -190,6 +206,10 @@ class MavlinkExecutor:
 
     def _run(self) -> int:
         link_cfg = self.config.link
+        if self.source_factory is not None:  # started first: it boots while the link comes up
+            from diffwam_exec.source_process import ProcessSourceWorker
+
+            self._worker = ProcessSourceWorker(self.source_factory, self.clock, self.scheduler_config.request_timeout_s)
         try:
             info = self.link.wait_heartbeat(link_cfg.heartbeat_timeout_s)
         except NoHeartbeatError as error:
@@ -233,7 +253,7 @@ class MavlinkExecutor:
                                         t0_s, T_w_b, estimate, config=self.scheduler_config, recorder=self.recorder)
             self.core.engaged = False
         self._say("mission:\n" + "\n".join(describe(stages)))
-        worker = SourceWorker(self.source, self.clock)
+        worker = self._worker if self._worker is not None else SourceWorker(self.source, self.clock)
         self._start_thread(self._commander, "mavlink-commander")
         try:
             return self._control_loop(t0_s, worker)

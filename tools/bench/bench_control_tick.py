@@ -9,7 +9,8 @@ in one invocation so that they share the machine's state:
 * torch: each request also runs a pose-head forward pass on the CPU in the source thread
   (torch releases the GIL inside its kernels);
 * python: each request also runs ~0.3 s of pure-Python work in the source thread (holds the GIL
-  between the interpreter's switch points: the worst case for a thread-based source).
+  between the interpreter's switch points: the worst case for a thread-based source);
+* python-process: the same source in its own process (``source_process``), as the CLI runs it.
 
 Tick work = the core's tick (activation, fallback checks, reference sample) plus the setpoint
 send. Lateness = wake-up time minus the tick's scheduled time. The longest gap between two
@@ -90,7 +91,12 @@ def python_work():
     return work
 
 
-def fly(rate_hz: float, duration_s: float, source) -> dict:
+def busy_python_source():
+    """For the process case: made in the source's own process (picklable by reference)."""
+    return BusySource(python_work())
+
+
+def fly(rate_hz: float, duration_s: float, source, source_factory=None) -> dict:
     clock = MonotonicClock()
     port = free_port()
     vehicle = subprocess.Popen(
@@ -101,7 +107,7 @@ def fly(rate_hz: float, duration_s: float, source) -> dict:
     stages = [Stage("orbit", {"target_w": (6.0, 0.0, -2.0), "direction": "right"}, repetitions=1000)]
     config = ExecutorConfig(rates=RatesConfig(setpoint_hz=rate_hz, progress_s=0.0))
     executor = MavlinkExecutor(link, config, clock, source=source, stages=stages, max_duration_s=duration_s,
-                               out=open(os.devnull, "w"))
+                               out=open(os.devnull, "w"), source_factory=source_factory)
     try:
         executor.run()
     finally:
@@ -121,7 +127,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per case (default 60)")
     parser.add_argument("--rates", default="50,200", help="setpoint rates in Hz (default 50,200)")
-    parser.add_argument("--cases", default="scripted,torch,python", help="sources (default all three)")
+    parser.add_argument("--cases", default="scripted,torch,python,python-process",
+                        help="sources (default all four)")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
     args = parser.parse_args()
     makers = {"scripted": lambda: ScriptedStageSource(ScriptedSource(0)),
@@ -129,8 +136,11 @@ def main() -> int:
     rows = []
     for rate in (float(r) for r in args.rates.split(",")):
         for case in args.cases.split(","):
-            source = makers[case]()
-            result = fly(rate, args.duration, source)
+            if case == "python-process":
+                source, result = None, fly(rate, args.duration, None, busy_python_source)
+            else:
+                source = makers[case]()
+                result = fly(rate, args.duration, source)
             busy = getattr(source, "busy_s", None)
             result["busy_ms"] = 1e3 * float(np.median(busy)) if busy else 0.0
             rows.append((rate, case, result))
@@ -138,7 +148,7 @@ def main() -> int:
     table = ["| rate | source (busy per request) | ticks | tick work P50 / P99 | lateness P50 / P99 | P99.9 / max | "
              "longest setpoint gap | accepted / requests |", "|---|---|---|---|---|---|---|---|"]
     for rate, case, r in rows:
-        busy = f" ({r['busy_ms']:.0f} ms)" if r["busy_ms"] else ""
+        busy = f" ({r['busy_ms']:.0f} ms)" if r["busy_ms"] else (" (300 ms)" if case == "python-process" else "")
         table.append(f"| {rate:.0f} Hz | {case}{busy} | {r['ticks']} | {r['work_p50_us']:.0f} / {r['work_p99_us']:.0f} µs | "
                      f"{r['late_p50_ms']:.3f} / {r['late_p99_ms']:.3f} ms | {r['late_p999_ms']:.2f} / "
                      f"{r['late_max_ms']:.1f} ms | {r['gap_max_ms']:.1f} ms | {r['accepted']} / {r['requests']} |")

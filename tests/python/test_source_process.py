@@ -1,0 +1,76 @@
+"""The proposal source in its own process: answers, a crash, a hang (the child is killed and
+restarted), a child that dies, and the delivery time (launch + the reported latency)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.executor import ProposalRequest
+from diffwam_exec.mission import ScriptedStageSource
+from diffwam_exec.source_process import ProcessSourceWorker
+from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ScriptedSource
+
+
+class Behaving:
+    """Module level (picklable): raises on "crash", sleeps on "hang", exits on "die"."""
+
+    def __init__(self):
+        self.inner = ScriptedStageSource(ScriptedSource(0))
+
+    def request(self, image, t_capture_s, condition):
+        if image == "crash":
+            raise RuntimeError("boom")
+        if image == "hang":
+            time.sleep(60.0)
+        if image == "die":
+            os._exit(3)
+        return self.inner.request(image, t_capture_s, condition)
+
+
+def wait_for(worker, count, timeout_s=20.0):
+    results = []
+    deadline = time.monotonic() + timeout_s
+    while len(results) < count and time.monotonic() < deadline:
+        results += worker.take_ready()
+        time.sleep(0.01)
+    return dict(results)
+
+
+@pytest.fixture(scope="module")
+def worker():
+    clock = MonotonicClock(speedup=4.0)
+    w = ProcessSourceWorker(Behaving, clock, timeout_s=4.0)
+    yield w, clock
+    w.stop()
+
+
+def request(i, image=None):
+    return ProposalRequest(i, image, 0.0, Condition("forward", {"speed_m_s": 1.0}))
+
+
+def test_answers_come_back_no_earlier_than_launch_plus_latency(worker):
+    w, clock = worker
+    t_launch = clock.now_s()
+    w.submit(t_launch, request(1))
+    results = wait_for(w, 1)
+    assert results[1].status == STATUS_OK and len(results[1].proposal) == 39
+    assert clock.now_s() >= t_launch + results[1].latency_s
+
+
+def test_a_crash_hang_and_death_are_failed_requests_and_the_child_is_restarted(worker):
+    w, clock = worker
+    restarts = w.restarts
+    now = clock.now_s()
+    for i, image in ((2, "crash"), (3, "hang"), (4, None), (5, "die"), (6, None)):
+        w.submit(now, request(i, image))
+    results = wait_for(w, 5, timeout_s=30.0)
+    assert results[2].status == STATUS_FAILED and "boom" in results[2].error
+    assert results[3].status == STATUS_FAILED and "hung" in results[3].error
+    assert results[4].status == STATUS_OK  # answered by the restarted child
+    assert results[5].status == STATUS_FAILED and "died" in results[5].error
+    assert results[6].status == STATUS_OK
+    assert w.restarts == restarts + 2
