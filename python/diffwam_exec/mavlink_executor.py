@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
+import time
 from array import array
 from collections import deque
 from dataclasses import dataclass, field
@@ -123,12 +124,17 @@ class SourceWorker:
 
 @dataclass
 class FlightStats:
-    """What the shell measured: tick lateness against the schedule (s), the longest gap between
+    """What the shell measured: tick lateness against the schedule (s); the tick's work (core
+    tick, reference sample, setpoint send) as the control thread's CPU time and as wall time
+    (which includes waiting for the GIL); the estimate update's CPU time per position message
+    (filter, pose history, mission progress, on the receive thread); the longest gap between
     setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
 
     # Compact float64 arrays: 8 bytes a tick (1.4 MB an hour at 50 Hz), not Python lists.
     tick_lateness_s: array = field(default_factory=lambda: array("d"))
-    tick_work_s: array = field(default_factory=lambda: array("d"))
+    tick_work_s: array = field(default_factory=lambda: array("d"))       # CPU time of the control thread
+    tick_wall_s: array = field(default_factory=lambda: array("d"))       # wall time, GIL waits included
+    estimate_work_s: array = field(default_factory=lambda: array("d"))   # CPU time per position message
     max_setpoint_gap_s: float = 0.0
     setpoints_sent: int = 0
     ticks_skipped: int = 0
@@ -270,12 +276,14 @@ class MavlinkExecutor:
         while not self._stop.is_set():
             self.clock.sleep_until(t_next)
             now = self.clock.now_s()
+            cpu_start = time.thread_time()
             self.stats.tick_lateness_s.append(now - t_next)
             with self._lock:
                 tick = self.core.on_tick(now)
             sp = tick.setpoint
             self.link.send_setpoint(now, sp.p_ned, sp.v_ned, sp.a_ned, sp.yaw_rad)
-            self.stats.tick_work_s.append(self.clock.now_s() - now)
+            self.stats.tick_work_s.append(time.thread_time() - cpu_start)
+            self.stats.tick_wall_s.append(self.clock.now_s() - now)
             if t_last_sent is not None:
                 self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, now - t_last_sent)
             t_last_sent = now
@@ -412,11 +420,13 @@ class MavlinkExecutor:
             if not self.link.from_autopilot(message) or not mavlink_time.synchronised:
                 continue
             if kind == "LOCAL_POSITION_NED":
+                cpu_start = time.thread_time()
                 t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
                 if self.estimator.update_position_velocity(t_s, (message.x, message.y, message.z),
                                                            (message.vx, message.vy, message.vz), t_arrival):
                     self._t_last_position_s = t_arrival
                     self._feed_core(t_s)
+                self.stats.estimate_work_s.append(time.thread_time() - cpu_start)
             elif kind == "ATTITUDE_QUATERNION":
                 t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
                 self.estimator.update_attitude(t_s, (message.q1, message.q2, message.q3, message.q4), t_arrival)

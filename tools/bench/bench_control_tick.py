@@ -13,7 +13,10 @@ in one invocation so that they share the machine's state:
 * python-process: the same source in its own process (``source_process``), as the CLI runs it.
 
 Tick work = the core's tick (activation, fallback checks, reference sample) plus the setpoint
-send. Lateness = wake-up time minus the tick's scheduled time. The longest gap between two
+send, as the control thread's CPU time (time.thread_time) and as wall time (which also counts
+waiting for the GIL while the receive thread parses telemetry); the estimate update (Kalman
+filter, pose history, mission progress) is the receive thread's CPU time per position message.
+Lateness = wake-up time minus the tick's scheduled time. The longest gap between two
 setpoints sent is the stream's silence (target: below PX4's COM_OF_LOSS_T, 1 s).
 
     .venv/bin/python tools/bench/bench_control_tick.py --write
@@ -116,7 +119,11 @@ def fly(rate_hz: float, duration_s: float, source, source_factory=None) -> dict:
         vehicle.wait(5.0)
     late = np.array(executor.stats.tick_lateness_s[50:]) * 1e3
     work = np.array(executor.stats.tick_work_s[50:]) * 1e6
+    wall = np.array(executor.stats.tick_wall_s[50:]) * 1e6
+    estimate = np.array(executor.stats.estimate_work_s[50:]) * 1e6
     return {"ticks": late.size, "work_p50_us": np.percentile(work, 50), "work_p99_us": np.percentile(work, 99),
+            "wall_p50_us": np.percentile(wall, 50), "wall_p99_us": np.percentile(wall, 99),
+            "estimate_p50_us": np.percentile(estimate, 50), "estimate_p99_us": np.percentile(estimate, 99),
             "late_p50_ms": np.percentile(late, 50), "late_p99_ms": np.percentile(late, 99),
             "late_p999_ms": np.percentile(late, 99.9), "late_max_ms": late.max(),
             "gap_max_ms": 1e3 * executor.stats.max_setpoint_gap_s,
@@ -145,11 +152,14 @@ def main() -> int:
             result["busy_ms"] = 1e3 * float(np.median(busy)) if busy else 0.0
             rows.append((rate, case, result))
             print(f"{rate:5.0f} Hz {case:8s} " + " ".join(f"{k}={v:.3g}" for k, v in result.items()), flush=True)
-    table = ["| rate | source (busy per request) | ticks | tick work P50 / P99 | lateness P50 / P99 | P99.9 / max | "
-             "longest setpoint gap | accepted / requests |", "|---|---|---|---|---|---|---|---|"]
+    table = ["| rate | source (busy per request) | ticks | tick work (CPU) P50 / P99 | tick wall P50 / P99 | "
+             "estimate update (CPU) P50 / P99 | lateness P50 / P99 | P99.9 / max | longest setpoint gap | "
+             "accepted / requests |", "|---|---|---|---|---|---|---|---|---|---|"]
     for rate, case, r in rows:
         busy = f" ({r['busy_ms']:.0f} ms)" if r["busy_ms"] else (" (300 ms)" if case == "python-process" else "")
         table.append(f"| {rate:.0f} Hz | {case}{busy} | {r['ticks']} | {r['work_p50_us']:.0f} / {r['work_p99_us']:.0f} µs | "
+                     f"{r['wall_p50_us']:.0f} / {r['wall_p99_us']:.0f} µs | "
+                     f"{r['estimate_p50_us']:.0f} / {r['estimate_p99_us']:.0f} µs | "
                      f"{r['late_p50_ms']:.3f} / {r['late_p99_ms']:.3f} ms | {r['late_p999_ms']:.2f} / "
                      f"{r['late_max_ms']:.1f} ms | {r['gap_max_ms']:.1f} ms | {r['accepted']} / {r['requests']} |")
     body = "\n".join([
@@ -157,8 +167,10 @@ def main() -> int:
         f"`.venv/bin/python tools/bench/bench_control_tick.py --duration {args.duration:g} --write`: the executor flies an "
         "endless orbit on the simulated PX4 vehicle (its own process) in real time over UDP loopback; "
         f"{args.duration:g} s per case, one case after the other in one run. Tick work is the core's tick plus "
-        "the setpoint send; lateness is against the tick's schedule (sleep, then spin the last 0.5 ms). Judge P99; "
-        "P99.9 and max include the virtual machine's own stalls.", "", *table])
+        "the setpoint send (CPU time of the control thread; wall time also counts waiting for the GIL); the "
+        "estimate update is the receive thread's CPU time per position message; lateness is against the tick's "
+        "schedule (sleep, then spin the last 0.5 ms). Judge P99; P99.9 and max include the virtual machine's own "
+        "stalls.", "", *table])
     print(body)
     if args.write:
         write_section("bench_control_tick", body)
