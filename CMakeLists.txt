@@ -16,6 +16,21 @@ option(DIFFWAM_BUILD_TESTS "Build the GoogleTest suite and register the ctest te
 # Portable by default: the vehicle computer is an aarch64 AGX Thor, CI is x86-64.
 option(DIFFWAM_NATIVE_ARCH "Compile with -march=native (only for builds that run where they are built)" OFF)
 option(DIFFWAM_WERROR "Treat compiler warnings as errors" OFF)
+# AddressSanitizer + UndefinedBehaviorSanitizer on the core and its tests, every report fatal; also
+# float-cast-overflow (a NaN or huge double converted to an integer), UB that -fsanitize=undefined
+# leaves out and that fuzzed inputs provoke. tools/run-tests builds it in build-asan. Not for
+# install: a sanitized library needs the sanitizer runtime loaded first (an unsanitized program,
+# or Python, must LD_PRELOAD it).
+option(DIFFWAM_SANITIZE "Build with -fsanitize=address,undefined (fatal UB reports)" OFF)
+if(DIFFWAM_SANITIZE)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+    message(FATAL_ERROR "DIFFWAM_SANITIZE needs GCC or Clang")
+  endif()
+  set(DIFFWAM_SANITIZER_FLAGS -fsanitize=address,undefined,float-cast-overflow -fno-omit-frame-pointer
+      -fno-sanitize-recover=all)
+  add_compile_options(${DIFFWAM_SANITIZER_FLAGS})  # every target below: the core and the tests
+  add_link_options(${DIFFWAM_SANITIZER_FLAGS})
+endif()
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 include(GNUInstallDirs)
