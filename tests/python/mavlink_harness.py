@@ -19,7 +19,9 @@ from diffwam_exec.mavlink_executor import MavlinkExecutor
 from diffwam_exec.mavlink_link import AutopilotLink
 from diffwam_exec.recorder import MemoryRecorder
 
-SPEEDUP = 4.0
+# 2x real time: a machine that stalls for a few hundred ms (the shared CI machines do) must not
+# look like a telemetry loss; the thresholds below are in clock seconds.
+SPEEDUP = 2.0
 
 
 def free_port() -> int:
@@ -98,6 +100,8 @@ def stop(process: subprocess.Popen) -> None:
 
 
 def config(mission: str = "pass-and-land", **link) -> ExecutorConfig:
+    """Telemetry counts as lost after 1 s of clock time (0.5 s wall) unless a test says otherwise."""
+    link = {"telemetry_loss_s": 1.0, **link}
     return ExecutorConfig(link=replace(LinkConfig(), **link), rates=RatesConfig(progress_s=0.0),
                           mission=MissionConfig(name=mission))
 

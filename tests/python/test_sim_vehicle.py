@@ -714,9 +714,9 @@ def test_tcp_link_and_reconnect(sim, autopilot):
 
 
 def subprocess_env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO / "python"), env.get("PYTHONPATH", "")])
-    return env
+    """The child sees the package this test process imports (installed, or the source tree with
+    DIFFWAM_CORE_LIBRARY when the caller set PYTHONPATH): never the bare tree, which has no core."""
+    return dict(os.environ)
 
 
 @pytest.mark.parametrize("autopilot,signum", [("px4", signal.SIGTERM), ("ardupilot", signal.SIGINT)])
