@@ -46,6 +46,15 @@ int fail(int status, const char* message) {
 }
 
 // Runs body() and maps any exception to a status; body returns nothing on success.
+// A count no caller can mean (and whose buffers could not exist): refused before anything is
+// read or allocated, rather than failing inside an allocation as an internal error.
+constexpr size_t kMaxBatch = size_t{1} << 24;
+void require_batch(size_t n, const char* what) {
+  if (n > kMaxBatch) {
+    throw diffwam::Error(DWM_E_INVALID_SIZE, std::string(what) + " " + std::to_string(n) + " above DWM_MAX_BATCH (2^24)");
+  }
+}
+
 template <typename Body>
 int guarded(const char* function, Body&& body) noexcept {
   try {
@@ -204,6 +213,7 @@ void dwm_pose_history_destroy(dwm_pose_history* history) { delete history; }
 int dwm_pose_history_push(dwm_pose_history* history, const double* t_s, const double* T_w_b,
                           size_t n) {
   return guarded("dwm_pose_history_push", [&] {
+    require_batch(n, "pose count");
     require(history, "history");
     require(t_s, "t_s");
     require(T_w_b, "T_w_b");
@@ -363,6 +373,7 @@ int dwm_reference_evaluate(const dwm_reference* reference, double t_s, double* s
 int dwm_reference_evaluate_many(const dwm_reference* reference, const double* t_s, size_t n,
                                 double* samples) {
   return guarded("dwm_reference_evaluate_many", [&] {
+    require_batch(n, "sample count");
     require(reference, "reference");
     require(t_s, "t_s");
     require(samples, "samples");
@@ -474,6 +485,7 @@ int dwm_reference_axis_derivatives(const dwm_reference* reference, double t_s, i
 int dwm_reference_axis_derivatives_many(const dwm_reference* reference, const double* t_s, size_t n, int axis,
                                         double* out) {
   return guarded("dwm_reference_axis_derivatives_many", [&] {
+    require_batch(n, "sample count");
     require(reference, "reference");
     require(t_s, "t_s");
     require(out, "out");

@@ -153,6 +153,9 @@ typedef struct dwm_reference dwm_reference;
 /* One evaluated sample: p[3] v[3] a[3] j[3] (NED; m, m/s, m/s^2, m/s^3), yaw (rad, wrapped to
  * (-pi, pi]), yaw rate (rad/s). */
 #define DWM_SAMPLE_SIZE 14
+/* Largest n of dwm_pose_history_push and the *_many evaluations; beyond it DWM_E_INVALID_SIZE
+ * before anything is read. */
+#define DWM_MAX_BATCH (1u << 24)
 
 /* Largest jumps a join may have and still count as continuous (each >= 0; +INFINITY skips that check). */
 typedef struct dwm_continuity_tolerance {

@@ -1176,13 +1176,12 @@ def test_known_bug_qp_solution_overflows(P, q, A_eq, b_eq):
     assert _finite_or_refused(status, x, info)
 
 
-@pytest.mark.xfail(strict=True, reason="core bug found by fuzzing: an impossible count is DWM_E_INTERNAL "
-                   "(std::length_error), not DWM_E_INVALID_SIZE")
 @pytest.mark.parametrize("name", ["dwm_reference_evaluate_many", "dwm_reference_axis_derivatives_many"])
-@pytest.mark.parametrize("n", [2**62, 2**64 - 1])
-def test_known_bug_impossible_counts_are_internal_errors(name, n):
-    """These two have no documented limit on n: a count no buffer can hold (n * 8 bytes beyond the
-    address space) should be DWM_E_INVALID_SIZE before any allocation or read."""
+@pytest.mark.parametrize("n", [2**24 + 1, 2**62, 2**64 - 1])
+def test_impossible_counts_are_invalid_size_before_anything_is_read(name, n):
+    """Found by fuzzing (it was DWM_E_INTERNAL from std::length_error): a count above
+    DWM_MAX_BATCH is DWM_E_INVALID_SIZE before any allocation or read (the buffers here hold one
+    sample, so AddressSanitizer would see a read past them)."""
     reference = _reference([0.0, 1.0], [0.0])
     try:
         t, result = np.array([0.5]), out(14)
@@ -1338,3 +1337,15 @@ def test_zz_after_the_targets(request):
     ours = [block for block in blocks if re.search(r"leak of .*allocated from", block)
             and re.search(r"\bdwm_\w+|diffwam::|libdiffwam_core", block)]
     assert not ours, "LeakSanitizer: the core leaked:\n" + "\n".join(ours)
+
+
+@pytest.mark.parametrize("n", [2**24 + 1, 2**64 - 1])
+def test_an_impossible_pose_count_is_refused_before_the_buffers_are_read(n):
+    history = c_void_p()
+    assert C["dwm_pose_history_create"](64, 0.02, addr(history)) == STATUS["DWM_OK"]
+    try:
+        t, poses = np.array([0.0]), np.eye(4).reshape(16).copy()
+        status = C["dwm_pose_history_push"](history, addr(t), addr(poses), n)
+        assert status == STATUS["DWM_E_INVALID_SIZE"], C["dwm_last_error"]()
+    finally:
+        C["dwm_pose_history_destroy"](history)
