@@ -143,10 +143,11 @@ def test_no_heartbeat_exits_3_with_a_message():
 
 
 @pytest.mark.parametrize("autopilot, transport", [("px4", "udp"), ("ardupilot", "tcp")])
-def test_the_command_line_flies_the_mission_on_the_built_in_vehicle(autopilot, transport):
+def test_the_command_line_flies_the_mission_on_the_built_in_vehicle(autopilot, transport, tmp_path):
     result = subprocess.run([sys.executable, "-m", "diffwam_exec.cli", "--sim", "--autopilot", autopilot,
                              "--transport", transport, "--speedup", str(SPEEDUP), "--mission", "pass-and-land",
-                             "--duration", "120"], capture_output=True, text=True, timeout=120)
+                             "--duration", "120", "--record", str(tmp_path / "flight.mcap")],
+                            capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "mission complete" in result.stdout and "mission completed        yes" in result.stdout
     assert "stage 1/2 land" in result.stdout  # live progress
