@@ -7,9 +7,10 @@ Threads, each with one job:
 * control (the caller's thread, ``run``): at ``rates.setpoint_hz`` on the clock: tick the core,
   send the setpoint, then (after the send, so planning never delays a setpoint) hand results and
   frames to the core, watch telemetry and the autopilot's mode, print progress;
-* proposal source (``SourceWorker``): runs the source's blocking ``request`` off the control
-  thread and delivers each result no earlier than launch + its reported latency (so a scripted
-  source's simulated latency is real on the clock, and a real one's is what it took);
+* proposal source (``source_process``: its own process by default, else ``SourceWorker``
+  threads): runs the source's blocking ``request`` off the control thread and delivers each
+  result no earlier than launch + its reported latency (so a scripted source's simulated latency
+  is real on the clock, and a real one's is what it took);
 * commander: the mode switch and arming, which wait for ACKs while the setpoint stream goes on
   (PX4 accepts OFFBOARD only after setpoints have streamed for a second).
 
@@ -31,7 +32,7 @@ import numpy as np
 from diffwam_exec.clock import Clock
 from diffwam_exec.config import ExecutorConfig
 from diffwam_exec.errors import CoreError
-from diffwam_exec.executor import MissionExecutor, ProposalRequest, ask_source
+from diffwam_exec.executor import MissionExecutor
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.mavlink_link import (
     ARDUPILOT,
@@ -48,7 +49,8 @@ from diffwam_exec.missions import describe, mission_stages, proposal_source
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, NullRecorder, Recorder
 from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
 from diffwam_exec.handoff import HandoffConfig
-from diffwam_exec.sources import STATUS_FAILED, ProposalResult, ProposalSource
+from diffwam_exec.source_process import ProcessSourceWorker, SourceWorker
+from diffwam_exec.sources import ProposalSource
 from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
 
 GIL_SWITCH_INTERVAL_S = 0.0005  # see MavlinkExecutor.run
@@ -61,65 +63,6 @@ EXIT_NO_ESTIMATE = 4        # no position estimate to start from
 EXIT_ESTIMATE_LOST = 5      # telemetry lost beyond telemetry_abort_s: stream stopped, autopilot failsafe
 EXIT_MODE_REFUSED = 6       # the autopilot refused OFFBOARD/GUIDED or arming
 EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsafe
-
-
-class SourceWorker:
-    """Runs ``source.request`` off the control thread, each request on a thread of its own, so
-    that a source hanging on one request does not block the next (the scheduler times the hung
-    one out). At most ``max_calls`` calls run at once; a request beyond that fails at once
-    ("source busy"). A source that raises gives a failed result. Results become ready at
-    max(the call's return, launch + ``result.latency_s``) on ``clock``."""
-
-    def __init__(self, source: ProposalSource, clock: Clock, max_calls: int = 4) -> None:
-        self.source = source
-        self.clock = clock
-        self.max_calls = max_calls
-        self._ready: deque[tuple[int, ProposalResult]] = deque()
-        self._lock = threading.Lock()
-        self._running = 0
-        self._stop = threading.Event()
-
-    def submit(self, t_launch_s: float, request: ProposalRequest) -> None:
-        with self._lock:
-            busy = self._running >= self.max_calls
-            if not busy:
-                self._running += 1
-        if busy:
-            self._deliver(request.request_id, ProposalResult(
-                STATUS_FAILED, None, request.t_capture_s, 0.0,
-                error=f"source busy: {self.max_calls} earlier calls have not returned"))
-            return
-        threading.Thread(target=self._call, args=(t_launch_s, request), name=f"proposal-{request.request_id}",
-                         daemon=True).start()
-
-    def take_ready(self) -> list[tuple[int, ProposalResult]]:
-        with self._lock:
-            ready = list(self._ready)
-            self._ready.clear()
-        return ready
-
-    @property
-    def running(self) -> int:
-        """Calls that have not returned (a hanging source shows here)."""
-        with self._lock:
-            return self._running
-
-    def stop(self) -> None:
-        """Stop delivering; calls still inside the source are abandoned (daemon threads)."""
-        self._stop.set()
-
-    def _call(self, t_launch_s: float, request: ProposalRequest) -> None:
-        result = ask_source(self.source, request, lambda: self.clock.now_s() - t_launch_s)
-        with self._lock:
-            self._running -= 1
-        deliver_at = t_launch_s + result.latency_s
-        while not self._stop.is_set() and self.clock.now_s() < deliver_at:
-            self._stop.wait(0.002)
-        self._deliver(request.request_id, result)
-
-    def _deliver(self, request_id: int, result: ProposalResult) -> None:
-        with self._lock:
-            self._ready.append((request_id, result))
 
 
 @dataclass
@@ -213,8 +156,6 @@ class MavlinkExecutor:
     def _run(self) -> int:
         link_cfg = self.config.link
         if self.source_factory is not None:  # started first: it boots while the link comes up
-            from diffwam_exec.source_process import ProcessSourceWorker
-
             self._worker = ProcessSourceWorker(self.source_factory, self.clock, self.scheduler_config.request_timeout_s)
         try:
             info = self.link.wait_heartbeat(link_cfg.heartbeat_timeout_s)
@@ -266,7 +207,7 @@ class MavlinkExecutor:
         finally:
             worker.stop()
 
-    def _control_loop(self, t0_s: float, worker: SourceWorker) -> int:
+    def _control_loop(self, t0_s: float, worker: SourceWorker | ProcessSourceWorker) -> int:
         period = 1.0 / self.config.rates.setpoint_hz
         t_next = self.clock.now_s()
         t_last_sent = None
@@ -340,7 +281,7 @@ class MavlinkExecutor:
 
     # -- pieces of the control tick --------------------------------------------------------------------
 
-    def _deliver(self, now: float, worker: SourceWorker) -> None:
+    def _deliver(self, now: float, worker: SourceWorker | ProcessSourceWorker) -> None:
         for request_id, result in worker.take_ready():
             with self._lock:
                 self.core.on_result(now, request_id, result)

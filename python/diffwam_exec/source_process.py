@@ -1,6 +1,11 @@
-"""The proposal source in a process of its own.
+"""Running the proposal source off the control loop: on threads (``SourceWorker``) or in a
+process of its own (``ProcessSourceWorker``, what the command line uses).
 
-Why: the executor's control loop is a Python thread. A source that computes in Python holds
+Both give each result to the control loop (``take_ready``) no earlier than launch + the latency
+the result reports, so a scripted source's simulated latency is real on the clock and a real
+one's is what it took.
+
+Why a process: the executor's control loop is a Python thread. A source that computes in Python holds
 the GIL between the interpreter's switch points, and even at a 0.5 ms switch interval it makes
 setpoints late by milliseconds (docs/BENCHMARKS.md, "Control tick over MAVLink"); in its own
 process it cannot. A process can also be killed: a source that hangs is restarted, where a hung
@@ -25,9 +30,9 @@ from collections.abc import Callable
 import numpy as np
 
 from diffwam_exec.clock import Clock
-from diffwam_exec.executor import ProposalRequest
+from diffwam_exec.executor import ProposalRequest, ask_source
 from diffwam_exec.proposal import Proposal
-from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource
+from diffwam_exec.sources import STATUS_FAILED, Condition, ProposalResult, ProposalSource
 
 
 READY = "ready"
@@ -53,8 +58,6 @@ def _decode_result(encoded: tuple) -> ProposalResult:
 
 def _serve(make_source: Callable[[], ProposalSource], connection) -> None:
     """The child: build the source, answer requests until told to stop (None) or the pipe closes."""
-    from diffwam_exec.executor import ask_source  # the child imports what it needs itself
-
     source = make_source()
     connection.send(READY)
     while True:
@@ -70,6 +73,81 @@ def _serve(make_source: Callable[[], ProposalSource], connection) -> None:
         connection.send((request_id, _encode_result(result)))
 
 
+class ReadyResults:
+    """Results waiting for the control loop, thread-safe: ``add_when_due`` holds a result back
+    until launch + its latency on ``clock`` (or until ``stop`` is set)."""
+
+    def __init__(self, clock: Clock, stop: threading.Event) -> None:
+        self.clock = clock
+        self._stop = stop
+        self._lock = threading.Lock()
+        self._results: deque[tuple[int, ProposalResult]] = deque()
+
+    def add(self, request_id: int, result: ProposalResult) -> None:
+        with self._lock:
+            self._results.append((request_id, result))
+
+    def add_when_due(self, t_launch_s: float, request_id: int, result: ProposalResult) -> None:
+        deliver_at = t_launch_s + result.latency_s
+        while not self._stop.is_set() and self.clock.now_s() < deliver_at:
+            self._stop.wait(0.002)
+        self.add(request_id, result)
+
+    def take(self) -> list[tuple[int, ProposalResult]]:
+        with self._lock:
+            ready = list(self._results)
+            self._results.clear()
+        return ready
+
+
+class SourceWorker:
+    """Runs ``source.request`` off the control thread, each request on a thread of its own, so
+    that a source hanging on one request does not block the next (the scheduler times the hung
+    one out). At most ``max_calls`` calls run at once; a request beyond that fails at once
+    ("source busy"). A source that raises gives a failed result."""
+
+    def __init__(self, source: ProposalSource, clock: Clock, max_calls: int = 4) -> None:
+        self.source = source
+        self.clock = clock
+        self.max_calls = max_calls
+        self._lock = threading.Lock()
+        self._running = 0
+        self._stop = threading.Event()
+        self._ready = ReadyResults(clock, self._stop)
+
+    def submit(self, t_launch_s: float, request: ProposalRequest) -> None:
+        with self._lock:
+            busy = self._running >= self.max_calls
+            if not busy:
+                self._running += 1
+        if busy:
+            self._ready.add(request.request_id, ProposalResult(
+                STATUS_FAILED, None, request.t_capture_s, 0.0,
+                error=f"source busy: {self.max_calls} earlier calls have not returned"))
+            return
+        threading.Thread(target=self._call, args=(t_launch_s, request), name=f"proposal-{request.request_id}",
+                         daemon=True).start()
+
+    def take_ready(self) -> list[tuple[int, ProposalResult]]:
+        return self._ready.take()
+
+    @property
+    def running(self) -> int:
+        """Calls that have not returned (a hanging source shows here)."""
+        with self._lock:
+            return self._running
+
+    def stop(self) -> None:
+        """Stop delivering; calls still inside the source are abandoned (daemon threads)."""
+        self._stop.set()
+
+    def _call(self, t_launch_s: float, request: ProposalRequest) -> None:
+        result = ask_source(self.source, request, lambda: self.clock.now_s() - t_launch_s)
+        with self._lock:
+            self._running -= 1
+        self._ready.add_when_due(t_launch_s, request.request_id, result)
+
+
 class ProcessSourceWorker:
     """See the module docstring."""
 
@@ -80,10 +158,10 @@ class ProcessSourceWorker:
         self.restarts = 0
         self._context = multiprocessing.get_context("spawn")  # safe with the executor's threads
         self._requests: queue.Queue = queue.Queue()
-        self._ready: deque[tuple[int, ProposalResult]] = deque()
         self._lock = threading.Lock()
         self._busy = False
         self._stop = threading.Event()
+        self._ready = ReadyResults(clock, self._stop)
         self._start_child()
         self._thread = threading.Thread(target=self._run, name="proposal-source-process", daemon=True)
         self._thread.start()
@@ -92,10 +170,7 @@ class ProcessSourceWorker:
         self._requests.put((t_launch_s, request))
 
     def take_ready(self) -> list[tuple[int, ProposalResult]]:
-        with self._lock:
-            ready = list(self._ready)
-            self._ready.clear()
-        return ready
+        return self._ready.take()
 
     @property
     def running(self) -> int:
@@ -150,11 +225,7 @@ class ProcessSourceWorker:
             result = self._ask(t_launch, request)
             with self._lock:
                 self._busy = False
-            deliver_at = t_launch + result.latency_s
-            while not self._stop.is_set() and self.clock.now_s() < deliver_at:
-                self._stop.wait(0.002)
-            with self._lock:
-                self._ready.append((request.request_id, result))
+            self._ready.add_when_due(t_launch, request.request_id, result)
 
     def _ask(self, t_launch: float, request: ProposalRequest) -> ProposalResult:
         def failed(why: str) -> ProposalResult:
