@@ -218,9 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.sim:
             return _run_sim(args, config)
         from diffwam_exec.clock import MonotonicClock
-        from diffwam_exec.mavlink_link import check_connection_string
 
-        check_connection_string(args.mavlink)
         return _fly(args.mavlink, config, MonotonicClock(), args.duration, _record_path(args, "flight"), args.baud)
     except InvalidArgumentError as error:
         return _error(str(error))

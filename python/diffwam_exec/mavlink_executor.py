@@ -47,6 +47,7 @@ from diffwam_exec.mavlink_link import (
 from diffwam_exec.mission import MissionManager
 from diffwam_exec.missions import describe, mission_stages, proposal_source
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, NullRecorder, Recorder
+from diffwam_exec.report import summary_table
 from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
 from diffwam_exec.handoff import HandoffConfig
 from diffwam_exec.source_process import ProcessSourceWorker, SourceWorker
@@ -458,11 +459,8 @@ class MavlinkExecutor:
         core = self.core
         mission = core.mission
         stage = mission.active_stage
-        counts = {name: 0 for name in (ACCEPTED, REJECTED, MISSED_HANDOFF, UNFINISHED, SUPERSEDED)}
-        for record in core.scheduler.records:
-            if record.outcome is not None:
-                counts[record.outcome] += 1
-        waited = sum(min(end, now) - start for start, end in core.scheduler.fallback_intervals)
+        counts = core.scheduler.outcome_counts()
+        waited = core.scheduler.waiting_s(core.t_start_s, now)
         where = "complete" if stage is None else f"{mission.active_index}/{len(mission.stages)} {stage.maneuver}"
         return (f"[{now - core.t_start_s:6.1f} s] stage {where:<18} | requests {len(core.scheduler.records):3d}: "
                 f"{counts[ACCEPTED]} accepted, {counts[REJECTED]} rejected, {counts[MISSED_HANDOFF]} missed, "
@@ -470,15 +468,7 @@ class MavlinkExecutor:
 
     def summary_table(self) -> str:
         s = self.summary
-        rows = [("mission completed", "yes" if s["mission_completed"] else "no"),
-                ("stages completed", ", ".join(str(i) for i in s["stages_completed"]) or "none"),
-                ("requests", str(s["requests"]))]
-        rows += [(f"  {name}", str(count)) for name, count in s["outcomes"].items()]
-        rows += [("preparation P50 / P95", "-" if s["preparation_p50_s"] is None else
-                  f"{s['preparation_p50_s']:.3f} / {s['preparation_p95_s']:.3f} s"),
-                 ("waiting fraction", f"{100 * s['waiting_fraction']:.1f} %"),
-                 ("setpoints sent", str(self.stats.setpoints_sent)),
-                 ("tick lateness P50 / P99", f"{s['tick_lateness_p50_ms']:.2f} / {s['tick_lateness_p99_ms']:.2f} ms"),
-                 ("longest setpoint gap", f"{1e3 * s['max_setpoint_gap_s']:.1f} ms")]
-        width = max(len(name) for name, _ in rows)
-        return "summary\n" + "\n".join(f"  {name:<{width}}  {value}" for name, value in rows)
+        shell_rows = [("setpoints sent", str(self.stats.setpoints_sent)),
+                      ("tick lateness P50 / P99", f"{s['tick_lateness_p50_ms']:.2f} / {s['tick_lateness_p99_ms']:.2f} ms"),
+                      ("longest setpoint gap", f"{1e3 * s['max_setpoint_gap_s']:.1f} ms")]
+        return "summary\n" + summary_table(s, shell_rows)

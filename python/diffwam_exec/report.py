@@ -77,7 +77,8 @@ def summarize(record: FlightRecord) -> dict:
             "mission_completed": any(m["event"] == "mission_completed" for _, m in record.on(STAGE))}
 
 
-def summary_table(summary: dict) -> str:
+def summary_table(summary: dict, extra_rows: Sequence[tuple[str, str]] = ()) -> str:
+    """The summary as aligned "name  value" lines (the executor adds its own rows, the tick's)."""
     rows = [("flight time", f"{summary['t_end_s'] - summary['t_start_s']:.1f} s"),
             ("mission completed", "yes" if summary["mission_completed"] else "no"),
             ("stages completed", ", ".join(map(str, summary["stages_completed"])) or "none"),
@@ -85,7 +86,7 @@ def summary_table(summary: dict) -> str:
     rows += [(f"  {name}", str(count)) for name, count in summary["outcomes"].items()]
     p50, p95 = summary["preparation_p50_s"], summary["preparation_p95_s"]
     rows += [("preparation P50 / P95", "-" if p50 is None else f"{p50:.3f} / {p95:.3f} s"),
-             ("waiting fraction", f"{100 * summary['waiting_fraction']:.1f} %")]
+             ("waiting fraction", f"{100 * summary['waiting_fraction']:.1f} %"), *extra_rows]
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"  {name:<{width}}  {value}" for name, value in rows)
 
