@@ -33,7 +33,7 @@ from diffwam_exec.latency import COMMUNICATION, STAGES, LatencyModel
 from diffwam_exec.lifting import lift_proposal_at_capture
 from diffwam_exec.mission import MissionManager, PromptRewriter, RuleBasedRewriter, StageCompletion
 from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
-from diffwam_exec.scheduler import Activated, FallbackEntered, Scheduler, SchedulerConfig
+from diffwam_exec.scheduler import FallbackEntered, Scheduler, SchedulerConfig
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource
 from diffwam_exec.state_estimation import StateEstimate
 from diffwam_exec.trajectory import ReferenceSample, TrackingModel, sample_reference
@@ -67,8 +67,8 @@ class Tick:
 def ask_source(source: ProposalSource, request: ProposalRequest, elapsed_s) -> ProposalResult:
     """``source.request`` for ``request``, with an exception turned into a failed result (its
     type and message; ``elapsed_s()`` gives the latency to report): a crashing source is a
-    failed request, never a crashed executor. A result for another capture time is refused
-    the same way."""
+    failed request, never a crashed executor; so is a return value that is not a
+    ``ProposalResult``."""
     try:
         result = source.request(request.image, request.t_capture_s, request.condition)
         if not isinstance(result, ProposalResult):
@@ -79,10 +79,14 @@ def ask_source(source: ProposalSource, request: ProposalRequest, elapsed_s) -> P
                               error=f"source raised {type(error).__name__}: {error}")
 
 
+def estimated_state(estimate: StateEstimate, yaw_rad: float) -> MotionState:
+    """The estimate's p, v, a with ``yaw_rad`` (rad, NED), yaw rate 0: what a brake starts from."""
+    return MotionState(estimate.s[0:3], estimate.s[3:6], estimate.s[6:9], yaw_rad, 0.0)
+
+
 def hold_plan(estimate: StateEstimate, yaw_rad: float, t_s: float, config: SchedulerConfig) -> Reference:
     """The initial plan: brake from the estimated state at ``t_s`` and hover (the fallback)."""
-    state = MotionState(estimate.s[0:3], estimate.s[3:6], estimate.s[6:9], yaw_rad, 0.0)
-    return brake_and_hold(state, t_s, config.handoff.limits, config.hold_s).reference
+    return brake_and_hold(estimated_state(estimate, yaw_rad), t_s, config.handoff.limits, config.hold_s).reference
 
 
 class MissionExecutor:
@@ -210,8 +214,7 @@ class MissionExecutor:
         committed reference is in the old frame, so brake from the new estimate and hold there;
         requests planned before are superseded (the plan changed)."""
         self.on_estimate(estimate)
-        state = MotionState(estimate.s[0:3], estimate.s[3:6], estimate.s[6:9], yaw_rad, 0.0)
-        return self._scheduler.enter_fallback(now_s, "estimate jumped", state)
+        return self._scheduler.enter_fallback(now_s, "estimate jumped", estimated_state(estimate, yaw_rad))
 
     def on_estimate_restored(self, now_s: float) -> None:
         """Good estimates again: requests may be launched; the fallback stays committed until a

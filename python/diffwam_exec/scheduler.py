@@ -368,11 +368,16 @@ class Scheduler:
         self.recorder.write(REQUEST, now_s, asdict(record))
         return []
 
-    def _enter_fallback(self, now_s: float, reason: str, state: MotionState | None = None) -> FallbackEntered:
+    def _commit_brake_and_hold(self, now_s: float, state: MotionState | None = None):
+        """Commits a brake-and-hold from ``state`` (default: the committed reference at now)."""
         if state is None:
             state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
         fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
         self._commit(now_s, fallback.reference, "fallback", None)
+        return fallback
+
+    def _enter_fallback(self, now_s: float, reason: str, state: MotionState | None = None) -> FallbackEntered:
+        fallback = self._commit_brake_and_hold(now_s, state)
         self.in_fallback = True
         self.fallback_intervals.append([now_s, np.inf])
         self.recorder.write(FALLBACK, now_s, {"event": "entered", "reason": reason, "plan_id": self.committed_plan_id,
@@ -383,9 +388,7 @@ class Scheduler:
     def _extend_hold(self, now_s: float) -> FallbackEntered:
         """Still nothing valid at the end of the hold: a new brake-and-hold from the committed
         state (at rest, so a hold), without leaving the fallback interval."""
-        state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
-        fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
-        self._commit(now_s, fallback.reference, "fallback", None)
+        fallback = self._commit_brake_and_hold(now_s)
         self.recorder.write(FALLBACK, now_s, {"event": "extended", "plan_id": self.committed_plan_id,
                                               "hold_position_ned": fallback.hold_position_ned})
         return FallbackEntered(self.committed_plan_id, self.committed, now_s, "hold extended")
