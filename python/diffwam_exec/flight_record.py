@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 from mcap.exceptions import McapError
 from mcap.stream_reader import StreamReader
-from mcap.records import Channel, Message
+from mcap.records import Channel, Footer, Message, Metadata
 from mcap.writer import CompressionType, Writer
 
 from diffwam_exec.errors import InvalidArgumentError
@@ -180,7 +180,6 @@ def read_record(path: str | os.PathLike) -> FlightRecord:
     record = FlightRecord()
     channels: dict[int, str] = {}
     for item in _records(path):
-        kind = type(item).__name__
         if isinstance(item, Channel):
             if item.topic.startswith(TOPIC_PREFIX):
                 channels[item.id] = item.topic[len(TOPIC_PREFIX):]
@@ -191,8 +190,8 @@ def read_record(path: str | os.PathLike) -> FlightRecord:
                     record.events.append((name, item.log_time * 1e-9, json.loads(item.data)))
                 except ValueError:
                     break  # a torn message body: the cut
-        elif kind == "Metadata" and item.name == "diffwam":
+        elif isinstance(item, Metadata) and item.name == "diffwam":
             record.metadata.update(item.metadata)
-        elif kind == "Footer":
+        elif isinstance(item, Footer):
             record.complete = True
     return record

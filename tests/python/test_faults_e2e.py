@@ -23,8 +23,8 @@ from diffwam_exec.clock import MonotonicClock
 from diffwam_exec.flight_record import read_record
 from diffwam_exec.mavlink_executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK
 from diffwam_exec.mission import ScriptedStageSource
-from diffwam_exec.recorder import CONFIG, ESTIMATE, FALLBACK, LINK, PLAN, REQUEST
-from diffwam_exec.sources import LatencyDistribution, ScriptedSource
+from diffwam_exec.recorder import ESTIMATE, FALLBACK, LINK, PLAN, REQUEST
+from diffwam_exec.sources import ScriptedSource
 from mavlink_harness import SPEEDUP, Flight, config, free_port, start_vehicle, stop
 
 mavlink = mavutil.mavlink

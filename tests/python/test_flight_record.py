@@ -4,7 +4,6 @@ figures are made without a display."""
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import struct

@@ -25,7 +25,6 @@ setpoints sent is the stream's silence (target: below PX4's COM_OF_LOSS_T, 1 s).
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import socket
 import subprocess

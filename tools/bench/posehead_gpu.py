@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         del model, inputs
         if cuda:
             torch.cuda.empty_cache()
-    print(f"| head | device | precision | P50 ms | P95 ms | n | peak GiB |\n|---|---|---|---:|---:|---:|---:|")
+    print("| head | device | precision | P50 ms | P95 ms | n | peak GiB |\n|---|---|---|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['head']} ({r['size']}) | {r['device']} | {r['dtype']} {r['mode']} | {r['p50_ms']:.2f} | "
               f"{r['p95_ms']:.2f} | {r['measurements']} | {r['peak_gib']:.2f} |")

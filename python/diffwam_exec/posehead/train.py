@@ -47,7 +47,6 @@ from diffwam_exec.posehead.checkpoints import (
     model_config_of,
     read_checkpoint,
     save_checkpoint,
-    unwrap,
 )
 from diffwam_exec.posehead.config import LossConfig, PoseHeadConfig
 from diffwam_exec.posehead.dataset import Batch, RecordBatches
