@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from diffwam_exec.flight_record import FlightRecord, read_record
-from diffwam_exec.recorder import CONFIG, ESTIMATE, FALLBACK, PLAN, PROPOSAL, REQUEST, SETPOINT, SUMMARY
+from diffwam_exec.recorder import CONFIG, ESTIMATE, FALLBACK, PLAN, PROPOSAL, REQUEST, SETPOINT, STAGE, SUMMARY
 
 OUTCOMES = ("accepted", "rejected", "missed_handoff", "unfinished", "superseded")
 OUTCOME_COLOURS = {"accepted": "tab:green", "rejected": "tab:red", "missed_handoff": "tab:orange",
@@ -66,8 +66,6 @@ def summarize(record: FlightRecord) -> dict:
     counts = Counter(r["outcome"] for r in requests)
     preparation = [r["preparation_s"] for r in requests if r["preparation_s"] is not None]
     waited = sum(max(0.0, min(b, t_end) - max(a, t_start)) for a, b in fallback_intervals(record, t_end))
-    from diffwam_exec.recorder import STAGE
-
     stages = [m["stage_index"] for _, m in record.on(STAGE) if m["event"] == "completed"]
     return {"outcomes": {name: counts.get(name, 0) for name in OUTCOMES}, "requests": len(requests),
             "preparation_p50_s": float(np.percentile(preparation, 50)) if preparation else None,
