@@ -44,6 +44,7 @@ add_library(diffwam_core SHARED
   cpp/state_propagation.cpp
   cpp/dense_qp.cpp
   cpp/transition.cpp
+  cpp/mavlink_setpoint.cpp
   cpp/c_api.cpp
 )
 add_library(diffwam::diffwam_core ALIAS diffwam_core)

@@ -18,6 +18,7 @@
 #define DIFFWAM_C_API_H
 
 #include <stddef.h>
+#include <stdint.h>
 
 #if defined(_WIN32)
 #define DWM_API __declspec(dllexport)
@@ -30,7 +31,7 @@ extern "C" {
 #endif
 
 /* Bumped whenever a signature or a status value changes. */
-#define DWM_ABI_VERSION 5
+#define DWM_ABI_VERSION 6
 
 typedef enum dwm_status {
   DWM_OK = 0,
@@ -292,6 +293,36 @@ DWM_API int dwm_transition_qp(const dwm_reference* committed, const dwm_referenc
 DWM_API int dwm_transition_plan(const dwm_reference* committed, const dwm_reference* proposal, double t_h,
                                 double duration_s, const dwm_transition_settings* settings,
                                 dwm_transition_info* info, dwm_reference** out);
+
+/* ---- The setpoint frame (MAVLink 2) ---------------------------------------------------------- */
+
+/* Longest frame written below: MAVLink 2 header (10) + SET_POSITION_TARGET_LOCAL_NED payload (53)
+ * + checksum (2). */
+#define DWM_MAVLINK_SETPOINT_FRAME_MAX 65
+
+/* Sender and addressee of a frame, each 0..255 (otherwise DWM_E_INVALID_ARGUMENT); seq is the
+ * sender's frame counter on the link. */
+typedef struct dwm_mavlink_ids {
+  int seq;
+  int system_id;
+  int component_id;
+  int target_system;
+  int target_component;
+} dwm_mavlink_ids;
+
+/* The unsigned MAVLink 2 frame of SET_POSITION_TARGET_LOCAL_NED (#84) for a sample laid out as
+ * dwm_reference_evaluate writes it (DWM_SAMPLE_SIZE values): position, velocity, acceleration and
+ * yaw are sent (each finite and within float32 range), yaw rate is sent as 0 and ignored
+ * (type_mask 2048), MAV_FRAME_LOCAL_NED. frame_capacity >= DWM_MAVLINK_SETPOINT_FRAME_MAX;
+ * *frame_length is the frame's length (trailing zero payload bytes dropped, as MAVLink 2 does). */
+DWM_API int dwm_mavlink_setpoint_frame(const double* sample, uint32_t time_boot_ms, const dwm_mavlink_ids* ids,
+                                       unsigned char* frame, size_t frame_capacity, size_t* frame_length);
+/* The control tick's work in one call: dwm_reference_evaluate at t_s into sample, and that
+ * sample's frame as dwm_mavlink_setpoint_frame; a sample with a NaN or Inf anywhere is
+ * DWM_E_NON_FINITE. Nothing is written unless both succeed. */
+DWM_API int dwm_reference_setpoint_frame(const dwm_reference* reference, double t_s, uint32_t time_boot_ms,
+                                         const dwm_mavlink_ids* ids, double* sample, unsigned char* frame,
+                                         size_t frame_capacity, size_t* frame_length);
 
 #ifdef __cplusplus
 }

@@ -23,6 +23,7 @@ in the key names. Example (all defaults except the mission)::
     setpoint_hz = 50.0             # SET_POSITION_TARGET_LOCAL_NED stream (PX4 needs > 2 Hz)
     telemetry_hz = 50.0            # requested LOCAL_POSITION_NED / ATTITUDE_QUATERNION rate
     progress_s = 1.0               # terminal progress line period (0: none)
+    warm_up_ms = 1.0               # wake this long before each tick to warm the CPU caches (0: off)
 
     [limits]                       # MotionLimits: per axis north, east, down; then yaw
     max_velocity_m_s = [5.0, 5.0, 2.0]
@@ -93,6 +94,7 @@ class RatesConfig:
     setpoint_hz: float = 50.0
     telemetry_hz: float = 50.0
     progress_s: float = 1.0
+    warm_up_ms: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -132,7 +134,7 @@ class ExecutorConfig:
 
 _POSITIVE = {"heartbeat_timeout_s", "estimate_timeout_s", "telemetry_loss_s", "telemetry_abort_s", "setpoint_hz",
              "telemetry_hz", "latency_p50_s", "latency_p95_s"}
-_NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed"}
+_NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms"}
 _PROBABILITY = {"failure_probability", "timeout_probability"}
 _CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_like", "none")}
 
@@ -250,6 +252,9 @@ def parse_config(text: str, where: str = "<config>") -> ExecutorConfig:
         raise ConfigError(f"{where}: source.latency_p95_s must be >= latency_p50_s")
     if config.link.require_signing and not config.link.signing_key_file:
         raise ConfigError(f"{where}: link.require_signing needs link.signing_key_file")
+    if config.rates.warm_up_ms >= 500.0 / config.rates.setpoint_hz:
+        raise ConfigError(f"{where}: rates.warm_up_ms must be under half the setpoint period "
+                          f"({500.0 / config.rates.setpoint_hz:g} ms at {config.rates.setpoint_hz:g} Hz)")
     if config.link.telemetry_abort_s < config.link.telemetry_loss_s:
         raise ConfigError(f"{where}: link.telemetry_abort_s must be >= telemetry_loss_s")
     return config

@@ -12,7 +12,7 @@ Poses are (4, 4) arrays ``T_a_b`` (row-major, x_a = R x_b + p); batches are (n, 
 from __future__ import annotations
 
 import ctypes
-from ctypes import POINTER, c_char, c_char_p, c_double, c_int, c_size_t, c_void_p
+from ctypes import POINTER, c_char, c_char_p, c_double, c_int, c_size_t, c_ubyte, c_uint32, c_void_p
 
 import numpy as np
 
@@ -30,7 +30,7 @@ ROTATION_TOLERANCE = 1e-6
 MAX_TRANSLATION_M = 1e7
 """Largest translation component (m) the core accepts in a pose (``DWM_MAX_TRANSLATION_M``)."""
 
-EXPECTED_ABI_VERSION = 5
+EXPECTED_ABI_VERSION = 6
 
 _lib = load_library()
 
@@ -128,6 +128,15 @@ _transition_qp = _declare("dwm_transition_qp", c_int, c_void_p, c_void_p, c_doub
                           POINTER(_TransitionSettings), c_int, _P, _P, POINTER(c_size_t), _P, _P, _P, _P, _P)
 _transition_plan = _declare("dwm_transition_plan", c_int, c_void_p, c_void_p, c_double, c_double,
                             POINTER(_TransitionSettings), POINTER(_TransitionInfo), _HANDLE_OUT)
+
+class _MavlinkIds(ctypes.Structure):
+    _fields_ = [(name, c_int) for name in ("seq", "system_id", "component_id", "target_system", "target_component")]
+
+
+_mavlink_setpoint_frame = _declare("dwm_mavlink_setpoint_frame", c_int, _P, c_uint32, POINTER(_MavlinkIds), _P,
+                                   c_size_t, POINTER(c_size_t))
+_reference_setpoint_frame = _declare("dwm_reference_setpoint_frame", c_int, c_void_p, c_double, c_uint32,
+                                     POINTER(_MavlinkIds), _P, _P, c_size_t, POINTER(c_size_t))
 
 QP_STATUS_NAMES = {-1: "not_run", 0: "solved", 1: "infeasible", 2: "max_iterations", 3: "not_convex"}
 TRANSITION_COEFFICIENTS = 8
@@ -743,3 +752,74 @@ def plan_transition(committed: Reference, proposal: Reference, t_h: float, durat
             error.info = result
             raise
     return Reference(handle), result
+
+
+MAVLINK_SETPOINT_FRAME_MAX = 65
+"""Longest frame ``SetpointFrameEncoder`` writes (``DWM_MAVLINK_SETPOINT_FRAME_MAX``)."""
+
+
+class SetpointFrameEncoder:
+    """Unsigned MAVLink 2 SET_POSITION_TARGET_LOCAL_NED frames (#84: position, velocity,
+    acceleration and yaw, type_mask 2048, MAV_FRAME_LOCAL_NED) from ``system_id`` /
+    ``component_id``, made by the core into buffers allocated once: the control tick's encoder.
+
+    ``sample`` (``SAMPLE_SIZE``,) holds the last sample encoded and is overwritten by the next
+    call: copy what you keep. Values are rounded to float32 as pymavlink does; a value outside
+    float32 range is ``InvalidArgumentError``, a NaN ``NonFiniteError``.
+    """
+
+    __slots__ = ("sample", "_ids", "_ids_ref", "_sample_address", "_frame", "_frame_address", "_length",
+                 "_length_ref")
+
+    def __init__(self, system_id: int, component_id: int) -> None:
+        _check_byte(system_id, "system_id")
+        _check_byte(component_id, "component_id")
+        self._ids = _MavlinkIds(0, system_id, component_id, 0, 0)
+        self._ids_ref = ctypes.byref(self._ids)
+        self.sample = np.zeros(SAMPLE_SIZE)
+        self._sample_address = _address(self.sample)
+        self._frame = (c_ubyte * MAVLINK_SETPOINT_FRAME_MAX)()
+        self._frame_address = ctypes.addressof(self._frame)
+        self._length = c_size_t()
+        self._length_ref = ctypes.byref(self._length)
+
+    def reference_frame(self, reference: Reference, t_s: float, time_boot_ms: int, seq: int, target_system: int,
+                        target_component: int) -> bytes:
+        """The frame of ``reference`` sampled at ``t_s`` (inside its span), stamped
+        ``time_boot_ms`` (autopilot boot time, 0 .. 2^32 - 1): one core call; the sample is left in
+        ``sample``."""
+        self._set_ids(time_boot_ms, seq, target_system, target_component)
+        status = _reference_setpoint_frame(reference._handle, t_s, time_boot_ms, self._ids_ref,
+                                           self._sample_address, self._frame_address, MAVLINK_SETPOINT_FRAME_MAX,
+                                           self._length_ref)
+        if status:
+            _raise_for(status)
+        return ctypes.string_at(self._frame_address, self._length.value)
+
+    def sample_frame(self, sample, time_boot_ms: int, seq: int, target_system: int, target_component: int) -> bytes:
+        """The frame of a sample (``SAMPLE_SIZE``,) laid out as ``Reference.evaluate`` returns it."""
+        values = _as_f64(sample, (SAMPLE_SIZE,), "sample")
+        self._set_ids(time_boot_ms, seq, target_system, target_component)
+        status = _mavlink_setpoint_frame(_address(values), time_boot_ms, self._ids_ref, self._frame_address,
+                                         MAVLINK_SETPOINT_FRAME_MAX, self._length_ref)
+        if status:
+            _raise_for(status)
+        self.sample[:] = values
+        return ctypes.string_at(self._frame_address, self._length.value)
+
+    def _set_ids(self, time_boot_ms: int, seq: int, target_system: int, target_component: int) -> None:
+        # ctypes would wrap a too-large int silently; one test for the common case, names on failure.
+        if (seq | target_system | target_component) >> 8 or time_boot_ms >> 32 or time_boot_ms < 0:
+            _check_byte(seq, "seq")
+            _check_byte(target_system, "target_system")
+            _check_byte(target_component, "target_component")
+            raise InvalidArgumentError(f"time_boot_ms = {time_boot_ms} outside 0 .. 2^32 - 1")
+        ids = self._ids
+        ids.seq = seq
+        ids.target_system = target_system
+        ids.target_component = target_component
+
+
+def _check_byte(value, name: str) -> None:
+    if not (isinstance(value, int) and 0 <= value <= 255):
+        raise InvalidArgumentError(f"{name} = {value!r} outside 0..255")

@@ -227,12 +227,19 @@ class MissionExecutor:
         """Scheduler actions at ``now_s``, then the committed reference there. The committed
         plan always covers ``now_s`` (the fallback holds for ``hold_s``); if it ever did not,
         ``OutOfRangeError`` says so rather than sending something unvalidated."""
+        reference, t_sample_s, actions = self.on_tick_reference(now_s)
+        return Tick(sample_reference(reference, t_sample_s), actions)
+
+    def on_tick_reference(self, now_s: float) -> tuple[Reference, float, tuple]:
+        """``on_tick`` without the sample: the scheduler's actions at ``now_s``, the committed
+        reference and the time to sample it at (``now_s``, kept inside its span). The MAVLink
+        shell samples and frames it in one core call (``AutopilotLink.send_reference_setpoint``)."""
         actions = tuple(self.scheduler.on_tick(now_s))
         committed = self.scheduler.committed
         if not committed.start_s - 1e-9 <= now_s <= committed.expiry_s:
             raise OutOfRangeError(f"no committed reference at {now_s} s: plan covers "
                                   f"[{committed.start_s}, {committed.expiry_s}] s")
-        return Tick(sample_reference(committed, min(max(now_s, committed.start_s), committed.expiry_s)), actions)
+        return committed, min(max(now_s, committed.start_s), committed.expiry_s), actions
 
     def finish(self, now_s: float, extra: dict | None = None) -> dict:
         """End of flight: open requests are closed; returns (and records) the scheduler's summary

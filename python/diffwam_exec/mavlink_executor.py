@@ -5,8 +5,10 @@ Threads, each with one job:
 * receive (``_receive_loop``): telemetry into the state estimator (filterpy), poses and
   estimates into the core, camera trigger times into the frame queue, heartbeats, ACKs;
 * control (the caller's thread, ``run``): at ``rates.setpoint_hz`` on the clock: tick the core,
-  send the setpoint, then (after the send, so planning never delays a setpoint) hand results and
-  frames to the core, watch telemetry and the autopilot's mode, print progress;
+  send the setpoint (sampled and framed in one core call), then (after the send, so planning
+  never delays a setpoint) hand results and frames to the core, watch telemetry and the
+  autopilot's mode, print progress. It wakes ``rates.warm_up_ms`` early and runs the tick's
+  sample and framing unsent, so the tick itself finds them in the CPU caches;
 * proposal source (``source_process``: its own process by default, else ``SourceWorker``
   threads): runs the source's blocking ``request`` off the control thread and delivers each
   result no earlier than launch + its reported latency (so a scripted source's simulated latency
@@ -215,23 +217,26 @@ class MavlinkExecutor:
         t_heartbeat = t_progress = -math.inf
         t_completed = None
         lost_since = None
+        warm_up_s = self.config.rates.warm_up_ms * 1e-3 * getattr(self.clock, "speedup", 1.0)
         while not self._stop.is_set():
+            if warm_up_s > 0.0:
+                self.clock.sleep_until(t_next - warm_up_s)
+                self._warm_up(t_next)
             self.clock.sleep_until(t_next)
             now = self.clock.now_s()
             cpu_start = time.thread_time()
             self.stats.tick_lateness_s.append(now - t_next)
             with self._lock:
-                tick = self.core.on_tick(now)
-            sp = tick.setpoint
-            self.link.send_setpoint(now, sp.p_ned, sp.v_ned, sp.a_ned, sp.yaw_rad)
+                reference, t_sample, _ = self.core.on_tick_reference(now)
+            sample = self.link.send_reference_setpoint(t_sample, reference)
             self.stats.tick_work_s.append(time.thread_time() - cpu_start)
             self.stats.tick_wall_s.append(self.clock.now_s() - now)
             if t_last_sent is not None:
                 self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, now - t_last_sent)
             t_last_sent = now
             self.stats.setpoints_sent += 1
-            self.recorder.write(SETPOINT, now, {"p_ned": sp.p_ned, "v_ned": sp.v_ned, "a_ned": sp.a_ned,
-                                                "yaw_rad": sp.yaw_rad})
+            self.recorder.write(SETPOINT, now, {"p_ned": sample[0:3].copy(), "v_ned": sample[3:6].copy(),
+                                                "a_ned": sample[6:9].copy(), "yaw_rad": float(sample[12])})
             # After the send: heartbeats, results and frames (planning happens here), checks.
             if now - t_heartbeat >= 1.0:
                 self.link.send_heartbeat()
@@ -281,6 +286,17 @@ class MavlinkExecutor:
         return EXIT_OK if complete else EXIT_INCOMPLETE
 
     # -- pieces of the control tick --------------------------------------------------------------------
+
+    def _warm_up(self, t_next: float) -> None:
+        """The tick's sample and frame for ``t_next`` into scratch, nothing sent: after a sleep the
+        tick's code and data are out of the CPU caches, and this brings them back just before the
+        tick (about 3x less tick work on the benchmark machine; ``[rates] warm_up_ms``)."""
+        committed = self.core.scheduler.committed  # read-only; a handoff may replace it meanwhile
+        if committed.start_s <= t_next <= committed.expiry_s:
+            try:
+                self.link.prepare_reference_setpoint(t_next, committed)
+            except CoreError:
+                pass  # only a warm-up; the tick itself reports
 
     def _deliver(self, now: float, worker: SourceWorker | ProcessSourceWorker) -> None:
         for request_id, result in worker.take_ready():

@@ -11,7 +11,10 @@ What it does, and nothing more (the executor decides what to send):
 * commands with COMMAND_LONG and waits for the matching COMMAND_ACK;
 * maps the autopilot's boot time to the executor's clock (``TimeMapping``: TIMESYNC, or the
   offset fitted from telemetry arrivals where the autopilot does not answer TIMESYNC);
-* sends SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration and yaw.
+* sends SET_POSITION_TARGET_LOCAL_NED with position, velocity, acceleration and yaw; the control
+  tick's setpoint (``send_reference_setpoint``) is sampled and framed by the C++ core in one call
+  (``SetpointFrameEncoder``, byte-for-byte pymavlink's frame) and written with pymavlink's
+  transport; a signed link, or one not speaking MAVLink 2, goes through pymavlink's encoder.
 
 Facts it relies on (checked against PX4 and ArduPilot, see issue 6): type_mask bits ignore
 fields; p + v + a + yaw is 2048 (yaw rate ignored) in MAV_FRAME_LOCAL_NED; PX4 OFFBOARD is
@@ -37,6 +40,7 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 
 from diffwam_exec.clock import Clock
+from diffwam_exec.core import Reference, SetpointFrameEncoder
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.signing import setup_signing
 
@@ -181,10 +185,13 @@ class AutopilotLink:
 
     def __init__(self, url: str, clock: Clock, baud: int = 57600, system_id: int = 1,
                  component_id: int = ONBOARD_COMPONENT, signing_key: bytes | None = None,
-                 require_signing: bool = False, allowed_ids: Iterable[tuple[int, int]] = ()) -> None:
+                 require_signing: bool = False, allowed_ids: Iterable[tuple[int, int]] = (),
+                 core_frames: bool = True) -> None:
         """``signing_key``: MAVLink 2 signing of everything sent; with ``require_signing`` only
         signed messages are accepted. ``allowed_ids``: the (system, component) pairs whose
-        heartbeats, telemetry and ACKs count; empty: the first autopilot heard, and only it."""
+        heartbeats, telemetry and ACKs count; empty: the first autopilot heard, and only it.
+        ``core_frames``: the tick's setpoints framed by the core (False: by pymavlink, as a
+        signed link always is; for comparison)."""
         self.url = check_connection_string(url)
         self.clock = clock
         if require_signing and signing_key is None:
@@ -201,6 +208,9 @@ class AutopilotLink:
         self.mode: AutopilotMode | None = None
         self.t_last_heartbeat_s: float | None = None
         self._send_lock = threading.Lock()
+        self._encoder = SetpointFrameEncoder(system_id, component_id)
+        # The core writes unsigned MAVLink 2 frames only.
+        self._core_frames = core_frames and signing_key is None and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
         self._acks: dict[int, tuple[int, float]] = {}  # command -> (result, t)
         self._ack_event = threading.Condition()
         self._timesync_sent: dict[int, float] = {}    # ts1 (ns) -> executor send time
@@ -228,11 +238,44 @@ class AutopilotLink:
         """SET_POSITION_TARGET_LOCAL_NED for executor time ``t_s``: NED position (m), velocity
         (m/s), acceleration (m/s^2) and yaw (rad); yaw rate ignored (type_mask 2048)."""
         target = self._target()
-        t_boot_ms = max(0, int(round(self.time.to_autopilot_s(t_s) * 1000.0))) & 0xFFFFFFFF
-        self._send(self.connection.mav.set_position_target_local_ned_send, t_boot_ms, target.system_id,
+        self._send(self.connection.mav.set_position_target_local_ned_send, self._boot_ms(t_s), target.system_id,
                    target.component_id, mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW,
                    float(p_ned[0]), float(p_ned[1]), float(p_ned[2]), float(v_ned[0]), float(v_ned[1]),
                    float(v_ned[2]), float(a_ned[0]), float(a_ned[1]), float(a_ned[2]), float(yaw_rad), 0.0)
+
+    def send_reference_setpoint(self, t_s: float, reference: Reference):
+        """The control tick's send: ``reference`` sampled at executor time ``t_s`` (inside its
+        span) and sent as ``send_setpoint`` would, sampled and framed in one core call. Returns the
+        sample sent (``Reference.evaluate``'s layout), a buffer that the next call overwrites."""
+        target = self._target()
+        encoder = self._encoder
+        if not self._core_frames:
+            encoder.sample[:] = reference.evaluate(t_s)
+            sample = encoder.sample
+            self.send_setpoint(t_s, sample[0:3], sample[3:6], sample[6:9], sample[12])
+            return sample
+        connection = self.connection
+        mav = connection.mav
+        with self._send_lock:  # the sequence number is shared with pymavlink's own sends
+            frame = encoder.reference_frame(reference, t_s, self._boot_ms(t_s), mav.seq, target.system_id,
+                                            target.component_id)
+            connection.write(frame)
+            mav.seq = (mav.seq + 1) % 256
+            mav.total_packets_sent += 1
+            mav.total_bytes_sent += len(frame)
+        return encoder.sample
+
+    def prepare_reference_setpoint(self, t_s: float, reference: Reference) -> None:
+        """``send_reference_setpoint``'s work without the send (nothing is written or counted):
+        run just before a tick, it brings that code and data into the CPU caches, which a 20 ms
+        sleep empties (docs/BENCHMARKS.md)."""
+        target = self.autopilot
+        if target is None or not self._core_frames:
+            return
+        self._encoder.reference_frame(reference, t_s, self._boot_ms(t_s), 0, target.system_id, target.component_id)
+
+    def _boot_ms(self, t_s: float) -> int:
+        return max(0, int(round(self.time.to_autopilot_s(t_s) * 1000.0))) & 0xFFFFFFFF
 
     def command(self, command: int, params=(0, 0, 0, 0, 0, 0, 0), timeout_s: float = 3.0,
                 retries: int = 2) -> int:

@@ -36,7 +36,7 @@ import ctypes
 import math
 import os
 import re
-from ctypes import c_char_p, c_double, c_int, c_size_t, c_void_p
+from ctypes import c_char_p, c_double, c_int, c_size_t, c_ubyte, c_uint32, c_void_p
 from pathlib import Path
 
 import numpy as np
@@ -98,7 +98,7 @@ def _ctype(declaration: str, is_return: bool):
     if "*" in tokens:
         return c_char_p if is_return and tokens[0] == "char" else c_void_p
     base = tokens[0] if is_return else " ".join(tokens[:-1])  # a parameter ends with its name
-    known = {"int": c_int, "size_t": c_size_t, "double": c_double, "void": None}
+    known = {"int": c_int, "size_t": c_size_t, "double": c_double, "uint32_t": c_uint32, "void": None}
     assert base in known, f"no ctypes mapping for C type {base!r} ({declaration}): extend _ctype"
     return known[base]
 
@@ -159,10 +159,15 @@ class TransitionInfo(ctypes.Structure):
                 ("objective", c_double), ("max_violation", c_double)]
 
 
+class MavlinkIds(ctypes.Structure):
+    _fields_ = [(n, c_int) for n in ("seq", "system_id", "component_id", "target_system", "target_component")]
+
+
 def test_structs_mirror_the_header():
     """Field names and order of the mirrored structs are the header's (sizes follow from them)."""
     code = _strip_comments(HEADER_TEXT)
-    for struct in (ContinuityTolerance, TrackingModel, QpSettings, QpInfo, TransitionSettings, TransitionInfo):
+    for struct in (ContinuityTolerance, TrackingModel, QpSettings, QpInfo, TransitionSettings, TransitionInfo,
+                   MavlinkIds):
         c_name = "dwm_" + re.sub(r"(?<!^)([A-Z])", r"_\1", struct.__name__).lower()
         body = re.search(r"typedef struct %s \{(.*?)\}" % c_name, code, flags=re.S)
         assert body, c_name
@@ -1121,6 +1126,86 @@ def test_fuzz_transition_plan(data):
             # NULL; either is accepted then): DWM_QP_NOT_RUN unless a QP ran and failed.
             assert info.status == QP_FAILURES.get(status, -1), (STATUS_NAMES[status], info.status)
             assert (info.failed_axis >= 0) == (status in QP_FAILURES)
+
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+SENT_FIELDS = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12]  # p, v, a, yaw of a sample; jerk and yaw rate are not sent
+frame_capacities = st.sampled_from([65, 65, 65, 66, 2**64 - 1, 0, 1, 64])
+
+
+@st.composite
+def mavlink_id_values(draw):
+    """Five ids in 0..255, one of them out of range one time in four."""
+    ids = draw(st.lists(st.integers(0, 255), min_size=5, max_size=5))
+    if draw(st.integers(0, 3)) == 0:
+        ids[draw(st.integers(0, 4))] = draw(st.sampled_from([-1, 256, -(2**31), 2**31 - 1]))
+    return ids
+
+
+def _frame_buffer(capacity: int):
+    """Exactly as many bytes as the capacity claims (at most 66: the frame is 65)."""
+    buffer = (c_ubyte * max(1, min(capacity, 66)))()
+    ctypes.memset(buffer, 0xAB, ctypes.sizeof(buffer))
+    return buffer
+
+
+def _parsed(frame: bytes):
+    """pymavlink's reading of a frame (checksum included): the independent decoder."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    messages = mavlink.MAVLink(None).parse_buffer(frame)
+    assert messages and len(messages) == 1, frame.hex()
+    return messages[0]
+
+
+@fuzzes("dwm_mavlink_setpoint_frame", "dwm_reference_setpoint_frame")
+@fuzz
+@given_(data=st.data(), capacity=frame_capacities, ids=mavlink_id_values(),
+        time_boot_ms=st.integers(0, 2**32 - 1))
+def test_fuzz_setpoint_frame(data, capacity, ids, time_boot_ms):
+    kind = data.draw(st.sampled_from(["valid", "valid", "any"]))
+    sample_values = [data.draw(st.floats(-1e4, 1e4) if kind == "valid" else any_double) for _ in range(14)]
+    sample = null_or(data.draw, np.array(sample_values))
+    mavlink_ids = null_or(data.draw, MavlinkIds(*ids))
+    frame = null_or(data.draw, _frame_buffer(capacity))
+    length = null_or(data.draw, c_size_t(12345))
+    status = call("dwm_mavlink_setpoint_frame", addr(sample), time_boot_ms, addr(mavlink_ids), addr(frame), capacity,
+                  addr(length), outputs=present(frame, length))
+    valid = (all(x is not None for x in (sample, mavlink_ids, frame, length)) and capacity >= 65 and all(0 <= i <= 255 for i in ids)
+             and all(math.isfinite(sample[i]) and abs(sample[i]) <= FLOAT32_MAX for i in SENT_FIELDS))
+    assert (status == OK) == valid, STATUS_NAMES[status]
+    if status == OK:
+        message = _parsed(bytes(frame)[:length.value])
+        assert (message.get_seq(), message.get_srcSystem(), message.get_srcComponent()) == tuple(ids[:3])
+        assert (message.target_system, message.target_component) == tuple(ids[3:])
+        assert (message.time_boot_ms, message.type_mask, message.coordinate_frame) == (time_boot_ms, 2048, 1)
+        sent = [message.x, message.y, message.z, message.vx, message.vy, message.vz, message.afx, message.afy,
+                message.afz, message.yaw]
+        np.testing.assert_array_equal(np.float32(sent), np.float32(sample[SENT_FIELDS]))
+        assert message.yaw_rate == 0.0
+    with Handles() as handles:
+        reference = data.draw(references(handles, valid_only=True))
+        start, expiry = span_of(reference)
+        target = null_or(data.draw, reference)
+        t = data.draw(times_around(start, expiry))
+        reference_sample = null_or(data.draw, out(14))
+        frame_2 = null_or(data.draw, _frame_buffer(capacity))
+        length_2 = null_or(data.draw, c_size_t(12345))
+        status = call("dwm_reference_setpoint_frame", target, t, time_boot_ms, addr(mavlink_ids),
+                      addr(reference_sample), addr(frame_2), capacity, addr(length_2),
+                      outputs=present(reference_sample, frame_2, length_2))
+        if status != OK:
+            return
+        assert start <= t <= expiry
+        expected = out(14)
+        assert call("dwm_reference_evaluate", reference, t, addr(expected), outputs=[expected]) == OK
+        np.testing.assert_array_equal(reference_sample, expected)
+        expected_frame, expected_length = _frame_buffer(capacity), c_size_t()
+        assert call("dwm_mavlink_setpoint_frame", addr(expected), time_boot_ms, addr(mavlink_ids),
+                    addr(expected_frame), capacity, addr(expected_length),
+                    outputs=[expected_frame, expected_length]) == OK
+        assert bytes(frame_2)[:length_2.value] == bytes(expected_frame)[:expected_length.value]
 
 
 # ---- Known bugs: minimal reproductions of what the targets above found --------------------------

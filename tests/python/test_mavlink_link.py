@@ -11,10 +11,12 @@ import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
 from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.mavlink_link import (
     ARDUPILOT,
@@ -41,8 +43,11 @@ class FakeAutopilot:
     """Heartbeats as ``autopilot``, answers TIMESYNC with its boot time, ACKs commands with
     ``result``, and keeps every SET_POSITION_TARGET_LOCAL_NED it gets."""
 
-    def __init__(self, port: int, autopilot: int, result: int = 0, custom_mode: int = 0x00060000, answer=True):
+    def __init__(self, port: int, autopilot: int, result: int = 0, custom_mode: int = 0x00060000, answer=True,
+                 signing_key: bytes | None = None):
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+        if signing_key is not None:  # sign everything, accept signed frames only
+            self.conn.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=None)
         self.autopilot, self.result, self.custom_mode, self.answer = autopilot, result, custom_mode, answer
         self.boot = time.monotonic() - 100.0  # booted 100 s ago
         self.setpoints, self.commands = [], []
@@ -170,6 +175,81 @@ def test_the_setpoint_arrives_with_all_fields_and_type_mask_2048(pair):
     assert got == pytest.approx([1.0, 2.0, -3.0, 0.5, -0.5, 0.1, 0.2, 0.3, -0.4, 1.25], abs=1e-6)
     # its time_boot_ms is the autopilot's clock now
     assert sp.time_boot_ms / 1000.0 == pytest.approx(time.monotonic() - fake.boot, abs=0.1)
+
+
+def _wait_synchronised(link) -> None:
+    deadline = time.monotonic() + 2.0
+    while not link.time.synchronised and time.monotonic() < deadline:  # from the fake's telemetry
+        time.sleep(0.01)
+    assert link.time.synchronised
+
+
+def _wait_setpoints(fake, n: int) -> list:
+    deadline = time.monotonic() + 2.0
+    while len(fake.setpoints) < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return list(fake.setpoints)
+
+
+def _orbit_reference(t0_s: float) -> Reference:
+    t = t0_s + np.linspace(0.0, 5.0, 11)
+    p = np.stack([3.0 * np.cos(t), 3.0 * np.sin(t), -2.0 - 0.1 * (t - t0_s)], axis=1)
+    return Reference.cubic_spline(t, p, 0.5 * (t - t0_s))
+
+
+def _sent_values(sp) -> list:
+    return [sp.x, sp.y, sp.z, sp.vx, sp.vy, sp.vz, sp.afx, sp.afy, sp.afz, sp.yaw]
+
+
+def test_the_core_framed_tick_setpoint_is_the_reference_sample_in_sequence_with_other_sends(pair):
+    """The tick's frame comes from the core, the rest from pymavlink: one sequence, no loss seen."""
+    link, fake, clock = pair
+    _wait_synchronised(link)
+    t0 = clock.now_s()
+    reference = _orbit_reference(t0)
+    times = [t0 + 0.1 * i for i in range(8)]
+    samples = []
+    for i, t_s in enumerate(times):
+        samples.append(link.send_reference_setpoint(t_s, reference).copy())
+        if i % 3 == 1:
+            link.send_heartbeat()
+    received = _wait_setpoints(fake, len(times))
+    assert len(received) == len(times)
+    for sp, t_s, sample in zip(received, times, samples):
+        np.testing.assert_array_equal(sample, reference.evaluate(t_s))
+        assert _sent_values(sp) == list(np.float32(sample[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]))
+        assert sp.type_mask == 2048 and sp.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED and sp.yaw_rate == 0.0
+        assert (sp.target_system, sp.target_component) == (1, 1)
+        assert sp.time_boot_ms == round(link.time.to_autopilot_s(t_s) * 1000.0)
+    seqs = [sp.get_seq() for sp in received]
+    heartbeats_before = [sum(1 for j in range(i) if j % 3 == 1) for i in range(len(times))]
+    assert [(s - seqs[0]) % 256 for s in seqs] == [i + h for i, h in enumerate(heartbeats_before)]
+    assert fake.conn.mav_loss == 0  # the autopilot's view: no frame missing from the sequence
+
+
+def test_the_tick_setpoint_on_a_signed_link_is_signed(tmp_path):
+    key = bytes(range(32))
+    port = free_port()
+    clock = MonotonicClock()
+    link = AutopilotLink(f"udpin:127.0.0.1:{port}", clock, signing_key=key, require_signing=True)
+    fake = FakeAutopilot(port, mavlink.MAV_AUTOPILOT_PX4, signing_key=key)
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: [link.receive(0.02) for _ in iter(stop.is_set, True)], daemon=True)
+    try:
+        link.wait_heartbeat(5.0)
+        thread.start()
+        _wait_synchronised(link)
+        t0 = clock.now_s()
+        reference = _orbit_reference(t0)
+        sample = link.send_reference_setpoint(t0 + 0.5, reference).copy()
+        (sp,) = _wait_setpoints(fake, 1)
+        assert sp.get_signed()  # pymavlink's encoder signed it; the fake accepts signed frames only
+        assert _sent_values(sp) == list(np.float32(sample[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]))
+    finally:
+        stop.set()
+        thread.join(1.0)
+        fake.close()
+        link.close()
 
 
 def test_no_heartbeat_is_a_clear_error():

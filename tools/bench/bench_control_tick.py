@@ -98,16 +98,17 @@ def busy_python_source():
     return BusySource(python_work())
 
 
-def fly(rate_hz: float, duration_s: float, source, source_factory=None) -> dict:
+def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_ms: float = 1.0,
+        core_frames: bool = True) -> dict:
     clock = MonotonicClock()
     port = free_port()
     vehicle = subprocess.Popen(
         [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot",
          "px4", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2", "--start-airborne", "--start-armed",
          "--start-mode", "posctl"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    link = AutopilotLink(f"udpin:127.0.0.1:{port}", clock)
+    link = AutopilotLink(f"udpin:127.0.0.1:{port}", clock, core_frames=core_frames)
     stages = [Stage("orbit", {"target_w": (6.0, 0.0, -2.0), "direction": "right"}, repetitions=1000)]
-    config = ExecutorConfig(rates=RatesConfig(setpoint_hz=rate_hz, progress_s=0.0))
+    config = ExecutorConfig(rates=RatesConfig(setpoint_hz=rate_hz, progress_s=0.0, warm_up_ms=warm_up_ms))
     executor = MavlinkExecutor(link, config, clock, source=source, stages=stages, max_duration_s=duration_s,
                                out=open(os.devnull, "w"), source_factory=source_factory)
     try:
@@ -135,27 +136,40 @@ def main() -> int:
     parser.add_argument("--rates", default="50,200", help="setpoint rates in Hz (default 50,200)")
     parser.add_argument("--cases", default="scripted,torch,python,python-process",
                         help="sources (default all four)")
+    parser.add_argument("--variants", default="core,pymavlink",
+                        help="extra runs of the scripted source beside the default (core frames, warm-up 1 ms): "
+                             "'core' (no warm-up), 'pymavlink' (pymavlink's encoder, no warm-up: the tick before the core framed it)")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
     args = parser.parse_args()
     makers = {"scripted": lambda: ScriptedStageSource(ScriptedSource(0)),
               "torch": lambda: BusySource(torch_work()), "python": lambda: BusySource(python_work())}
     rows = []
+    variants = {"core": (0.0, True), "pymavlink": (0.0, False)}
+
+    def report(rate, label, source, result):
+        busy = getattr(source, "busy_s", None)
+        result["busy_ms"] = 1e3 * float(np.median(busy)) if busy else 0.0
+        rows.append((rate, label, result))
+        print(f"{rate:5.0f} Hz {label:8s} " + " ".join(f"{k}={v:.3g}" for k, v in result.items()), flush=True)
+
     for rate in (float(r) for r in args.rates.split(",")):
         for case in args.cases.split(","):
             if case == "python-process":
-                source, result = None, fly(rate, args.duration, None, busy_python_source)
+                report(rate, case, None, fly(rate, args.duration, None, busy_python_source))
             else:
                 source = makers[case]()
-                result = fly(rate, args.duration, source)
-            busy = getattr(source, "busy_s", None)
-            result["busy_ms"] = 1e3 * float(np.median(busy)) if busy else 0.0
-            rows.append((rate, case, result))
-            print(f"{rate:5.0f} Hz {case:8s} " + " ".join(f"{k}={v:.3g}" for k, v in result.items()), flush=True)
+                report(rate, case, source, fly(rate, args.duration, source))
+        for variant in filter(None, args.variants.split(",")):
+            warm_up_ms, core_frames = variants[variant]
+            source = makers["scripted"]()
+            report(rate, f"scripted, {variant}", source,
+                   fly(rate, args.duration, source, warm_up_ms=warm_up_ms, core_frames=core_frames))
     table = ["| rate | source (busy per request) | ticks | tick work (CPU) P50 / P99 | tick wall P50 / P99 | "
              "estimate update (CPU) P50 / P99 | lateness P50 / P99 | P99.9 / max | longest setpoint gap | "
              "accepted / requests |", "|---|---|---|---|---|---|---|---|---|---|"]
     for rate, case, r in rows:
         busy = f" ({r['busy_ms']:.0f} ms)" if r["busy_ms"] else (" (300 ms)" if case == "python-process" else "")
+        case = case if "," in case else f"{case}, core+warm"
         table.append(f"| {rate:.0f} Hz | {case}{busy} | {r['ticks']} | {r['work_p50_us']:.0f} / {r['work_p99_us']:.0f} µs | "
                      f"{r['wall_p50_us']:.0f} / {r['wall_p99_us']:.0f} µs | "
                      f"{r['estimate_p50_us']:.0f} / {r['estimate_p99_us']:.0f} µs | "
