@@ -78,6 +78,17 @@ void require(const void* pointer, const char* name) {
   }
 }
 
+// "No NaN leaves the library": finite inputs of extreme magnitude (coefficients near 1e308, a
+// duration of 1e-70 s) can still overflow inside; such a result is refused before it is written.
+template <typename Values>
+void require_finite_result(const Values& values, const char* what) {
+  for (double value : values) {
+    if (!std::isfinite(value)) {
+      throw diffwam::Error(DWM_E_OVERFLOW, std::string(what) + " overflows float64 (inputs of extreme magnitude)");
+    }
+  }
+}
+
 }  // namespace
 
 extern "C" {
@@ -99,6 +110,7 @@ const char* dwm_status_name(int status) {
     case DWM_E_INFEASIBLE: return "DWM_E_INFEASIBLE";
     case DWM_E_NOT_CONVERGED: return "DWM_E_NOT_CONVERGED";
     case DWM_E_NOT_CONVEX: return "DWM_E_NOT_CONVEX";
+    case DWM_E_OVERFLOW: return "DWM_E_OVERFLOW";
     case DWM_E_INTERNAL: return "DWM_E_INTERNAL";
     default: return "unknown status";
   }
@@ -367,7 +379,10 @@ int dwm_reference_evaluate(const dwm_reference* reference, double t_s, double* s
   return guarded("dwm_reference_evaluate", [&] {
     require(reference, "reference");
     require(sample, "sample");
-    reference->reference.evaluate(t_s, sample);
+    std::array<double, DWM_SAMPLE_SIZE> local;
+    reference->reference.evaluate(t_s, local.data());
+    require_finite_result(local, "the sample");
+    std::copy(local.begin(), local.end(), sample);
   });
 }
 
@@ -378,7 +393,10 @@ int dwm_reference_evaluate_many(const dwm_reference* reference, const double* t_
     require(reference, "reference");
     require(t_s, "t_s");
     require(samples, "samples");
-    reference->reference.evaluate_many(t_s, n, samples);
+    std::vector<double> local(n * DWM_SAMPLE_SIZE);
+    reference->reference.evaluate_many(t_s, n, local.data());
+    require_finite_result(local, "a sample");
+    std::copy(local.begin(), local.end(), samples);
   });
 }
 
@@ -479,6 +497,7 @@ int dwm_reference_axis_derivatives(const dwm_reference* reference, double t_s, i
     require(reference, "reference");
     require(out, "out");
     const std::array<double, 4> values = reference->reference.axis_derivatives(t_s, axis);
+    require_finite_result(values, "the derivatives");
     std::copy(values.begin(), values.end(), out);
   });
 }
@@ -491,7 +510,10 @@ int dwm_reference_axis_derivatives_many(const dwm_reference* reference, const do
     require(t_s, "t_s");
     require(out, "out");
     std::vector<std::array<double, 4>> values(n);
-    for (size_t i = 0; i < n; ++i) values[i] = reference->reference.axis_derivatives(t_s[i], axis);
+    for (size_t i = 0; i < n; ++i) {
+      values[i] = reference->reference.axis_derivatives(t_s[i], axis);
+      require_finite_result(values[i], "the derivatives");
+    }
     for (size_t i = 0; i < n; ++i) std::copy(values[i].begin(), values[i].end(), out + 4 * i);
   });
 }
@@ -568,6 +590,9 @@ int dwm_qp_solve(size_t n, const double* P, const double* q, size_t m_eq, const 
     problem.l_in = m_in ? Eigen::VectorXd(Eigen::Map<const Eigen::VectorXd>(l_in, rows(m_in))) : Eigen::VectorXd(0);
     problem.u_in = m_in ? Eigen::VectorXd(Eigen::Map<const Eigen::VectorXd>(u_in, rows(m_in))) : Eigen::VectorXd(0);
     const diffwam::QpResult result = diffwam::solve_dense_qp(problem, qp_settings(settings));
+    require_finite_result(result.x, "the solution x");
+    require_finite_result(std::array<double, 2>{result.objective, result.max_violation},
+                          "the objective or the constraint violation");
     Eigen::Map<Eigen::VectorXd>(x, rows(n)) = result.x;
     info->status = static_cast<int>(result.status);
     info->iterations = result.iterations;
@@ -601,6 +626,8 @@ int dwm_transition_qp(const dwm_reference* committed, const dwm_reference* propo
     const diffwam::QpProblem qp =
         diffwam::transition_qp(committed->reference, proposal->reference, t_h, duration_s, transition_settings(settings), axis);
     const auto n = qp.P.rows();
+    for (const Eigen::MatrixXd* part : {&qp.P, &qp.A_eq, &qp.A_in}) require_finite_result(part->reshaped(), "the QP");
+    for (const Eigen::VectorXd* part : {&qp.q, &qp.b_eq, &qp.l_in, &qp.u_in}) require_finite_result(*part, "the QP");
     Eigen::Map<RowMajorMatrix>(P, n, n) = qp.P;
     Eigen::Map<Eigen::VectorXd>(q, n) = qp.q;
     *m_eq = static_cast<size_t>(qp.A_eq.rows());
@@ -639,6 +666,8 @@ int dwm_transition_plan(const dwm_reference* committed, const dwm_reference* pro
     try {
       diffwam::Reference segment =
           diffwam::plan_transition(committed->reference, proposal->reference, t_h, duration_s, checked, result);
+      require_finite_result(std::array<double, 2>{result.objective, result.max_violation},
+                            "the transition's objective or constraint violation");
       report();
       *out = new dwm_reference{std::move(segment)};
     } catch (const diffwam::Error& error) {

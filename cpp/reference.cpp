@@ -69,7 +69,7 @@ void solve_tridiagonal(std::vector<double> lower, std::vector<double> diagonal,
     }
   }
   for (std::size_t i = n; i-- > 0;) {
-    if (diagonal[i] == 0.0) throw Error(DWM_E_INTERNAL, "singular spline system");
+    if (diagonal[i] == 0.0) throw Error(DWM_E_INVALID_ARGUMENT, "times too unevenly spaced for a spline (its system is singular)");
     for (int k = 0; k < m; ++k) {
       double value = row(i)[k];
       if (i + 1 < n) value -= upper[i] * row(i + 1)[k];

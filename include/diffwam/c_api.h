@@ -47,6 +47,8 @@ typedef enum dwm_status {
   DWM_E_INFEASIBLE = -10,      /* a QP (a transition) whose constraints cannot all hold */
   DWM_E_NOT_CONVERGED = -11,   /* a QP that did not finish within its iteration limit */
   DWM_E_NOT_CONVEX = -12,      /* a QP whose P is not positive definite */
+  DWM_E_OVERFLOW = -13,        /* finite inputs whose result (or a step to it) is beyond float64:
+                                  magnitudes near 1e308 or 1e-308; no output is written */
   DWM_E_INTERNAL = -100        /* an unexpected failure inside the core (a bug): please report */
 } dwm_status;
 

@@ -70,6 +70,12 @@ class NotConvexError(CoreError, ValueError):
     status, status_name = -12, "DWM_E_NOT_CONVEX"
 
 
+class ResultOverflowError(CoreError, ArithmeticError):
+    """Finite inputs whose result does not fit a float64 (magnitudes near 1e308 or 1e-308)."""
+
+    status, status_name = -13, "DWM_E_OVERFLOW"
+
+
 class InternalError(CoreError, RuntimeError):
     status, status_name = -100, "DWM_E_INTERNAL"
 
@@ -89,6 +95,7 @@ ERROR_BY_STATUS: dict[int, type[CoreError]] = {
         InfeasibleError,
         NotConvergedError,
         NotConvexError,
+        ResultOverflowError,
         InternalError,
     )
 }

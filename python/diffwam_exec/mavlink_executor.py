@@ -220,7 +220,7 @@ class MavlinkExecutor:
         warm_up_s = self.config.rates.warm_up_ms * 1e-3 * getattr(self.clock, "speedup", 1.0)
         while not self._stop.is_set():
             if warm_up_s > 0.0:
-                self.clock.sleep_until(t_next - warm_up_s)
+                self.clock.sleep_until(t_next - warm_up_s, spin=False)  # need not be punctual
                 self._warm_up(t_next)
             self.clock.sleep_until(t_next)
             now = self.clock.now_s()

@@ -252,3 +252,19 @@ def test_lifter_bad_inputs():
     with pytest.raises(InvalidArgumentError, match="identity"):
         lifter.lift(I4, with_value(good, (0, 1, 3), 0.5))
     np.testing.assert_array_equal(lifter.lift(I4, good)[1], good)  # still usable after errors
+
+
+def test_a_sample_beyond_float64_is_a_typed_error_and_nothing_is_returned():
+    """Finite coefficients whose value overflows (1.7e308 + 1.7e308): ResultOverflowError, never an
+    Inf sample (found by the C ABI fuzz targets)."""
+    from diffwam_exec.core import Reference
+    from diffwam_exec.errors import ResultOverflowError
+
+    coefficients = np.zeros((1, 4, 8))
+    coefficients[0, 0, :2] = 1.7e308
+    reference = Reference.from_polynomials([0.0, 1.0], coefficients)
+    assert np.isfinite(reference.evaluate(0.0)).all()
+    with pytest.raises(ResultOverflowError, match="overflows float64"):
+        reference.evaluate(1.0)
+    with pytest.raises(ResultOverflowError):
+        reference.evaluate_many([0.0, 1.0])

@@ -87,6 +87,7 @@ DEFINES = {
     for name, value in re.findall(r"#define\s+(DWM_\w+)\s+\(?(-?[0-9][0-9.eE+-]*)\)?", HEADER_TEXT)
 }
 OK = STATUS["DWM_OK"]
+OVERFLOW = STATUS["DWM_E_OVERFLOW"]
 QP_FAILURES = {STATUS["DWM_E_INFEASIBLE"]: 1, STATUS["DWM_E_NOT_CONVERGED"]: 2, STATUS["DWM_E_NOT_CONVEX"]: 3}
 ROTATION_TOLERANCE = DEFINES["DWM_ROTATION_TOLERANCE"]
 MAX_TRANSLATION = DEFINES["DWM_MAX_TRANSLATION_M"]
@@ -184,24 +185,6 @@ SENTINEL = -8.125e299  # finite, so a part an OK call rightly leaves alone does 
 HANDLE_SENTINEL = 0x5E571E0  # what an out-handle holds before the call
 HUGE_COUNTS = [2**24 + 1, 2**32 + 1, 2**62, 2**63, 2**64 - 1]
 LIVE_HANDLES: dict[int, str] = {}  # address -> its destroy function
-# Known core bugs that fuzzing found, each reproduced by a test_known_bug_* below (xfail, strict):
-# finite but huge (or tiny) inputs overflow inside and the call still answers DWM_OK, or a QP status,
-# with a NaN or Inf among its outputs, against the header's "No ... NaN leaves the library". Until
-# they are fixed the fuzz targets accept a non-finite output from these (all of it, or the fields
-# named); everything else is still checked. When a fix makes a test_known_bug_* pass, pytest reports
-# it (strict xfail): delete that test and its entry here.
-KNOWN_NONFINITE_OUTPUTS: dict[str, object] = {
-    "dwm_reference_evaluate": all,
-    "dwm_reference_evaluate_many": all,
-    "dwm_reference_axis_derivatives": all,
-    "dwm_reference_axis_derivatives_many": all,
-    "dwm_qp_solve": all,
-    "dwm_transition_qp": all,
-    "dwm_transition_plan": {"objective", "max_violation"},
-}
-# And one DWM_E_INTERNAL (the header's "a bug: please report"), accepted from this function with
-# this message only (test_known_bug_spline_of_ill_scaled_times_is_internal_error reproduces it).
-KNOWN_INTERNAL_ERRORS = {"dwm_reference_create_cubic_spline": b"singular spline system"}
 STATISTICS: dict[str, dict[int, int]] = {name: {} for name in DECLARATIONS}  # name -> status -> calls
 
 
@@ -267,11 +250,10 @@ def call(name: str, *args, outputs=(), failure_writes=lambda status: ()) -> int:
     assert status in STATUS_NAMES, f"{name} returned {status}, not a dwm_status"
     message = C["dwm_last_error"]()
     if status == STATUS["DWM_E_INTERNAL"]:
-        assert KNOWN_INTERNAL_ERRORS.get(name, b"\0") in message, f"{name}: DWM_E_INTERNAL (a core bug): {message!r}"
+        raise AssertionError(f"{name}: DWM_E_INTERNAL (a core bug): {message!r}")
     if status == OK:
-        known = KNOWN_NONFINITE_OUTPUTS.get(name, ())
-        for x in outputs if known is not all else ():
-            values = _doubles(x, skip=known)
+        for x in outputs:
+            values = _doubles(x)
             assert all(math.isfinite(v) for v in values), \
                 f"{name}{args} returned DWM_OK with a NaN or Inf output: {values if len(values) <= 16 else '...'}"
         return status
@@ -867,12 +849,13 @@ def test_fuzz_reference_evaluation(data, n, axis):
 
 
 def _check_new_reference(reference) -> None:
-    """A reference an OK call made: finite span, finite samples at both ends."""
+    """A reference an OK call made: finite span, samples at both ends finite or (coefficients of
+    extreme magnitude, made from such a reference) refused as DWM_E_OVERFLOW."""
     start, expiry = span_of(reference)
     assert math.isfinite(start) and math.isfinite(expiry) and start < expiry
     for t in (start, expiry):
         sample = out(14)
-        assert call("dwm_reference_evaluate", reference, t, addr(sample), outputs=[sample]) == OK
+        assert call("dwm_reference_evaluate", reference, t, addr(sample), outputs=[sample]) in (OK, OVERFLOW)
 
 
 @fuzzes("dwm_reference_retime", "dwm_reference_shift", "dwm_reference_slice")
@@ -1037,8 +1020,7 @@ def test_fuzz_qp_solve(data, problem, qp_settings):
         assert info.status == 0 and 0 <= info.iterations
     elif status in QP_FAILURES:
         assert info.status == QP_FAILURES[status], f"status {STATUS_NAMES[status]} with info.status {info.status}"
-        if KNOWN_NONFINITE_OUTPUTS.get("dwm_qp_solve") is not all:
-            assert all(math.isfinite(v) for v in _doubles(x) + _doubles(info)), "a QP failure wrote a NaN or Inf"
+        assert all(math.isfinite(v) for v in _doubles(x) + _doubles(info)), "a QP failure wrote a NaN or Inf"
 
 
 @st.composite
@@ -1208,7 +1190,7 @@ def test_fuzz_setpoint_frame(data, capacity, ids, time_boot_ms):
         assert bytes(frame_2)[:length_2.value] == bytes(expected_frame)[:expected_length.value]
 
 
-# ---- Known bugs: minimal reproductions of what the targets above found --------------------------
+# ---- Found by the targets above, fixed: minimal reproductions ------------------------------------
 
 
 def _reference(knots, coefficients) -> int:
@@ -1223,42 +1205,44 @@ def _reference(knots, coefficients) -> int:
     return adopt(status, handle, "dwm_reference_destroy")
 
 
-def _finite_or_refused(status: int, *outputs) -> bool:
-    return status != OK or all(math.isfinite(v) for x in outputs for v in _doubles(x))
+def _refused_as_overflow(status: int, *outputs_and_sentinels) -> None:
+    """Was DWM_OK with a NaN or Inf output; now DWM_E_OVERFLOW and nothing written."""
+    assert status == OVERFLOW, (STATUS_NAMES[status], C["dwm_last_error"]())
+    assert b"overflows float64" in C["dwm_last_error"]()
+    for x in outputs_and_sentinels:
+        assert all(v == SENTINEL for v in _doubles(x)), "an output was written"
 
 
-KNOWN_BUG = "core bug found by fuzzing: DWM_OK with a NaN or Inf output (see KNOWN_NONFINITE_OUTPUTS)"
-
-
-@pytest.mark.xfail(strict=True, reason=KNOWN_BUG)
 @pytest.mark.parametrize("knots, coefficients, t", [
     ([0.0, 1.0], [1.7e308, 1.7e308], 1.0),  # p(1) = c0 + c1 overflows
     ([0.0, 1.0], [0, 0, 0, 0, 0, 0, 0, 1e307], 1.0),  # p''(1) = 42 c7 overflows
     ([-1e308, 1e308], [1.0], 1e308),  # t - knot = 2e308 = Inf, then 0 * Inf = NaN
 ])
-def test_known_bug_reference_evaluation_overflows(knots, coefficients, t):
+def test_reference_evaluation_that_overflows_is_refused(knots, coefficients, t):
     reference = _reference(knots, coefficients)
     try:
-        sample, derivatives = out(14), out(4)
-        evaluated = C["dwm_reference_evaluate"](reference, t, addr(sample))
-        derived = C["dwm_reference_axis_derivatives"](reference, t, 0, addr(derivatives))
-        assert _finite_or_refused(evaluated, sample) and _finite_or_refused(derived, derivatives)
+        sample, derivatives, ts = out(14), out(4), np.array([t, t])
+        _refused_as_overflow(C["dwm_reference_evaluate"](reference, t, addr(sample)), sample)
+        _refused_as_overflow(C["dwm_reference_axis_derivatives"](reference, t, 0, addr(derivatives)), derivatives)
+        samples, many = out(28), out(8)
+        _refused_as_overflow(C["dwm_reference_evaluate_many"](reference, addr(ts), 2, addr(samples)), samples)
+        _refused_as_overflow(C["dwm_reference_axis_derivatives_many"](reference, addr(ts), 2, 0, addr(many)), many)
     finally:
         destroy(reference)
 
 
-@pytest.mark.xfail(strict=True, reason=KNOWN_BUG)
 @pytest.mark.parametrize("P, q, A_eq, b_eq", [
     ([1.0], [1e155], [], []),  # x = -1e155, objective 0.5 x^2 - 1e155 x = Inf - Inf = NaN
     ([1e-300], [1e300], [], []),  # x = -1e600 = -Inf
     ([1.0], [1.0], [5e-324], [1.0]),  # x = 1 / 5e-324 = Inf
 ])
-def test_known_bug_qp_solution_overflows(P, q, A_eq, b_eq):
+def test_a_qp_whose_solution_overflows_is_refused(P, q, A_eq, b_eq):
     P, q, A_eq, b_eq = (np.array(v, dtype=float) for v in (P, q, A_eq, b_eq))
-    x, info = out(1), QpInfo()
+    x, info = out(1), QpInfo(-7, -7, SENTINEL, SENTINEL)
     status = C["dwm_qp_solve"](1, addr(P), addr(q), len(b_eq), addr(A_eq) if len(b_eq) else None,
                                addr(b_eq) if len(b_eq) else None, 0, None, None, None, None, addr(x), addr(info))
-    assert _finite_or_refused(status, x, info)
+    _refused_as_overflow(status, x, info)
+    assert (info.status, info.iterations) == (-7, -7)
 
 
 @pytest.mark.parametrize("name", ["dwm_reference_evaluate_many", "dwm_reference_axis_derivatives_many"])
@@ -1277,17 +1261,16 @@ def test_impossible_counts_are_invalid_size_before_anything_is_read(name, n):
         destroy(reference)
 
 
-@pytest.mark.xfail(strict=True, reason="core bug found by fuzzing: DWM_E_INTERNAL 'singular spline system' "
-                   "for strictly increasing finite times (see KNOWN_INTERNAL_ERRORS)")
-def test_known_bug_spline_of_ill_scaled_times_is_internal_error():
+def test_a_spline_of_ill_scaled_times_is_refused_as_bad_input():
     """Finite, strictly increasing times whose steps differ by ~1e150: the tridiagonal solve meets
-    an exact zero pivot. Should be a status of the input (DWM_E_INVALID_ARGUMENT, say)."""
+    an exact zero pivot. Was DWM_E_INTERNAL; now DWM_E_INVALID_ARGUMENT, a status of the input."""
     t = np.array([0.0, 1.2941712125819037e-236, 3.6877479118463686e-204, 3.22013361810052e-49])
     p, yaw, handle = np.zeros(12), np.zeros(4), handle_out()
     status = C["dwm_reference_create_cubic_spline"](addr(t), addr(p), addr(yaw), 4, addr(handle))
     if status == OK:
         destroy(adopt(status, handle, "dwm_reference_destroy"))
-    assert status != STATUS["DWM_E_INTERNAL"], C["dwm_last_error"]()
+    assert status == STATUS["DWM_E_INVALID_ARGUMENT"], C["dwm_last_error"]()
+    assert b"unevenly spaced" in C["dwm_last_error"]()
 
 
 def _plain_settings() -> TransitionSettings:
@@ -1295,8 +1278,7 @@ def _plain_settings() -> TransitionSettings:
     return TransitionSettings(four, four, four, 1.0, 20, 1, QpSettings(500, 1e-9))
 
 
-@pytest.mark.xfail(strict=True, reason=KNOWN_BUG)
-def test_known_bug_transition_qp_of_a_tiny_duration_has_inf():
+def test_the_transition_qp_of_a_tiny_duration_is_refused():
     """duration 1e-70 s is in the documented domain (finite, > 0); P = jerk Gram / T^5 = Inf."""
     committed, proposal = _reference([0.0, 10.0], [0.0]), _reference([0.0, 10.0], [0.0])
     try:
@@ -1305,16 +1287,15 @@ def test_known_bug_transition_qp_of_a_tiny_duration_has_inf():
         settings_ = _plain_settings()
         status = C["dwm_transition_qp"](committed, proposal, 1.0, 1e-70, addr(settings_), 0, addr(P), addr(q),
                                         addr(m_eq), addr(A_eq), addr(b_eq), addr(A_in), addr(l_in), addr(u_in))
-        assert _finite_or_refused(status, P, q, A_eq, b_eq, A_in, l_in, u_in)
+        _refused_as_overflow(status, P, q, A_eq, b_eq, A_in, l_in, u_in)
     finally:
         destroy(committed)
         destroy(proposal)
 
 
-@pytest.mark.xfail(strict=True, reason=KNOWN_BUG)
-def test_known_bug_transition_plan_objective_is_nan_far_from_the_origin():
-    """Both references hold north = 1e160 m (finite coefficients, accepted): DWM_OK, info.objective
-    NaN (and a max_violation of ~5e145 reported as solved)."""
+def test_a_transition_plan_far_from_the_origin_is_refused():
+    """Both references hold north = 1e160 m (finite coefficients, accepted): was DWM_OK with
+    info.objective NaN; now DWM_E_OVERFLOW, no segment, info as for refused arguments."""
     committed, proposal = _reference([0.0, 10.0], [1e160]), _reference([0.0, 10.0], [1e160])
     try:
         info, handle = TransitionInfo(), handle_out()
@@ -1322,7 +1303,9 @@ def test_known_bug_transition_plan_objective_is_nan_far_from_the_origin():
         status = C["dwm_transition_plan"](committed, proposal, 1.0, 1.0, addr(settings_), addr(info), addr(handle))
         if status == OK:
             destroy(adopt(status, handle, "dwm_reference_destroy"))
-        assert _finite_or_refused(status, info)
+        assert status == OVERFLOW, (STATUS_NAMES[status], C["dwm_last_error"]())
+        assert handle.value == HANDLE_SENTINEL
+        assert (info.status, info.failed_axis, info.objective, info.max_violation) == (-1, -1, 0.0, 0.0)
     finally:
         destroy(committed)
         destroy(proposal)

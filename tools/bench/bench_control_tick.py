@@ -12,6 +12,11 @@ in one invocation so that they share the machine's state:
   between the interpreter's switch points: the worst case for a thread-based source);
 * python-process: the same source in its own process (``source_process``), as the CLI runs it.
 
+Every case runs as the executor does by default: the setpoint sampled and framed by the core in
+one call, the loop woken ``[rates] warm_up_ms`` (1 ms) early to run that work unsent. Then, side by
+side with the same scripted source (--variants): ``core`` without the warm-up, and ``pymavlink``
+(pymavlink's encoder, no warm-up: the tick as it was before the core framed it).
+
 Tick work = the core's tick (activation, fallback checks, reference sample) plus the setpoint
 send, as the control thread's CPU time (time.thread_time) and as wall time (which also counts
 waiting for the GIL while the receive thread parses telemetry); the estimate update (Kalman
@@ -179,8 +184,11 @@ def main() -> int:
         "## Control tick over MAVLink (`tools/bench/bench_control_tick.py`)", "",
         f"`.venv/bin/python tools/bench/bench_control_tick.py --duration {args.duration:g} --write`: the executor flies an "
         "endless orbit on the simulated PX4 vehicle (its own process) in real time over UDP loopback; "
-        f"{args.duration:g} s per case, one case after the other in one run. Tick work is the core's tick plus "
-        "the setpoint send (CPU time of the control thread; wall time also counts waiting for the GIL); the "
+        f"{args.duration:g} s per case, one case after the other in one run. Tick work runs from the wake-up at the "
+        "tick's time to the setpoint sent: the core's tick, then the sample, frame and send (CPU time of the "
+        "control thread; wall time also counts waiting for the GIL). *core+warm* is the executor's default (the "
+        "core frames the setpoint; the loop wakes 1 ms early and runs that work unsent); *core* is the same "
+        "without the warm-up, *pymavlink* the tick as it was before (pymavlink's encoder, no warm-up). The "
         "estimate update is the receive thread's CPU time per position message; lateness is against the tick's "
         "schedule (sleep, then spin the last 0.5 ms). Judge P99; P99.9 and max include the virtual machine's own "
         "stalls.", "", *table])
