@@ -24,9 +24,8 @@ class Clock(Protocol):
     def now_s(self) -> float:
         """Seconds on this clock."""
 
-    def sleep_until(self, t_s: float, spin: bool = True) -> None:
-        """Return at (or just after) clock time ``t_s``; at once if it has passed. ``spin=False``:
-        a plain sleep, for a wake-up that need not be punctual."""
+    def sleep_until(self, t_s: float) -> None:
+        """Return at (or just after) clock time ``t_s``; at once if it has passed."""
 
 
 class MonotonicClock:
@@ -49,11 +48,10 @@ class MonotonicClock:
         """The monotonic() reading at which this clock reads ``t_s``."""
         return self.epoch_s + t_s / self.speedup
 
-    def sleep_until(self, t_s: float, spin: bool = True) -> None:
+    def sleep_until(self, t_s: float) -> None:
         deadline = self.wall_s(t_s)
-        spin_s = self.spin_s if spin else 0.0
         remaining = deadline - time.monotonic()
-        if remaining > spin_s:
-            time.sleep(remaining - spin_s)
+        if remaining > self.spin_s:
+            time.sleep(remaining - self.spin_s)
         while time.monotonic() < deadline:
             pass

@@ -129,6 +129,7 @@ _transition_qp = _declare("dwm_transition_qp", c_int, c_void_p, c_void_p, c_doub
 _transition_plan = _declare("dwm_transition_plan", c_int, c_void_p, c_void_p, c_double, c_double,
                             POINTER(_TransitionSettings), POINTER(_TransitionInfo), _HANDLE_OUT)
 
+
 class _MavlinkIds(ctypes.Structure):
     _fields_ = [(name, c_int) for name in ("seq", "system_id", "component_id", "target_system", "target_component")]
 

@@ -220,7 +220,8 @@ class MavlinkExecutor:
         warm_up_s = self.config.rates.warm_up_ms * 1e-3 * getattr(self.clock, "speedup", 1.0)
         while not self._stop.is_set():
             if warm_up_s > 0.0:
-                self.clock.sleep_until(t_next - warm_up_s, spin=False)  # need not be punctual
+                # Spinning here too: a plain sleep before the warm-up measured worse (docs/BENCHMARKS.md).
+                self.clock.sleep_until(t_next - warm_up_s)
                 self._warm_up(t_next)
             self.clock.sleep_until(t_next)
             now = self.clock.now_s()
@@ -290,7 +291,7 @@ class MavlinkExecutor:
     def _warm_up(self, t_next: float) -> None:
         """The tick's sample and frame for ``t_next`` into scratch, nothing sent: after a sleep the
         tick's code and data are out of the CPU caches, and this brings them back just before the
-        tick (about 3x less tick work on the benchmark machine; ``[rates] warm_up_ms``)."""
+        tick (about half the tick work on the benchmark machine, docs/BENCHMARKS.md; ``[rates] warm_up_ms``)."""
         committed = self.core.scheduler.committed  # read-only; a handoff may replace it meanwhile
         if committed.start_s <= t_next <= committed.expiry_s:
             try:

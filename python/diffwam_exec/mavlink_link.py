@@ -268,7 +268,8 @@ class AutopilotLink:
     def prepare_reference_setpoint(self, t_s: float, reference: Reference) -> None:
         """``send_reference_setpoint``'s work without the send (nothing is written or counted):
         run just before a tick, it brings that code and data into the CPU caches, which a 20 ms
-        sleep empties (docs/BENCHMARKS.md)."""
+        sleep empties (docs/BENCHMARKS.md). Call it from the thread that sends the ticks: it uses
+        their buffers."""
         target = self.autopilot
         if target is None or not self._core_frames:
             return

@@ -817,6 +817,13 @@ def references(draw, handles: Handles, valid_only: bool = False):
     return reference if valid_only else null_or(draw, reference)
 
 
+def _reference_and_time(data, handles):
+    """A valid reference, its span, the handle to pass (NULL one time in 16) and a time around it."""
+    reference = data.draw(references(handles, valid_only=True))
+    start, expiry = span_of(reference)
+    return reference, start, expiry, null_or(data.draw, reference), data.draw(times_around(start, expiry))
+
+
 @fuzzes("dwm_reference_evaluate", "dwm_reference_evaluate_many", "dwm_reference_axis_derivatives",
         "dwm_reference_axis_derivatives_many")
 @fuzz
@@ -824,10 +831,7 @@ def references(draw, handles: Handles, valid_only: bool = False):
         axis=st.one_of(st.integers(0, 3), st.sampled_from([-1, 4, -(2**31), 2**31 - 1])))
 def test_fuzz_reference_evaluation(data, n, axis):
     with Handles() as handles:
-        reference = data.draw(references(handles, valid_only=True))
-        start, expiry = span_of(reference)
-        target = null_or(data.draw, reference)
-        t = data.draw(times_around(start, expiry))
+        reference, start, expiry, target, t = _reference_and_time(data, handles)
         sample = null_or(data.draw, out(14))
         status = call("dwm_reference_evaluate", target, t, addr(sample), outputs=present(sample))
         if target is not None and sample is not None:
@@ -1167,10 +1171,7 @@ def test_fuzz_setpoint_frame(data, capacity, ids, time_boot_ms):
         np.testing.assert_array_equal(np.float32(sent), np.float32(sample[SENT_FIELDS]))
         assert message.yaw_rate == 0.0
     with Handles() as handles:
-        reference = data.draw(references(handles, valid_only=True))
-        start, expiry = span_of(reference)
-        target = null_or(data.draw, reference)
-        t = data.draw(times_around(start, expiry))
+        reference, start, expiry, target, t = _reference_and_time(data, handles)
         reference_sample = null_or(data.draw, out(14))
         frame_2 = null_or(data.draw, _frame_buffer(capacity))
         length_2 = null_or(data.draw, c_size_t(12345))
