@@ -130,10 +130,13 @@ class TimeMapping:
     def __init__(self, window: int = 32) -> None:
         self._timesync: deque[tuple[float, float]] = deque(maxlen=window)  # (round trip, offset)
         self._arrivals: deque[float] = deque(maxlen=window * 8)
+        # Kept up to date by the adds (the receive thread), so that the control tick's conversion
+        # is one read: a float assignment is atomic, readers see the old or the new offset.
+        self._offset_s: float | None = None
 
     @property
     def synchronised(self) -> bool:
-        return bool(self._timesync or self._arrivals)
+        return self._offset_s is not None
 
     @property
     def source(self) -> str:
@@ -143,17 +146,19 @@ class TimeMapping:
         round_trip = t_receive_s - t_send_s
         if round_trip >= 0.0 and math.isfinite(t_autopilot_s):
             self._timesync.append((round_trip, 0.5 * (t_send_s + t_receive_s) - t_autopilot_s))
+            self._offset_s = min(self._timesync)[1]
 
     def add_arrival(self, t_arrival_s: float, t_autopilot_s: float) -> None:
         if math.isfinite(t_autopilot_s):
             self._arrivals.append(t_arrival_s - t_autopilot_s)
+            if not self._timesync:
+                self._offset_s = min(self._arrivals)
 
     def offset_s(self) -> float:
-        if self._timesync:
-            return min(self._timesync)[1]
-        if self._arrivals:
-            return min(self._arrivals)
-        raise LinkError("no time mapping yet: neither TIMESYNC answers nor stamped telemetry")
+        offset = self._offset_s
+        if offset is None:
+            raise LinkError("no time mapping yet: neither TIMESYNC answers nor stamped telemetry")
+        return offset
 
     def to_executor_s(self, t_autopilot_s: float) -> float:
         return t_autopilot_s + self.offset_s()
