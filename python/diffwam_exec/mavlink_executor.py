@@ -4,11 +4,12 @@ Threads, each with one job:
 
 * receive (``_receive_loop``): telemetry into the state estimator (filterpy), poses and
   estimates into the core, camera trigger times into the frame queue, heartbeats, ACKs;
-* control (the caller's thread, ``run``): at ``rates.setpoint_hz`` on the clock: tick the core,
-  send the setpoint (sampled and framed in one core call), then (after the send, so planning
-  never delays a setpoint) hand results and frames to the core, watch telemetry and the
-  autopilot's mode, print progress. It wakes ``rates.warm_up_ms`` early and runs the tick's
-  sample and framing unsent, so the tick itself finds them in the CPU caches;
+* control (the caller's thread, ``run``): at ``rates.setpoint_hz`` on the clock: send the
+  setpoint (sampled and framed in one core call), then (after the send, so planning never delays
+  a setpoint) hand results and frames to the core, watch telemetry and the autopilot's mode,
+  print progress, and take the scheduler's actions for the next tick (``_decide``). It wakes
+  ``rates.warm_up_ms`` before each tick and runs its sample and framing unsent, so the tick finds
+  its code and data in the CPU caches;
 * proposal source (``source_process``: its own process by default, else ``SourceWorker``
   threads): runs the source's blocking ``request`` off the control thread and delivers each
   result no earlier than launch + its reported latency (so a scripted source's simulated latency
@@ -70,16 +71,20 @@ EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsa
 
 @dataclass
 class FlightStats:
-    """What the shell measured: tick lateness against the schedule (s); the tick's work (core
-    tick, reference sample, setpoint send) as the control thread's CPU time and as wall time
-    (which includes waiting for the GIL); the estimate update's CPU time per position message
-    (filter, pose history, mission progress, on the receive thread); the longest gap between
-    setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
+    """What the shell measured: tick lateness against the schedule (s); the tick's work from its
+    wake-up to the setpoint sent (sample, frame, send) as the control thread's CPU time and as
+    wall time (which includes waiting for the GIL); the CPU time of each tick's decision (the
+    scheduler's actions, taken after the previous tick) and of each warm-up (the unsent sample
+    and frame); the estimate update's CPU time per position message (filter, pose history,
+    mission progress, on the receive thread); the longest gap between setpoints sent (s),
+    setpoints sent, ticks skipped after an overrun."""
 
     # Compact float64 arrays: 8 bytes a tick (1.4 MB an hour at 50 Hz), not Python lists.
     tick_lateness_s: array = field(default_factory=lambda: array("d"))
     tick_work_s: array = field(default_factory=lambda: array("d"))       # CPU time of the control thread
     tick_wall_s: array = field(default_factory=lambda: array("d"))       # wall time, GIL waits included
+    decide_work_s: array = field(default_factory=lambda: array("d"))     # CPU time of each tick's decision
+    warm_up_work_s: array = field(default_factory=lambda: array("d"))    # CPU time of each warm-up
     estimate_work_s: array = field(default_factory=lambda: array("d"))   # CPU time per position message
     max_setpoint_gap_s: float = 0.0
     setpoints_sent: int = 0
@@ -218,17 +223,18 @@ class MavlinkExecutor:
         t_completed = None
         lost_since = None
         warm_up_s = self.config.rates.warm_up_ms * 1e-3 * getattr(self.clock, "speedup", 1.0)
+        reference, t_sample = self._decide(t_next)
         while not self._stop.is_set():
             if warm_up_s > 0.0:
-                # Spinning here too: a plain sleep before the warm-up measured worse (docs/BENCHMARKS.md).
+                # Spinning here too: a plain sleep measured worse (docs/BENCHMARKS.md).
                 self.clock.sleep_until(t_next - warm_up_s)
-                self._warm_up(t_next)
+                cpu_start = time.thread_time()
+                self.link.prepare_reference_setpoint(t_sample, reference)
+                self.stats.warm_up_work_s.append(time.thread_time() - cpu_start)
             self.clock.sleep_until(t_next)
             now = self.clock.now_s()
             cpu_start = time.thread_time()
             self.stats.tick_lateness_s.append(now - t_next)
-            with self._lock:
-                reference, t_sample, _ = self.core.on_tick_reference(now)
             sample = self.link.send_reference_setpoint(t_sample, reference)
             self.stats.tick_work_s.append(time.thread_time() - cpu_start)
             self.stats.tick_wall_s.append(self.clock.now_s() - now)
@@ -268,7 +274,9 @@ class MavlinkExecutor:
                 skipped = math.floor((self.clock.now_s() - t_next) / period)
                 self.stats.ticks_skipped += skipped
                 t_next += skipped * period
-        return self._finish(self.clock.now_s(), complete=bool(self.core.mission.completed))
+            reference, t_sample = self._decide(t_next)
+        # The scheduler has already acted for t_next: finish no earlier.
+        return self._finish(max(self.clock.now_s(), t_next), complete=bool(self.core.mission.completed))
 
     def _finish(self, now: float, complete: bool) -> int:
         stats = {"tick_lateness_p50_ms": 1e3 * float(np.percentile(self.stats.tick_lateness_s, 50)),
@@ -288,16 +296,18 @@ class MavlinkExecutor:
 
     # -- pieces of the control tick --------------------------------------------------------------------
 
-    def _warm_up(self, t_next: float) -> None:
-        """The tick's sample and frame for ``t_next`` into scratch, nothing sent: after a sleep the
-        tick's code and data are out of the CPU caches, and this brings them back just before the
-        tick (about half the tick work on the benchmark machine, docs/BENCHMARKS.md; ``[rates] warm_up_ms``)."""
-        committed = self.core.scheduler.committed  # read-only; a handoff may replace it meanwhile
-        if committed.start_s <= t_next <= committed.expiry_s:
-            try:
-                self.link.prepare_reference_setpoint(t_next, committed)
-            except CoreError:
-                pass  # only a warm-up; the tick itself reports
+    def _decide(self, t_next: float):
+        """The scheduler's actions for the tick at ``t_next`` (activation at t_h, timeouts, the
+        fallback), taken as soon as the previous tick's results, frames and checks are through:
+        nothing but estimates reaches the core until ``t_next``, and the recheck at activation
+        propagates the latest estimate to ``t_next`` (Phi). So an activation (about 1 ms of
+        validation and commit) never delays a setpoint, and at ``t_next`` only the sample, frame
+        and send remain. Returns the reference and time that tick sends."""
+        cpu_start = time.thread_time()
+        with self._lock:
+            reference, t_sample, _ = self.core.on_tick_reference(t_next)
+        self.stats.decide_work_s.append(time.thread_time() - cpu_start)
+        return reference, t_sample
 
     def _deliver(self, now: float, worker: SourceWorker | ProcessSourceWorker) -> None:
         for request_id, result in worker.take_ready():

@@ -12,14 +12,17 @@ in one invocation so that they share the machine's state:
   between the interpreter's switch points: the worst case for a thread-based source);
 * python-process: the same source in its own process (``source_process``), as the CLI runs it.
 
-Every case runs as the executor does by default: the setpoint sampled and framed by the core in
-one call, the loop woken ``[rates] warm_up_ms`` (1 ms) early to run that work unsent. Then, side by
-side with the same scripted source (--variants): ``core`` without the warm-up, and ``pymavlink``
-(pymavlink's encoder, no warm-up: the tick as it was before the core framed it).
+Every case runs as the executor does by default: the scheduler's actions for a tick taken after
+the previous one, the setpoint sampled and framed by the core in one call, the loop woken
+``[rates] warm_up_ms`` (1 ms) early to run that work unsent. Then, side by side with the same
+scripted source (--variants): ``core`` without the warm-up, and ``pymavlink`` without it and
+with pymavlink's encoder.
 
-Tick work = the core's tick (activation, fallback checks, reference sample) plus the setpoint
-send, as the control thread's CPU time (time.thread_time) and as wall time (which also counts
-waiting for the GIL while the receive thread parses telemetry); the estimate update (Kalman
+Tick work = from the wake-up at the tick's time to the setpoint sent (reference sample, frame,
+send), as the control thread's CPU time (time.thread_time) and as wall time (which also counts
+waiting for the GIL while the receive thread parses telemetry); the decision (the scheduler's
+actions for the tick: activation, timeouts, fallback) and the warm-up are measured on their own;
+the estimate update (Kalman
 filter, pose history, mission progress) is the receive thread's CPU time per position message.
 Lateness = wake-up time minus the tick's scheduled time. The longest gap between two
 setpoints sent is the stream's silence (target: below PX4's COM_OF_LOSS_T, 1 s).
@@ -126,8 +129,12 @@ def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_
     work = np.array(executor.stats.tick_work_s[50:]) * 1e6
     wall = np.array(executor.stats.tick_wall_s[50:]) * 1e6
     estimate = np.array(executor.stats.estimate_work_s[50:]) * 1e6
+    warm_up = np.array(executor.stats.warm_up_work_s[50:]) * 1e6
+    decide = np.array(executor.stats.decide_work_s[50:]) * 1e6
     return {"ticks": late.size, "work_p50_us": np.percentile(work, 50), "work_p99_us": np.percentile(work, 99),
             "wall_p50_us": np.percentile(wall, 50), "wall_p99_us": np.percentile(wall, 99),
+            "warm_up_p50_us": np.percentile(warm_up, 50) if warm_up.size else 0.0,
+            "decide_p50_us": np.percentile(decide, 50), "decide_p99_us": np.percentile(decide, 99),
             "estimate_p50_us": np.percentile(estimate, 50), "estimate_p99_us": np.percentile(estimate, 99),
             "late_p50_ms": np.percentile(late, 50), "late_p99_ms": np.percentile(late, 99),
             "late_p999_ms": np.percentile(late, 99.9), "late_max_ms": late.max(),
@@ -143,7 +150,7 @@ def main() -> int:
                         help="sources (default all four)")
     parser.add_argument("--variants", default="core,pymavlink",
                         help="extra runs of the scripted source beside the default (core frames, warm-up 1 ms): "
-                             "'core' (no warm-up), 'pymavlink' (pymavlink's encoder, no warm-up: the tick before the core framed it)")
+                             "'core' (no warm-up), 'pymavlink' (pymavlink's encoder, no warm-up)")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
     args = parser.parse_args()
     makers = {"scripted": lambda: ScriptedStageSource(ScriptedSource(0)),
@@ -170,13 +177,16 @@ def main() -> int:
             report(rate, f"scripted, {variant}", source,
                    fly(rate, args.duration, source, warm_up_ms=warm_up_ms, core_frames=core_frames))
     table = ["| rate | source (busy per request) | ticks | tick work (CPU) P50 / P99 | tick wall P50 / P99 | "
-             "estimate update (CPU) P50 / P99 | lateness P50 / P99 | P99.9 / max | longest setpoint gap | "
-             "accepted / requests |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "decision (CPU) P50 / P99 | warm-up (CPU) P50 | estimate update (CPU) P50 / P99 | lateness P50 / P99 | "
+             "P99.9 / max | longest setpoint gap | accepted / requests |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for rate, case, r in rows:
         busy = f" ({r['busy_ms']:.0f} ms)" if r["busy_ms"] else (" (300 ms)" if case == "python-process" else "")
         case = case if "," in case else f"{case}, core+warm"
         table.append(f"| {rate:.0f} Hz | {case}{busy} | {r['ticks']} | {r['work_p50_us']:.0f} / {r['work_p99_us']:.0f} µs | "
                      f"{r['wall_p50_us']:.0f} / {r['wall_p99_us']:.0f} µs | "
+                     f"{r['decide_p50_us']:.0f} / {r['decide_p99_us']:.0f} µs | "
+                     + (f"{r['warm_up_p50_us']:.0f} µs | " if r["warm_up_p50_us"] else "– | ") +
                      f"{r['estimate_p50_us']:.0f} / {r['estimate_p99_us']:.0f} µs | "
                      f"{r['late_p50_ms']:.3f} / {r['late_p99_ms']:.3f} ms | {r['late_p999_ms']:.2f} / "
                      f"{r['late_max_ms']:.1f} ms | {r['gap_max_ms']:.1f} ms | {r['accepted']} / {r['requests']} |")
@@ -185,10 +195,12 @@ def main() -> int:
         f"`.venv/bin/python tools/bench/bench_control_tick.py --duration {args.duration:g} --write`: the executor flies an "
         "endless orbit on the simulated PX4 vehicle (its own process) in real time over UDP loopback; "
         f"{args.duration:g} s per case, one case after the other in one run. Tick work runs from the wake-up at the "
-        "tick's time to the setpoint sent: the core's tick, then the sample, frame and send (CPU time of the "
-        "control thread; wall time also counts waiting for the GIL). *core+warm* is the executor's default (the "
-        "core frames the setpoint; the loop wakes 1 ms early and runs that work unsent); *core* is the same "
-        "without the warm-up, *pymavlink* the tick as it was before (pymavlink's encoder, no warm-up). The "
+        "tick's time to the setpoint sent: the sample, frame (one core call) and send (CPU time of the control "
+        "thread; wall time also counts waiting for the GIL). The scheduler's actions for a tick (activation at "
+        "t_h, timeouts, fallback) are taken after the previous tick's results and checks (the decision column; "
+        "its P99 is the activations). *core+warm* is the executor's default: the loop also wakes 1 ms early and "
+        "runs the tick's sample and frame unsent (the warm-up column). *core* is the same without the warm-up, "
+        "*pymavlink* without it and with pymavlink's encoder. The "
         "estimate update is the receive thread's CPU time per position message; lateness is against the tick's "
         "schedule (sleep, then spin the last 0.5 ms). Judge P99; P99.9 and max include the virtual machine's own "
         "stalls.", "", *table])
