@@ -27,6 +27,10 @@ class Clock(Protocol):
     def sleep_until(self, t_s: float) -> None:
         """Return at (or just after) clock time ``t_s``; at once if it has passed."""
 
+    def spin_until(self, t_s: float) -> None:
+        """As ``sleep_until``, without ever sleeping: busy-waits, keeping the CPU (and its
+        caches) with this thread."""
+
 
 class MonotonicClock:
     """Clock time = (monotonic() - ``epoch_s``) x ``speedup``. ``epoch_s`` defaults to now, so the
@@ -53,5 +57,10 @@ class MonotonicClock:
         remaining = deadline - time.monotonic()
         if remaining > self.spin_s:
             time.sleep(remaining - self.spin_s)
+        while time.monotonic() < deadline:
+            pass
+
+    def spin_until(self, t_s: float) -> None:
+        deadline = self.wall_s(t_s)
         while time.monotonic() < deadline:
             pass

@@ -8,8 +8,8 @@ Threads, each with one job:
   setpoint (sampled and framed in one core call), then (after the send, so planning never delays
   a setpoint) hand results and frames to the core, watch telemetry and the autopilot's mode,
   print progress, and take the scheduler's actions for the next tick (``_decide``). It wakes
-  ``rates.warm_up_ms`` before each tick and runs its sample and framing unsent, so the tick finds
-  its code and data in the CPU caches;
+  ``rates.warm_up_ms`` before each tick, runs its sample and framing unsent and spins until the
+  tick, so the tick finds its code and data in the CPU caches;
 * proposal source (``source_process``: its own process by default, else ``SourceWorker``
   threads): runs the source's blocking ``request`` off the control thread and delivers each
   result no earlier than launch + its reported latency (so a scripted source's simulated latency
@@ -226,12 +226,15 @@ class MavlinkExecutor:
         reference, t_sample = self._decide(t_next)
         while not self._stop.is_set():
             if warm_up_s > 0.0:
-                # Spinning here too: a plain sleep measured worse (docs/BENCHMARKS.md).
+                # Warm the tick's code and data, then keep the CPU until the tick: any sleep in
+                # between (even 0.4 ms) lets the caches go cold again (docs/BENCHMARKS.md).
                 self.clock.sleep_until(t_next - warm_up_s)
                 cpu_start = time.thread_time()
                 self.link.prepare_reference_setpoint(t_sample, reference)
                 self.stats.warm_up_work_s.append(time.thread_time() - cpu_start)
-            self.clock.sleep_until(t_next)
+                self.clock.spin_until(t_next)
+            else:
+                self.clock.sleep_until(t_next)
             now = self.clock.now_s()
             cpu_start = time.thread_time()
             self.stats.tick_lateness_s.append(now - t_next)

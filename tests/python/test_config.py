@@ -26,7 +26,7 @@ land_at_end = false
 setpoint_hz = 100
 telemetry_hz = 25.0
 progress_s = 0
-warm_up_ms = 0.5
+warm_up_ms = 0.25
 
 [limits]
 max_velocity_m_s = [2.0, 2.0, 1.0]
@@ -69,7 +69,7 @@ def test_every_key_is_read():
     assert config.link.heartbeat_timeout_s == 4.0 and config.link.arm and not config.link.request_offboard
     assert config.link.takeoff_altitude_m == 2.5 and not config.link.land_at_end
     assert config.rates.setpoint_hz == 100.0 and isinstance(config.rates.setpoint_hz, float)
-    assert config.rates.progress_s == 0.0 and config.rates.warm_up_ms == 0.5
+    assert config.rates.progress_s == 0.0 and config.rates.warm_up_ms == 0.25
     assert config.limits.max_velocity_m_s == (2.0, 2.0, 1.0) and config.limits.max_yaw_rate_rad_s == 0.5
     assert config.camera.pitch_down_deg == 15.0 and config.camera.lever_arm_b_m == (0.1, 0.0, 0.05)
     assert config.source.seed == 7 and config.source.imperfections == "none"
