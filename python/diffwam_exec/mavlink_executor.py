@@ -245,7 +245,8 @@ class MavlinkExecutor:
                 self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, now - t_last_sent)
             t_last_sent = now
             self.stats.setpoints_sent += 1
-            self.recorder.write(SETPOINT, now, {"p_ned": sample[0:3].copy(), "v_ned": sample[3:6].copy(),
+            # Logged at the time it is the reference for (the tick's), not the wake-up's.
+            self.recorder.write(SETPOINT, t_sample, {"p_ned": sample[0:3].copy(), "v_ned": sample[3:6].copy(),
                                                 "a_ned": sample[6:9].copy(), "yaw_rad": float(sample[12])})
             # After the send: heartbeats, results and frames (planning happens here), checks.
             if now - t_heartbeat >= 1.0:
