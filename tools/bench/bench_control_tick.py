@@ -14,7 +14,7 @@ in one invocation so that they share the machine's state:
 
 Every case runs as the executor does by default: the scheduler's actions for a tick taken after
 the previous one, the setpoint sampled and framed by the core in one call, the loop woken
-``[rates] warm_up_ms`` (0.5 ms) early to run that work unsent, then spinning until the tick. Then, side by side with the same
+``[rates] warm_up_ms`` (1 ms) early to run that work unsent, then spinning until the tick. Then, side by side with the same
 scripted source (--variants): ``core`` without the warm-up, and ``pymavlink`` without it and
 with pymavlink's encoder.
 
@@ -106,7 +106,7 @@ def busy_python_source():
     return BusySource(python_work())
 
 
-def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_ms: float = 0.5,
+def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_ms: float = 1.0,
         core_frames: bool = True) -> dict:
     clock = MonotonicClock()
     port = free_port()
@@ -149,7 +149,7 @@ def main() -> int:
     parser.add_argument("--cases", default="scripted,torch,python,python-process",
                         help="sources (default all four)")
     parser.add_argument("--variants", default="core,pymavlink",
-                        help="extra runs of the scripted source beside the default (core frames, warm-up 0.5 ms): "
+                        help="extra runs of the scripted source beside the default (core frames, warm-up 1 ms): "
                              "'core' (no warm-up), 'pymavlink' (pymavlink's encoder, no warm-up)")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
     args = parser.parse_args()
@@ -198,7 +198,7 @@ def main() -> int:
         "tick's time to the setpoint sent: the sample, frame (one core call) and send (CPU time of the control "
         "thread; wall time also counts waiting for the GIL). The scheduler's actions for a tick (activation at "
         "t_h, timeouts, fallback) are taken after the previous tick's results and checks (the decision column; "
-        "its P99 is the activations). *core+warm* is the executor's default: the loop also wakes 0.5 ms early, "
+        "its P99 is the activations). *core+warm* is the executor's default: the loop also wakes 1 ms early, "
         "runs the tick's sample and frame unsent (the warm-up column) and spins until the tick. *core* is the same without the warm-up, "
         "*pymavlink* without it and with pymavlink's encoder. The "
         "estimate update is the receive thread's CPU time per position message; lateness is against the tick's "
