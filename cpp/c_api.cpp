@@ -89,6 +89,14 @@ void require_finite_result(const Values& values, const char* what) {
   }
 }
 
+// One sample as dwm_reference_evaluate returns it: every value finite, or DWM_E_OVERFLOW.
+std::array<double, DWM_SAMPLE_SIZE> finite_sample(const dwm_reference& reference, double t_s) {
+  std::array<double, DWM_SAMPLE_SIZE> sample;
+  reference.reference.evaluate(t_s, sample.data());
+  require_finite_result(sample, "the sample");
+  return sample;
+}
+
 }  // namespace
 
 extern "C" {
@@ -379,9 +387,7 @@ int dwm_reference_evaluate(const dwm_reference* reference, double t_s, double* s
   return guarded("dwm_reference_evaluate", [&] {
     require(reference, "reference");
     require(sample, "sample");
-    std::array<double, DWM_SAMPLE_SIZE> local;
-    reference->reference.evaluate(t_s, local.data());
-    require_finite_result(local, "the sample");
+    const std::array<double, DWM_SAMPLE_SIZE> local = finite_sample(*reference, t_s);
     std::copy(local.begin(), local.end(), sample);
   });
 }
@@ -733,17 +739,10 @@ int dwm_reference_setpoint_frame(const dwm_reference* reference, double t_s, uin
     require(sample, "sample");
     require(frame, "frame");
     require(frame_length, "frame_length");
-    double local_sample[DWM_SAMPLE_SIZE];
-    reference->reference.evaluate(t_s, local_sample);
-    for (double value : local_sample) {  // jerk and yaw rate are not sent, but the sample is returned
-      if (!std::isfinite(value)) {
-        throw diffwam::Error(DWM_E_NON_FINITE, "the reference's sample at t_s = " + std::to_string(t_s) +
-                                                   " is not finite (coefficients too large)");
-      }
-    }
+    const std::array<double, DWM_SAMPLE_SIZE> local_sample = finite_sample(*reference, t_s);
     uint8_t local[DWM_MAVLINK_SETPOINT_FRAME_MAX];
-    const size_t length = encode_sample_frame(local_sample, time_boot_ms, ids, frame_capacity, local);
-    std::copy(local_sample, local_sample + DWM_SAMPLE_SIZE, sample);
+    const size_t length = encode_sample_frame(local_sample.data(), time_boot_ms, ids, frame_capacity, local);
+    std::copy(local_sample.begin(), local_sample.end(), sample);
     std::copy(local, local + length, frame);
     *frame_length = length;
   });

@@ -320,8 +320,8 @@ typedef struct dwm_mavlink_ids {
 DWM_API int dwm_mavlink_setpoint_frame(const double* sample, uint32_t time_boot_ms, const dwm_mavlink_ids* ids,
                                        unsigned char* frame, size_t frame_capacity, size_t* frame_length);
 /* The control tick's work in one call: dwm_reference_evaluate at t_s into sample, and that
- * sample's frame as dwm_mavlink_setpoint_frame; a sample with a NaN or Inf anywhere is
- * DWM_E_NON_FINITE. Nothing is written unless both succeed. */
+ * sample's frame as dwm_mavlink_setpoint_frame (a sample that overflows is DWM_E_OVERFLOW, as
+ * there). Nothing is written unless both succeed. */
 DWM_API int dwm_reference_setpoint_frame(const dwm_reference* reference, double t_s, uint32_t time_boot_ms,
                                          const dwm_mavlink_ids* ids, double* sample, unsigned char* frame,
                                          size_t frame_capacity, size_t* frame_length);

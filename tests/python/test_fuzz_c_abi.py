@@ -1228,6 +1228,11 @@ def test_reference_evaluation_that_overflows_is_refused(knots, coefficients, t):
         samples, many = out(28), out(8)
         _refused_as_overflow(C["dwm_reference_evaluate_many"](reference, addr(ts), 2, addr(samples)), samples)
         _refused_as_overflow(C["dwm_reference_axis_derivatives_many"](reference, addr(ts), 2, 0, addr(many)), many)
+        framed, frame, length = out(14), _frame_buffer(65), c_size_t(12345)
+        ids = MavlinkIds(0, 1, 191, 1, 1)
+        _refused_as_overflow(C["dwm_reference_setpoint_frame"](reference, t, 0, addr(ids), addr(framed), addr(frame),
+                                                               65, addr(length)), framed)
+        assert (bytes(frame), length.value) == (b"\xab" * 65, 12345)
     finally:
         destroy(reference)
 
