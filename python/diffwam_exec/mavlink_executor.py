@@ -49,6 +49,7 @@ from diffwam_exec.mavlink_link import (
 )
 from diffwam_exec.mission import MissionManager
 from diffwam_exec.missions import describe, mission_stages, proposal_source
+from diffwam_exec.realtime import realtime_interpreter
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, NullRecorder, Recorder
 from diffwam_exec.report import summary_table
 from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
@@ -57,7 +58,6 @@ from diffwam_exec.source_process import ProcessSourceWorker, SourceWorker
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
 
-GIL_SWITCH_INTERVAL_S = 0.0005  # see MavlinkExecutor.run
 
 EXIT_OK = 0                 # mission complete
 EXIT_INCOMPLETE = 1         # stopped (time limit) before the mission completed
@@ -138,17 +138,15 @@ class MavlinkExecutor:
     # -- the flight ----------------------------------------------------------------------------------
 
     def run(self) -> int:
-        # Python hands the GIL between threads every 5 ms by default: a receive or source thread
-        # busy in Python could hold the control thread that long past its tick. 0.5 ms bounds it.
-        switch_interval = sys.getswitchinterval()
-        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+        # A short GIL switch interval, and no full garbage collection of the heap that was
+        # there before the flight (up to 0.55 s with torch loaded): see ``realtime``.
         try:
-            return self._run()
+            with realtime_interpreter():
+                return self._run()
         except KeyboardInterrupt:
             self._say("interrupted: setpoint stream stopped, the autopilot's own failsafe takes over")
             return EXIT_INTERRUPTED
         finally:
-            sys.setswitchinterval(switch_interval)
             if self._worker is not None:
                 self._worker.stop()
             self._stop.set()

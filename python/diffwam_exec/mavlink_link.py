@@ -68,6 +68,15 @@ class LinkError(RuntimeError):
     """The link or the autopilot did not do what was asked; the message says what and why."""
 
 
+class PeerSet(set):
+    """The peers a ``udpin`` connection answers: a set that iterates over a copy of itself, so
+    one thread may add a peer while another sends to them all (``set.copy`` runs under the GIL
+    in one C call; a plain set's iterator fails when the set changes size)."""
+
+    def __iter__(self):
+        return set.__iter__(set.copy(self))
+
+
 class NoHeartbeatError(LinkError):
     """No heartbeat from an autopilot within the timeout."""
 
@@ -204,6 +213,11 @@ class AutopilotLink:
         self.allowed_ids = frozenset((int(s), int(c)) for s, c in allowed_ids)
         self.connection = mavutil.mavlink_connection(url, baud=baud, source_system=system_id,
                                                      source_component=component_id, autoreconnect=True)
+        if isinstance(self.connection, mavutil.mavudp):
+            # pymavlink's udpin send iterates the peers it has heard from while the receive
+            # thread adds new ones: a peer first heard mid-send raised "Set changed size during
+            # iteration" out of the tick's send. Sends iterate a snapshot instead.
+            self.connection.clients = PeerSet(self.connection.clients)
         if signing_key is not None:
             setup_signing(self.connection, signing_key, require_signing)
         self.signing = signing_key is not None

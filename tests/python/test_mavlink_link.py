@@ -292,3 +292,32 @@ def test_connection_strings_accepted(url):
 def test_bad_connection_strings_are_clear_errors(url):
     with pytest.raises(InvalidArgumentError, match="connection"):
         check_connection_string(url)
+
+
+class PeerAddingSocket:
+    """Stands in for a udpin connection's socket: each ``sendto`` first lets a new peer in, as
+    the receive thread does when a datagram from a new address arrives mid-send."""
+
+    def __init__(self, connection) -> None:
+        self.connection, self.sent = connection, []
+
+    def sendto(self, data, address):
+        self.connection.clients.add(("127.0.0.1", 40000 + len(self.sent)))
+        self.sent.append(address)
+
+
+def test_a_peer_first_heard_during_a_send_does_not_break_the_send():
+    link = AutopilotLink(f"udpin:127.0.0.1:{free_port()}", MonotonicClock())
+    connection = link.connection
+    port = connection.port
+    try:
+        connection.clients.update({("127.0.0.1", 30001), ("127.0.0.1", 30002)})
+        connection.port = PeerAddingSocket(connection)
+        link.send_heartbeat()  # pymavlink's plain set: "Set changed size during iteration"
+        assert sorted(connection.port.sent) == [("127.0.0.1", 30001), ("127.0.0.1", 30002)]
+        assert len(connection.clients) == 4  # the new peers are kept, and answered next time
+        link.send_heartbeat()
+        assert len(connection.port.sent) == 6
+    finally:
+        connection.port = port
+        link.close()
