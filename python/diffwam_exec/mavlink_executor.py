@@ -8,8 +8,9 @@ Threads, each with one job:
   setpoint (sampled and framed in one core call), then (after the send, so planning never delays
   a setpoint) hand results and frames to the core, watch telemetry and the autopilot's mode,
   print progress, and take the scheduler's actions for the next tick (``_decide``). It wakes
-  ``rates.warm_up_ms`` before each tick, runs its sample and framing unsent and spins until the
-  tick, so the tick finds its code and data in the CPU caches;
+  ``rates.warm_up_ms`` before each tick, makes the tick's frame (and on UDP links warms the
+  send path with it: ``mavlink_link.SendPathWarmer``) and spins until the tick, which only sends
+  that frame, so the tick finds its code and data in the CPU caches;
 * proposal source (``source_process``: its own process by default, else ``SourceWorker``
   threads): runs the source's blocking ``request`` off the control thread and delivers each
   result no earlier than launch + its reported latency (so a scripted source's simulated latency
@@ -74,8 +75,8 @@ class FlightStats:
     """What the shell measured: tick lateness against the schedule (s); the tick's work from its
     wake-up to the setpoint sent (sample, frame, send) as the control thread's CPU time and as
     wall time (which includes waiting for the GIL); the CPU time of each tick's decision (the
-    scheduler's actions, taken after the previous tick) and of each warm-up (the unsent sample
-    and frame); the estimate update's CPU time per position message (filter, pose history,
+    scheduler's actions, taken after the previous tick) and of each warm-up (the tick's sample
+    and frame made ahead, and the warm send); the estimate update's CPU time per position message (filter, pose history,
     mission progress, on the receive thread); the longest gap between setpoints sent (s),
     setpoints sent, ticks skipped after an overrun."""
 
@@ -224,7 +225,8 @@ class MavlinkExecutor:
         reference, t_sample = self._decide(t_next)
         while not self._stop.is_set():
             if warm_up_s > 0.0:
-                # Warm the tick's code and data, then keep the CPU until the tick: any sleep in
+                # Make the tick's frame (warming its code, data and send path), then keep the
+                # CPU until the tick, which only sends it: any sleep in
                 # between (even 0.4 ms) lets the caches go cold again (docs/BENCHMARKS.md).
                 self.clock.sleep_until(t_next - warm_up_s)
                 cpu_start = time.thread_time()

@@ -15,13 +15,16 @@ What it does, and nothing more (the executor decides what to send):
   tick's setpoint (``send_reference_setpoint``) is sampled and framed by the C++ core in one call
   (``SetpointFrameEncoder``, byte-for-byte pymavlink's frame) and written with pymavlink's
   transport; a signed link, or one not speaking MAVLink 2, goes through pymavlink's encoder.
+  ``prepare_reference_setpoint`` makes the tick's frame ahead (the executor's warm-up) and, on a
+  UDP link, sends it to a loopback sink of its own (``SendPathWarmer``) to warm the send path.
 
 Facts it relies on (checked against PX4 and ArduPilot, see issue 6): type_mask bits ignore
 fields; p + v + a + yaw is 2048 (yaw rate ignored) in MAV_FRAME_LOCAL_NED; PX4 OFFBOARD is
 MAV_CMD_DO_SET_MODE with param1 = 1, param2 = 6; ArduCopter GUIDED is custom mode 4.
 
 Thread safety: one thread receives (``receive``), any thread may send (sends are serialised by
-a lock); pymavlink's connection is otherwise not shared.
+a lock; a ``udpin`` connection's peers iterate over a copy, ``PeerSet``); pymavlink's
+connection is otherwise not shared.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import os
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 from the start
 
 import math
+import socket
 import threading
 import time
 from collections import Counter, deque
@@ -40,7 +44,7 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 
 from diffwam_exec.clock import Clock
-from diffwam_exec.core import Reference, SetpointFrameEncoder
+from diffwam_exec.core import MAVLINK_SETPOINT_FRAME_MAX, Reference, SetpointFrameEncoder
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.signing import setup_signing
 
@@ -75,6 +79,47 @@ class PeerSet(set):
 
     def __iter__(self):
         return set.__iter__(set.copy(self))
+
+
+@dataclass(frozen=True)
+class PreparedSetpoint:
+    """A tick's frame made ahead of its send, and what it was made for."""
+
+    reference: Reference
+    t_s: float
+    seq: int
+    target: AutopilotInfo
+    frame: bytes
+
+    def matches(self, reference: Reference, t_s: float, seq: int, target: AutopilotInfo) -> bool:
+        return self.reference is reference and self.t_s == t_s and self.seq == seq and self.target is target
+
+
+class SendPathWarmer:
+    """Warms a UDP link's send path ahead of a tick: the tick's frame goes from the link's own
+    socket to a sink socket of ours on loopback, and is read back there at once (loopback
+    delivers within the ``sendto``). Never the autopilot's address. On this virtual machine a
+    ``sendto`` right after a 20 ms sleep costs about 80 us of CPU and about 15 us when another
+    ``sendto`` ran 1 ms before (docs/BENCHMARKS.md); the kernel's UDP send path is what is warm.
+    Failures are ignored: warming must never cost a tick."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sink.bind(("127.0.0.1", 0))
+        self.sink.setblocking(False)
+        self.sink_address = self.sink.getsockname()
+        self._buffer = bytearray(MAVLINK_SETPOINT_FRAME_MAX)
+
+    def warm(self, frame: bytes) -> None:
+        try:
+            self.sock.sendto(frame, self.sink_address)
+            self.sink.recv_into(self._buffer)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self.sink.close()
 
 
 class NoHeartbeatError(LinkError):
@@ -228,6 +273,8 @@ class AutopilotLink:
         self.t_last_heartbeat_s: float | None = None
         self._send_lock = threading.Lock()
         self._encoder = SetpointFrameEncoder(system_id, component_id)
+        self._prepared: PreparedSetpoint | None = None  # the next tick's frame, made ahead
+        self._warmer = SendPathWarmer(self.connection.port) if isinstance(self.connection, mavutil.mavudp) else None
         # The core writes unsigned MAVLink 2 frames only.
         self._core_frames = core_frames and signing_key is None and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
         self._acks: dict[int, tuple[int, float]] = {}  # command -> (result, t)
@@ -264,10 +311,12 @@ class AutopilotLink:
 
     def send_reference_setpoint(self, t_s: float, reference: Reference):
         """The control tick's send: ``reference`` sampled at executor time ``t_s`` (inside its
-        span) and sent as ``send_setpoint`` would, sampled and framed in one core call. Returns the
-        sample sent (``Reference.evaluate``'s layout), a buffer that the next call overwrites."""
+        span) and sent as ``send_setpoint`` would, sampled and framed in one core call (or the
+        frame ``prepare_reference_setpoint`` made for this very send). Returns the sample sent
+        (``Reference.evaluate``'s layout), a buffer that the next call overwrites."""
         target = self._target()
         encoder = self._encoder
+        prepared, self._prepared = self._prepared, None
         if not self._core_frames:
             encoder.sample[:] = reference.evaluate(t_s)
             sample = encoder.sample
@@ -276,8 +325,11 @@ class AutopilotLink:
         connection = self.connection
         mav = connection.mav
         with self._send_lock:  # the sequence number is shared with pymavlink's own sends
-            frame = encoder.reference_frame(reference, t_s, self._boot_ms(t_s), mav.seq, target.system_id,
-                                            target.component_id)
+            if prepared is not None and prepared.matches(reference, t_s, mav.seq, target):
+                frame = prepared.frame
+            else:  # not prepared, or another send took its sequence number
+                frame = encoder.reference_frame(reference, t_s, self._boot_ms(t_s), mav.seq, target.system_id,
+                                                target.component_id)
             connection.write(frame)
             mav.seq = (mav.seq + 1) % 256
             mav.total_packets_sent += 1
@@ -285,14 +337,24 @@ class AutopilotLink:
         return encoder.sample
 
     def prepare_reference_setpoint(self, t_s: float, reference: Reference) -> None:
-        """``send_reference_setpoint``'s work without the send (nothing is written or counted):
-        run just before a tick, it brings that code and data into the CPU caches, which a 20 ms
-        sleep empties (docs/BENCHMARKS.md). Call it from the thread that sends the ticks: it uses
-        their buffers."""
+        """``send_reference_setpoint``'s work without the send (nothing is written or counted),
+        run just before a tick: the frame, with the sequence number the next send will carry,
+        is kept for the tick's ``send_reference_setpoint(t_s, reference)``, which then only
+        writes it (it frames again if another send took that number in between). The frame's
+        time_boot_ms uses the time mapping of now, at most ``warm_up_ms`` older than the tick's.
+        It also brings the tick's code and data into the CPU caches, which a 20 ms sleep empties
+        (docs/BENCHMARKS.md). Call it from the thread that sends the ticks: it uses their
+        buffers."""
+        self._prepared = None
         target = self.autopilot
         if target is None or not self._core_frames:
             return
-        self._encoder.reference_frame(reference, t_s, self._boot_ms(t_s), 0, target.system_id, target.component_id)
+        seq = self.connection.mav.seq
+        frame = self._encoder.reference_frame(reference, t_s, self._boot_ms(t_s), seq, target.system_id,
+                                              target.component_id)
+        self._prepared = PreparedSetpoint(reference, t_s, seq, target, frame)
+        if self._warmer is not None:
+            self._warmer.warm(frame)
 
     def _boot_ms(self, t_s: float) -> int:
         return max(0, int(round(self.time.to_autopilot_s(t_s) * 1000.0))) & 0xFFFFFFFF
@@ -404,6 +466,8 @@ class AutopilotLink:
 
     def close(self) -> None:
         self.connection.close()
+        if self._warmer is not None:
+            self._warmer.close()
 
     # -- internals -----------------------------------------------------------------------------------
 

@@ -24,6 +24,7 @@ from diffwam_exec.mavlink_link import (
     AutopilotLink,
     CommandRejectedError,
     NoHeartbeatError,
+    SendPathWarmer,
     TimeMapping,
     autopilot_kind,
     check_connection_string,
@@ -227,6 +228,50 @@ def test_the_core_framed_tick_setpoint_is_the_reference_sample_in_sequence_with_
     assert fake.conn.mav_loss == 0  # the autopilot's view: no frame missing from the sequence
 
 
+def test_a_prepared_tick_sends_the_frame_made_ahead_and_frames_again_when_anything_changed(pair, monkeypatch):
+    """The warm-up's frame is the one sent when nothing changed since; a send in between (its
+    sequence number), another time or another reference make the tick frame again. Whatever
+    path: the values are the reference's at the tick's time and the sequence has no hole."""
+    link, fake, clock = pair
+    _wait_synchronised(link)
+    t0 = clock.now_s()
+    reference, other = _orbit_reference(t0), _orbit_reference(t0 + 0.05)
+    framed = []
+
+    class CountingEncoder:  # the link's encoder, counting its framings
+        def __init__(self, encoder):
+            self.encoder, self.sample = encoder, encoder.sample
+
+        def reference_frame(self, *args):
+            framed.append(args[1])
+            return self.encoder.reference_frame(*args)
+
+    monkeypatch.setattr(link, "_encoder", CountingEncoder(link._encoder))
+    # (prepared for, sent as, a heartbeat in between): which sends must frame again
+    cases = [((t0, reference), (t0, reference), False),
+             ((t0 + 0.1, reference), (t0 + 0.1, reference), True),
+             ((t0 + 0.2, reference), (t0 + 0.25, reference), False),
+             ((t0 + 0.3, reference), (t0 + 0.3, other), False),
+             ((t0 + 0.4, reference), (t0 + 0.4, reference), False)]
+    sent, reframed = [], []
+    for (t_prepared, ref_prepared), (t_s, ref), heartbeat in cases:
+        link.prepare_reference_setpoint(t_prepared, ref_prepared)
+        if heartbeat:
+            link.send_heartbeat()
+        before = len(framed)
+        sent.append((t_s, ref, link.send_reference_setpoint(t_s, ref).copy()))
+        reframed.append(len(framed) > before)
+    assert reframed == [False, True, True, True, False]
+    received = _wait_setpoints(fake, len(cases))
+    time.sleep(0.2)
+    assert len(fake.setpoints) == len(cases)  # the warm sends went to the link's own sink, not here
+    for sp, (t_s, ref, sample) in zip(received, sent):
+        np.testing.assert_array_equal(sample, ref.evaluate(t_s))
+        assert _sent_values(sp) == list(np.float32(sample[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]))
+        assert abs(sp.time_boot_ms - link.time.to_autopilot_s(t_s) * 1000.0) <= 1.0
+    assert fake.conn.mav_loss == 0
+
+
 def test_the_tick_setpoint_on_a_signed_link_is_signed(tmp_path):
     key = bytes(range(32))
     port = free_port()
@@ -321,3 +366,35 @@ def test_a_peer_first_heard_during_a_send_does_not_break_the_send():
     finally:
         connection.port = port
         link.close()
+
+
+def test_the_warm_send_goes_to_a_sink_of_our_own_and_is_drained_there():
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    warmer = SendPathWarmer(sender)
+    try:
+        assert warmer.sink_address[0] == "127.0.0.1"
+        for _ in range(3):
+            warmer.warm(b"\xfd" + bytes(64))
+        warmer.sink.setblocking(False)
+        with pytest.raises(BlockingIOError):  # each warm send was read back at once
+            warmer.sink.recv(100)
+        sender.close()
+        warmer.warm(b"\xfd")  # a send that fails is ignored: warming never costs a tick
+    finally:
+        warmer.close()
+
+
+def test_udp_links_warm_their_send_path_and_others_do_not():
+    udp = AutopilotLink(f"udpin:127.0.0.1:{free_port()}", MonotonicClock())
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    tcp = AutopilotLink(f"tcp:127.0.0.1:{listener.getsockname()[1]}", MonotonicClock())
+    try:
+        assert udp._warmer is not None and udp._warmer.sock is udp.connection.port
+        assert tcp._warmer is None
+    finally:
+        udp.close()
+        tcp.close()
+        listener.close()
+    assert udp._warmer.sink.fileno() == -1  # closed with the link

@@ -13,10 +13,12 @@ in one invocation so that they share the machine's state:
 * python-process: the same source in its own process (``source_process``), as the CLI runs it.
 
 Every case runs as the executor does by default: the scheduler's actions for a tick taken after
-the previous one, the setpoint sampled and framed by the core in one call, the loop woken
-``[rates] warm_up_ms`` (1 ms) early to run that work unsent, then spinning until the tick. Then, side by side with the same
-scripted source (--variants): ``core`` without the warm-up, and ``pymavlink`` without it and
-with pymavlink's encoder.
+the previous one; the loop woken ``[rates] warm_up_ms`` (1 ms) early to make the tick's sample and
+frame (one core call) and send that frame to a sink socket of the link's own (the warm send),
+then spinning until the tick, which sends the frame made ahead. Then, side by side with the same
+scripted source (--variants): ``cold-send`` without the warm send, ``reframe`` also framing again
+in the tick, ``core`` without any warm-up, ``pymavlink`` without it and with pymavlink's encoder.
+And A/B flights (--ab) that alternate the default and a variant tick by tick.
 
 Tick work = from the wake-up at the tick's time to the setpoint sent (reference sample, frame,
 send), as the control thread's CPU time (time.thread_time) and as wall time (which also counts
@@ -106,15 +108,40 @@ def busy_python_source():
     return BusySource(python_work())
 
 
+class VariantLink(AutopilotLink):
+    """The link with the tick's preparation cut back, for the variants: ``reframe`` drops the
+    frame made ahead (the tick frames again), ``cold_send`` skips the warm send (the tick's
+    sendto is the first since the sleep). With ``alternate`` the cut applies to odd ticks only:
+    an A/B within one flight, so that the host's drift falls on both arms alike."""
+
+    def __init__(self, *args, reframe: bool = False, cold_send: bool = False, alternate: bool = False, **options):
+        super().__init__(*args, **options)
+        self.reframe, self.cold_send, self.alternate = reframe, cold_send, alternate
+        self.prepared = 0
+
+    def prepare_reference_setpoint(self, t_s, reference) -> None:
+        cut = not self.alternate or self.prepared % 2 == 1
+        self.prepared += 1
+        warmer = self._warmer
+        if cut and self.cold_send:
+            self._warmer = None
+        try:
+            super().prepare_reference_setpoint(t_s, reference)
+        finally:
+            self._warmer = warmer
+        if cut and self.reframe:
+            self._prepared = None
+
+
 def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_ms: float = 1.0,
-        core_frames: bool = True) -> dict:
+        core_frames: bool = True, **cuts) -> dict:
     clock = MonotonicClock()
     port = free_port()
     vehicle = subprocess.Popen(
         [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot",
          "px4", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2", "--start-airborne", "--start-armed",
          "--start-mode", "posctl"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    link = AutopilotLink(f"udpin:127.0.0.1:{port}", clock, core_frames=core_frames)
+    link = VariantLink(f"udpin:127.0.0.1:{port}", clock, core_frames=core_frames, **cuts)
     stages = [Stage("orbit", {"target_w": (6.0, 0.0, -2.0), "direction": "right"}, repetitions=1000)]
     config = ExecutorConfig(rates=RatesConfig(setpoint_hz=rate_hz, progress_s=0.0, warm_up_ms=warm_up_ms))
     executor = MavlinkExecutor(link, config, clock, source=source, stages=stages, max_duration_s=duration_s,
@@ -139,7 +166,8 @@ def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_
             "late_p50_ms": np.percentile(late, 50), "late_p99_ms": np.percentile(late, 99),
             "late_p999_ms": np.percentile(late, 99.9), "late_max_ms": late.max(),
             "gap_max_ms": 1e3 * executor.stats.max_setpoint_gap_s,
-            "accepted": executor.summary["outcomes"]["accepted"], "requests": executor.summary["requests"]}
+            "accepted": executor.summary["outcomes"]["accepted"], "requests": executor.summary["requests"],
+            "work_us": work}
 
 
 def main() -> int:
@@ -148,23 +176,30 @@ def main() -> int:
     parser.add_argument("--rates", default="50,200", help="setpoint rates in Hz (default 50,200)")
     parser.add_argument("--cases", default="scripted,torch,python,python-process",
                         help="sources (default all four)")
-    parser.add_argument("--variants", default="core,pymavlink",
-                        help="extra runs of the scripted source beside the default (core frames, warm-up 1 ms): "
-                             "'core' (no warm-up), 'pymavlink' (pymavlink's encoder, no warm-up)")
+    parser.add_argument("--variants", default="cold-send,reframe,core,pymavlink",
+                        help="extra runs of the scripted source beside the default (core frames, warm-up 1 ms: "
+                             "the tick sends the frame made ahead, after a warm send): 'cold-send' (no warm send), "
+                             "'reframe' (no warm send, the tick frames again), 'core' (no warm-up), 'pymavlink' "
+                             "(pymavlink's encoder, no warm-up)")
+    parser.add_argument("--ab", default="cold-send,reframe",
+                        help="A/B flights at the first rate: the default on even ticks, the variant on odd ones")
     parser.add_argument("--write", action="store_true", help="update docs/BENCHMARKS.md")
     args = parser.parse_args()
     makers = {"scripted": lambda: ScriptedStageSource(ScriptedSource(0)),
               "torch": lambda: BusySource(torch_work()), "python": lambda: BusySource(python_work())}
-    rows = []
-    variants = {"core": (0.0, True), "pymavlink": (0.0, False)}
+    rows, ab_rows = [], []
+    variants = {"cold-send": {"cold_send": True}, "reframe": {"cold_send": True, "reframe": True},
+                "core": {"warm_up_ms": 0.0}, "pymavlink": {"warm_up_ms": 0.0, "core_frames": False}}
 
     def report(rate, label, source, result):
         busy = getattr(source, "busy_s", None)
         result["busy_ms"] = 1e3 * float(np.median(busy)) if busy else 0.0
+        result.pop("work_us")
         rows.append((rate, label, result))
         print(f"{rate:5.0f} Hz {label:8s} " + " ".join(f"{k}={v:.3g}" for k, v in result.items()), flush=True)
 
-    for rate in (float(r) for r in args.rates.split(",")):
+    rates = [float(r) for r in args.rates.split(",")]
+    for rate in rates:
         for case in args.cases.split(","):
             if case == "python-process":
                 report(rate, case, None, fly(rate, args.duration, None, busy_python_source))
@@ -172,10 +207,13 @@ def main() -> int:
                 source = makers[case]()
                 report(rate, case, source, fly(rate, args.duration, source))
         for variant in filter(None, args.variants.split(",")):
-            warm_up_ms, core_frames = variants[variant]
             source = makers["scripted"]()
-            report(rate, f"scripted, {variant}", source,
-                   fly(rate, args.duration, source, warm_up_ms=warm_up_ms, core_frames=core_frames))
+            report(rate, f"scripted, {variant}", source, fly(rate, args.duration, source, **variants[variant]))
+    for variant in filter(None, args.ab.split(",")):
+        result = fly(rates[0], args.duration, makers["scripted"](), alternate=True, **variants[variant])
+        default, cut = result["work_us"][0::2], result["work_us"][1::2]
+        ab_rows.append((rates[0], variant, default, cut))
+        print(f"A/B {variant}: default {np.median(default):.0f} us, {variant} {np.median(cut):.0f} us", flush=True)
     table = ["| rate | source (busy per request) | ticks | tick work (CPU) P50 / P99 | tick wall P50 / P99 | "
              "decision (CPU) P50 / P99 | warm-up (CPU) P50 | estimate update (CPU) P50 / P99 | lateness P50 / P99 | "
              "P99.9 / max | longest setpoint gap | accepted / requests |",
@@ -199,11 +237,19 @@ def main() -> int:
         "thread; wall time also counts waiting for the GIL). The scheduler's actions for a tick (activation at "
         "t_h, timeouts, fallback) are taken after the previous tick's results and checks (the decision column; "
         "its P99 is the activations). *core+warm* is the executor's default: the loop also wakes 1 ms early, "
-        "runs the tick's sample and frame unsent (the warm-up column) and spins until the tick. *core* is the same without the warm-up, "
-        "*pymavlink* without it and with pymavlink's encoder. The "
+        "makes the tick's sample and frame (the warm-up column), sends that frame to a sink socket of its own on "
+        "loopback (the warm send), spins until the tick, and the tick sends the frame made ahead. *cold-send* "
+        "is the same without the warm send, *reframe* also makes the frame again in the tick (the previous "
+        "default), *core* has no warm-up at all, *pymavlink* neither, with pymavlink's encoder. The "
         "estimate update is the receive thread's CPU time per position message; lateness is against the tick's "
         "schedule (sleep, then spin the last 0.5 ms). Judge P99; P99.9 and max include the virtual machine's own "
-        "stalls.", "", *table])
+        "stalls.", "", *table, "",
+        f"A/B within one flight ({rates[0]:.0f} Hz, scripted source, {args.duration:g} s): the default on even ticks, "
+        "the variant on odd ones, so that the host's drift falls on both alike.", "",
+        "| variant | ticks each | default tick work P50 / P99 | variant tick work P50 / P99 | variant / default (P50) |",
+        "|---|---|---|---|---|",
+        *[f"| {v} | {d.size} | {np.median(d):.0f} / {np.percentile(d, 99):.0f} µs | {np.median(c):.0f} / "
+          f"{np.percentile(c, 99):.0f} µs | {np.median(c) / np.median(d):.2f} |" for _, v, d, c in ab_rows]])
     print(body)
     if args.write:
         write_section("bench_control_tick", body)
