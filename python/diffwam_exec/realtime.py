@@ -11,8 +11,9 @@ a flight and put back afterwards.
   clock). ``gc.freeze`` moves everything alive before the flight into the permanent generation,
   which collections skip; collections during the flight only walk what the flight allocated.
   Reference counting still frees most objects at once; only cycles wait for a collection.
-  Measured over the whole pytest suite: gen-2 pauses of 0.40-0.55 s inside the end-to-end
-  flights before, a longest collection of 4.1 ms inside any flight after.
+  Measured over the whole pytest suite (``tools/bench/gc_pauses.py``): gen-2 pauses of
+  0.39-0.55 s inside the end-to-end flights without the freeze, a longest collection of 4.1 ms
+  inside any flight with it (docs/BENCHMARKS.md).
 """
 
 from __future__ import annotations
