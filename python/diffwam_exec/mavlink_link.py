@@ -87,21 +87,24 @@ class PreparedSetpoint:
 
     reference: Reference
     t_s: float
+    time_boot_ms: int
     seq: int
     target: AutopilotInfo
     frame: bytes
 
-    def matches(self, reference: Reference, t_s: float, seq: int, target: AutopilotInfo) -> bool:
-        return self.reference is reference and self.t_s == t_s and self.seq == seq and self.target is target
+    def matches(self, reference: Reference, t_s: float, time_boot_ms: int, seq: int, target: AutopilotInfo) -> bool:
+        return (self.reference is reference and self.t_s == t_s and self.time_boot_ms == time_boot_ms
+                and self.seq == seq and self.target is target)
 
 
 class SendPathWarmer:
     """Warms a UDP link's send path ahead of a tick: the tick's frame goes from the link's own
-    socket to a sink socket of ours on loopback, and is read back there at once (loopback
-    delivers within the ``sendto``). Never the autopilot's address. On this virtual machine a
-    ``sendto`` right after a 20 ms sleep costs about 80 us of CPU and about 15 us when another
-    ``sendto`` ran 1 ms before (docs/BENCHMARKS.md); the kernel's UDP send path is what is warm.
-    Failures are ignored: warming must never cost a tick."""
+    socket to a sink socket of ours on loopback, never to the autopilot's address, and the sink
+    is drained (loopback usually delivers within the ``sendto``; what is late is read next time).
+    On this virtual machine a ``sendto`` right after a 20 ms sleep costs about 100 us of CPU,
+    and about 20 us when another ``sendto`` ran 1 ms before (``tools/bench/bench_cold_send.py``):
+    the kernel's UDP send path is what is warm. Failures are ignored: warming must never cost a
+    tick."""
 
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
@@ -114,8 +117,9 @@ class SendPathWarmer:
     def warm(self, frame: bytes) -> None:
         try:
             self.sock.sendto(frame, self.sink_address)
-            self.sink.recv_into(self._buffer)
-        except OSError:
+            while self.sink.recv_into(self._buffer):
+                pass
+        except OSError:  # BlockingIOError: drained
             pass
 
     def close(self) -> None:
@@ -274,9 +278,10 @@ class AutopilotLink:
         self._send_lock = threading.Lock()
         self._encoder = SetpointFrameEncoder(system_id, component_id)
         self._prepared: PreparedSetpoint | None = None  # the next tick's frame, made ahead
-        self._warmer = SendPathWarmer(self.connection.port) if isinstance(self.connection, mavutil.mavudp) else None
         # The core writes unsigned MAVLink 2 frames only.
         self._core_frames = core_frames and signing_key is None and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
+        udp = isinstance(self.connection, mavutil.mavudp)
+        self._warmer = SendPathWarmer(self.connection.port) if udp and self._core_frames else None
         self._acks: dict[int, tuple[int, float]] = {}  # command -> (result, t)
         self._ack_event = threading.Condition()
         self._timesync_sent: dict[int, float] = {}    # ts1 (ns) -> executor send time
@@ -324,11 +329,12 @@ class AutopilotLink:
             return sample
         connection = self.connection
         mav = connection.mav
+        time_boot_ms = self._boot_ms(t_s)
         with self._send_lock:  # the sequence number is shared with pymavlink's own sends
-            if prepared is not None and prepared.matches(reference, t_s, mav.seq, target):
+            if prepared is not None and prepared.matches(reference, t_s, time_boot_ms, mav.seq, target):
                 frame = prepared.frame
-            else:  # not prepared, or another send took its sequence number
-                frame = encoder.reference_frame(reference, t_s, self._boot_ms(t_s), mav.seq, target.system_id,
+            else:  # not prepared, another send took its sequence number, or the time mapping moved
+                frame = encoder.reference_frame(reference, t_s, time_boot_ms, mav.seq, target.system_id,
                                                 target.component_id)
             connection.write(frame)
             mav.seq = (mav.seq + 1) % 256
@@ -340,9 +346,8 @@ class AutopilotLink:
         """``send_reference_setpoint``'s work without the send (nothing is written or counted),
         run just before a tick: the frame, with the sequence number the next send will carry,
         is kept for the tick's ``send_reference_setpoint(t_s, reference)``, which then only
-        writes it (it frames again if another send took that number in between). The frame's
-        time_boot_ms uses the time mapping of now, at most ``warm_up_ms`` older than the tick's.
-        It also brings the tick's code and data into the CPU caches, which a 20 ms sleep empties
+        writes it (it frames again if another send took that number in between, or if a new
+        time mapping changed the frame's time_boot_ms). It also brings the tick's code and data into the CPU caches, which a 20 ms sleep empties
         (docs/BENCHMARKS.md). Call it from the thread that sends the ticks: it uses their
         buffers."""
         self._prepared = None
@@ -350,9 +355,10 @@ class AutopilotLink:
         if target is None or not self._core_frames:
             return
         seq = self.connection.mav.seq
-        frame = self._encoder.reference_frame(reference, t_s, self._boot_ms(t_s), seq, target.system_id,
+        time_boot_ms = self._boot_ms(t_s)
+        frame = self._encoder.reference_frame(reference, t_s, time_boot_ms, seq, target.system_id,
                                               target.component_id)
-        self._prepared = PreparedSetpoint(reference, t_s, seq, target, frame)
+        self._prepared = PreparedSetpoint(reference, t_s, time_boot_ms, seq, target, frame)
         if self._warmer is not None:
             self._warmer.warm(frame)
 

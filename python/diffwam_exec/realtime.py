@@ -20,27 +20,45 @@ from __future__ import annotations
 
 import gc
 import sys
+import threading
 from contextlib import contextmanager
 from typing import Iterator
 
 GIL_SWITCH_INTERVAL_S = 0.0005
+
+_lock = threading.Lock()
+_flights = 0                          # blocks entered and not yet left, in this process
+_saved: tuple[float, bool] = (0.0, False)  # (switch interval before, whether we froze)
 
 
 @contextmanager
 def realtime_interpreter() -> Iterator[None]:
     """For the ``with`` block: the short GIL switch interval, and the objects alive at entry
     frozen out of garbage collection (garbage is collected first, so none is frozen). Both are
-    put back at exit. The objects are not unfrozen if something else had frozen objects
-    before (``gc.unfreeze`` would unfreeze those too)."""
-    switch_interval = sys.getswitchinterval()
-    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    freeze = gc.isenabled() and gc.get_freeze_count() == 0
-    if freeze:
-        gc.collect()
-        gc.freeze()
+    put back at exit. Blocks may overlap (two executors in one process): the first entry sets
+    them, the last exit puts them back. Objects are not unfrozen if something else had frozen
+    objects before (``gc.unfreeze`` would unfreeze those too)."""
+    global _flights, _saved
+    entered = False
     try:
+        with _lock:
+            if _flights == 0:
+                freeze = gc.isenabled() and gc.get_freeze_count() == 0
+                _saved = (sys.getswitchinterval(), freeze)  # before acting: an interrupt still restores
+                _flights, entered = 1, True
+                sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+                if freeze:
+                    gc.collect()
+                    gc.freeze()
+            else:
+                _flights, entered = _flights + 1, True
         yield
     finally:
-        sys.setswitchinterval(switch_interval)
-        if freeze:
-            gc.unfreeze()
+        if entered:
+            with _lock:
+                _flights -= 1
+                if _flights == 0:
+                    switch_interval, froze = _saved
+                    sys.setswitchinterval(switch_interval)
+                    if froze:
+                        gc.unfreeze()

@@ -230,8 +230,9 @@ def test_the_core_framed_tick_setpoint_is_the_reference_sample_in_sequence_with_
 
 def test_a_prepared_tick_sends_the_frame_made_ahead_and_frames_again_when_anything_changed(pair, monkeypatch):
     """The warm-up's frame is the one sent when nothing changed since; a send in between (its
-    sequence number), another time or another reference make the tick frame again. Whatever
-    path: the values are the reference's at the tick's time and the sequence has no hole."""
+    sequence number), another time, another reference or a new time mapping make the tick frame
+    again. Whatever path: the values are the reference's at the tick's time, the stamp is the
+    mapping's at the send and the sequence has no hole."""
     link, fake, clock = pair
     _wait_synchronised(link)
     t0 = clock.now_s()
@@ -247,28 +248,34 @@ def test_a_prepared_tick_sends_the_frame_made_ahead_and_frames_again_when_anythi
             return self.encoder.reference_frame(*args)
 
     monkeypatch.setattr(link, "_encoder", CountingEncoder(link._encoder))
-    # (prepared for, sent as, a heartbeat in between): which sends must frame again
-    cases = [((t0, reference), (t0, reference), False),
-             ((t0 + 0.1, reference), (t0 + 0.1, reference), True),
-             ((t0 + 0.2, reference), (t0 + 0.25, reference), False),
-             ((t0 + 0.3, reference), (t0 + 0.3, other), False),
-             ((t0 + 0.4, reference), (t0 + 0.4, reference), False)]
+
+    def new_mapping():  # a TIMESYNC with no round trip, 10 ms off the last: the mapping moves
+        now = clock.now_s()
+        link.time.add_timesync(now, now, link.time.to_autopilot_s(now) - 0.010)
+
+    # (prepared for, sent as, what happens in between): which sends must frame again
+    cases = [((t0, reference), (t0, reference), None),
+             ((t0 + 0.1, reference), (t0 + 0.1, reference), link.send_heartbeat),
+             ((t0 + 0.2, reference), (t0 + 0.25, reference), None),
+             ((t0 + 0.3, reference), (t0 + 0.3, other), None),
+             ((t0 + 0.4, reference), (t0 + 0.4, reference), None),
+             ((t0 + 0.5, reference), (t0 + 0.5, reference), new_mapping)]
     sent, reframed = [], []
-    for (t_prepared, ref_prepared), (t_s, ref), heartbeat in cases:
+    for (t_prepared, ref_prepared), (t_s, ref), in_between in cases:
         link.prepare_reference_setpoint(t_prepared, ref_prepared)
-        if heartbeat:
-            link.send_heartbeat()
+        if in_between is not None:
+            in_between()
         before = len(framed)
-        sent.append((t_s, ref, link.send_reference_setpoint(t_s, ref).copy()))
+        sent.append((t_s, ref, link.send_reference_setpoint(t_s, ref).copy(), link.time.to_autopilot_s(t_s)))
         reframed.append(len(framed) > before)
-    assert reframed == [False, True, True, True, False]
+    assert reframed == [False, True, True, True, False, True]
     received = _wait_setpoints(fake, len(cases))
     time.sleep(0.2)
     assert len(fake.setpoints) == len(cases)  # the warm sends went to the link's own sink, not here
-    for sp, (t_s, ref, sample) in zip(received, sent):
+    for sp, (t_s, ref, sample, t_autopilot_s) in zip(received, sent):
         np.testing.assert_array_equal(sample, ref.evaluate(t_s))
         assert _sent_values(sp) == list(np.float32(sample[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]))
-        assert abs(sp.time_boot_ms - link.time.to_autopilot_s(t_s) * 1000.0) <= 1.0
+        assert abs(sp.time_boot_ms - t_autopilot_s * 1000.0) <= 1.0
     assert fake.conn.mav_loss == 0
 
 
@@ -373,11 +380,17 @@ def test_the_warm_send_goes_to_a_sink_of_our_own_and_is_drained_there():
     warmer = SendPathWarmer(sender)
     try:
         assert warmer.sink_address[0] == "127.0.0.1"
-        for _ in range(3):
+        for _ in range(20):
             warmer.warm(b"\xfd" + bytes(64))
-        warmer.sink.setblocking(False)
-        with pytest.raises(BlockingIOError):  # each warm send was read back at once
-            warmer.sink.recv(100)
+            time.sleep(0.005)
+        time.sleep(0.05)
+        left = 0
+        try:
+            while warmer.sink.recv(100) == b"\xfd" + bytes(64):
+                left += 1
+        except BlockingIOError:
+            pass
+        assert left <= 2  # each warm send drained what had arrived: the sink does not fill up
         sender.close()
         warmer.warm(b"\xfd")  # a send that fails is ignored: warming never costs a tick
     finally:
@@ -390,11 +403,13 @@ def test_udp_links_warm_their_send_path_and_others_do_not():
     listener.bind(("127.0.0.1", 0))
     listener.listen(1)
     tcp = AutopilotLink(f"tcp:127.0.0.1:{listener.getsockname()[1]}", MonotonicClock())
+    signed = AutopilotLink(f"udpin:127.0.0.1:{free_port()}", MonotonicClock(), signing_key=bytes(range(32)))
     try:
         assert udp._warmer is not None and udp._warmer.sock is udp.connection.port
-        assert tcp._warmer is None
+        assert tcp._warmer is None and signed._warmer is None  # nor on links whose tick pymavlink frames
     finally:
         udp.close()
         tcp.close()
+        signed.close()
         listener.close()
     assert udp._warmer.sink.fileno() == -1  # closed with the link

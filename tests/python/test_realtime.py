@@ -108,3 +108,14 @@ def test_the_executor_flies_under_these_settings_and_puts_them_back():
     assert executor.run() == EXIT_NO_HEARTBEAT
     assert link.freeze_count > 0 and link.switch_interval == pytest.approx(GIL_SWITCH_INTERVAL_S)
     assert gc.get_freeze_count() == 0 and sys.getswitchinterval() == before
+
+
+def test_overlapping_flights_keep_the_settings_until_the_last_one_ends():
+    before = sys.getswitchinterval()
+    first, second = realtime_interpreter(), realtime_interpreter()
+    first.__enter__()
+    second.__enter__()  # a second executor in the same process
+    first.__exit__(None, None, None)  # the first ends while the second flies
+    assert gc.get_freeze_count() > 0 and sys.getswitchinterval() == pytest.approx(GIL_SWITCH_INTERVAL_S)
+    second.__exit__(None, None, None)
+    assert gc.get_freeze_count() == 0 and sys.getswitchinterval() == before

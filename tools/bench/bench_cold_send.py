@@ -46,6 +46,7 @@ def measure(mode: str, rounds: int) -> np.ndarray:
     for sock in (target, sink):
         sock.bind(("127.0.0.1", 0))
         sock.setblocking(False)
+    target_address, sink_address = target.getsockname(), sink.getsockname()
     cost = []
     try:
         for i in range(rounds):
@@ -53,16 +54,16 @@ def measure(mode: str, rounds: int) -> np.ndarray:
                 spin(0.020)
             else:
                 time.sleep(0.020 if mode == "sleep" else 0.019)
-                if mode == "sleep, warm send, spin":
-                    sender.sendto(FRAME, sink.getsockname())
+                if mode == "sleep, warm send, spin":  # as SendPathWarmer.warm: send, read back
+                    sender.sendto(FRAME, sink_address)
+                    drain(sink)
                 if mode != "sleep":
                     spin(0.001)
             t0 = time.thread_time_ns()
-            sender.sendto(FRAME, target.getsockname())
+            sender.sendto(FRAME, target_address)
             cost.append(time.thread_time_ns() - t0)
             if i % 50 == 0:
                 drain(target)
-                drain(sink)
     finally:
         for sock in (target, sink, sender):
             sock.close()

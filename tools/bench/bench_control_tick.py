@@ -117,11 +117,11 @@ class VariantLink(AutopilotLink):
     def __init__(self, *args, reframe: bool = False, cold_send: bool = False, alternate: bool = False, **options):
         super().__init__(*args, **options)
         self.reframe, self.cold_send, self.alternate = reframe, cold_send, alternate
-        self.prepared = 0
+        self.cuts: list[bool] = []  # per warm-up (one per tick): whether it was cut back
 
     def prepare_reference_setpoint(self, t_s, reference) -> None:
-        cut = not self.alternate or self.prepared % 2 == 1
-        self.prepared += 1
+        cut = not self.alternate or len(self.cuts) % 2 == 1
+        self.cuts.append(cut)
         warmer = self._warmer
         if cut and self.cold_send:
             self._warmer = None
@@ -167,7 +167,7 @@ def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_
             "late_p999_ms": np.percentile(late, 99.9), "late_max_ms": late.max(),
             "gap_max_ms": 1e3 * executor.stats.max_setpoint_gap_s,
             "accepted": executor.summary["outcomes"]["accepted"], "requests": executor.summary["requests"],
-            "work_us": work}
+            "work_us": work, "cut": np.array(link.cuts[50:50 + work.size], dtype=bool)}
 
 
 def main() -> int:
@@ -195,6 +195,7 @@ def main() -> int:
         busy = getattr(source, "busy_s", None)
         result["busy_ms"] = 1e3 * float(np.median(busy)) if busy else 0.0
         result.pop("work_us")
+        result.pop("cut")
         rows.append((rate, label, result))
         print(f"{rate:5.0f} Hz {label:8s} " + " ".join(f"{k}={v:.3g}" for k, v in result.items()), flush=True)
 
@@ -211,7 +212,9 @@ def main() -> int:
             report(rate, f"scripted, {variant}", source, fly(rate, args.duration, source, **variants[variant]))
     for variant in filter(None, args.ab.split(",")):
         result = fly(rates[0], args.duration, makers["scripted"](), alternate=True, **variants[variant])
-        default, cut = result["work_us"][0::2], result["work_us"][1::2]
+        work, cut_ticks = result["work_us"], result["cut"]
+        assert cut_ticks.size == work.size, "one warm-up per tick"
+        default, cut = work[~cut_ticks], work[cut_ticks]
         ab_rows.append((rates[0], variant, default, cut))
         print(f"A/B {variant}: default {np.median(default):.0f} us, {variant} {np.median(cut):.0f} us", flush=True)
     table = ["| rate | source (busy per request) | ticks | tick work (CPU) P50 / P99 | tick wall P50 / P99 | "
@@ -246,9 +249,10 @@ def main() -> int:
         "stalls.", "", *table, "",
         f"A/B within one flight ({rates[0]:.0f} Hz, scripted source, {args.duration:g} s): the default on even ticks, "
         "the variant on odd ones, so that the host's drift falls on both alike.", "",
-        "| variant | ticks each | default tick work P50 / P99 | variant tick work P50 / P99 | variant / default (P50) |",
+        "| variant | ticks (default / variant) | default tick work P50 / P99 | variant tick work P50 / P99 | "
+        "variant / default (P50) |",
         "|---|---|---|---|---|",
-        *[f"| {v} | {d.size} | {np.median(d):.0f} / {np.percentile(d, 99):.0f} µs | {np.median(c):.0f} / "
+        *[f"| {v} | {d.size} / {c.size} | {np.median(d):.0f} / {np.percentile(d, 99):.0f} µs | {np.median(c):.0f} / "
           f"{np.percentile(c, 99):.0f} µs | {np.median(c) / np.median(d):.2f} |" for _, v, d, c in ab_rows]])
     print(body)
     if args.write:

@@ -5,7 +5,8 @@
 Times every automatic collection (``gc.callbacks``; explicit ``gc.collect()`` calls are left
 out) while a ``MavlinkExecutor`` control loop runs, and prints per test the collections by
 generation and the longest one, wall and CPU. With ``DIFFWAM_GC_FREEZE=0`` in the environment
-the flights run without ``realtime``'s freeze, for the comparison.
+the flights run without ``realtime``'s freeze, for the comparison (leave out
+``tests/python/test_realtime.py`` then: it tests the freeze).
 """
 
 from __future__ import annotations
