@@ -57,8 +57,7 @@ class MonotonicClock:
         remaining = deadline - time.monotonic()
         if remaining > self.spin_s:
             time.sleep(remaining - self.spin_s)
-        while time.monotonic() < deadline:
-            pass
+        self.spin_until(t_s)
 
     def spin_until(self, t_s: float) -> None:
         deadline = self.wall_s(t_s)

@@ -23,7 +23,7 @@ in the key names. Example (all defaults except the mission)::
     setpoint_hz = 50.0             # SET_POSITION_TARGET_LOCAL_NED stream (PX4 needs > 2 Hz)
     telemetry_hz = 50.0            # requested LOCAL_POSITION_NED / ATTITUDE_QUATERNION rate
     progress_s = 1.0               # terminal progress line period (0: none)
-    warm_up_ms = 1.0               # wake this long before each tick to make its frame and warm the caches, then spin (0: off)
+    warm_up_ms = 1.0               # wake this long before a tick: make its frame, warm the caches, spin (0: off)
 
     [limits]                       # MotionLimits: per axis north, east, down; then yaw
     max_velocity_m_s = [5.0, 5.0, 2.0]

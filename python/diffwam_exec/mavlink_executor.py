@@ -76,9 +76,9 @@ class FlightStats:
     wake-up to the setpoint sent (sample, frame, send) as the control thread's CPU time and as
     wall time (which includes waiting for the GIL); the CPU time of each tick's decision (the
     scheduler's actions, taken after the previous tick) and of each warm-up (the tick's sample
-    and frame made ahead, and the warm send); the estimate update's CPU time per position message (filter, pose history,
-    mission progress, on the receive thread); the longest gap between setpoints sent (s),
-    setpoints sent, ticks skipped after an overrun."""
+    and frame made ahead, and the warm send); the estimate update's CPU time per position
+    message (filter, pose history, mission progress, on the receive thread); the longest gap
+    between setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
 
     # Compact float64 arrays: 8 bytes a tick (1.4 MB an hour at 50 Hz), not Python lists.
     tick_lateness_s: array = field(default_factory=lambda: array("d"))
@@ -226,8 +226,8 @@ class MavlinkExecutor:
         while not self._stop.is_set():
             if warm_up_s > 0.0:
                 # Make the tick's frame (warming its code, data and send path), then keep the
-                # CPU until the tick, which only sends it: any sleep in
-                # between (even 0.4 ms) lets the caches go cold again (docs/BENCHMARKS.md).
+                # CPU until the tick, which only sends it: any sleep in between (even 0.4 ms)
+                # lets the caches go cold again (docs/BENCHMARKS.md).
                 self.clock.sleep_until(t_next - warm_up_s)
                 cpu_start = time.thread_time()
                 self.link.prepare_reference_setpoint(t_sample, reference)

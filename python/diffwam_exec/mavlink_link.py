@@ -262,7 +262,8 @@ class AutopilotLink:
         self.allowed_ids = frozenset((int(s), int(c)) for s, c in allowed_ids)
         self.connection = mavutil.mavlink_connection(url, baud=baud, source_system=system_id,
                                                      source_component=component_id, autoreconnect=True)
-        if isinstance(self.connection, mavutil.mavudp):
+        udp = isinstance(self.connection, mavutil.mavudp)
+        if udp:
             # pymavlink's udpin send iterates the peers it has heard from while the receive
             # thread adds new ones: a peer first heard mid-send raised "Set changed size during
             # iteration" out of the tick's send. Sends iterate a snapshot instead.
@@ -280,7 +281,6 @@ class AutopilotLink:
         self._prepared: PreparedSetpoint | None = None  # the next tick's frame, made ahead
         # The core writes unsigned MAVLink 2 frames only.
         self._core_frames = core_frames and signing_key is None and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
-        udp = isinstance(self.connection, mavutil.mavudp)
         self._warmer = SendPathWarmer(self.connection.port) if udp and self._core_frames else None
         self._acks: dict[int, tuple[int, float]] = {}  # command -> (result, t)
         self._ack_event = threading.Condition()
@@ -347,9 +347,9 @@ class AutopilotLink:
         run just before a tick: the frame, with the sequence number the next send will carry,
         is kept for the tick's ``send_reference_setpoint(t_s, reference)``, which then only
         writes it (it frames again if another send took that number in between, or if a new
-        time mapping changed the frame's time_boot_ms). It also brings the tick's code and data into the CPU caches, which a 20 ms sleep empties
-        (docs/BENCHMARKS.md). Call it from the thread that sends the ticks: it uses their
-        buffers."""
+        time mapping changed the frame's time_boot_ms). It also brings the tick's code and data
+        into the CPU caches, which a 20 ms sleep empties (docs/BENCHMARKS.md). Call it from the
+        thread that sends the ticks: it uses their buffers."""
         self._prepared = None
         target = self.autopilot
         if target is None or not self._core_frames:
