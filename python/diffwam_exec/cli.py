@@ -120,8 +120,14 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
 
     link_config = config.link
     key = read_signing_key(link_config.signing_key_file) if link_config.signing_key_file else None
-    link = AutopilotLink(url, clock, baud=baud, signing_key=key, require_signing=link_config.require_signing,
-                         allowed_ids=link_config.allowed_pairs())
+    try:
+        link = AutopilotLink(url, clock, baud=baud, signing_key=key, require_signing=link_config.require_signing,
+                             allowed_ids=link_config.allowed_pairs())
+    except OSError as error:  # refused TCP connection, missing serial device, address in use
+        print(f"error: cannot open the link {url}: {error.strerror or error}", flush=True)
+        from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT
+
+        return EXIT_NO_HEARTBEAT
     recorder = McapRecorder(record_path, _versions())
     from functools import partial
 

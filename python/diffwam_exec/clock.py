@@ -52,6 +52,11 @@ class MonotonicClock:
         """The monotonic() reading at which this clock reads ``t_s``."""
         return self.epoch_s + t_s / self.speedup
 
+    def from_monotonic_s(self, monotonic_s: float) -> float:
+        """This clock's reading at the monotonic() reading ``monotonic_s`` (``wall_s``'s inverse):
+        how a CLOCK_MONOTONIC timestamp, such as a V4L2 buffer's, maps onto the clock."""
+        return (monotonic_s - self.epoch_s) * self.speedup
+
     def sleep_until(self, t_s: float) -> None:
         deadline = self.wall_s(t_s)
         remaining = deadline - time.monotonic()

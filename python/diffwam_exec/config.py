@@ -13,6 +13,10 @@ in the key names. Example (all defaults except the mission)::
     arm = false                    # arm (MAV_CMD_COMPONENT_ARM_DISARM) after the mode switch
     takeoff_altitude_m = 0.0       # > 0: ArduPilot MAV_CMD_NAV_TAKEOFF to this height first
     land_at_end = true             # MAV_CMD_NAV_LAND once a mission ending in "land" completes
+    land_handover_height_m = 0.5   # > 0: land proposals stop this high over the pad, where the executor
+                                   # sends MAV_CMD_NAV_LAND and the autopilot touches down (0: fly down)
+    ardupilot_guid_timeout_s = 0.5 # ArduPilot: GUID_TIMEOUT set at engagement (restored at a clean exit),
+                                   # so a dead executor's last setpoint is extrapolated this long (0: keep)
     reengage = false               # after the autopilot left OFFBOARD/GUIDED (its failsafe, a pilot),
                                    # request it again once the link is healthy (else: stay out)
     signing_key_file = ""          # MAVLink 2 signing key (64 hex characters, chmod 600): sign all sent
@@ -34,6 +38,14 @@ in the key names. Example (all defaults except the mission)::
     [camera]                       # B_T_C: a forward camera, pitched down, at a lever arm
     pitch_down_deg = 0.0
     lever_arm_b_m = [0.0, 0.0, 0.0]
+    mount = "fixed"                # "fixed" to the body, or "stabilised": a gimbal holds it level (at
+                                   # pitch_down_deg below the horizon), its heading the body's
+    frames = "clock"               # where capture times come from: "clock" (a frame every frame_s, now;
+                                   # for sources that ignore the image), "mavlink" (CAMERA_TRIGGER /
+                                   # CAMERA_IMAGE_CAPTURED) or "device" (an OpenCV / V4L2 camera)
+    frame_s = 0.1                  # the clock source's frame period
+    device = ""                    # frames = "device": /dev/videoN or a camera index
+    frame_silence_s = 2.0          # no frame this long while a mission is active: a warning
 
     [source]
     kind = "scripted"              # "scripted" (closed-form maneuvers) or "recorded" (path = ...npz)
@@ -79,6 +91,8 @@ class LinkConfig:
     arm: bool = False
     takeoff_altitude_m: float = 0.0
     land_at_end: bool = True
+    land_handover_height_m: float = 0.5
+    ardupilot_guid_timeout_s: float = 0.5
     reengage: bool = False
     signing_key_file: str = ""
     require_signing: bool = False
@@ -101,6 +115,11 @@ class RatesConfig:
 class CameraConfig:
     pitch_down_deg: float = 0.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mount: str = "fixed"
+    frames: str = "clock"
+    frame_s: float = 0.1
+    device: str = ""
+    frame_silence_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -133,10 +152,12 @@ class ExecutorConfig:
 
 
 _POSITIVE = {"heartbeat_timeout_s", "estimate_timeout_s", "telemetry_loss_s", "telemetry_abort_s", "setpoint_hz",
-             "telemetry_hz", "latency_p50_s", "latency_p95_s"}
-_NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms"}
+             "telemetry_hz", "latency_p50_s", "latency_p95_s", "frame_s", "frame_silence_s"}
+_NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms", "land_handover_height_m",
+                 "ardupilot_guid_timeout_s"}
 _PROBABILITY = {"failure_probability", "timeout_probability"}
-_CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_like", "none")}
+_CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_like", "none"),
+            "frames": ("clock", "mavlink", "device"), "mount": ("fixed", "stabilised")}
 
 
 def _is_id_pair(text: str) -> bool:
@@ -255,6 +276,11 @@ def parse_config(text: str, where: str = "<config>") -> ExecutorConfig:
     if config.rates.warm_up_ms >= 500.0 / config.rates.setpoint_hz:
         raise ConfigError(f"{where}: rates.warm_up_ms must be under half the setpoint period "
                           f"({500.0 / config.rates.setpoint_hz:g} ms at {config.rates.setpoint_hz:g} Hz)")
+    if config.camera.frames == "device" and not config.camera.device:
+        raise ConfigError(f"{where}: camera.frames = \"device\" needs camera.device (/dev/videoN or an index)")
+    if config.link.ardupilot_guid_timeout_s and not 0.1 <= config.link.ardupilot_guid_timeout_s <= 5.0:
+        raise ConfigError(f"{where}: link.ardupilot_guid_timeout_s must be 0 (keep) or in [0.1, 5] s "
+                          "(ArduPilot's range)")
     if config.link.telemetry_abort_s < config.link.telemetry_loss_s:
         raise ConfigError(f"{where}: link.telemetry_abort_s must be >= telemetry_loss_s")
     return config

@@ -30,7 +30,7 @@ from diffwam_exec.errors import CoreError, InvalidArgumentError, OutOfRangeError
 from diffwam_exec.fallback import MotionState, brake_and_hold
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.latency import COMMUNICATION, STAGES, LatencyModel
-from diffwam_exec.lifting import lift_proposal_at_capture
+from diffwam_exec.lifting import lift_proposal
 from diffwam_exec.mission import MissionManager, PromptRewriter, RuleBasedRewriter, StageCompletion
 from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
 from diffwam_exec.scheduler import FallbackEntered, Scheduler, SchedulerConfig
@@ -91,7 +91,8 @@ def hold_plan(estimate: StateEstimate, yaw_rad: float, t_s: float, config: Sched
 
 class MissionExecutor:
     """See the module docstring. Construct with the first pose and estimate (the initial plan is
-    a hold where the vehicle is); ``extrinsic`` is the camera's ``B_T_C``."""
+    a hold where the vehicle is); ``extrinsic`` is the camera's ``B_T_C`` (a ``CameraExtrinsic``
+    fixed to the body, or a ``geometry.StabilisedCamera``: anything with ``at(T_w_b)``)."""
 
     def __init__(self, mission: MissionManager, extrinsic: CameraExtrinsic, t_s: float, T_w_b, estimate: StateEstimate,
                  rewriter: PromptRewriter | None = None, latency: LatencyModel | None = None,
@@ -152,14 +153,15 @@ class MissionExecutor:
 
     # -- proposals -------------------------------------------------------------------------------
 
-    def on_frame(self, now_s: float, t_capture_s: float, image: object) -> list[ProposalRequest]:
-        """A frame captured at ``t_capture_s`` (inside the pose history), available at ``now_s``.
-        Nothing is requested once the mission is complete, while not engaged or while the
-        estimate is lost."""
+    def on_frame(self, now_s: float, t_capture_s: float, image: object, frame_source: str = "") -> list[ProposalRequest]:
+        """A frame captured at ``t_capture_s`` (inside the pose history), available at ``now_s``;
+        ``frame_source`` names what stamped it (``frames.CapturedFrame.source``, recorded with
+        the launch). Nothing is requested once the mission is complete, while not engaged or
+        while the estimate is lost."""
         if self.mission.completed or not self.engaged or not self.estimate_ok:
             return []
         T_w_b = self.history.at(t_capture_s)  # OutOfRangeError before the scheduler commits to anything
-        T_w_c = T_w_b @ self.extrinsic.T_b_c.matrix
+        T_w_c = T_w_b @ self.extrinsic.at(T_w_b).T_b_c.matrix
         requests = []
         for launch in self.scheduler.on_frame(now_s, t_capture_s):  # rewrite only what is launched
             try:
@@ -170,6 +172,7 @@ class MissionExecutor:
                 continue
             self.conditions.append(condition)
             self.recorder.write(LAUNCH, now_s, {"request_id": launch.request_id, "t_capture_s": t_capture_s,
+                                                "frame_source": frame_source,
                                                 "maneuver": condition.maneuver, "params": dict(condition.params),
                                                 "stage_index": condition.stage_index, "T_w_c": T_w_c})
             requests.append(ProposalRequest(launch.request_id, image, t_capture_s, condition))
@@ -257,7 +260,10 @@ class MissionExecutor:
     # -- internals --------------------------------------------------------------------------------
 
     def _lift(self, proposal, t_capture_s: float):
-        return lift_proposal_at_capture(proposal, self.extrinsic, self.history, t_capture_s)
+        """Lifted at the capture pose, with the camera's extrinsic at that pose (a stabilised
+        camera's B_T_C follows the body's tilt)."""
+        T_w_b = Pose(self.history.at(t_capture_s))
+        return lift_proposal(proposal, self.extrinsic.at(T_w_b), T_w_b, t_capture_s)
 
     def _latest_estimate(self) -> StateEstimate:
         return self._estimate

@@ -125,7 +125,32 @@ class CameraExtrinsic:
     def from_matrix(cls, T_b_c) -> CameraExtrinsic:
         return cls(Pose(T_b_c))
 
+    def at(self, T_w_b) -> CameraExtrinsic:
+        """B_T_C when the body is at ``T_w_b``: fixed to the body, so always itself."""
+        return self
+
     @cached_property
     def lifter(self) -> core.ProposalLifter:
         """The core's lifter for this mounting, made on first use."""
         return core.ProposalLifter(self.T_b_c.matrix)
+
+
+def _rot_z(angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class StabilisedCamera:
+    """A camera that a gimbal holds level, ``pitch_down_rad`` below the horizon, with the body's
+    heading, its optical centre at ``lever_arm_b_m`` (body FRD): B_T_C changes with the body's
+    roll and pitch. ``at(T_w_b)`` is the extrinsic at one body pose:
+    W_R_C = R_z(yaw_b) . R_B_C(pitch) of a level forward camera, B_R_C = W_R_B^T . W_R_C."""
+
+    pitch_down_rad: float = 0.0
+    lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def at(self, T_w_b) -> CameraExtrinsic:
+        body = T_w_b if isinstance(T_w_b, Pose) else Pose(np.asarray(T_w_b, dtype=np.float64))
+        R_w_c = _rot_z(body.yaw_ned) @ _rot_y(-self.pitch_down_rad) @ R_B_C_FORWARD
+        return CameraExtrinsic(Pose.from_rotation_translation(body.R.T @ R_w_c, self.lever_arm_b_m))

@@ -87,3 +87,35 @@ def identify(t_s, reference, measured, horizon_s: float = 0.1) -> list[AxisFit]:
         raise ValueError("recording times must be strictly increasing")
     error = meas - ref
     return [fit_axis(t, error[:, [axis, 3 + axis, 6 + axis]], horizon_s, AXES[axis]) for axis in range(3)]
+
+
+def tracking_from_record(record) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_s, reference, measured)`` for ``identify`` from a flight record
+    (``flight_record.FlightRecord``): at each state estimate's time (the ``estimate`` channel:
+    p, v, a of the filter), the setpoints sent (the ``setpoint`` channel: p, v, a of the
+    reference) interpolated linearly, over the span where both exist."""
+    setpoints = record.on("setpoint")
+    estimates = record.on("estimate")
+    if len(setpoints) < 2 or len(estimates) < 2:
+        raise ValueError(f"the record has {len(setpoints)} setpoints and {len(estimates)} estimates; need 2 of each")
+    t_ref = np.array([t for t, _ in setpoints])
+    ref = np.array([[*m["p_ned"], *m["v_ned"], *m["a_ned"]] for _, m in setpoints], dtype=float)
+    order = np.argsort(t_ref, kind="stable")
+    t_ref, ref = t_ref[order], ref[order]
+    keep = np.concatenate([[True], np.diff(t_ref) > 0])
+    t_ref, ref = t_ref[keep], ref[keep]
+    t_est = np.array([t for t, _ in estimates])
+    measured = np.array([m["s"] for _, m in estimates], dtype=float)
+    inside = (t_est >= t_ref[0]) & (t_est <= t_ref[-1])
+    inside &= np.concatenate([[True], np.diff(t_est) > 0])
+    t_est, measured = t_est[inside], measured[inside]
+    reference = np.column_stack([np.interp(t_est, t_ref, ref[:, k]) for k in range(9)])
+    return t_est, reference, measured
+
+
+def tracking_error_m(record) -> dict[str, float]:
+    """The vehicle's distance from the setpoints (m) over the flight: mean, P95 and max of the 3-D
+    position error between the estimate and the reference at the estimate's time."""
+    _, reference, measured = tracking_from_record(record)
+    error = np.linalg.norm(measured[:, 0:3] - reference[:, 0:3], axis=1)
+    return {"mean_m": float(np.mean(error)), "p95_m": float(np.percentile(error, 95)), "max_m": float(np.max(error))}

@@ -37,10 +37,17 @@ from diffwam_exec.clock import Clock
 from diffwam_exec.config import ExecutorConfig
 from diffwam_exec.errors import CoreError
 from diffwam_exec.executor import MissionExecutor
-from diffwam_exec.geometry import CameraExtrinsic, Pose
+from diffwam_exec.frames import (CLOCK, DEVICE, MAVLINK, CapturedFrame, ClockFrames, DeviceFrames, FrameWatchdog,
+                                 mavlink_capture_time, open_video_device)
+from diffwam_exec.geometry import CameraExtrinsic, Pose, StabilisedCamera
 from diffwam_exec.mavlink_link import (
     ARDUPILOT,
     ATTITUDE_QUATERNION,
+    EXTENDED_SYS_STATE,
+    HOME_POSITION,
+    LANDED_STATE_IN_AIR,
+    LANDED_STATE_ON_GROUND,
+    LANDED_STATE_UNDEFINED,
     LOCAL_POSITION_NED,
     PX4,
     AutopilotLink,
@@ -48,7 +55,7 @@ from diffwam_exec.mavlink_link import (
     LinkError,
     NoHeartbeatError,
 )
-from diffwam_exec.mission import MissionManager
+from diffwam_exec.mission import MissionManager, RuleBasedRewriter
 from diffwam_exec.missions import describe, mission_stages, proposal_source
 from diffwam_exec.realtime import realtime_interpreter
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, NullRecorder, Recorder
@@ -59,6 +66,9 @@ from diffwam_exec.source_process import ProcessSourceWorker, SourceWorker
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
 
+
+MAX_CLOCK_SKEW = 0.02
+"""An autopilot clock off the executor's by more than this fraction is flagged as an error."""
 
 EXIT_OK = 0                 # mission complete
 EXIT_INCOMPLETE = 1         # stopped (time limit) before the mission completed
@@ -119,20 +129,33 @@ class MavlinkExecutor:
         self.out = out
         self.estimator = StateEstimator(EstimatorConfig(max_gap_s=config.link.telemetry_loss_s))
         camera = config.camera
-        self.extrinsic = CameraExtrinsic.forward(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
+        self.extrinsic = (StabilisedCamera(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
+                          if camera.mount == "stabilised" else
+                          CameraExtrinsic.forward(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m))
         self.scheduler_config = SchedulerConfig(tick_period_s=1.0 / config.rates.setpoint_hz,
                                                 handoff=HandoffConfig(limits=config.limits))
         self.core: MissionExecutor | None = None
         self.stats = FlightStats()
         self.summary: dict | None = None
         self.frames_dropped = 0
+        self.frames_received = 0
+        self._frames_seen = 0  # frames_received at the last watchdog check
+        self.frame_watchdog = FrameWatchdog(camera.frame_silence_s)
+        self._clock_frames = ClockFrames(camera.frame_s) if camera.frames == CLOCK else None
+        self._device_frames: DeviceFrames | None = None  # opened when the flight starts
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._frames: deque[float] = deque(maxlen=64)  # capture times, executor clock
+        self._frames: deque[CapturedFrame] = deque(maxlen=64)  # oldest first, capture times on the executor clock
         self._t_last_position_s: float | None = None
         self._fatal: tuple[int, str] | None = None
         self._threads: list[threading.Thread] = []
         self._ever_engaged = False
+        self._interrupted = False
+        self._skew_reported = 0.0
+        self.ground_down_m = 0.0            # NED down of the ground (HOME_POSITION z where the autopilot says)
+        self._landing_handed_over = False   # MAV_CMD_NAV_LAND sent over the pad: the autopilot touches down
+        self._t_land_request_s = -math.inf
+        self._guid_timeout_restore: float | None = None  # ArduPilot GUID_TIMEOUT before we changed it
         self._resets_seen = 0
         self._t_reengage_s = -math.inf
 
@@ -146,10 +169,17 @@ class MavlinkExecutor:
                 return self._run()
         except KeyboardInterrupt:
             self._say("interrupted: setpoint stream stopped, the autopilot's own failsafe takes over")
+            if self.core is not None and self.summary is None:
+                with self._lock:
+                    self.summary = self.core.finish(self.clock.now_s(), self._shell_stats())
+                self._say(self.summary_table())
             return EXIT_INTERRUPTED
         finally:
+            self._restore_guid_timeout()  # on every exit, while the receive thread still runs
             if self._worker is not None:
                 self._worker.stop()
+            if self._device_frames is not None:
+                self._device_frames.stop()
             self._stop.set()
             for thread in self._threads:
                 thread.join(timeout=1.0)
@@ -157,7 +187,9 @@ class MavlinkExecutor:
                 self.summary = self.core.finish(self.clock.now_s())
 
     def stop(self) -> None:
-        """Ask ``run`` to stop streaming and return (from another thread)."""
+        """Ask ``run`` to stop streaming and return EXIT_INTERRUPTED (from another thread or a
+        signal handler: SIGTERM)."""
+        self._interrupted = True
         self._stop.set()
 
     def _run(self) -> int:
@@ -177,18 +209,28 @@ class MavlinkExecutor:
                       "with PX4, take off first and let the executor take over in the air")
             return EXIT_USAGE
         self._start_thread(self._receive_loop, "mavlink-receive")
-        for message_id in (LOCAL_POSITION_NED, ATTITUDE_QUATERNION):
+        for message_id, rate_hz in ((LOCAL_POSITION_NED, self.config.rates.telemetry_hz),
+                                    (ATTITUDE_QUATERNION, self.config.rates.telemetry_hz),
+                                    (EXTENDED_SYS_STATE, 5.0)):
             try:
-                self.link.set_message_interval(message_id, self.config.rates.telemetry_hz)
+                self.link.set_message_interval(message_id, rate_hz)
             except CommandRejectedError as error:
                 self._say(f"warning: telemetry rate request for message {message_id} unanswered ({error})")
         for _ in range(5):
             self.link.send_timesync()
             self._sleep(0.05)
+        self._read_home()
         if info.kind == ARDUPILOT and link_cfg.takeoff_altitude_m > 0.0:
             code = self._ardupilot_takeoff(link_cfg.takeoff_altitude_m)
             if code != EXIT_OK:
                 return code
+        if self.config.camera.frames == DEVICE:
+            try:
+                self._device_frames = DeviceFrames(open_video_device(self.config.camera.device), self._from_monotonic_s)
+            except CoreError as error:
+                self._say(f"error: {error}")
+                return EXIT_USAGE
+            self._device_frames.start()
         start = self._wait_for_estimate(link_cfg.estimate_timeout_s)
         if start is None:
             self._say(f"error: no position estimate within {link_cfg.estimate_timeout_s:.0f} s (is the autopilot "
@@ -198,13 +240,15 @@ class MavlinkExecutor:
 
     def _fly(self, t0_s: float, T_w_b: np.ndarray, estimate) -> int:
         pose = Pose(T_w_b)
-        stages = self._stages if self._stages is not None else mission_stages(self.config.mission, pose.p, pose.yaw_ned)
+        stages = (self._stages if self._stages is not None
+                  else mission_stages(self.config.mission, pose.p, pose.yaw_ned, self.ground_down_m))
         self.recorder.write(CONFIG, t0_s, {"config": self.config, "autopilot": self.link.autopilot.kind,
                                            "stages": [{"maneuver": s.maneuver, "params": dict(s.params),
                                                        "repetitions": s.repetitions} for s in stages]})
         with self._lock:
             self.core = MissionExecutor(MissionManager(stages, self.config.mission.name or "mission"), self.extrinsic,
-                                        t0_s, T_w_b, estimate, config=self.scheduler_config, recorder=self.recorder)
+                                        t0_s, T_w_b, estimate, config=self.scheduler_config, recorder=self.recorder,
+                                        rewriter=RuleBasedRewriter(self.config.link.land_handover_height_m))
             self.core.engaged = False
         self._say("mission:\n" + "\n".join(describe(stages)))
         worker = self._worker if self._worker is not None else SourceWorker(self.source, self.clock)
@@ -253,23 +297,30 @@ class MavlinkExecutor:
                 self.link.send_heartbeat()
                 self.link.send_timesync()
                 t_heartbeat = now
+                self._watch_clock_skew(now)
+            self._collect_frames()
             self._deliver(now, worker)
+            self._watch_frames(now)
             lost_since = self._watch_telemetry(now, lost_since)
             if self._fatal is not None:
                 self._say(f"error: {self._fatal[1]}")
-                return self._fatal[0]
+                return self._finish(now, complete=False, code=self._fatal[0])
             if lost_since is not None and now - lost_since > self.config.link.telemetry_abort_s:
                 self._say(f"error: estimate lost for {now - lost_since:.1f} s: setpoint stream stopped, the "
                           "autopilot's own failsafe takes over")
-                return EXIT_ESTIMATE_LOST
+                return self._finish(now, complete=False, code=EXIT_ESTIMATE_LOST)
             if self.config.rates.progress_s > 0 and now - t_progress >= self.config.rates.progress_s:
                 self._say(self.progress_line(now))
                 t_progress = now
+            self._hand_over_landing(now)
+            if t_completed is None and self._landing_handed_over and self.link.landed_state == LANDED_STATE_ON_GROUND:
+                t_completed = now  # the autopilot touched down where the executor handed over
+                self._say(f"[{now - t0_s:6.1f} s] landed: the autopilot reports the vehicle on the ground")
             if t_completed is None and self.core.mission.completed:
                 t_completed = now
                 self._say(f"[{now - t0_s:6.1f} s] mission complete")
             if t_completed is not None and now - t_completed >= self.settle_s:
-                return self._finish(now, complete=True)
+                return self._finish(now, complete=self.core.mission.completed or self._landing_handed_over)
             if self.max_duration_s is not None and now - t0_s >= self.max_duration_s:
                 self._say(f"[{now - t0_s:6.1f} s] time limit reached before the mission completed")
                 return self._finish(now, complete=False)
@@ -280,23 +331,33 @@ class MavlinkExecutor:
                 t_next += skipped * period
             reference, t_sample = self._decide(t_next)
         # The scheduler has already acted for t_next: finish no earlier.
-        return self._finish(max(self.clock.now_s(), t_next), complete=bool(self.core.mission.completed))
+        self._say("stopped: setpoint stream stopped, the autopilot's own failsafe takes over")
+        return self._finish(max(self.clock.now_s(), t_next), complete=False, code=EXIT_INTERRUPTED)
 
-    def _finish(self, now: float, complete: bool) -> int:
-        stats = {"tick_lateness_p50_ms": 1e3 * float(np.percentile(self.stats.tick_lateness_s, 50)),
-                 "tick_lateness_p99_ms": 1e3 * float(np.percentile(self.stats.tick_lateness_s, 99)),
-                 "max_setpoint_gap_s": self.stats.max_setpoint_gap_s, "setpoints_sent": self.stats.setpoints_sent,
-                 "frames_dropped": self.frames_dropped}
+    def _finish(self, now: float, complete: bool, code: int | None = None) -> int:
+        """Summary (recorded and printed), landing where the mission ends in one; returns
+        ``code``, by default EXIT_OK or EXIT_INCOMPLETE."""
         with self._lock:
-            self.summary = self.core.finish(now, stats)
-        if complete and self.config.link.land_at_end and self.core.mission.stages[-1].maneuver == "land":
+            self.summary = self.core.finish(now, self._shell_stats())
+        if (complete and self.config.link.land_at_end and self.core.mission.stages[-1].maneuver == "land"
+                and not self._landing_handed_over):
             try:
                 self.link.land()
                 self._say("landing: MAV_CMD_NAV_LAND accepted")
             except LinkError as error:
                 self._say(f"warning: land command: {error}")
         self._say(self.summary_table())
+        if code is not None:
+            return code
         return EXIT_OK if complete else EXIT_INCOMPLETE
+
+    def _shell_stats(self) -> dict:
+        """The shell's own figures for the summary."""
+        lateness = self.stats.tick_lateness_s
+        percentile = (lambda q: 1e3 * float(np.percentile(lateness, q))) if len(lateness) else (lambda q: math.nan)
+        return {"tick_lateness_p50_ms": percentile(50), "tick_lateness_p99_ms": percentile(99),
+                "max_setpoint_gap_s": self.stats.max_setpoint_gap_s, "setpoints_sent": self.stats.setpoints_sent,
+                "frames_received": self.frames_received, "frames_dropped": self.frames_dropped}
 
     # -- pieces of the control tick --------------------------------------------------------------------
 
@@ -319,7 +380,8 @@ class MavlinkExecutor:
                 self.core.on_result(now, request_id, result)
         history_end = None
         while self._frames:
-            t_capture = self._frames[0]
+            frame = self._frames[0]
+            t_capture = frame.t_capture_s
             with self._lock:
                 if history_end is None:
                     history_end = self.core.history.span()[1] if len(self.core.history) else -math.inf
@@ -331,12 +393,128 @@ class MavlinkExecutor:
                     break  # wait for the telemetry that covers the capture time
                 self._frames.popleft()
                 try:
-                    requests = self.core.on_frame(now, t_capture, None)
+                    requests = self.core.on_frame(now, t_capture, frame.image, frame.source)
                 except CoreError:
                     self.frames_dropped += 1  # capture older than the pose history
                     continue
             for request in requests:
                 worker.submit(now, request)
+
+    def _hand_over_landing(self, now: float) -> None:
+        """Over the pad at the hand-over height (``land_handover_height_m``; the land stage's
+        proposals stop there), MAV_CMD_NAV_LAND: the autopilot touches down with its own land
+        detector, and no setpoint is ever sent into the ground. Sent from a thread of its own
+        (it waits for the ACK); a refusal is said and retried 2 s later."""
+        handover_m = self.config.link.land_handover_height_m
+        stage = self.core.mission.active_stage
+        if (handover_m <= 0.0 or self._landing_handed_over or stage is None or stage.maneuver != "land"
+                or not self.core.engaged or now - self._t_land_request_s < 2.0):
+            return
+        estimate = self.estimator.estimate()
+        if estimate is None:
+            return
+        pad = np.asarray(stage.target_w, dtype=np.float64)
+        off_centre_m = math.hypot(estimate.s[0] - pad[0], estimate.s[1] - pad[1])
+        height_m = pad[2] - estimate.s[2]
+        if (off_centre_m > float(stage.params.get("pad_radius_m", 0.5)) or height_m > handover_m + 0.15
+                or np.linalg.norm(estimate.s[3:6]) > 0.3):
+            return
+        self._t_land_request_s = now
+
+        def land() -> None:
+            try:
+                self.link.land()
+            except LinkError as error:
+                self._say(f"warning: land command: {error} (trying again)")
+                return
+            self._landing_handed_over = True
+            self.recorder.write(LINK, self.clock.now_s(), {"event": "landing_handed_over", "height_m": height_m,
+                                                           "off_centre_m": off_centre_m})
+            self._say(f"landing: over the pad ({off_centre_m:.2f} m off centre, {height_m:.2f} m up), "
+                      "MAV_CMD_NAV_LAND accepted: the autopilot touches down")
+
+        self._start_thread(land, "mavlink-land")
+
+    def _read_home(self) -> None:
+        """The ground's NED down from HOME_POSITION (missions put their heights above it); 0
+        where the autopilot does not answer."""
+        try:
+            self.link.request_message(HOME_POSITION)
+        except LinkError:
+            pass
+        deadline = self.clock.now_s() + 1.0
+        while self.link.home_ned is None and self.clock.now_s() < deadline:
+            self._sleep(0.05)
+        if self.link.home_ned is not None:
+            self.ground_down_m = self.link.home_ned[2]
+            self._say(f"home: NED ({', '.join(f'{v:.2f}' for v in self.link.home_ned)}): the ground is at "
+                      f"down {self.ground_down_m:.2f} m")
+        else:
+            self._say("home: no HOME_POSITION answer; the ground is taken at NED down 0")
+
+    def _set_guid_timeout(self) -> None:
+        """ArduPilot: GUID_TIMEOUT short before GUIDED, so that a dead executor's last setpoint
+        (position, velocity and acceleration, which GUIDED integrates) is extrapolated for
+        ``ardupilot_guid_timeout_s`` only, not 3 s (issue 21: 9.7 m/s and 49 m after a SIGKILL).
+        The old value is restored at a clean exit."""
+        timeout_s = self.config.link.ardupilot_guid_timeout_s
+        if timeout_s <= 0.0 or self.link.autopilot.kind != ARDUPILOT or self._guid_timeout_restore is not None:
+            return
+        try:
+            previous = self.link.get_param("GUID_TIMEOUT")
+            self.link.set_param("GUID_TIMEOUT", timeout_s)
+        except LinkError as error:
+            self._say(f"warning: GUID_TIMEOUT not set ({error}): a dead executor's last setpoint is extrapolated "
+                      "for the autopilot's own timeout")
+            return
+        self._guid_timeout_restore = previous
+        self._say(f"GUID_TIMEOUT {previous:g} s -> {timeout_s:g} s (restored at exit)")
+
+    def _restore_guid_timeout(self) -> None:
+        if self._guid_timeout_restore is None:
+            return
+        try:
+            self.link.set_param("GUID_TIMEOUT", self._guid_timeout_restore)
+            self._say(f"GUID_TIMEOUT restored to {self._guid_timeout_restore:g} s")
+            self._guid_timeout_restore = None
+        except LinkError as error:
+            self._say(f"warning: GUID_TIMEOUT not restored ({error})")
+
+    def _watch_clock_skew(self, now: float) -> None:
+        """An autopilot clock running more than 2 % off the executor's (a lockstep simulator
+        behind real time, a drifting crystal) is an error in the record and said; the mapping
+        follows it either way (``TimeMapping``)."""
+        skew = self.link.time.skew
+        if abs(skew) > MAX_CLOCK_SKEW and abs(skew - self._skew_reported) > 0.01:
+            self._skew_reported = skew
+            self._say(f"error: the autopilot's clock runs {100 * -skew / (1 + skew):+.1f} % against the executor's "
+                      "(over 2 %): time mapped with that rate; a real autopilot should not drift so")
+            self.recorder.write(LINK, now, {"event": "clock_skew", "level": "error", "skew": skew})
+
+    def _collect_frames(self) -> None:
+        """The frames the clock or the camera device made since the last tick (MAVLink frames
+        arrive through the receive thread)."""
+        if self._clock_frames is not None:
+            frames = self._clock_frames.poll(self.clock.now_s())
+        elif self._device_frames is not None:
+            frames = self._device_frames.frames()
+        else:
+            return
+        self._frames.extend(frames)
+        self.frames_received += len(frames)
+
+    def _watch_frames(self, now: float) -> None:
+        """A frame source gone silent while the mission needs frames is said, never silence."""
+        if self.frames_received != self._frames_seen:
+            self._frames_seen = self.frames_received
+            self.frame_watchdog.frame(now)
+        active = self.core.engaged and not self.core.mission.completed
+        silent = self.frame_watchdog.check(now, active)
+        if silent is not None:
+            self._say(f"warning: no camera frame for {silent:.1f} s ([camera] frames = "
+                      f"\"{self.config.camera.frames}\"): no requests can be made")
+            self.recorder.write(LINK, now, {"event": "no_frames", "silent_s": silent,
+                                            "frames": self.config.camera.frames})
 
     def _watch_telemetry(self, now: float, lost_since: float | None) -> float | None:
         t_last = self._t_last_position_s
@@ -403,8 +581,11 @@ class MavlinkExecutor:
             elif kind == "ATTITUDE_QUATERNION":
                 t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
                 self.estimator.update_attitude(t_s, (message.q1, message.q2, message.q3, message.q4), t_arrival)
-            elif kind == "CAMERA_TRIGGER":
-                self._frames.append(mavlink_time.to_executor_s(message.time_usec * 1e-6))
+            elif kind in ("CAMERA_TRIGGER", "CAMERA_IMAGE_CAPTURED") and self.config.camera.frames == MAVLINK:
+                t_capture = mavlink_capture_time(message, mavlink_time.to_executor_s, self._unix_to_executor_s)
+                if t_capture is not None:
+                    self._frames.append(CapturedFrame(t_capture, MAVLINK))
+                    self.frames_received += 1
 
     def _feed_core(self, t_s: float) -> None:
         estimate = self.estimator.estimate()
@@ -425,14 +606,15 @@ class MavlinkExecutor:
         refusal ends the flight (exit 6) at start; when re-engaging it is reported only."""
         link_cfg = self.config.link
         self._sleep(1.2)
+        self._set_guid_timeout()
         mode = self.link.mode
         kind = self.link.autopilot.kind
         try:
             if link_cfg.request_offboard and not (mode is not None and mode.is_offboard(kind)):
-                self.link.request_offboard()
+                self._until_accepted(self.link.request_offboard)
                 self._say("mode: " + ("OFFBOARD" if kind == PX4 else "GUIDED") + " accepted")
             if link_cfg.arm and not (self.link.mode is not None and self.link.mode.armed):
-                self.link.arm()
+                self._until_accepted(self.link.arm)
                 self._say("armed")
         except LinkError as error:
             if fatal:
@@ -441,11 +623,16 @@ class MavlinkExecutor:
                 self._say(f"warning: {error}")
 
     def _ardupilot_takeoff(self, altitude_m: float) -> int:
+        landed = self._landed_state(timeout_s=2.0)
+        if landed == LANDED_STATE_IN_AIR:  # a restart in the air: take over from here
+            self._say("already flying (EXTENDED_SYS_STATE in air): take-off skipped")
+            return EXIT_OK
+        self._set_guid_timeout()
         try:
-            self.link.request_offboard()
+            self._until_accepted(self.link.request_offboard)
             if not (self.link.mode is not None and self.link.mode.armed):
-                self.link.arm()
-            self.link.takeoff(altitude_m)
+                self._until_accepted(self.link.arm)
+            self._until_accepted(lambda: self.link.takeoff(altitude_m))
         except LinkError as error:
             self._say(f"error: {error}")
             return EXIT_MODE_REFUSED
@@ -472,6 +659,44 @@ class MavlinkExecutor:
             self._sleep(0.05)
         return None
 
+    def _from_monotonic_s(self, monotonic_s: float) -> float:
+        """A CLOCK_MONOTONIC reading (a V4L2 timestamp) on the executor clock."""
+        from_monotonic = getattr(self.clock, "from_monotonic_s", None)
+        if from_monotonic is not None:
+            return from_monotonic(monotonic_s)
+        return self.clock.now_s() - (time.monotonic() - monotonic_s)
+
+    def _unix_to_executor_s(self, t_unix_s: float) -> float:
+        """A UNIX time (a camera's UTC stamp) on the executor clock, through this computer's
+        wall clock (which must be synchronised with the camera's)."""
+        return self.clock.now_s() - (time.time() - t_unix_s) * getattr(self.clock, "speedup", 1.0)
+
+    def _until_accepted(self, command, patience_s: float = 60.0) -> None:
+        """``command()`` again every 2 s while the autopilot answers "try again later"
+        (TEMPORARILY_REJECTED, or ArduPilot's FAILED before its pre-arm checks pass), for up to
+        ``patience_s``; each new reason it gives is said once. A final refusal, or patience run
+        out, raises the last ``CommandRejectedError``."""
+        deadline = self.clock.now_s() + patience_s
+        said = set()
+        while True:
+            try:
+                return command()
+            except CommandRejectedError as error:
+                if not error.may_pass_later or self.clock.now_s() >= deadline or self._stop.is_set():
+                    raise
+                if str(error) not in said:
+                    said.add(str(error))
+                    self._say(f"waiting: {error}; asking again every 2 s (for up to {patience_s:.0f} s)")
+                self._sleep(2.0)
+
+    def _landed_state(self, timeout_s: float) -> int:
+        """The autopilot's landed state (EXTENDED_SYS_STATE), waiting up to ``timeout_s`` for the
+        first report; LANDED_STATE_UNDEFINED if it sends none."""
+        deadline = self.clock.now_s() + timeout_s
+        while self.link.landed_state is None and self.clock.now_s() < deadline and not self._stop.is_set():
+            self._sleep(0.05)
+        return LANDED_STATE_UNDEFINED if self.link.landed_state is None else self.link.landed_state
+
     def _commander_running(self) -> bool:
         return any(t.name == "mavlink-commander" and t.is_alive() for t in self._threads)
 
@@ -493,9 +718,13 @@ class MavlinkExecutor:
         counts = core.scheduler.outcome_counts()
         waited = core.scheduler.waiting_s(core.t_start_s, now)
         where = "complete" if stage is None else f"{mission.active_index}/{len(mission.stages)} {stage.maneuver}"
-        return (f"[{now - core.t_start_s:6.1f} s] stage {where:<18} | requests {len(core.scheduler.records):3d}: "
+        line = (f"[{now - core.t_start_s:6.1f} s] stage {where:<18} | requests {len(core.scheduler.records):3d}: "
                 f"{counts[ACCEPTED]} accepted, {counts[REJECTED]} rejected, {counts[MISSED_HANDOFF]} missed, "
                 f"{counts[UNFINISHED]} unfinished, {counts[SUPERSEDED]} superseded | waiting {waited:4.1f} s")
+        silent = self.frame_watchdog.silent_for(now)
+        if core.engaged and not mission.completed and silent > self.frame_watchdog.silence_s:
+            line += f" | NO FRAMES for {silent:.1f} s"
+        return line
 
     def summary_table(self) -> str:
         s = self.summary

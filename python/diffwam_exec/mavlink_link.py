@@ -41,6 +41,7 @@ from collections import Counter, deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+import numpy as np
 from pymavlink import mavutil
 
 from diffwam_exec.clock import Clock
@@ -66,6 +67,15 @@ LOCAL_POSITION_NED = 32
 ATTITUDE_QUATERNION = 31
 ODOMETRY = 331
 CAMERA_TRIGGER = 112
+EXTENDED_SYS_STATE = 245
+HOME_POSITION = 242
+
+# EXTENDED_SYS_STATE.landed_state
+LANDED_STATE_UNDEFINED = 0
+LANDED_STATE_ON_GROUND = 1
+LANDED_STATE_IN_AIR = 2
+LANDED_STATE_TAKEOFF = 3
+LANDED_STATE_LANDING = 4
 
 
 class LinkError(RuntimeError):
@@ -131,7 +141,18 @@ class NoHeartbeatError(LinkError):
 
 
 class CommandRejectedError(LinkError):
-    """A COMMAND_LONG was answered with a result other than ACCEPTED, or not answered."""
+    """A COMMAND_LONG was answered with a result other than ACCEPTED (``result``), or not
+    answered (``result`` None)."""
+
+    def __init__(self, message: str, result: int | None = None) -> None:
+        super().__init__(message)
+        self.result = result
+
+    @property
+    def may_pass_later(self) -> bool:
+        """TEMPORARILY_REJECTED ("try again later": PX4 before the stream is established), or
+        FAILED, which ArduPilot answers while its pre-arm checks (EKF, GPS) have not passed."""
+        return self.result in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)
 
 
 @dataclass(frozen=True)
@@ -176,53 +197,102 @@ def autopilot_kind(autopilot_field: int) -> str | None:
 
 
 class TimeMapping:
-    """Autopilot boot time (s) -> executor clock (s): t_exec = t_autopilot + offset.
+    """Autopilot boot time (s) -> executor clock (s), with the autopilot clock's rate:
 
-    From TIMESYNC round trips, the offset is (t_send + t_receive) / 2 - t_autopilot, exact when
-    the two legs take equally long; the sample with the shortest round trip in the last
-    ``window`` is used (the least queueing). Without TIMESYNC answers, it falls back to the
-    telemetry fit: arrival - stamp, whose minimum over the window is the offset plus the
-    shortest one-way delay (so the estimate errs late by that delay, a fraction of a ms on
-    loopback or a wired link)."""
+        t_exec = t_autopilot + offset + skew * (t_autopilot - t_ref)
 
-    def __init__(self, window: int = 32) -> None:
-        self._timesync: deque[tuple[float, float]] = deque(maxlen=window)  # (round trip, offset)
-        self._arrivals: deque[float] = deque(maxlen=window * 8)
-        # Kept up to date by the adds (the receive thread), so that the control tick's conversion
-        # is one read: a float assignment is atomic, readers see the old or the new offset.
-        self._offset_s: float | None = None
+    ``skew`` is how much faster the executor clock runs than the autopilot's (+0.1: the
+    autopilot's clock runs at 1/1.1 of real time, as a lockstep SITL behind real time does).
+
+    From TIMESYNC round trips, each sample's offset is (t_send + t_receive) / 2 - t_autopilot,
+    exact when the two legs take equally long. Only samples whose round trip is close to the
+    shortest in the window count (the least queueing); with at least ``min_fit_span_s`` of
+    them, offset and skew are a least-squares line through them, else the offset is the
+    shortest round trip's among the latest ``recent`` samples (older ones would carry the
+    drift). Without TIMESYNC answers, it falls back to the telemetry fit: arrival - stamp,
+    whose lower envelope (the minimum of each second) is the offset plus the shortest one-way
+    delay (so the estimate errs late by that delay, a fraction of a ms on loopback or a wired
+    link), fitted the same way. The mapping in use is one tuple, replaced whole by the adds (the
+    receive thread): the control tick's conversion is one read."""
+
+    def __init__(self, window: int = 32, fit_window_s: float = 60.0, min_fit_span_s: float = 3.0,
+                 recent: int = 4) -> None:
+        self._timesync: deque[tuple[float, float, float]] = deque(maxlen=2 * window)  # (t_ap, round trip, offset)
+        self._arrivals: deque[tuple[float, float]] = deque(maxlen=window * 8)       # (t_ap, arrival - t_ap)
+        self._envelope: dict[int, tuple[float, float]] = {}  # second of t_ap -> its (t_ap, least delay)
+        self.fit_window_s = float(fit_window_s)
+        self.min_fit_span_s = float(min_fit_span_s)
+        self.recent = int(recent)
+        self._map: tuple[float, float, float] | None = None  # (t_ref autopilot, offset at t_ref, skew)
 
     @property
     def synchronised(self) -> bool:
-        return self._offset_s is not None
+        return self._map is not None
 
     @property
     def source(self) -> str:
         return "timesync" if self._timesync else ("telemetry" if self._arrivals else "none")
 
+    @property
+    def skew(self) -> float:
+        """Executor-clock seconds per autopilot second, minus 1 (0 until fitted)."""
+        return 0.0 if self._map is None else self._map[2]
+
     def add_timesync(self, t_send_s: float, t_receive_s: float, t_autopilot_s: float) -> None:
         round_trip = t_receive_s - t_send_s
         if round_trip >= 0.0 and math.isfinite(t_autopilot_s):
-            self._timesync.append((round_trip, 0.5 * (t_send_s + t_receive_s) - t_autopilot_s))
-            self._offset_s = min(self._timesync)[1]
+            self._timesync.append((t_autopilot_s, round_trip, 0.5 * (t_send_s + t_receive_s) - t_autopilot_s))
+            samples = [s for s in self._timesync if s[0] >= t_autopilot_s - self.fit_window_s]
+            shortest = min(s[1] for s in samples)
+            good = [(t, offset) for t, rtt, offset in samples if rtt <= 1.5 * shortest + 1e-3]
+            recent = list(self._timesync)[-self.recent:]
+            self._map = self._fit(good, min(recent, key=lambda s: s[1])[::2])
 
     def add_arrival(self, t_arrival_s: float, t_autopilot_s: float) -> None:
-        if math.isfinite(t_autopilot_s):
-            self._arrivals.append(t_arrival_s - t_autopilot_s)
-            if not self._timesync:
-                self._offset_s = min(self._arrivals)
+        if not math.isfinite(t_autopilot_s):
+            return
+        delay = t_arrival_s - t_autopilot_s
+        self._arrivals.append((t_autopilot_s, delay))
+        second = math.floor(t_autopilot_s)
+        best = self._envelope.get(second)
+        if best is None or delay < best[1]:
+            self._envelope[second] = (t_autopilot_s, delay)
+        if len(self._envelope) > self.fit_window_s + 2:
+            for old in sorted(self._envelope)[:len(self._envelope) - int(self.fit_window_s)]:
+                del self._envelope[old]
+        if not self._timesync:
+            recent = list(self._arrivals)[-8 * self.recent:]
+            self._map = self._fit(sorted(self._envelope.values()), min(recent, key=lambda s: s[1]))
 
-    def offset_s(self) -> float:
-        offset = self._offset_s
-        if offset is None:
+    def _fit(self, samples: list[tuple[float, float]], fallback: tuple[float, float]) -> tuple[float, float, float]:
+        """(t_ref, offset at t_ref, skew): the least-squares line offset(t) through ``samples``
+        (t_ap, offset) when they span ``min_fit_span_s``, else ``fallback``'s offset, no skew."""
+        if len(samples) >= 3:
+            t = np.array([sample[0] for sample in samples])
+            offset = np.array([sample[1] for sample in samples])
+            if t[-1] - t[0] >= self.min_fit_span_s or np.ptp(t) >= self.min_fit_span_s:
+                t_ref = float(np.max(t))
+                skew, at_ref = np.polyfit(t - t_ref, offset, 1)
+                return t_ref, float(at_ref), float(skew)
+        return fallback[0], fallback[1], 0.0
+
+    def offset_s(self, t_autopilot_s: float | None = None) -> float:
+        """t_exec - t_autopilot at autopilot time ``t_autopilot_s`` (default: the latest sample's)."""
+        mapping = self._map
+        if mapping is None:
             raise LinkError("no time mapping yet: neither TIMESYNC answers nor stamped telemetry")
-        return offset
+        t_ref, offset, skew = mapping
+        return offset if t_autopilot_s is None else offset + skew * (t_autopilot_s - t_ref)
 
     def to_executor_s(self, t_autopilot_s: float) -> float:
-        return t_autopilot_s + self.offset_s()
+        return t_autopilot_s + self.offset_s(t_autopilot_s)
 
     def to_autopilot_s(self, t_executor_s: float) -> float:
-        return t_executor_s - self.offset_s()
+        mapping = self._map
+        if mapping is None:
+            raise LinkError("no time mapping yet: neither TIMESYNC answers nor stamped telemetry")
+        t_ref, offset, skew = mapping
+        return (t_executor_s - offset + skew * t_ref) / (1.0 + skew)
 
 
 def check_connection_string(url: str) -> str:
@@ -276,6 +346,10 @@ class AutopilotLink:
         self.autopilot: AutopilotInfo | None = None
         self.mode: AutopilotMode | None = None
         self.t_last_heartbeat_s: float | None = None
+        self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state, once heard
+        self.home_ned: tuple[float, float, float] | None = None  # HOME_POSITION x, y, z (local NED), once heard
+        self.last_statustext = ""  # the autopilot's last STATUSTEXT (a pre-arm check's reason)
+        self._params: dict[str, tuple[float, float]] = {}  # PARAM_VALUE: name -> (value, t)
         self._send_lock = threading.Lock()
         self._encoder = SetpointFrameEncoder(system_id, component_id)
         self._prepared: PreparedSetpoint | None = None  # the next tick's frame, made ahead
@@ -392,7 +466,8 @@ class AutopilotLink:
         result = self.command(command, params, timeout_s)
         if result != mavlink.MAV_RESULT_ACCEPTED:
             name = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else str(result)
-            raise CommandRejectedError(f"{what or command}: the autopilot answered {name}")
+            reason = f" ({self.last_statustext})" if self.last_statustext else ""
+            raise CommandRejectedError(f"{what or command}: the autopilot answered {name}{reason}", result)
 
     def set_message_interval(self, message_id: int, rate_hz: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL; returns the MAV_RESULT (ArduPilot denies ODOMETRY)."""
@@ -414,6 +489,45 @@ class AutopilotLink:
 
     def land(self) -> None:
         self.command_ok(mavlink.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan, 0, 0, 0), "land")
+
+    def request_message(self, message_id: int, timeout_s: float = 1.0) -> None:
+        """MAV_CMD_REQUEST_MESSAGE: the autopilot sends ``message_id`` once (HOME_POSITION, ...)."""
+        self.command_ok(mavlink.MAV_CMD_REQUEST_MESSAGE, (message_id,), f"request message {message_id}", timeout_s)
+
+    def get_param(self, name: str, timeout_s: float = 2.0) -> float:
+        """A parameter's value (PARAM_REQUEST_READ, answered by PARAM_VALUE); ``LinkError`` if
+        unanswered (an autopilot that has no such parameter does not answer)."""
+        return self._param_exchange(name, None, timeout_s)
+
+    def set_param(self, name: str, value: float, timeout_s: float = 2.0) -> float:
+        """PARAM_SET, read back from the PARAM_VALUE the autopilot answers with; returns the value
+        it now has (``LinkError`` if unanswered or not the value asked for)."""
+        got = self._param_exchange(name, float(value), timeout_s)
+        if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-6):
+            raise LinkError(f"parameter {name}: set to {value}, the autopilot kept {got}")
+        return got
+
+    def _param_exchange(self, name: str, value: float | None, timeout_s: float, tries: int = 2) -> float:
+        target = self._target()
+        for _ in range(tries):
+            t_sent = self.clock.now_s()
+            if value is None:
+                self._send(self.connection.mav.param_request_read_send, target.system_id, target.component_id,
+                           name.encode(), -1)
+            else:
+                self._send(self.connection.mav.param_set_send, target.system_id, target.component_id, name.encode(),
+                           value, mavlink.MAV_PARAM_TYPE_REAL32)
+            deadline = t_sent + timeout_s / tries
+            with self._ack_event:
+                while True:
+                    got = self._params.get(name)
+                    if got is not None and got[1] >= t_sent:
+                        return got[0]
+                    remaining = deadline - self.clock.now_s()
+                    if remaining <= 0:
+                        break
+                    self._ack_event.wait(min(remaining, 0.05))
+        raise LinkError(f"parameter {name}: no answer within {timeout_s} s")
 
     # -- receiving -----------------------------------------------------------------------------------
 
@@ -443,6 +557,17 @@ class AutopilotLink:
             return message, now
         if kind == "HEARTBEAT":
             self._on_heartbeat(message, now)
+        elif kind == "EXTENDED_SYS_STATE" and self.from_autopilot(message):
+            self.landed_state = int(message.landed_state)
+        elif kind == "STATUSTEXT" and self.from_autopilot(message):
+            self.last_statustext = str(message.text).rstrip("\x00")
+        elif kind == "HOME_POSITION" and self.from_autopilot(message):
+            self.home_ned = (float(message.x), float(message.y), float(message.z))
+        elif kind == "PARAM_VALUE" and self.from_autopilot(message):
+            name = message.param_id if isinstance(message.param_id, str) else message.param_id.decode(errors="replace")
+            with self._ack_event:
+                self._params[name.rstrip("\x00")] = (float(message.param_value), now)
+                self._ack_event.notify_all()
         elif kind == "COMMAND_ACK" and self.from_autopilot(message):
             with self._ack_event:
                 self._acks[message.command] = (message.result, now)

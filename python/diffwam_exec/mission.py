@@ -59,7 +59,7 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     NotRotationError,
 )
-from diffwam_exec.sources import MANEUVERS, Condition, ParamValue, ProposalResult, ProposalSource
+from diffwam_exec.sources import DOWN_C, MANEUVERS, Condition, ParamValue, ProposalResult, ProposalSource
 
 ROTATION_TOLERANCE = 1e-6
 """Largest |R^T R - I| entry and |det R - 1| accepted in a capture pose T_w_c."""
@@ -482,7 +482,16 @@ class RuleBasedRewriter:
     """The active stage as a Condition: its maneuver and parameters, ``target_w`` replaced by
     ``target_c`` (capture camera frame RDF, metres), ``repetitions_remaining`` added, and the
     mission id and stage index attached. Target identity, side, distance, altitude and direction
-    are copied unchanged. The image and history are not needed by the rules."""
+    are copied unchanged. The image and history are not needed by the rules.
+
+    ``land_handover_height_m`` > 0: a ``land`` stage's proposals aim that far above the pad, not
+    at it: the autopilot does the touchdown (the MAVLink executor hands over with
+    MAV_CMD_NAV_LAND there), so no setpoint is ever sent into the ground."""
+
+    def __init__(self, land_handover_height_m: float = 0.0) -> None:
+        if not (math.isfinite(land_handover_height_m) and land_handover_height_m >= 0.0):
+            raise InvalidArgumentError(f"land_handover_height_m must be finite and >= 0, got {land_handover_height_m!r}")
+        self.land_handover_height_m = float(land_handover_height_m)
 
     def rewrite(self, image: object, mission: MissionManager, history: Sequence[Condition], T_w_c) -> Condition:
         if not isinstance(mission, MissionManager):
@@ -491,10 +500,14 @@ class RuleBasedRewriter:
         if stage is None:
             raise EmptyError(f"mission {mission.mission_id!r} is complete: there is no stage to rewrite")
         params: dict[str, ParamValue] = {key: value for key, value in stage.params.items() if key != "target_w"}
+        R_w_c = _check_camera_pose(T_w_c)[:3, :3]
         if stage.target_w is not None:
-            params["target_c"] = tuple(float(v) for v in world_to_camera(T_w_c, stage.target_w))
-        else:
-            _check_camera_pose(T_w_c)  # a bad pose is a caller error whether or not it is used
+            target_w = np.array(stage.target_w, dtype=np.float64)
+            if stage.maneuver == "land":
+                target_w[2] -= self.land_handover_height_m
+            params["target_c"] = tuple(float(v) for v in world_to_camera(T_w_c, target_w))
+        # Where gravity points in the capture image (what a model reads from the horizon).
+        params[DOWN_C] = tuple(float(v) for v in R_w_c[2, :])
         params[REPETITIONS_REMAINING] = float(mission.repetitions_remaining)
         return Condition(stage.maneuver, params, mission.mission_id, mission.active_index)
 
@@ -505,7 +518,7 @@ def scripted_condition(condition: Condition) -> Condition:
     since a scripted orbit takes one of the two and its radius is the current distance."""
     if condition.maneuver not in MANEUVERS:
         raise InvalidArgumentError(f"unknown maneuver {condition.maneuver!r}; known: {sorted(MANEUVERS)}")
-    accepted = set(MANEUVERS[condition.maneuver].parameters)
+    accepted = set(MANEUVERS[condition.maneuver].parameters) | {DOWN_C}
     if condition.maneuver in _ORBIT_KINDS and "target_c" in condition.params:
         accepted.discard("radius_m")
     params = {key: value for key, value in condition.params.items() if key in accepted}

@@ -19,35 +19,38 @@ from diffwam_exec.mission import ScriptedStageSource, Stage
 from diffwam_exec.sources import Imperfections, LatencyDistribution, ProposalSource, RecordedSource, ScriptedSource
 
 
-def _at(p0_ned: np.ndarray, yaw0_rad: float, ahead_m: float, right_m: float, height_m: float | None) -> tuple:
+def _at(p0_ned: np.ndarray, yaw0_rad: float, ahead_m: float, right_m: float, height_m: float | None,
+        ground_down_m: float = 0.0) -> tuple:
     """A point ``ahead_m`` along the heading and ``right_m`` to its right, at ``height_m``
-    above the NED origin (the ground at home), or at the start's height if None."""
+    above the ground (NED down ``ground_down_m``: the home position's, 0 by default), or at the
+    start's height if None."""
     c, s = math.cos(yaw0_rad), math.sin(yaw0_rad)
     north = p0_ned[0] + c * ahead_m - s * right_m
     east = p0_ned[1] + s * ahead_m + c * right_m
-    down = p0_ned[2] if height_m is None else -height_m
+    down = p0_ned[2] if height_m is None else ground_down_m - height_m
     return (float(north), float(east), float(down))
 
 
-def _demo(p0: np.ndarray, yaw0: float) -> list[Stage]:
-    """Pass left of a tree 8 m ahead, orbit it once clockwise, land on a pad (2 m across) beyond it."""
+def _demo(p0: np.ndarray, yaw0: float, ground: float) -> list[Stage]:
+    """Pass left of a tree 8 m ahead, orbit it once counter-clockwise seen from above (the
+    vehicle, facing the tree, moves to its right), land on a pad (2 m across) beyond it."""
     tree = _at(p0, yaw0, 8.0, 0.0, None)
     return [
         Stage("pass_object", {"target_w": tree, "target_id": "tree", "side": "left"}),
         Stage("orbit", {"target_w": tree, "target_id": "tree", "direction": "right"}),
-        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 4.0, 0.0), "target_id": "landing pad", "pad_radius_m": 1.0}),
+        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 4.0, 0.0, ground), "target_id": "landing pad", "pad_radius_m": 1.0}),
     ]
 
 
-def _pass_and_land(p0: np.ndarray, yaw0: float) -> list[Stage]:
+def _pass_and_land(p0: np.ndarray, yaw0: float, ground: float) -> list[Stage]:
     """Pass left of a tree 8 m ahead, then land on a mat (2 m across) 16 m ahead."""
     return [
         Stage("pass_object", {"target_w": _at(p0, yaw0, 8.0, 0.0, None), "target_id": "tree", "side": "left"}),
-        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 0.0, 0.0), "target_id": "yellow mat", "pad_radius_m": 1.0}),
+        Stage("land", {"target_w": _at(p0, yaw0, 16.0, 0.0, 0.0, ground), "target_id": "yellow mat", "pad_radius_m": 1.0}),
     ]
 
 
-def _square(p0: np.ndarray, yaw0: float) -> list[Stage]:
+def _square(p0: np.ndarray, yaw0: float, ground: float) -> list[Stage]:
     """Forward 5 m and turn right 90 degrees, four times (no landing)."""
     stages = []
     for _ in range(4):
@@ -57,7 +60,8 @@ def _square(p0: np.ndarray, yaw0: float) -> list[Stage]:
 
 
 BUILT_IN_MISSIONS = {"demo": _demo, "pass-and-land": _pass_and_land, "square": _square}
-"""Built-in missions by name: a function of the start position (NED) and heading."""
+"""Built-in missions by name: a function of the start position (NED), heading and the ground's
+NED down (heights are above it)."""
 
 
 def _stage_from_table(i: int, table: Mapping[str, object]) -> Stage:
@@ -69,14 +73,16 @@ def _stage_from_table(i: int, table: Mapping[str, object]) -> Stage:
         raise ConfigError(f"mission.stages[{i}]: {error}") from None
 
 
-def mission_stages(mission: MissionConfig, p0_ned, yaw0_rad: float) -> list[Stage]:
-    """The stages of ``mission``: its own stages if it has them, else the built-in by name."""
+def mission_stages(mission: MissionConfig, p0_ned, yaw0_rad: float, ground_down_m: float = 0.0) -> list[Stage]:
+    """The stages of ``mission``: its own stages if it has them, else the built-in by name, laid
+    out from ``p0_ned`` and ``yaw0_rad`` with heights above the ground at NED down
+    ``ground_down_m`` (the autopilot's home; PX4's vehicle rests at z = -0.24 m, not 0)."""
     if mission.stages:
         return [_stage_from_table(i, table) for i, table in enumerate(mission.stages)]
     build = BUILT_IN_MISSIONS.get(mission.name)
     if build is None:
         raise ConfigError(f"unknown mission {mission.name!r}; built in: {sorted(BUILT_IN_MISSIONS)}")
-    return build(np.asarray(p0_ned, dtype=np.float64), float(yaw0_rad))
+    return build(np.asarray(p0_ned, dtype=np.float64), float(yaw0_rad), float(ground_down_m))
 
 
 def proposal_source(config: ExecutorConfig) -> ProposalSource:

@@ -51,6 +51,11 @@ _CRITICAL_PATH_TOLERANCE_S = 1e-9
 
 ParamValue = float | str | tuple[float, float, float]
 
+DOWN_C = "down_c"
+"""Condition parameter: the direction of gravity (world down, a unit 3-vector) in the capture
+camera frame, which a model reads from the horizon in the image. The rewriter sets it from the
+capture pose; the scripted source composes its maneuvers level in the world with it."""
+
 
 def inference_critical_path_s(stage_timings_s: Mapping[str, float]) -> float:
     """``max(rewrite + conditioning + backbone, geometry) + head`` in seconds: the source's part of
@@ -289,10 +294,30 @@ class LatencyDistribution:
 # --------------------------------------------------------------------------------------------
 # Maneuvers: closed-form camera paths in the capture camera frame C0 (RDF)
 #
-# Every maneuver keeps the camera level and turns it only about its own y axis (down). A yaw
+# Every maneuver is written for a level camera, turning only about its own y axis (down). A yaw
 # angle psi > 0 about +y turns the optical axis z towards +x: a right turn, clockwise seen from
 # above, the same sense as NED yaw. Directions ("left"/"right") name where the vehicle goes as
-# seen in the capture image.
+# seen in the capture image. A tilted capture camera (a body pitched or rolled while it
+# accelerates, a camera pitched down) gets the maneuver composed in its gravity-aligned frame
+# G (``level_frame``) and expressed back in the camera frame, as a model that sees the horizon
+# would: "forward" stays level in the world.
+
+
+def level_frame(down_c) -> np.ndarray:
+    """R_c_g (3, 3): the axes of the level frame G of a camera (x right, y down along gravity,
+    z forward along the optical axis projected on the horizontal plane) as columns in camera
+    coordinates, from ``down_c``, world down in camera coordinates. A camera looking straight up
+    or down takes the image's up direction (camera -y) as its forward instead."""
+    y = np.asarray(down_c, dtype=np.float64)
+    norm = float(np.linalg.norm(y))
+    if not (math.isfinite(norm) and norm > 0.0):
+        raise InvalidArgumentError(f"{DOWN_C} must be a non-zero finite 3-vector, got {down_c!r}")
+    y = y / norm
+    z = np.array([0.0, 0.0, 1.0]) - y[2] * y
+    if np.linalg.norm(z) < 1e-3:
+        z = np.array([0.0, -1.0, 0.0]) + y[1] * y
+    z /= np.linalg.norm(z)
+    return np.column_stack([np.cross(y, z), y, z])
 
 
 def _rot_y(psi_rad: np.ndarray) -> np.ndarray:
@@ -724,18 +749,25 @@ class ScriptedSource:
         return ProposalResult(STATUS_OK, Proposal(poses, self.delta_s), t_capture_s, latency_s, timings)
 
     def _poses(self, condition: Condition, heading_rad: float, noise: np.ndarray) -> np.ndarray:
+        """The maneuver in the capture camera frame: composed (with the imperfections) in the
+        camera's level frame G when the condition says where gravity is, then expressed in C."""
         imperfect = self.imperfections
-        shift_c = imperfect.disagreement_m * np.array([math.sin(heading_rad), 0.0, math.cos(heading_rad)])
-        target_c = nominal_target_c(condition)
-        if target_c is not None:
-            target_c = target_c + shift_c
-        poses = maneuver_poses(condition.maneuver, condition.params, self.delta_s, target_c)
+        params = dict(condition.params)
+        R_c_g = level_frame(params.pop(DOWN_C)) if DOWN_C in params else np.eye(3)
+        level = Condition(condition.maneuver, params, condition.mission_id, condition.stage_index)
+        shift_g = imperfect.disagreement_m * np.array([math.sin(heading_rad), 0.0, math.cos(heading_rad)])
+        target_g = nominal_target_c(level)
+        if target_g is not None:
+            target_g = R_c_g.T @ target_g + shift_g
+        poses = maneuver_poses(level.maneuver, level.params, self.delta_s, target_g)
         u = (self.delta_s / self.delta_s[-1])[:, None]
         translation = poses[:, :3, 3] * imperfect.scale_bias
-        if target_c is None:
-            translation += u * shift_c
+        if target_g is None:
+            translation += u * shift_g
         translation += imperfect.noise_std_m * (u * noise[0] + np.sin(np.pi * u) * noise[1])
-        poses[:, :3, 3] = translation
+        # C0_T_Ck = C_T_G . G0_T_Gk . G_T_C: the camera keeps its tilt against its level frame.
+        poses[:, :3, 3] = translation @ R_c_g.T
+        poses[:, :3, :3] = R_c_g @ poses[:, :3, :3] @ R_c_g.T
         return poses
 
 

@@ -152,3 +152,18 @@ def test_the_command_line_flies_the_mission_on_the_built_in_vehicle(autopilot, t
     assert "mission complete" in result.stdout and "mission completed        yes" in result.stdout
     assert "stage 1/2 land" in result.stdout  # live progress
     assert "waiting fraction" in result.stdout
+
+
+def test_an_autopilot_clock_running_10_percent_slow_still_flies_and_is_flagged():
+    """PX4 with lockstep on a busy machine runs behind real time (0.87-0.94x, issue 21): its
+    boot-time clock drifts against ours by 0.1 s every second. Here the vehicle's clock runs at
+    0.9x the executor's; the mapping fits the rate, telemetry is never judged lost, and the skew
+    is an error in the record."""
+    flight = Flight("px4", config(), vehicle_args=("--speedup", repr(0.9 * SPEEDUP)))
+    code = flight.run()
+    events = [m for _, m in flight.recorder.on(LINK)]
+    assert code == EXIT_OK, flight.output()
+    assert "telemetry_lost" not in [m["event"] for m in events], flight.output()
+    skews = [m["skew"] for m in events if m["event"] == "clock_skew"]
+    assert skews and skews[0] == pytest.approx(1 / 0.9 - 1, abs=0.01) and skews[0] > 0.02
+    assert flight.link.time.skew == pytest.approx(1 / 0.9 - 1, abs=0.005)

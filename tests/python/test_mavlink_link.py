@@ -325,6 +325,35 @@ def test_time_mapping_prefers_the_shortest_round_trip_and_falls_back_to_telemetr
     assert mapping.to_autopilot_s(mapping.to_executor_s(3.0)) == pytest.approx(3.0)
 
 
+def test_time_mapping_follows_an_autopilot_clock_that_runs_slow_from_timesync_and_from_telemetry():
+    """A lockstep simulator at 1/1.1 of real time: t_exec = 1.1 t_autopilot + 5. A fixed offset
+    would be 0.1 s wrong after one second; the fitted rate keeps the mapping within a millisecond."""
+    rng = np.random.default_rng(3)
+    mapping = TimeMapping()
+    for k in range(20):  # one TIMESYNC a second, round trips of 0.2 to 5 ms, uneven legs
+        t_ap = 10.0 + k
+        up, down = rng.uniform(0.1e-3, 2.5e-3, 2)
+        t_send = 1.1 * t_ap + 5.0 - up
+        mapping.add_timesync(t_send, t_send + up + down, t_ap)
+    assert mapping.skew == pytest.approx(0.1, abs=2e-4)
+    for t_ap in (12.0, 29.0, 31.5):  # inside, at the end of and just after the samples
+        assert mapping.to_executor_s(t_ap) == pytest.approx(1.1 * t_ap + 5.0, abs=1.5e-3)
+    assert mapping.to_autopilot_s(mapping.to_executor_s(17.25)) == pytest.approx(17.25, abs=1e-12)
+    # The same clock seen only through telemetry stamps: 50 Hz, 1 ms least delay, queueing on top.
+    telemetry = TimeMapping()
+    for t_ap in np.arange(0.0, 12.0, 0.02):
+        telemetry.add_arrival(1.1 * t_ap + 5.0 + 1e-3 + rng.exponential(5e-3), t_ap)
+    assert telemetry.source == "telemetry" and telemetry.skew == pytest.approx(0.1, abs=1e-3)
+    assert telemetry.to_executor_s(11.0) == pytest.approx(1.1 * 11.0 + 5.0 + 1e-3, abs=2e-3)
+
+
+def test_time_mapping_without_enough_span_has_no_skew_and_takes_the_latest_samples():
+    mapping = TimeMapping()
+    mapping.add_timesync(20.0, 20.002, 15.0)
+    mapping.add_timesync(20.5, 20.501, 15.5)  # 1 ms: offset 5.0005
+    assert mapping.skew == 0.0 and mapping.offset_s() == pytest.approx(5.0005)
+
+
 def test_modes_and_autopilots_decode():
     assert decode_mode(PX4, 0, 3 << 16).mode == (3, 0)
     assert decode_mode(PX4, 0, (4 << 16) | (3 << 24)).mode == (4, 3)

@@ -296,7 +296,7 @@ def test_scripted_source_takes_the_rewritten_condition_once_reduced_to_its_param
     with pytest.raises(InvalidArgumentError):
         ScriptedSource().request(None, 0.0, condition)  # it knows no target_id
     reduced = scripted_condition(condition)
-    assert set(reduced.params) == {"target_c", "side"} and reduced.stage_index == 0
+    assert set(reduced.params) == {"target_c", "side", "down_c"} and reduced.stage_index == 0
     assert ScriptedSource().request(None, 0.0, reduced).status == "ok"
 
 

@@ -35,7 +35,7 @@ from diffwam_exec.posehead.config import PoseHeadConfig
 from diffwam_exec.posehead.dataset import check_layout
 from diffwam_exec.posehead.inputs import FeatureProvider, GeometryProvider
 from diffwam_exec.posehead.records import RecordStore
-from diffwam_exec.sources import Condition, ProposalResult
+from diffwam_exec.sources import DOWN_C, Condition, ProposalResult
 
 
 def describe_condition(condition: Condition) -> str:
@@ -46,6 +46,8 @@ def describe_condition(condition: Condition) -> str:
         return text
     words = [condition.maneuver.replace("_", " ")]
     for key in sorted(condition.params):
+        if key == DOWN_C:  # the image's horizon, not a word of the instruction
+            continue
         value = condition.params[key]
         if isinstance(value, tuple):
             value = "(" + ", ".join(f"{v:g}" for v in value) + ")"
