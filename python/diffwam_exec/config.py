@@ -38,8 +38,9 @@ in the key names. Example (all defaults except the mission)::
     [camera]                       # B_T_C: a forward camera, pitched down, at a lever arm
     pitch_down_deg = 0.0
     lever_arm_b_m = [0.0, 0.0, 0.0]
-    mount = "fixed"                # "fixed" to the body, or "stabilised": a gimbal holds it level (at
-                                   # pitch_down_deg below the horizon), its heading the body's
+    mount = "fixed"                # "fixed" to the body; "stabilised": a gimbal holds it level (at
+                                   # pitch_down_deg below the horizon), its heading the body's; "gimbal":
+                                   # B_T_C from the gimbal's GIMBAL_DEVICE_ATTITUDE_STATUS reports
     frames = "clock"               # where capture times come from: "clock" (a frame every frame_s, now;
                                    # for sources that ignore the image), "mavlink" (CAMERA_TRIGGER /
                                    # CAMERA_IMAGE_CAPTURED) or "device" (an OpenCV / V4L2 camera)
@@ -157,7 +158,7 @@ _NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms", "land
                  "ardupilot_guid_timeout_s"}
 _PROBABILITY = {"failure_probability", "timeout_probability"}
 _CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_like", "none"),
-            "frames": ("clock", "mavlink", "device"), "mount": ("fixed", "stabilised")}
+            "frames": ("clock", "mavlink", "device"), "mount": ("fixed", "stabilised", "gimbal")}
 
 
 def _is_id_pair(text: str) -> bool:

@@ -92,7 +92,8 @@ def hold_plan(estimate: StateEstimate, yaw_rad: float, t_s: float, config: Sched
 class MissionExecutor:
     """See the module docstring. Construct with the first pose and estimate (the initial plan is
     a hold where the vehicle is); ``extrinsic`` is the camera's ``B_T_C`` (a ``CameraExtrinsic``
-    fixed to the body, or a ``geometry.StabilisedCamera``: anything with ``at(T_w_b)``)."""
+    fixed to the body, a ``geometry.StabilisedCamera`` or ``geometry.GimbalCamera``: anything with
+    ``at(T_w_b, t_s)``)."""
 
     def __init__(self, mission: MissionManager, extrinsic: CameraExtrinsic, t_s: float, T_w_b, estimate: StateEstimate,
                  rewriter: PromptRewriter | None = None, latency: LatencyModel | None = None,
@@ -161,7 +162,7 @@ class MissionExecutor:
         if self.mission.completed or not self.engaged or not self.estimate_ok:
             return []
         T_w_b = self.history.at(t_capture_s)  # OutOfRangeError before the scheduler commits to anything
-        T_w_c = T_w_b @ self.extrinsic.at(T_w_b).T_b_c.matrix
+        T_w_c = T_w_b @ self.extrinsic.at(T_w_b, t_capture_s).T_b_c.matrix
         requests = []
         for launch in self.scheduler.on_frame(now_s, t_capture_s):  # rewrite only what is launched
             try:
@@ -263,7 +264,7 @@ class MissionExecutor:
         """Lifted at the capture pose, with the camera's extrinsic at that pose (a stabilised
         camera's B_T_C follows the body's tilt)."""
         T_w_b = Pose(self.history.at(t_capture_s))
-        return lift_proposal(proposal, self.extrinsic.at(T_w_b), T_w_b, t_capture_s)
+        return lift_proposal(proposal, self.extrinsic.at(T_w_b, t_capture_s), T_w_b, t_capture_s)
 
     def _latest_estimate(self) -> StateEstimate:
         return self._estimate

@@ -49,7 +49,10 @@ _DESCRIPTIONS = {
     "stage": "a mission stage completed, or the mission",
     "setpoint": "SET_POSITION_TARGET_LOCAL_NED sent: p_ned (m), v_ned (m/s), a_ned (m/s^2), yaw_rad",
     "estimate": "state estimate: s = p, v, a NED (9,), p_std_m (3,)",
-    "link": "link events: heartbeat, engaged/disengaged, telemetry lost/restored, rejected poses",
+    "telemetry": "LOCAL_POSITION_NED as received: t_autopilot_s (boot time), t_arrival_s (executor clock), "
+                 "p_ned, v_ned in the autopilot's local frame",
+    "link": "link events: heartbeat, engaged/disengaged, telemetry lost/restored, position/velocity resets, "
+            "clock skew, frames missing, landing hand-over, rejected poses",
     "summary": "the executor's flight summary at the end: outcomes, latency P50/P95, waiting fraction, t_start_s, t_end_s",
 }
 

@@ -8,13 +8,15 @@ within ``core.ROTATION_TOLERANCE``) and immutable.
 from __future__ import annotations
 
 import math
+import threading
+from collections import deque
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
 from diffwam_exec import core
-from diffwam_exec.errors import InvalidSizeError
+from diffwam_exec.errors import InvalidSizeError, OutOfRangeError
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -125,8 +127,8 @@ class CameraExtrinsic:
     def from_matrix(cls, T_b_c) -> CameraExtrinsic:
         return cls(Pose(T_b_c))
 
-    def at(self, T_w_b) -> CameraExtrinsic:
-        """B_T_C when the body is at ``T_w_b``: fixed to the body, so always itself."""
+    def at(self, T_w_b, t_s: float | None = None) -> CameraExtrinsic:
+        """B_T_C when the body is at ``T_w_b`` at time ``t_s``: fixed to the body, so always itself."""
         return self
 
     @cached_property
@@ -150,7 +152,66 @@ class StabilisedCamera:
     pitch_down_rad: float = 0.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
-    def at(self, T_w_b) -> CameraExtrinsic:
-        body = T_w_b if isinstance(T_w_b, Pose) else Pose(np.asarray(T_w_b, dtype=np.float64))
+    def at(self, T_w_b, t_s: float | None = None) -> CameraExtrinsic:
+        body = _as_pose(T_w_b)
         R_w_c = _rot_z(body.yaw_ned) @ _rot_y(-self.pitch_down_rad) @ R_B_C_FORWARD
+        return CameraExtrinsic(Pose.from_rotation_translation(body.R.T @ R_w_c, self.lever_arm_b_m))
+
+
+def _as_pose(T) -> Pose:
+    return T if isinstance(T, Pose) else Pose(np.asarray(T, dtype=np.float64))
+
+
+# GIMBAL_DEVICE_FLAGS (MAVLink gimbal protocol v2)
+GIMBAL_YAW_LOCK = 16
+GIMBAL_YAW_IN_VEHICLE_FRAME = 32
+GIMBAL_YAW_IN_EARTH_FRAME = 64
+
+
+def gimbal_yaw_in_earth_frame(flags: int) -> bool:
+    """Whether a GIMBAL_DEVICE_ATTITUDE_STATUS quaternion's yaw is relative to north (else to the
+    vehicle's heading): the IN_EARTH / IN_VEHICLE flags, or for a device that sets neither
+    (protocol before their introduction) YAW_LOCK."""
+    if flags & GIMBAL_YAW_IN_EARTH_FRAME:
+        return True
+    if flags & GIMBAL_YAW_IN_VEHICLE_FRAME:
+        return False
+    return bool(flags & GIMBAL_YAW_LOCK)
+
+
+class GimbalCamera:
+    """A camera on a gimbal that reports its attitude (MAVLink GIMBAL_DEVICE_ATTITUDE_STATUS), its
+    optical centre at ``lever_arm_b_m`` (body FRD). ``add`` takes each report (executor time,
+    quaternion, flags); ``at(T_w_b, t_s)`` is B_T_C from the report nearest ``t_s``, within
+    ``max_age_s`` (else ``OutOfRangeError``: no request from a capture whose camera attitude is
+    unknown). The gimbal's quaternion rotates its FRD axes into the earth frame (NED) or, with
+    the yaw in the vehicle frame, into NED turned by the vehicle's yaw; roll and pitch are
+    relative to the horizon either way (gimbal protocol v2). The camera looks along the
+    gimbal's x axis: W_R_C = R_f . R(q) . R_B_C_FORWARD, B_R_C = W_R_B^T . W_R_C. Thread-safe:
+    the receive thread adds while the executor's core reads."""
+
+    def __init__(self, lever_arm_b_m=(0.0, 0.0, 0.0), max_age_s: float = 0.2, capacity: int = 256) -> None:
+        self.lever_arm_b_m = tuple(float(x) for x in lever_arm_b_m)
+        self.max_age_s = float(max_age_s)
+        self._reports: deque[tuple[float, np.ndarray, bool]] = deque(maxlen=capacity)
+        self._lock = threading.Lock()
+
+    def add(self, t_s: float, q_wxyz, flags: int) -> None:
+        """One attitude report at executor time ``t_s``; a non-finite or zero quaternion is refused."""
+        rotation = Pose.from_quaternion(np.asarray(q_wxyz, dtype=np.float64)).R  # checks it
+        with self._lock:
+            self._reports.append((float(t_s), rotation, gimbal_yaw_in_earth_frame(int(flags))))
+
+    def at(self, T_w_b, t_s: float | None = None) -> CameraExtrinsic:
+        with self._lock:
+            reports = list(self._reports)
+        if t_s is None or not reports:
+            raise OutOfRangeError("no gimbal attitude (GIMBAL_DEVICE_ATTITUDE_STATUS) received yet")
+        t_report, R_f_g, in_earth = min(reports, key=lambda report: abs(report[0] - t_s))
+        if abs(t_report - t_s) > self.max_age_s:
+            raise OutOfRangeError(f"no gimbal attitude within {self.max_age_s} s of {t_s:.3f} s "
+                                  f"(nearest at {t_report:.3f} s)")
+        body = _as_pose(T_w_b)
+        R_w_f = np.eye(3) if in_earth else _rot_z(body.yaw_ned)
+        R_w_c = R_w_f @ R_f_g @ R_B_C_FORWARD
         return CameraExtrinsic(Pose.from_rotation_translation(body.R.T @ R_w_c, self.lever_arm_b_m))

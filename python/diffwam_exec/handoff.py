@@ -13,6 +13,8 @@ penalises. A prefix is skipped only as far as ``progress.covered_prefix`` allows
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -44,6 +46,7 @@ NO_FEASIBLE_TRANSITION = "no_feasible_transition"  # every candidate's QP infeas
 CONTINUITY = "continuity"                          # residual at t_h or the connection above tolerance
 LIMITS = "limits"                                  # the assembled reference exceeds a limit
 CAPTURE_UNCOVERED = "capture_before_known_plans"   # the capture predates every plan kept: progress unknown
+BELOW_FLOOR = "below_floor"                        # the assembled reference goes below the ground's clearance
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,7 @@ class HandoffConfig:
     estimate_age_tolerance_s: float = 0.1    # how far the estimate may predate the committed plan
     continuity_tolerance: float = 1e-9       # m, m/s, m/s^2 at t_h and at the connection
     validation_step_s: float = 0.01          # dense check of the assembled reference
+    floor_down_m: float = math.inf           # NED down no plan may go below (the ground less a clearance)
     limit_slack: float = 1e-6                # relative
     allow_prefix_skip: bool = True           # the task context allows skipping a covered prefix
     max_velocity_ratio: float = 3.0          # a proposal faster than this x the velocity limits is refused, not slowed
@@ -95,30 +99,37 @@ class HandoffPlan:
     residuals: dict = field(default_factory=dict)
 
 
-def _peaks(reference: Reference, step_s: float) -> np.ndarray:
+def _peaks(reference: Reference, step_s: float) -> tuple[np.ndarray, float]:
     """(3, 4): peak |v|, |a|, |j| (rows) per axis north, east, down, yaw (columns) over the span,
-    sampled every ``step_s`` and at the expiry."""
+    sampled every ``step_s`` and at the expiry; and the largest NED down (m) of those samples."""
     # arange's last value can round past the expiry: clip it back inside the span.
     times = np.minimum(np.append(np.arange(reference.start_s, reference.expiry_s, step_s), reference.expiry_s),
                        reference.expiry_s)
-    samples = np.abs(reference.evaluate_many(times))
+    samples = reference.evaluate_many(times)
+    lowest_down = float(samples[:, 2].max())
+    samples = np.abs(samples)
     yaw = np.abs(reference.axis_derivatives_many(times, 3))
     peaks = np.empty((3, 4))
     peaks[:, :3] = [samples[:, 3:6].max(0), samples[:, 6:9].max(0), samples[:, 9:12].max(0)]
     peaks[:, 3] = yaw[:, 1:4].max(0)
-    return peaks
+    return peaks, lowest_down
 
 
-def _within_limits(reference: Reference, limits: MotionLimits, step_s: float, slack: float) -> tuple[bool, str]:
-    peaks = _peaks(reference, step_s)
+def _within_limits(reference: Reference, limits: MotionLimits, step_s: float, slack: float,
+                   floor_down_m: float = math.inf) -> tuple[str, str]:
+    """("", "") when ``reference`` keeps every limit and stays above ``floor_down_m`` (NED down),
+    else the rejection reason (LIMITS or BELOW_FLOOR) and what broke it."""
+    peaks, lowest_down = _peaks(reference, step_s)
+    if lowest_down > floor_down_m:
+        return BELOW_FLOOR, f"the plan goes down to NED z {lowest_down:.3f} m, below the floor at {floor_down_m:.3f} m"
     bounds = np.array([limits.velocity, limits.acceleration, limits.jerk])
     over = peaks > bounds * (1.0 + slack)
     if not over.any():
-        return True, ""
+        return "", ""
     kind, axis = np.argwhere(over)[0]
     names = (("velocity", "m/s"), ("acceleration", "m/s^2"), ("jerk", "m/s^3"))
-    return False, (f"{('north', 'east', 'down', 'yaw')[axis]} {names[kind][0]} peaks at {peaks[kind, axis]:.6g} "
-                   f"{names[kind][1]}, limit {bounds[kind, axis]:.6g}")
+    return LIMITS, (f"{('north', 'east', 'down', 'yaw')[axis]} {names[kind][0]} peaks at {peaks[kind, axis]:.6g} "
+                    f"{names[kind][1]}, limit {bounds[kind, axis]:.6g}")
 
 
 def _within_limits_factor(peaks: np.ndarray, limits: MotionLimits) -> float:
@@ -193,7 +204,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
 
     # The proposal as a reference, slowed down (path unchanged) if it asks for more than the limits.
     proposal = reference_from_lifted_proposal(lifted)
-    peaks = _peaks(proposal, config.validation_step_s)
+    peaks, _ = _peaks(proposal, config.validation_step_s)
     velocity_ratio = float(np.max(peaks[0] / config.limits.velocity))
     if velocity_ratio > config.max_velocity_ratio:
         # Far outside the limits: not a motion the model meant at a slower pace, but a bad proposal.
@@ -284,7 +295,8 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     for where, values in (("t_h", at_handoff), ("connection", at_connection)):
         if np.any(values[:derivatives] > config.continuity_tolerance):
             return reject(CONTINUITY, f"residual at {where}: {values[:derivatives].tolist()}", residuals=residuals, **known)
-    ok, detail = _within_limits(new_reference, limits, config.validation_step_s, config.limit_slack)
-    if not ok:
-        return reject(LIMITS, detail, residuals=residuals, **known)
+    reason, detail = _within_limits(new_reference, limits, config.validation_step_s, config.limit_slack,
+                                    config.floor_down_m)
+    if reason:
+        return reject(reason, detail, residuals=residuals, **known)
     return HandoffPlan(True, None, "accepted", t_h, reference=new_reference, residuals=residuals, **known)

@@ -6,7 +6,8 @@ defaults suit a small multirotor and belong in the mission configuration.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -50,3 +51,31 @@ class MotionLimits:
     def jerk(self) -> np.ndarray:
         """(4,): north, east, down, yaw."""
         return np.array([*self.max_jerk_m_s3, self.max_yaw_jerk_rad_s3])
+
+
+ARDUPILOT_SHAPING_PARAMETERS = ("WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN", "WPNAV_ACCEL", "WPNAV_ACCEL_Z",
+                                "PSC_JERK_XY", "PSC_JERK_Z")
+"""ArduCopter parameters that bound how its GUIDED mode shapes a setpoint (WPNAV_* in cm/s and
+cm/s^2, PSC_JERK_* in m/s^3)."""
+
+
+def within_ardupilot_shaping(limits: MotionLimits, parameters: dict[str, float], margin: float = 0.9) -> MotionLimits:
+    """``limits`` tightened to ``margin`` times ArduCopter's GUIDED shaping limits, axis by axis,
+    where those are tighter: horizontal speed WPNAV_SPEED, vertical speed the slower of
+    WPNAV_SPEED_UP and _DN (one limit for both directions), acceleration WPNAV_ACCEL and
+    WPNAV_ACCEL_Z, jerk PSC_JERK_XY and PSC_JERK_Z. A parameter missing or not > 0 leaves its
+    limit alone. ArduCopter flies a reference beyond them late and then overshoots it."""
+    def bound(name: str, scale: float) -> float:
+        value = parameters.get(name, 0.0)
+        return margin * scale * value if value > 0.0 else math.inf
+
+    vertical_speed = min(bound("WPNAV_SPEED_UP", 0.01), bound("WPNAV_SPEED_DN", 0.01))
+    horizontal = {"max_velocity_m_s": bound("WPNAV_SPEED", 0.01), "max_acceleration_m_s2": bound("WPNAV_ACCEL", 0.01),
+                  "max_jerk_m_s3": bound("PSC_JERK_XY", 1.0)}
+    vertical = {"max_velocity_m_s": vertical_speed, "max_acceleration_m_s2": bound("WPNAV_ACCEL_Z", 0.01),
+                "max_jerk_m_s3": bound("PSC_JERK_Z", 1.0)}
+    changes = {}
+    for name in horizontal:
+        north, east, down = getattr(limits, name)
+        changes[name] = (min(north, horizontal[name]), min(east, horizontal[name]), min(down, vertical[name]))
+    return replace(limits, **changes)

@@ -29,7 +29,7 @@ import threading
 import time
 from array import array
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -39,7 +39,7 @@ from diffwam_exec.errors import CoreError
 from diffwam_exec.executor import MissionExecutor
 from diffwam_exec.frames import (CLOCK, DEVICE, MAVLINK, CapturedFrame, ClockFrames, DeviceFrames, FrameWatchdog,
                                  mavlink_capture_time, open_video_device)
-from diffwam_exec.geometry import CameraExtrinsic, Pose, StabilisedCamera
+from diffwam_exec.geometry import CameraExtrinsic, GimbalCamera, Pose, StabilisedCamera
 from diffwam_exec.mavlink_link import (
     ARDUPILOT,
     ATTITUDE_QUATERNION,
@@ -58,14 +58,21 @@ from diffwam_exec.mavlink_link import (
 from diffwam_exec.mission import MissionManager, RuleBasedRewriter
 from diffwam_exec.missions import describe, mission_stages, proposal_source
 from diffwam_exec.realtime import realtime_interpreter
-from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, NullRecorder, Recorder
+from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
 from diffwam_exec.report import summary_table
 from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
 from diffwam_exec.handoff import HandoffConfig
+from diffwam_exec.limits import ARDUPILOT_SHAPING_PARAMETERS, within_ardupilot_shaping
 from diffwam_exec.source_process import ProcessSourceWorker, SourceWorker
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
 
+
+AUTOPILOT_LIMIT_MARGIN = 0.9
+"""Plans stay within this fraction of an autopilot's own shaping limits (ArduCopter GUIDED)."""
+
+GROUND_CLEARANCE_M = 0.2
+"""No accepted plan goes closer to the ground than this (less where the landing hands over lower)."""
 
 MAX_CLOCK_SKEW = 0.02
 """An autopilot clock off the executor's by more than this fraction is flagged as an error."""
@@ -129,9 +136,12 @@ class MavlinkExecutor:
         self.out = out
         self.estimator = StateEstimator(EstimatorConfig(max_gap_s=config.link.telemetry_loss_s))
         camera = config.camera
-        self.extrinsic = (StabilisedCamera(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
-                          if camera.mount == "stabilised" else
-                          CameraExtrinsic.forward(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m))
+        if camera.mount == "gimbal":  # fed by the receive thread
+            self.extrinsic = GimbalCamera(camera.lever_arm_b_m)
+        elif camera.mount == "stabilised":
+            self.extrinsic = StabilisedCamera(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
+        else:
+            self.extrinsic = CameraExtrinsic.forward(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
         self.scheduler_config = SchedulerConfig(tick_period_s=1.0 / config.rates.setpoint_hz,
                                                 handoff=HandoffConfig(limits=config.limits))
         self.core: MissionExecutor | None = None
@@ -152,6 +162,8 @@ class MavlinkExecutor:
         self._ever_engaged = False
         self._interrupted = False
         self._skew_reported = 0.0
+        self.fitted_limits = config.limits  # [limits], tightened to the autopilot's own where it shapes
+        self._position_resets_seen = 0
         self.ground_down_m = 0.0            # NED down of the ground (HOME_POSITION z where the autopilot says)
         self._landing_handed_over = False   # MAV_CMD_NAV_LAND sent over the pad: the autopilot touches down
         self._t_land_request_s = -math.inf
@@ -220,6 +232,7 @@ class MavlinkExecutor:
             self.link.send_timesync()
             self._sleep(0.05)
         self._read_home()
+        self._fit_limits_to_autopilot()
         if info.kind == ARDUPILOT and link_cfg.takeoff_altitude_m > 0.0:
             code = self._ardupilot_takeoff(link_cfg.takeoff_altitude_m)
             if code != EXIT_OK:
@@ -435,6 +448,33 @@ class MavlinkExecutor:
 
         self._start_thread(land, "mavlink-land")
 
+    def _fit_limits_to_autopilot(self) -> None:
+        """ArduCopter's GUIDED shapes every setpoint with its own limits (WPNAV_ACCEL,
+        WPNAV_ACCEL_Z, PSC_JERK_XY / _Z, WPNAV_SPEED*): a reference beyond them is flown late and
+        then overshot (issue 21: 2.8 m/s against 2.0 m/s setpoints). The plans are therefore
+        made within ``AUTOPILOT_LIMIT_MARGIN`` of them where they are tighter than [limits].
+        PX4's offboard position control takes the setpoints as they are (no shaping)."""
+        if self.link.autopilot.kind != ARDUPILOT:
+            return
+        read = {}
+        for name in ARDUPILOT_SHAPING_PARAMETERS:
+            try:
+                read[name] = self.link.get_param(name, timeout_s=1.0)
+            except LinkError:
+                pass
+        if not read:
+            self._say("warning: ArduPilot's GUIDED limits (WPNAV_*, PSC_JERK_*) unread: planning with [limits] as set")
+            return
+        fitted = within_ardupilot_shaping(self.config.limits, read, AUTOPILOT_LIMIT_MARGIN)
+        if fitted != self.config.limits:
+            self.scheduler_config = replace(self.scheduler_config, handoff=replace(self.scheduler_config.handoff,
+                                                                                   limits=fitted))
+            self._say("limits fitted to ArduCopter's GUIDED shaping: velocity "
+                      + "/".join(f"{v:g}" for v in fitted.max_velocity_m_s) + " m/s, acceleration "
+                      + "/".join(f"{a:g}" for a in fitted.max_acceleration_m_s2) + " m/s^2, jerk "
+                      + "/".join(f"{j:g}" for j in fitted.max_jerk_m_s3) + " m/s^3 (north/east/down)")
+        self.fitted_limits = fitted
+
     def _read_home(self) -> None:
         """The ground's NED down from HOME_POSITION (missions put their heights above it); 0
         where the autopilot does not answer."""
@@ -451,6 +491,11 @@ class MavlinkExecutor:
                       f"down {self.ground_down_m:.2f} m")
         else:
             self._say("home: no HOME_POSITION answer; the ground is taken at NED down 0")
+        # No plan is accepted that goes lower than this over the ground (the landing hands over
+        # higher up); a proposal that would is rejected (below_floor) and the plan flown goes on.
+        clearance_m = min(GROUND_CLEARANCE_M, self.config.link.land_handover_height_m)
+        self.scheduler_config = replace(self.scheduler_config, handoff=replace(
+            self.scheduler_config.handoff, floor_down_m=self.ground_down_m - clearance_m))
 
     def _set_guid_timeout(self) -> None:
         """ArduPilot: GUID_TIMEOUT short before GUIDED, so that a dead executor's last setpoint
@@ -535,8 +580,8 @@ class MavlinkExecutor:
             yaw = Pose(history.at(history.span()[1])).yaw_ned if len(history) else 0.0
             with self._lock:
                 self.core.on_estimate_jump(now, estimate, yaw)
-            self._say("the position estimate jumped and stayed (EKF reset?): holding where the vehicle now is")
-            self.recorder.write(LINK, now, {"event": "estimate_jump", "resets": self.estimator.resets})
+            self._say("the autopilot's velocity estimate reset: braking from the new estimate, then holding")
+            self.recorder.write(LINK, now, {"event": "velocity_reset", "resets": self.estimator.resets})
         with self._lock:
             if engaged != self.core.engaged:
                 self.core.engaged = engaged
@@ -568,14 +613,28 @@ class MavlinkExecutor:
                 continue
             message, t_arrival = received
             kind = message.get_type()
-            if not self.link.from_autopilot(message) or not mavlink_time.synchronised:
+            if not mavlink_time.synchronised:
+                continue
+            if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":  # from the gimbal, a component of the vehicle
+                if isinstance(self.extrinsic, GimbalCamera) and self.link.from_vehicle(message):
+                    try:
+                        self.extrinsic.add(mavlink_time.to_executor_s(message.time_boot_ms * 1e-3), message.q,
+                                           message.flags)
+                    except CoreError:
+                        self.link.rejected["invalid_gimbal_attitude"] += 1
+                continue
+            if not self.link.from_autopilot(message):
                 continue
             if kind == "LOCAL_POSITION_NED":
                 cpu_start = time.thread_time()
                 t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
-                if self.estimator.update_position_velocity(t_s, (message.x, message.y, message.z),
-                                                           (message.vx, message.vy, message.vz), t_arrival):
+                p_ned, v_ned = (message.x, message.y, message.z), (message.vx, message.vy, message.vz)
+                self.recorder.write(TELEMETRY, t_s, {"t_autopilot_s": message.time_boot_ms * 1e-3,
+                                                     "t_arrival_s": t_arrival, "p_ned": p_ned, "v_ned": v_ned})
+                if self.estimator.update_position_velocity(t_s, p_ned, v_ned, t_arrival):
                     self._t_last_position_s = t_arrival
+                    if self.estimator.position_resets != self._position_resets_seen:
+                        self._on_position_reset(t_s)
                     self._feed_core(t_s)
                 self.stats.estimate_work_s.append(time.thread_time() - cpu_start)
             elif kind == "ATTITUDE_QUATERNION":
@@ -586,6 +645,19 @@ class MavlinkExecutor:
                 if t_capture is not None:
                     self._frames.append(CapturedFrame(t_capture, MAVLINK))
                     self.frames_received += 1
+
+    def _on_position_reset(self, t_s: float) -> None:
+        """The autopilot's EKF moved its local frame (``StateEstimator``): from this message on
+        the estimate is taken in the executor's unchanged frame, and the link adds the new
+        offset to every setpoint, so that the plan, the pose history and the mission's targets
+        stay where they are, and the autopilot sees no step in its tracking error."""
+        self._position_resets_seen = self.estimator.position_resets
+        offset = tuple(float(x) for x in self.estimator.frame_offset_ned)
+        self.link.setpoint_offset_ned = offset  # one assignment: the next tick sends with it
+        delta = self.estimator.reset_log[-1].delta_p_ned
+        self.recorder.write(LINK, t_s, {"event": "position_reset", "delta_p_ned": delta, "frame_offset_ned": offset})
+        self._say(f"the autopilot's position estimate reset by ({', '.join(f'{d:+.2f}' for d in delta)}) m: "
+                  "the flight goes on in the executor's frame, setpoints offset to the autopilot's")
 
     def _feed_core(self, t_s: float) -> None:
         estimate = self.estimator.estimate()

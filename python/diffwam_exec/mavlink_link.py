@@ -68,6 +68,8 @@ ATTITUDE_QUATERNION = 31
 ODOMETRY = 331
 CAMERA_TRIGGER = 112
 EXTENDED_SYS_STATE = 245
+VEHICLE_COMPONENT_MESSAGES = frozenset({"GIMBAL_DEVICE_ATTITUDE_STATUS"})
+"""Messages heard from any component of the autopilot's vehicle, not only the autopilot."""
 HOME_POSITION = 242
 
 # EXTENDED_SYS_STATE.landed_state
@@ -207,9 +209,9 @@ class TimeMapping:
     From TIMESYNC round trips, each sample's offset is (t_send + t_receive) / 2 - t_autopilot,
     exact when the two legs take equally long. Only samples whose round trip is close to the
     shortest in the window count (the least queueing); with at least ``min_fit_span_s`` of
-    them, offset and skew are a least-squares line through them, else the offset is the
-    shortest round trip's among the latest ``recent`` samples (older ones would carry the
-    drift). Without TIMESYNC answers, it falls back to the telemetry fit: arrival - stamp,
+    them, offset and skew are a least-squares line through them, else the offset is the newest
+    sample's among the latest ``recent`` whose round trip is near their shortest (an older one
+    would carry the drift since). Without TIMESYNC answers, it falls back to the telemetry fit: arrival - stamp,
     whose lower envelope (the minimum of each second) is the offset plus the shortest one-way
     delay (so the estimate errs late by that delay, a fraction of a ms on loopback or a wired
     link), fitted the same way. The mapping in use is one tuple, replaced whole by the adds (the
@@ -245,8 +247,7 @@ class TimeMapping:
             samples = [s for s in self._timesync if s[0] >= t_autopilot_s - self.fit_window_s]
             shortest = min(s[1] for s in samples)
             good = [(t, offset) for t, rtt, offset in samples if rtt <= 1.5 * shortest + 1e-3]
-            recent = list(self._timesync)[-self.recent:]
-            self._map = self._fit(good, min(recent, key=lambda s: s[1])[::2])
+            self._map = self._fit(good, self._newest_good(list(self._timesync)[-self.recent:], 1)[::2])
 
     def add_arrival(self, t_arrival_s: float, t_autopilot_s: float) -> None:
         if not math.isfinite(t_autopilot_s):
@@ -261,8 +262,15 @@ class TimeMapping:
             for old in sorted(self._envelope)[:len(self._envelope) - int(self.fit_window_s)]:
                 del self._envelope[old]
         if not self._timesync:
-            recent = list(self._arrivals)[-8 * self.recent:]
-            self._map = self._fit(sorted(self._envelope.values()), min(recent, key=lambda s: s[1]))
+            self._map = self._fit(sorted(self._envelope.values()), min(list(self._arrivals)[-8 * self.recent:],
+                                                                       key=lambda s: s[1]))
+
+    @staticmethod
+    def _newest_good(samples: list, quality: int) -> tuple:
+        """The newest of ``samples`` whose ``quality`` field (a round trip) is near the least:
+        before the rate is known, an older sample carries the drift since it was taken."""
+        least = min(sample[quality] for sample in samples)
+        return [sample for sample in samples if sample[quality] <= 1.5 * least + 1e-3][-1]
 
     def _fit(self, samples: list[tuple[float, float]], fallback: tuple[float, float]) -> tuple[float, float, float]:
         """(t_ref, offset at t_ref, skew): the least-squares line offset(t) through ``samples``
@@ -353,6 +361,9 @@ class AutopilotLink:
         self._send_lock = threading.Lock()
         self._encoder = SetpointFrameEncoder(system_id, component_id)
         self._prepared: PreparedSetpoint | None = None  # the next tick's frame, made ahead
+        # Autopilot local frame - executor frame (m, NED), set after the autopilot's EKF reset its
+        # position (StateEstimator): added to every reference setpoint sent. None: no offset.
+        self.setpoint_offset_ned: tuple[float, float, float] | None = None
         # The core writes unsigned MAVLink 2 frames only.
         self._core_frames = core_frames and signing_key is None and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
         self._warmer = SendPathWarmer(self.connection.port) if udp and self._core_frames else None
@@ -391,18 +402,29 @@ class AutopilotLink:
     def send_reference_setpoint(self, t_s: float, reference: Reference):
         """The control tick's send: ``reference`` sampled at executor time ``t_s`` (inside its
         span) and sent as ``send_setpoint`` would, sampled and framed in one core call (or the
-        frame ``prepare_reference_setpoint`` made for this very send). Returns the sample sent
-        (``Reference.evaluate``'s layout), a buffer that the next call overwrites."""
+        frame ``prepare_reference_setpoint`` made for this very send). ``setpoint_offset_ned``,
+        when set, is added to the position sent. Returns the sample (``Reference.evaluate``'s
+        layout, in the executor's frame), a buffer that the next call overwrites."""
         target = self._target()
         encoder = self._encoder
         prepared, self._prepared = self._prepared, None
-        if not self._core_frames:
-            encoder.sample[:] = reference.evaluate(t_s)
-            sample = encoder.sample
-            self.send_setpoint(t_s, sample[0:3], sample[3:6], sample[6:9], sample[12])
-            return sample
-        connection = self.connection
-        mav = connection.mav
+        offset = self.setpoint_offset_ned
+        if not self._core_frames or offset is not None:
+            # Sampled, offset into the autopilot's frame, framed (pymavlink's encoder where the
+            # core does not frame): rare (a signed link, or after an EKF reset), so not warmed.
+            sample = reference.evaluate(t_s)
+            shifted = sample.copy()
+            if offset is not None:
+                shifted[0:3] += offset
+            if not self._core_frames:
+                self.send_setpoint(t_s, shifted[0:3], shifted[3:6], shifted[6:9], shifted[12])
+            else:
+                with self._send_lock:
+                    self._write(encoder.sample_frame(shifted, self._boot_ms(t_s), self.connection.mav.seq,
+                                                     target.system_id, target.component_id))
+            encoder.sample[:] = sample  # returned in the executor's frame, as without an offset
+            return encoder.sample
+        mav = self.connection.mav
         time_boot_ms = self._boot_ms(t_s)
         with self._send_lock:  # the sequence number is shared with pymavlink's own sends
             if prepared is not None and prepared.matches(reference, t_s, time_boot_ms, mav.seq, target):
@@ -410,11 +432,17 @@ class AutopilotLink:
             else:  # not prepared, another send took its sequence number, or the time mapping moved
                 frame = encoder.reference_frame(reference, t_s, time_boot_ms, mav.seq, target.system_id,
                                                 target.component_id)
-            connection.write(frame)
-            mav.seq = (mav.seq + 1) % 256
-            mav.total_packets_sent += 1
-            mav.total_bytes_sent += len(frame)
+            self._write(frame)
         return encoder.sample
+
+    def _write(self, frame: bytes) -> None:
+        """A frame made with the connection's next sequence number, written with pymavlink's
+        transport and counted as pymavlink counts its own sends. Call under ``_send_lock``."""
+        mav = self.connection.mav
+        self.connection.write(frame)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(frame)
 
     def prepare_reference_setpoint(self, t_s: float, reference: Reference) -> None:
         """``send_reference_setpoint``'s work without the send (nothing is written or counted),
@@ -426,7 +454,7 @@ class AutopilotLink:
         thread that sends the ticks: it uses their buffers."""
         self._prepared = None
         target = self.autopilot
-        if target is None or not self._core_frames:
+        if target is None or not self._core_frames or self.setpoint_offset_ned is not None:
             return
         seq = self.connection.mav.seq
         time_boot_ms = self._boot_ms(t_s)
@@ -450,17 +478,23 @@ class AutopilotLink:
             t_sent = self.clock.now_s()
             self._send(self.connection.mav.command_long_send, target.system_id, target.component_id, command,
                        confirmation, *p)
-            deadline = t_sent + timeout_s / (retries + 1)
-            with self._ack_event:
-                while True:
-                    ack = self._acks.get(command)
-                    if ack is not None and ack[1] >= t_sent:
-                        return ack[0]
-                    remaining = deadline - self.clock.now_s()
-                    if remaining <= 0:
-                        break
-                    self._ack_event.wait(min(remaining, 0.05))
+            result = self._await_answer(self._acks, command, t_sent, t_sent + timeout_s / (retries + 1))
+            if result is not None:
+                return result
         raise CommandRejectedError(f"command {command} not acknowledged within {timeout_s} s")
+
+    def _await_answer(self, answers: dict, key, t_sent_s: float, deadline_s: float):
+        """The value that the receive thread put in ``answers[key]`` (as (value, t)) after
+        ``t_sent_s``, waiting until ``deadline_s`` (clock time); None if none came."""
+        with self._ack_event:
+            while True:
+                answer = answers.get(key)
+                if answer is not None and answer[1] >= t_sent_s:
+                    return answer[0]
+                remaining = deadline_s - self.clock.now_s()
+                if remaining <= 0:
+                    return None
+                self._ack_event.wait(min(remaining, 0.05))
 
     def command_ok(self, command: int, params=(0, 0, 0, 0, 0, 0, 0), what: str = "", timeout_s: float = 3.0) -> None:
         result = self.command(command, params, timeout_s)
@@ -517,16 +551,9 @@ class AutopilotLink:
             else:
                 self._send(self.connection.mav.param_set_send, target.system_id, target.component_id, name.encode(),
                            value, mavlink.MAV_PARAM_TYPE_REAL32)
-            deadline = t_sent + timeout_s / tries
-            with self._ack_event:
-                while True:
-                    got = self._params.get(name)
-                    if got is not None and got[1] >= t_sent:
-                        return got[0]
-                    remaining = deadline - self.clock.now_s()
-                    if remaining <= 0:
-                        break
-                    self._ack_event.wait(min(remaining, 0.05))
+            got = self._await_answer(self._params, name, t_sent, t_sent + timeout_s / tries)
+            if got is not None:
+                return got
         raise LinkError(f"parameter {name}: no answer within {timeout_s} s")
 
     # -- receiving -----------------------------------------------------------------------------------
@@ -617,12 +644,24 @@ class AutopilotLink:
             return source in self.allowed_ids
         return source == (self.autopilot.system_id, self.autopilot.component_id)
 
+    def from_vehicle(self, message) -> bool:
+        """Whether ``message`` comes from a component of the autopilot's vehicle (its gimbal, its
+        camera): the autopilot's system id, any component, or an allowed pair."""
+        if self.autopilot is None:
+            return False
+        if self.allowed_ids:
+            return (message.get_srcSystem(), message.get_srcComponent()) in self.allowed_ids
+        return message.get_srcSystem() == self.autopilot.system_id
+
     def _allowed(self, message) -> bool:
         """Before the autopilot is known, any sender may be heard (its heartbeat picks the
-        autopilot, from the allowlist if there is one); after, only the autopilot."""
+        autopilot, from the allowlist if there is one); after, only the autopilot, and the
+        vehicle's gimbal for its attitude."""
         source = (message.get_srcSystem(), message.get_srcComponent())
         if self.autopilot is None:
             return not self.allowed_ids or source in self.allowed_ids
+        if message.get_type() in VEHICLE_COMPONENT_MESSAGES:
+            return self.from_vehicle(message)
         return self.from_autopilot(message)
 
     def _on_heartbeat(self, message, now: float) -> None:

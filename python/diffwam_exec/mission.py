@@ -59,7 +59,7 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     NotRotationError,
 )
-from diffwam_exec.sources import DOWN_C, MANEUVERS, Condition, ParamValue, ProposalResult, ProposalSource
+from diffwam_exec.sources import CLIMB_M, DOWN_C, MANEUVERS, Condition, ParamValue, ProposalResult, ProposalSource
 
 ROTATION_TOLERANCE = 1e-6
 """Largest |R^T R - I| entry and |det R - 1| accepted in a capture pose T_w_c."""
@@ -265,6 +265,12 @@ class _AngleTracker:
         self.previous = angle
         return math.floor((self.net_rad + self.config.angle_tolerance_rad) / self.unit_rad)
 
+    def remaining(self, repetitions: int, _p: np.ndarray) -> dict[str, float]:
+        """What is left of a rotation in place, for the next proposal: ``angle_rad``."""
+        if self.centre is not None:
+            return {}
+        return {"angle_rad": max(_MIN_REMAINING, repetitions * self.unit_rad - self.net_rad)}
+
 
 class _DistanceTracker:
     """Displacement from the activation position along a direction fixed at activation."""
@@ -281,11 +287,23 @@ class _DistanceTracker:
         else:
             self.axis = np.array([0.0, 0.0, -1.0 if stage.maneuver == "ascend" else 1.0])
 
+    def remaining(self, repetitions: int, p: np.ndarray) -> dict[str, float]:
+        """What is left of the stage's distance from ``p``, for the next proposal: ``distance_m``
+        (so that a leg's proposals brake to a stop at its end instead of each flying the whole
+        distance again from where it was captured)."""
+        if self.altitude_m is not None or self.unit_m is None:
+            return {}
+        return {"distance_m": max(_MIN_REMAINING, repetitions * self.unit_m - float((p - self.start) @ self.axis))}
+
     def step(self, p: np.ndarray, _yaw_rad: float) -> int:
         if self.altitude_m is not None:
             # Altitude above the NED origin is -z; the axis sign picks "at least" or "at most".
             return int(-self.axis[2] * (-p[2] - self.altitude_m) >= -self.tolerance_m)
         return math.floor((float((p - self.start) @ self.axis) + self.tolerance_m) / self.unit_m)
+
+
+_MIN_REMAINING = 0.01
+"""The least distance (m) or angle (rad) a proposal is asked for (the maneuvers want > 0)."""
 
 
 class _PassTracker:
@@ -378,6 +396,7 @@ class MissionManager:
         self._tracker: _AngleTracker | _DistanceTracker | _PassTracker | _ReachTracker | None = None
         self._t_last_s: float | None = None
         self._history: list[StageCompletion] = []
+        self.start_ned: np.ndarray | None = None  # the first sample's position: the cruise altitude is its
 
     @property
     def active_index(self) -> int:
@@ -407,6 +426,17 @@ class MissionManager:
         """Completed stages in order, with the times that completed them."""
         return tuple(self._history)
 
+    def remaining(self, p_ned) -> dict[str, float]:
+        """The active stage's parameters that say how much of it is left, seen from ``p_ned``
+        (world NED): ``distance_m`` of a forward, lateral, ascend or descend stage given by
+        distance, ``angle_rad`` of a rotation in place; empty for other stages, or before the
+        stage's first sample."""
+        stage = self.active_stage
+        remaining = getattr(self._tracker, "remaining", None)
+        if stage is None or remaining is None:
+            return {}
+        return remaining(stage.repetitions, np.asarray(p_ned, dtype=np.float64))
+
     def update(self, t_s: float, p_ned, yaw_rad: float) -> tuple[StageCompletion, ...]:
         """Feed one executed sample: time ``t_s`` (s, strictly increasing), position ``p_ned``
         (3,) world NED metres, yaw ``yaw_rad`` (NED, rad). Returns the stage completed by this
@@ -421,6 +451,8 @@ class MissionManager:
         if self._t_last_s is not None and t_s <= self._t_last_s:
             raise NotIncreasingError(f"sample time {t_s} s is not after the previous {self._t_last_s} s")
         self._t_last_s = t_s
+        if self.start_ned is None:
+            self.start_ned = p
         stage = self.active_stage
         if stage is None:
             return ()
@@ -481,8 +513,9 @@ class PromptRewriter(Protocol):
 class RuleBasedRewriter:
     """The active stage as a Condition: its maneuver and parameters, ``target_w`` replaced by
     ``target_c`` (capture camera frame RDF, metres), ``repetitions_remaining`` added, and the
-    mission id and stage index attached. Target identity, side, distance, altitude and direction
-    are copied unchanged. The image and history are not needed by the rules.
+    mission id and stage index attached. Target identity, side, altitude and direction are copied
+    unchanged; ``distance_m`` and a rotation's ``angle_rad`` become what is left of the stage
+    (``MissionManager.remaining``). The image and history are not needed by the rules.
 
     ``land_handover_height_m`` > 0: a ``land`` stage's proposals aim that far above the pad, not
     at it: the autopilot does the touchdown (the MAVLink executor hands over with
@@ -500,7 +533,8 @@ class RuleBasedRewriter:
         if stage is None:
             raise EmptyError(f"mission {mission.mission_id!r} is complete: there is no stage to rewrite")
         params: dict[str, ParamValue] = {key: value for key, value in stage.params.items() if key != "target_w"}
-        R_w_c = _check_camera_pose(T_w_c)[:3, :3]
+        T_w_c = _check_camera_pose(T_w_c)
+        R_w_c = T_w_c[:3, :3]
         if stage.target_w is not None:
             target_w = np.array(stage.target_w, dtype=np.float64)
             if stage.maneuver == "land":
@@ -509,6 +543,11 @@ class RuleBasedRewriter:
         # Where gravity points in the capture image (what a model reads from the horizon).
         params[DOWN_C] = tuple(float(v) for v in R_w_c[2, :])
         params[REPETITIONS_REMAINING] = float(mission.repetitions_remaining)
+        # What is left of the stage from where the image was taken: a leg's proposals end at
+        # the leg's end, a turn's at its angle (not the whole distance or angle every time).
+        params.update(mission.remaining(T_w_c[:3, 3]))
+        if mission.start_ned is not None:  # the cruise altitude is the mission's start altitude
+            params[CLIMB_M] = float(T_w_c[2, 3] - mission.start_ned[2])
         return Condition(stage.maneuver, params, mission.mission_id, mission.active_index)
 
 
@@ -518,7 +557,7 @@ def scripted_condition(condition: Condition) -> Condition:
     since a scripted orbit takes one of the two and its radius is the current distance."""
     if condition.maneuver not in MANEUVERS:
         raise InvalidArgumentError(f"unknown maneuver {condition.maneuver!r}; known: {sorted(MANEUVERS)}")
-    accepted = set(MANEUVERS[condition.maneuver].parameters) | {DOWN_C}
+    accepted = set(MANEUVERS[condition.maneuver].parameters) | {DOWN_C, CLIMB_M}
     if condition.maneuver in _ORBIT_KINDS and "target_c" in condition.params:
         accepted.discard("radius_m")
     params = {key: value for key, value in condition.params.items() if key in accepted}

@@ -28,9 +28,10 @@ FALLBACK = "fallback"        # fallback entered or left
 STAGE = "stage"              # a mission stage verified complete / the mission complete
 SETPOINT = "setpoint"        # a setpoint sent to the autopilot
 ESTIMATE = "estimate"        # a state estimate received / formed
+TELEMETRY = "telemetry"      # a position message as received (autopilot frame and stamp, arrival): for replay
 LINK = "link"                # link events: heartbeat, mode, loss, restore
 SUMMARY = "summary"          # the executor's flight summary, when the flight ends
-CHANNELS = (CONFIG, REQUEST, LAUNCH, PROPOSAL, PLAN, FALLBACK, STAGE, SETPOINT, ESTIMATE, LINK, SUMMARY)
+CHANNELS = (CONFIG, REQUEST, LAUNCH, PROPOSAL, PLAN, FALLBACK, STAGE, SETPOINT, ESTIMATE, TELEMETRY, LINK, SUMMARY)
 
 
 def to_json_compatible(value: object) -> object:

@@ -221,6 +221,11 @@ class VehicleConfig:
     velocity_noise_m_s: float = 0.01
     seed: int = 0
     """Seed of the telemetry noise."""
+    position_reset_at_s: float = math.inf
+    """When the vehicle's EKF resets its local frame (vehicle clock, s; inf: never): from then on
+    it reports positions ``position_reset_ned`` away from before, and reads the position of
+    setpoints in that moved frame, as PX4 and ArduPilot do after a reset."""
+    position_reset_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
     tilt: bool = False
     """Report roll and pitch from the direction of the thrust (acceleration minus gravity). Off by
     default: the attitude is reported level with the vehicle's yaw, because the executor's
@@ -690,6 +695,7 @@ class SimulatedVehicle:
         self._preflight_timer_s: Optional[float] = None
         self._setpoint_system = self.config.setpoint_system
         self._counts = {"received": 0, "accepted": 0}
+        self._parameters = self._persona_parameters()
         self._rejected: dict[str, int] = {}
         self._setpoint_log: deque = deque(maxlen=self.config.setpoint_log_size)
         self._frames: deque = deque(maxlen=self.config.frame_log_size)
@@ -873,16 +879,51 @@ class SimulatedVehicle:
             return self._mode == "OFFBOARD"
         return self._mode == "GUIDED" and (self._takeoff is not None or self._guided_flying)
 
+    def _persona_parameters(self) -> dict[str, tuple[float, bool]]:
+        """The parameters the persona answers PARAM_REQUEST_READ / PARAM_SET for, as (value,
+        writable): its failsafe timeout, and on ArduCopter the limits its GUIDED input shaping
+        uses (WPNAV_* in cm/s and cm/s^2, PSC_JERK_* in m/s^3), here the vehicle's own."""
+        cfg = self.config
+        if self._persona.name == "px4":
+            return {"COM_OF_LOSS_T": (cfg.offboard_loss_timeout_s, True)}
+        return {"GUID_TIMEOUT": (cfg.guided_timeout_s, True),
+                "WPNAV_ACCEL": (100.0 * min(cfg.max_acceleration_m_s2[:2]), False),
+                "WPNAV_ACCEL_Z": (100.0 * cfg.max_acceleration_m_s2[2], False),
+                "PSC_JERK_XY": (min(cfg.max_jerk_m_s3[:2]), False), "PSC_JERK_Z": (cfg.max_jerk_m_s3[2], False),
+                "WPNAV_SPEED": (100.0 * min(cfg.max_velocity_m_s[:2]), False),
+                "WPNAV_SPEED_UP": (100.0 * cfg.max_velocity_m_s[2], False),
+                "WPNAV_SPEED_DN": (100.0 * cfg.max_velocity_m_s[2], False)}
+
+    def parameter(self, name: str) -> float:
+        """A parameter's current value (as PARAM_SET left it)."""
+        return self._parameters[name][0]
+
+    def _handle_parameter(self, msg) -> None:
+        """PARAM_REQUEST_READ by name, or PARAM_SET of a writable one, answered with PARAM_VALUE;
+        a name the persona does not have gets no answer, as on the autopilots."""
+        if not self._addressed_to_me(msg.target_system, msg.target_component):
+            return
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        name = name.rstrip("\x00")
+        known = self._parameters.get(name)
+        if known is None:
+            return
+        if msg.get_type() == "PARAM_SET" and known[1] and math.isfinite(msg.param_value) and msg.param_value > 0:
+            self._parameters[name] = known = (float(msg.param_value), True)
+        names = list(self._parameters)
+        self.conn.mav.param_value_send(name.encode(), known[0], mavlink.MAV_PARAM_TYPE_REAL32, len(names),
+                                       names.index(name))
+
     def _supervise(self, t: float) -> None:
         """The autopilots' timers: offboard loss, guided timeout, take-off done, auto-disarm."""
         cfg = self.config
         if self._persona.name == "px4":
-            if self._mode == "OFFBOARD" and self._armed and t - self._last_setpoint_rx > cfg.offboard_loss_timeout_s:
+            if self._mode == "OFFBOARD" and self._armed and t - self._last_setpoint_rx > self.parameter("COM_OF_LOSS_T"):
                 self._set_mode("POSCTL", t)
                 self._statustext(mavlink.MAV_SEVERITY_WARNING, "Failsafe: offboard signal lost, Position mode")
         elif self._mode == "GUIDED" and self._active is not None:
             has_motion = any(v is not None for v in self._active.velocity + self._active.acceleration)
-            if has_motion and t - self._active_t > cfg.guided_timeout_s:
+            if has_motion and t - self._active_t > self.parameter("GUID_TIMEOUT"):
                 self._active = None
                 self._start_hold()
         if self._takeoff is not None:
@@ -1057,6 +1098,8 @@ class SimulatedVehicle:
         elif kind == "SET_MODE":
             if msg.target_system in (0, self.config.system_id):
                 self._handle_set_mode(msg, now)
+        elif kind in ("PARAM_REQUEST_READ", "PARAM_SET"):
+            self._handle_parameter(msg)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.conn.mav.timesync_send(int(round((now - self._boot_s) * 1e9)), msg.ts1)
@@ -1110,7 +1153,7 @@ class SimulatedVehicle:
                 kind = self._persona.kind(self._mode)
                 if kind == _LAND or not self._dyn.on_ground:
                     return self._persona.refused
-                if self._mode == "OFFBOARD" and now - self._last_setpoint_rx > self.config.offboard_loss_timeout_s:
+                if self._mode == "OFFBOARD" and now - self._last_setpoint_rx > self.parameter("COM_OF_LOSS_T"):
                     return self._persona.refused
             self._armed = True
             self._preflight_timer_s = now if self._dyn.on_ground else None
@@ -1198,6 +1241,9 @@ class SimulatedVehicle:
             else:
                 read.append(tuple(None if mask & b else float(v) for v, b in zip(values, group_bits)))
         position, velocity, acceleration = read
+        if position[0] is not None or position[1] is not None or position[2] is not None:
+            offset = self._local_frame_offset(self._t)  # a setpoint is in the vehicle's own local frame
+            position = tuple(None if x is None else x - d for x, d in zip(position, offset))
         yaw = None if mask & MASK_YAW else float(msg.yaw)
         yaw_rate = None if mask & MASK_YAW_RATE else float(msg.yaw_rate)
         present = [v for v in (*position, *velocity, *acceleration, yaw, yaw_rate) if v is not None]
@@ -1287,8 +1333,13 @@ class SimulatedVehicle:
         self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, self._persona.autopilot, base,
                                      self._persona.custom_mode(self._mode), status)
 
+    def _local_frame_offset(self, t: float) -> np.ndarray:
+        """Reported local frame - true frame (m, NED): non-zero after the simulated EKF reset."""
+        return np.asarray(self.config.position_reset_ned, dtype=float) if t >= self.config.position_reset_at_s \
+            else np.zeros(3)
+
     def _send_local_position(self, t: float) -> None:
-        p = self._noisy(self._dyn.p, self.config.position_noise_m)
+        p = self._noisy(self._dyn.p + self._local_frame_offset(t), self.config.position_noise_m)
         v = self._noisy(self._dyn.v, self.config.velocity_noise_m_s)
         self.conn.mav.local_position_ned_send(self._boot_ms(t), *p, *v)
 
@@ -1308,7 +1359,7 @@ class SimulatedVehicle:
         position is NED but the velocity is in the body FRD frame (rotated by the attitude), as
         PX4 sends it; the covariances' diagonals carry the noise variances."""
         q, rates = self._attitude()
-        p = self._noisy(self._dyn.p, self.config.position_noise_m)
+        p = self._noisy(self._dyn.p + self._local_frame_offset(t), self.config.position_noise_m)
         v_ned = np.array(self._noisy(self._dyn.v, self.config.velocity_noise_m_s))
         w, x, y, z = q
         rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -1393,6 +1444,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="telemetry velocity noise sigma, m/s (default %(default)s)")
     parser.add_argument("--seed", type=int, default=defaults.seed, help="noise seed (default %(default)s)")
     parser.add_argument("--tilt", action="store_true", help="report roll/pitch from the acceleration")
+    parser.add_argument("--position-reset", metavar="T,DN,DE,DD",
+                        help="simulate an EKF reset at vehicle time T (s): the local frame moves by (DN, DE, DD) m")
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
     parser.add_argument("--require-signing", action="store_true", help="with --signing-key: drop unsigned messages")
     parser.add_argument("--offboard-loss-timeout", type=float, default=defaults.offboard_loss_timeout_s,
@@ -1402,6 +1455,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--auto-disarm", type=float, default=defaults.auto_disarm_s,
                         help="disarm this long after touchdown, s (default %(default)s)")
     return parser
+
+
+def _position_reset(text: Optional[str]) -> dict:
+    """``--position-reset T,DN,DE,DD`` as VehicleConfig keywords."""
+    if text is None:
+        return {}
+    try:
+        t, *delta = (float(x) for x in text.split(","))
+    except ValueError:
+        raise InvalidArgumentError(f"--position-reset must be T,DN,DE,DD (numbers), got {text!r}") from None
+    if len(delta) != 3 or not all(math.isfinite(x) for x in (t, *delta)):
+        raise InvalidArgumentError(f"--position-reset must be T,DN,DE,DD (finite numbers), got {text!r}")
+    return {"position_reset_at_s": t, "position_reset_ned": tuple(delta)}
 
 
 def main(argv: Optional[list[str]] = None) -> int:
@@ -1418,6 +1484,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             odometry_rate_hz=args.odometry_rate, camera_rate_hz=args.camera_rate, latency_s=args.latency,
             position_noise_m=args.position_noise, velocity_noise_m_s=args.velocity_noise, seed=args.seed,
             tilt=args.tilt, offboard_loss_timeout_s=args.offboard_loss_timeout,
+            **_position_reset(args.position_reset),
             guided_timeout_s=args.guided_timeout, auto_disarm_s=args.auto_disarm,
             signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
             require_signing=args.require_signing)

@@ -56,6 +56,19 @@ DOWN_C = "down_c"
 camera frame, which a model reads from the horizon in the image. The rewriter sets it from the
 capture pose; the scripted source composes its maneuvers level in the world with it."""
 
+CLIMB_M = "climb_m"
+"""Condition parameter: how far (m) the mission's cruise altitude is above the capture camera,
+which a model flying at a commanded height sees from the ground. The scripted source's level
+maneuvers close it smoothly within ``ALTITUDE_RECOVERY_S``, so that model errors in height do
+not add up from one proposal to the next."""
+
+ALTITUDE_RECOVERY_S = 2.0
+"""How long (s) the scripted source's level maneuvers take to close ``CLIMB_M``."""
+
+_HOLDS_ALTITUDE = frozenset({"forward", "lateral", "rotate_in_place", "forward_turn", "orbit", "half_orbit",
+                             "s_shape", "pass_object"})
+"""The maneuvers that fly level at the cruise altitude (``CLIMB_M`` applies to them)."""
+
 
 def inference_critical_path_s(stage_timings_s: Mapping[str, float]) -> float:
     """``max(rewrite + conditioning + backbone, geometry) + head`` in seconds: the source's part of
@@ -754,6 +767,8 @@ class ScriptedSource:
         imperfect = self.imperfections
         params = dict(condition.params)
         R_c_g = level_frame(params.pop(DOWN_C)) if DOWN_C in params else np.eye(3)
+        climb_m = float(params.pop(CLIMB_M, 0.0)) if condition.maneuver in _HOLDS_ALTITUDE else 0.0
+        params.pop(CLIMB_M, None)
         level = Condition(condition.maneuver, params, condition.mission_id, condition.stage_index)
         shift_g = imperfect.disagreement_m * np.array([math.sin(heading_rad), 0.0, math.cos(heading_rad)])
         target_g = nominal_target_c(level)
@@ -765,6 +780,9 @@ class ScriptedSource:
         if target_g is None:
             translation += u * shift_g
         translation += imperfect.noise_std_m * (u * noise[0] + np.sin(np.pi * u) * noise[1])
+        # Back to the cruise altitude within ALTITUDE_RECOVERY_S (G's y is down): soon enough that
+        # the part flown before the next handoff already corrects most of it.
+        translation[:, 1] -= climb_m * _smootherstep(self.delta_s / ALTITUDE_RECOVERY_S)
         # C0_T_Ck = C_T_G . G0_T_Gk . G_T_C: the camera keeps its tilt against its level frame.
         poses[:, :3, 3] = translation @ R_c_g.T
         poses[:, :3, :3] = R_c_g @ poses[:, :3, :3] @ R_c_g.T

@@ -13,7 +13,26 @@ silently dropped:
 * ``stale``: older than ``max_latency_s`` when it arrived (or stamped in the future);
 * a gap of more than ``max_gap_s`` between accepted measurements is an **estimate loss**: it is
   counted, reported by ``estimate_lost(now)``, and the filter restarts from the next
-  measurement instead of predicting across the gap.
+  measurement instead of predicting across the gap;
+* ``jump``: a measurement that is not kinematically consistent with the previous one (its
+  position differs from the previous position carried forward by the two measured velocities,
+  or its velocity changed faster than any multirotor accelerates). A jump that the following
+  ``jump_confirm_count`` measurements agree with is the autopilot's EKF resetting its local
+  frame (``Reset``); one they disagree with was an outlier and is dropped.
+
+Why that test and not the filter's innovation: the autopilot's EKF moves its position output
+smoothly however hard the vehicle manoeuvres, and the measured velocities already say how far it
+moved between two messages (to millimetres at 50 Hz), while the constant-acceleration model's
+prediction errs by the unmodelled acceleration. An innovation gate tight enough to see a 0.3 m
+reset fired on hard handoffs of a real PX4 (issue 21: four false "jumps" in 14 s).
+
+A position reset moves the autopilot's local frame, not the vehicle. The estimator keeps the
+executor's world frame continuous instead: measurements are taken in it as ``p - frame_offset_ned``
+(the sum of the resets so far), so the estimate, the pose history, the committed plan and the
+mission's targets never jump; the link adds the offset back to the setpoints it sends
+(``AutopilotLink.setpoint_offset_ned``), so the autopilot's tracking error stays continuous. A
+velocity reset has no such frame; it restarts the filter (counted in ``resets``), and the
+executor brakes from the new estimate.
 
 Times are seconds on the executor's clock (autopilot stamps already mapped onto it).
 """
@@ -46,13 +65,25 @@ class EstimatorConfig:
     attitude_max_age_s: float = 0.05     # attitude this close to a position sample forms a pose
     history_capacity: int = 4096
     history_tolerance_s: float = 0.02
-    innovation_gate: float = 40.0        # Mahalanobis d^2 of a p, v measurement beyond which it is a jump
-    jump_reset_count: int = 5            # this many jumps in a row: the source moved (EKF reset): restart
+    position_jump_m: float = 0.3         # position off the previous one carried by the velocities: a jump
+    velocity_jump_m_s: float = 0.5       # velocity change beyond max_acceleration_m_s2 * dt plus this: a jump
+    max_acceleration_m_s2: float = 15.0  # more than a multirotor does
+    jump_confirm_count: int = 3          # this many measurements agreeing with a jump: a reset (else an outlier)
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
-            if not np.isfinite(value) or value < 0 or (value == 0 and name not in ("max_future_s",)):
+            if not np.isfinite(value) or value < 0 or (value == 0 and name not in ("max_future_s", "jump_confirm_count")):
                 raise ValueError(f"EstimatorConfig.{name} must be finite and > 0, got {value}")
+
+
+@dataclass(frozen=True)
+class Reset:
+    """The autopilot's estimate reset at ``t_s``: its position jumped by ``delta_p_ned`` (m)
+    and its velocity by ``delta_v_ned`` (m/s), in its own local frame."""
+
+    t_s: float
+    delta_p_ned: np.ndarray
+    delta_v_ned: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -86,8 +117,12 @@ class StateEstimator:
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
         self.estimate_losses = 0
-        self.resets = 0                      # restarts after a persistent jump (an EKF reset upstream)
-        self._jumps_in_a_row = 0
+        self.resets = 0                      # velocity resets upstream: the filter restarted
+        self.position_resets = 0             # position resets upstream: absorbed in frame_offset_ned
+        self.frame_offset_ned = np.zeros(3)  # autopilot local frame - executor frame (sum of position resets)
+        self.reset_log: list[Reset] = []
+        self._last: tuple[float, np.ndarray, np.ndarray] | None = None  # last accepted (t, p, v), autopilot frame
+        self._pending: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]] = []  # a jump and those agreeing
         self.pose_samples = 0
         self.pose_samples_without_attitude = 0
         self._filter: KalmanFilter | None = None
@@ -110,7 +145,73 @@ class StateEstimator:
                        else np.asarray(velocity_covariance, dtype=float).reshape(3, 3))
         if not self._admissible(t_s, t_received_s, p, v, R):
             return False
-        z = np.concatenate([p, v])
+        last = self._last
+        if last is not None and t_s - last[0] <= self.config.max_gap_s:
+            if self._pending:
+                return self._after_jump(t_s, p, v, R)
+            if not self._consistent(last, t_s, p, v):
+                self.rejected["jump"] += 1
+                self._pending = [(t_s, p, v, R)]
+                return False
+        self._pending = []
+        self._apply(t_s, p, v, R)
+        return True
+
+    def _consistent(self, earlier: tuple[float, np.ndarray, np.ndarray], t_s: float, p: np.ndarray,
+                    v: np.ndarray) -> bool:
+        """Whether (p, v) at ``t_s`` follows kinematically from ``earlier`` = (t, p, v)."""
+        t0, p0, v0 = earlier
+        dt = t_s - t0
+        position_error = np.linalg.norm(p - (p0 + 0.5 * (v0 + v) * dt))
+        velocity_change = np.linalg.norm(v - v0)
+        config = self.config
+        return (position_error <= config.position_jump_m
+                and velocity_change <= config.velocity_jump_m_s + config.max_acceleration_m_s2 * dt)
+
+    def _after_jump(self, t_s: float, p: np.ndarray, v: np.ndarray, R: np.ndarray) -> bool:
+        """A measurement while a jump is pending: it agrees with the jump (a reset, once
+        ``jump_confirm_count`` do), or with what came before it (the jump was an outlier)."""
+        newest = self._pending[-1]
+        if self._consistent(newest[:3], t_s, p, v):
+            self._pending.append((t_s, p, v, R))
+            if len(self._pending) <= self.config.jump_confirm_count:
+                self.rejected["jump"] += 1
+                return False
+            self._reset()
+            return True
+        if self._consistent(self._last, t_s, p, v):
+            self._pending = []  # the jump was one bad message, already counted
+            self._apply(t_s, p, v, R)
+            return True
+        self.rejected["jump"] += 1  # agrees with neither: start over from this one
+        self._pending = [(t_s, p, v, R)]
+        return False
+
+    def _reset(self) -> None:
+        """The autopilot reset its estimate where the pending jump began: absorb a position
+        reset in the frame offset, restart the filter on a velocity reset, and apply the
+        measurements since."""
+        t0, p0, v0 = self._last
+        t_jump, p_jump, v_jump, _ = self._pending[0]
+        delta_p = p_jump - (p0 + 0.5 * (v0 + v_jump) * (t_jump - t0))
+        delta_v = v_jump - v0
+        velocity_reset = np.linalg.norm(delta_v) > self.config.velocity_jump_m_s + \
+            self.config.max_acceleration_m_s2 * (t_jump - t0)
+        self.reset_log.append(Reset(t_jump, delta_p, delta_v))
+        if np.linalg.norm(delta_p) > self.config.position_jump_m:
+            self.position_resets += 1
+            self.frame_offset_ned = self.frame_offset_ned + delta_p
+        pending, self._pending = self._pending, []
+        if velocity_reset:
+            self.resets += 1
+            self._filter = None  # starts again from the first measurement after the jump
+        for t_s, p, v, R in pending:
+            self._apply(t_s, p, v, R)
+
+    def _apply(self, t_s: float, p: np.ndarray, v: np.ndarray, R: np.ndarray) -> None:
+        """An accepted measurement (autopilot frame) into the filter, in the executor frame."""
+        self._last = (t_s, p, v)
+        z = np.concatenate([p - self.frame_offset_ned, v])
         if self._filter is None or t_s - self._t_s > self.config.max_gap_s:
             if self._filter is not None:
                 self.estimate_losses += 1
@@ -120,27 +221,11 @@ class StateEstimator:
             F = _constant_acceleration_transition(dt)
             Q = Q_continuous_white_noise(dim=3, dt=dt, spectral_density=self.config.jerk_noise_psd, block_size=3,
                                          order_by_dim=False)
-            # Gate before changing anything: a measurement this far from the prediction is a jump.
-            x_prior = F @ self._filter.x
-            P_prior = F @ self._filter.P @ F.T + Q
-            innovation = z.reshape(6, 1) - _H_POSITION_VELOCITY @ x_prior
-            S = _H_POSITION_VELOCITY @ P_prior @ _H_POSITION_VELOCITY.T + R
-            d2 = float((innovation.T @ np.linalg.solve(S, innovation))[0, 0])
-            if d2 > self.config.innovation_gate:
-                self.rejected["jump"] += 1
-                self._jumps_in_a_row += 1
-                if self._jumps_in_a_row < self.config.jump_reset_count:
-                    return False
-                self.resets += 1  # it persists: the source itself moved; start again from it
-                self._start(t_s, z, R)
-            else:
-                self._filter.predict(F=F, Q=Q)
-                self._filter.update(z.reshape(6, 1), R=R, H=_H_POSITION_VELOCITY)
-                self._t_s = t_s
-        self._jumps_in_a_row = 0
+            self._filter.predict(F=F, Q=Q)
+            self._filter.update(z.reshape(6, 1), R=R, H=_H_POSITION_VELOCITY)
+            self._t_s = t_s
         self.accepted += 1
         self._push_pose(t_s)
-        return True
 
     def update_attitude(self, t_s: float, q_wxyz, t_received_s: float | None = None) -> bool:
         """Body FRD -> NED attitude as a Hamilton quaternion (w, x, y, z), as MAVLink's

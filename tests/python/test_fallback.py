@@ -369,3 +369,20 @@ def test_validation_rejects_a_discontinuous_plan(monkeypatch):
     monkeypatch.setattr(fallback, "_state_at", wrong_jerk)
     with pytest.raises(InternalError, match="jump at a knot"):
         brake_and_hold(state, T0_S, LIMITS)
+
+
+def test_limits_within_ardupilot_shaping_take_the_tighter_of_each_axis():
+    from diffwam_exec.limits import MotionLimits, within_ardupilot_shaping
+
+    ours = MotionLimits()  # 5/5/2 m/s, 3/3/2 m/s^2, 10 m/s^3
+    # ArduCopter SITL's defaults: 10 m/s, up 2.5 / down 1.5 m/s, 2.5 / 1 m/s^2, 5 m/s^3.
+    arducopter = {"WPNAV_SPEED": 1000.0, "WPNAV_SPEED_UP": 250.0, "WPNAV_SPEED_DN": 150.0, "WPNAV_ACCEL": 250.0,
+                  "WPNAV_ACCEL_Z": 100.0, "PSC_JERK_XY": 5.0, "PSC_JERK_Z": 5.0}
+    fitted = within_ardupilot_shaping(ours, arducopter, 0.9)
+    assert fitted.max_velocity_m_s == (5.0, 5.0, 0.9 * 1.5)  # ours horizontally, the slower vertical one
+    assert fitted.max_acceleration_m_s2 == pytest.approx((2.25, 2.25, 0.9))
+    assert fitted.max_jerk_m_s3 == pytest.approx((4.5, 4.5, 4.5))
+    assert fitted.max_yaw_rate_rad_s == ours.max_yaw_rate_rad_s
+    # Missing or unusable parameters leave their limits alone; looser ones never loosen ours.
+    assert within_ardupilot_shaping(ours, {}, 0.9) == ours
+    assert within_ardupilot_shaping(ours, {"WPNAV_ACCEL": 0.0, "PSC_JERK_XY": 50.0}, 0.9) == ours

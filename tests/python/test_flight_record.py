@@ -151,7 +151,7 @@ def test_the_executor_killed_mid_flight_leaves_a_readable_record(tmp_path):
 def test_recorder_checks_channels_and_converts_numpy(tmp_path):
     with McapRecorder(tmp_path / "r.mcap") as recorder:
         with pytest.raises(InvalidArgumentError, match="unknown record channel"):
-            recorder.write("telemetry", 0.0, {})
+            recorder.write("weather", 0.0, {})
         recorder.write(ESTIMATE, 1.5, {"s": np.arange(9.0), "n": np.int64(3), "bad": float("nan")})
     with pytest.raises(InvalidArgumentError, match="closed"):
         recorder.write(ESTIMATE, 2.0, {})

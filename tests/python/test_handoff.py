@@ -13,6 +13,7 @@ from diffwam_exec import CameraExtrinsic, Pose, Proposal, core, lift_proposal
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InfeasibleError, OutOfRangeError
 from diffwam_exec.handoff import (
+    BELOW_FLOOR,
     NO_FEASIBLE_TRANSITION,
     PLAN_SUPERSEDED,
     TRACKING_ERROR,
@@ -84,6 +85,19 @@ def test_accepted_handoff_is_continuous_within_limits_and_keeps_the_proposal():
     assert np.all(samples[:, 3:6] <= np.array(limits.max_velocity_m_s) * (1 + 1e-6))
     assert np.all(samples[:, 6:9] <= np.array(limits.max_acceleration_m_s2) * (1 + 1e-6))
     assert np.all(samples[:, 9:12] <= np.array(limits.max_jerk_m_s3) * (1 + 1e-6))
+
+
+def test_a_plan_that_would_go_below_the_floor_is_rejected_and_one_above_it_accepted():
+    """The ground is never commanded: the floor (NED down) is checked on the assembled plan."""
+    committed, lifted, estimate = scenario()  # level at 10 m up, NED z = -10
+    model = TrackingModel.second_order()
+    above = plan_handoff(committed, 7, 7, lifted, T_HANDOFF, estimate, model, HandoffConfig(floor_down_m=-9.9))
+    assert above.accepted, above.detail
+    lowest = above.reference.evaluate_many(np.linspace(above.reference.start_s, above.reference.expiry_s, 500))[:, 2]
+    assert lowest.max() <= -9.9
+    below = plan_handoff(committed, 7, 7, lifted, T_HANDOFF, estimate, model, HandoffConfig(floor_down_m=-10.5))
+    assert not below.accepted and below.reason == BELOW_FLOOR and below.reference is None
+    assert "below the floor at -10.500 m" in below.detail
 
 
 def test_a_result_planned_against_another_plan_never_activates():

@@ -30,13 +30,13 @@ def _body(roll_rad: float, pitch_rad: float, yaw_rad: float, p=(3.0, -2.0, -2.0)
 
 def _lifted(stage: Stage, body: Pose, extrinsic: CameraExtrinsic, level: bool = True):
     mission = MissionManager([stage], "level")
-    T_w_c = body.matrix @ extrinsic.at(body).T_b_c.matrix
+    T_w_c = body.matrix @ extrinsic.at(body, 10.0).T_b_c.matrix
     condition = RuleBasedRewriter().rewrite(None, mission, (), T_w_c)
     if not level:  # what the source did before it was told where gravity is
         condition = Condition(condition.maneuver, {k: v for k, v in condition.params.items() if k != DOWN_C})
     result = ScriptedStageSource(ScriptedSource(0)).request(None, 10.0, condition)
     assert result.status == STATUS_OK
-    return lift_proposal(result.proposal, extrinsic.at(body), body, 10.0)
+    return lift_proposal(result.proposal, extrinsic.at(body, 10.0), body, 10.0)
 
 
 TILTS = [(0.0, math.radians(25.0)), (0.0, math.radians(-25.0)), (math.radians(25.0), 0.0),
@@ -123,3 +123,56 @@ def test_a_stabilised_camera_stays_level_with_the_body_heading(roll, pitch):
     assert np.allclose(T_w_c[:3, :3], level[:3, :3], atol=1e-12)  # the gimbal cancels the tilt
     assert np.allclose(T_w_c[:3, 3], body.p + body.R @ np.array([0.1, 0.0, 0.0]))  # lever arm on the body
     assert CameraExtrinsic().at(body) is not None and CameraExtrinsic().at(body) == CameraExtrinsic()
+
+
+def _quaternion_wxyz(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+
+@pytest.mark.parametrize("roll, pitch", TILTS)
+def test_a_gimbal_camera_takes_b_t_c_from_the_reported_attitude_in_either_yaw_frame(roll, pitch):
+    from diffwam_exec.geometry import GIMBAL_YAW_IN_EARTH_FRAME, GIMBAL_YAW_IN_VEHICLE_FRAME, GimbalCamera
+
+    body = _body(roll, pitch, 1.1)
+    gimbal_ned = _rot_z(0.8) @ _rot_y(-math.radians(20.0))  # looking at bearing 0.8 rad, 20 degrees down
+    earth = GimbalCamera((0.1, 0.0, 0.0))
+    earth.add(9.95, _quaternion_wxyz(gimbal_ned), GIMBAL_YAW_IN_EARTH_FRAME)
+    T_w_c = body.matrix @ earth.at(body, 10.0).T_b_c.matrix
+    R_B_C_FORWARD = CameraExtrinsic().T_b_c.R
+    np.testing.assert_allclose(T_w_c[:3, :3], gimbal_ned @ R_B_C_FORWARD, atol=1e-12)  # the body's tilt cancelled
+    np.testing.assert_allclose(T_w_c[:3, 3], body.p + body.R @ [0.1, 0.0, 0.0], atol=1e-12)
+    vehicle = GimbalCamera()
+    vehicle.add(10.0, _quaternion_wxyz(_rot_y(-math.radians(20.0))), GIMBAL_YAW_IN_VEHICLE_FRAME)  # straight ahead
+    T_w_c = body.matrix @ vehicle.at(body, 10.0).T_b_c.matrix
+    np.testing.assert_allclose(T_w_c[:3, :3], _rot_z(1.1) @ _rot_y(-math.radians(20.0)) @ R_B_C_FORWARD, atol=1e-12)
+    # The proposals from that capture stay level too.
+    lifted = _lifted(Stage("forward", {"distance_m": 4.0}), body, vehicle)
+    assert np.max(np.abs(lifted.p_w_bk[:, 2] - lifted.p_w_bk[0, 2])) < 1e-9
+
+
+def test_a_gimbal_camera_without_a_recent_report_is_an_error_and_the_flags_choose_the_frame():
+    from diffwam_exec.errors import OutOfRangeError
+    from diffwam_exec.geometry import GimbalCamera, gimbal_yaw_in_earth_frame
+
+    gimbal = GimbalCamera(max_age_s=0.2)
+    with pytest.raises(OutOfRangeError, match="no gimbal attitude"):
+        gimbal.at(_body(0.0, 0.0, 0.0), 1.0)
+    gimbal.add(1.0, [1.0, 0.0, 0.0, 0.0], 0)
+    gimbal.at(_body(0.0, 0.0, 0.0), 1.15)
+    with pytest.raises(OutOfRangeError, match="within 0.2 s"):
+        gimbal.at(_body(0.0, 0.0, 0.0), 1.5)
+    with pytest.raises(ValueError):
+        gimbal.add(1.1, [0.0, 0.0, 0.0, 0.0], 0)
+    assert gimbal_yaw_in_earth_frame(64) and not gimbal_yaw_in_earth_frame(32)
+    assert gimbal_yaw_in_earth_frame(16) and not gimbal_yaw_in_earth_frame(0)  # YAW_LOCK, the old rule

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -17,7 +18,7 @@ from diffwam_exec.clock import MonotonicClock
 from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
 from diffwam_exec.mavlink_link import AutopilotLink
 from diffwam_exec.mission import ScriptedStageSource
-from diffwam_exec.recorder import ESTIMATE, FALLBACK, LINK, PLAN, REQUEST, SETPOINT, STAGE
+from diffwam_exec.recorder import ESTIMATE, FALLBACK, LAUNCH, LINK, PLAN, REQUEST, SETPOINT, STAGE
 from diffwam_exec.sources import STATUS_TIMEOUT, ProposalResult, ScriptedSource
 from mavlink_harness import SPEEDUP, Flight, config, free_port
 
@@ -167,3 +168,45 @@ def test_an_autopilot_clock_running_10_percent_slow_still_flies_and_is_flagged()
     skews = [m["skew"] for m in events if m["event"] == "clock_skew"]
     assert skews and skews[0] == pytest.approx(1 / 0.9 - 1, abs=0.01) and skews[0] > 0.02
     assert flight.link.time.skew == pytest.approx(1 / 0.9 - 1, abs=0.005)
+
+
+def test_an_ekf_reset_of_the_local_frame_changes_nothing_the_vehicle_flies():
+    """At 12 s the vehicle's EKF moves its local frame by (1.5, -1.0, 0.2) m, as an autopilot's
+    reset does: its positions jump, and it reads setpoints in the moved frame. The executor sees
+    one position reset, keeps its own frame (estimates and setpoints continuous, no fallback),
+    and offsets what it sends, so the vehicle goes on tracking the plan as if nothing happened."""
+    delta = (1.5, -1.0, 0.2)
+    flight = Flight("px4", config(), vehicle_args=("--position-reset", "12," + ",".join(map(str, delta))))
+    code = flight.run()
+    assert code == EXIT_OK, flight.output()
+    resets = [m for _, m in flight.recorder.on(LINK) if m["event"] == "position_reset"]
+    assert len(resets) == 1 and np.allclose(resets[0]["delta_p_ned"], delta, atol=0.05)
+    assert not [m for _, m in flight.recorder.on(FALLBACK) if m["event"] == "entered"]
+    estimates = np.array([m["s"][:3] for _, m in flight.recorder.on(ESTIMATE)])
+    assert np.max(np.linalg.norm(np.diff(estimates, axis=0), axis=1)) < 0.1  # no jump in our frame
+    setpoints = np.array([m["p_ned"] for _, m in flight.recorder.on(SETPOINT)])
+    assert np.max(np.linalg.norm(np.diff(setpoints, axis=0), axis=1)) < 0.1
+    # Tracking after the reset is as good as before: the offset reached the vehicle.
+    from diffwam_exec.identification import tracking_from_record
+
+    t, reference, measured = tracking_from_record(flight.recorder)
+    error = np.linalg.norm(measured[:, :3] - reference[:, :3], axis=1)
+    handed_over = [t_s for t_s, m in flight.recorder.on(LINK) if m["event"] == "landing_handed_over"]
+    t_end = handed_over[0] if handed_over else t[-1]  # then the autopilot lands, not our setpoints
+    before, after = error[(t > 2.0) & (t < 12.0)], error[(t > 14.0) & (t < t_end)]
+    assert after.size > 100 and np.percentile(after, 95) < max(0.3, 2 * np.percentile(before, 95))
+
+
+def test_a_vehicle_that_tilts_as_it_accelerates_still_flies_level():
+    """The built-in vehicle reporting roll and pitch from its acceleration (``--tilt``, as real
+    multirotors do, 20-25 degrees on ArduCopter): the capture poses are tilted, the proposals
+    must still be level in the world (issue 21: the altitude wandered 1.5-3.0 m)."""
+    flight = Flight("ardupilot", config(), vehicle_args=("--tilt",))
+    code = flight.run()
+    assert code == EXIT_OK, flight.output()
+    t_pass_done = [t for t, m in flight.recorder.on(STAGE) if m["event"] == "completed"][0]
+    z = np.array([m["s"][2] for t, m in flight.recorder.on(ESTIMATE) if 2.0 < t < t_pass_done])
+    assert z.size > 100 and np.max(np.abs(z + 2.0)) < 0.3
+    tilts = [m["T_w_c"] for _, m in flight.recorder.on(LAUNCH)]
+    down_c = [abs(np.asarray(T)[2, 1]) for T in tilts]  # the camera's y axis against world down
+    assert min(down_c) < math.cos(math.radians(3.0))  # the captures really were tilted

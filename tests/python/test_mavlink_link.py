@@ -21,6 +21,7 @@ from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.mavlink_link import (
     ARDUPILOT,
     PX4,
+    AutopilotInfo,
     AutopilotLink,
     CommandRejectedError,
     NoHeartbeatError,
@@ -226,6 +227,35 @@ def test_the_core_framed_tick_setpoint_is_the_reference_sample_in_sequence_with_
     heartbeats_before = [sum(1 for j in range(i) if j % 3 == 1) for i in range(len(times))]
     assert [(s - seqs[0]) % 256 for s in seqs] == [i + h for i, h in enumerate(heartbeats_before)]
     assert fake.conn.mav_loss == 0  # the autopilot's view: no frame missing from the sequence
+
+
+def test_after_an_ekf_reset_the_setpoints_carry_the_frame_offset_and_the_sample_stays_ours(pair):
+    """``setpoint_offset_ned`` (the autopilot's local frame minus ours) is added to the position
+    sent, and to nothing else; the sample returned stays in the executor's frame; the warm-up makes
+    no frame then (the tick frames its own), and the sequence has no hole."""
+    link, fake, clock = pair
+    _wait_synchronised(link)
+    t0 = clock.now_s()
+    reference = _orbit_reference(t0)
+    offset = (1.5, -1.0, 0.25)
+    link.send_reference_setpoint(t0, reference)
+    link.setpoint_offset_ned = offset
+    times = [t0 + 0.1 * i for i in range(1, 5)]
+    samples = []
+    for t_s in times:
+        link.prepare_reference_setpoint(t_s, reference)
+        assert link._prepared is None
+        samples.append(link.send_reference_setpoint(t_s, reference).copy())
+    received = _wait_setpoints(fake, len(times) + 1)
+    assert len(received) == len(times) + 1
+    for sp, t_s, sample in zip(received[1:], times, samples):
+        expected = reference.evaluate(t_s)
+        np.testing.assert_array_equal(sample, expected)  # ours, without the offset
+        shifted = expected.copy()
+        shifted[0:3] += offset
+        assert _sent_values(sp) == list(np.float32(shifted[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]))
+        assert sp.time_boot_ms == round(link.time.to_autopilot_s(t_s) * 1000.0)
+    assert fake.conn.mav_loss == 0
 
 
 def test_a_prepared_tick_sends_the_frame_made_ahead_and_frames_again_when_anything_changed(pair, monkeypatch):
@@ -442,3 +472,22 @@ def test_udp_links_warm_their_send_path_and_others_do_not():
         signed.close()
         listener.close()
     assert udp._warmer.sink.fileno() == -1  # closed with the link
+
+
+def test_the_gimbal_of_the_autopilots_vehicle_is_heard_and_other_components_are_not():
+    link = AutopilotLink(f"udpin:127.0.0.1:{free_port()}", MonotonicClock())
+    try:
+        link.autopilot = AutopilotInfo(PX4, 1, 1, mavlink.MAV_TYPE_QUADROTOR)
+        mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=154)  # MAV_COMP_ID_GIMBAL of system 1
+        gimbal = mav.gimbal_device_attitude_status_encode(1, 191, 0, 32, [1, 0, 0, 0], 0, 0, 0, 0)
+        gimbal.pack(mav)
+        other = mavlink.MAVLink(None, srcSystem=7, srcComponent=154).gimbal_device_attitude_status_encode(
+            1, 191, 0, 32, [1, 0, 0, 0], 0, 0, 0, 0)
+        other.pack(mavlink.MAVLink(None, srcSystem=7, srcComponent=154))
+        assert link.from_vehicle(gimbal) and not link.from_autopilot(gimbal) and link._allowed(gimbal)
+        assert not link.from_vehicle(other) and not link._allowed(other)
+        position = mav.local_position_ned_encode(0, 0, 0, 0, 0, 0, 0)
+        position.pack(mav)
+        assert not link._allowed(position)  # only the gimbal's attitude, not telemetry from a component
+    finally:
+        link.close()

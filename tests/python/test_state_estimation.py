@@ -50,7 +50,9 @@ def numpy_kalman(times, measurements, config: EstimatorConfig):
 
 def test_estimate_equals_a_numpy_kalman_filter_and_tracks_the_truth():
     rng = np.random.default_rng(3)
-    config = EstimatorConfig()
+    # White noise of the filter's own size on every message (an autopilot's EKF output is far
+    # smoother): the jump test, which compares consecutive messages, is widened out of the way.
+    config = EstimatorConfig(position_jump_m=2.0, velocity_jump_m_s=2.0)
     estimator = StateEstimator(config)
     times = np.cumsum(rng.uniform(0.01, 0.05, size=400))  # irregular 20-100 Hz telemetry
     measurements = []
@@ -142,7 +144,7 @@ def test_config_is_validated():
         EstimatorConfig(position_std_m=float("nan"))
 
 
-def test_a_single_jump_is_rejected_and_a_persistent_one_restarts_the_filter():
+def test_a_single_jump_is_rejected_and_a_persistent_one_becomes_a_frame_offset():
     config = EstimatorConfig()
     estimator = StateEstimator(config)
     times = np.arange(0.0, 1.0, 0.02)
@@ -151,15 +153,19 @@ def test_a_single_jump_is_rejected_and_a_persistent_one_restarts_the_filter():
         assert estimator.update_position_velocity(t, p, v)
     before = estimator.estimate()
     p, v, _ = truth(1.0)
-    assert not estimator.update_position_velocity(1.0, p + [5.0, 0.0, 0.0], v)  # one outlier, 50 sigma
+    assert not estimator.update_position_velocity(1.0, p + [5.0, 0.0, 0.0], v)  # one outlier
     assert estimator.rejected["jump"] == 1
     np.testing.assert_array_equal(estimator.estimate().s, before.s)  # untouched
     assert estimator.update_position_velocity(1.02, *truth(1.02)[:2])  # the next good one is fine
-    # An EKF reset upstream: every sample from now on is 3 m east.
-    accepted = [estimator.update_position_velocity(t, truth(t)[0] + [0.0, 3.0, 0.0], truth(t)[1])
-                for t in np.arange(1.04, 1.2, 0.02)]
-    assert accepted[:config.jump_reset_count - 1] == [False] * (config.jump_reset_count - 1)
-    assert all(accepted[config.jump_reset_count - 1:])
-    assert estimator.resets == 1
-    t_last = np.arange(1.04, 1.2, 0.02)[-1]
-    np.testing.assert_allclose(estimator.estimate().s[:3], truth(t_last)[0] + [0.0, 3.0, 0.0], atol=0.05)
+    assert estimator.position_resets == 0
+    # An EKF reset upstream: every sample from now on is 3 m east, in the autopilot's frame.
+    new_times = np.arange(1.04, 1.2, 0.02)
+    accepted = [estimator.update_position_velocity(t, truth(t)[0] + [0.0, 3.0, 0.0], truth(t)[1]) for t in new_times]
+    assert accepted[:config.jump_confirm_count] == [False] * config.jump_confirm_count
+    assert all(accepted[config.jump_confirm_count:])
+    assert estimator.position_resets == 1 and estimator.resets == 0
+    np.testing.assert_allclose(estimator.frame_offset_ned, [0.0, 3.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(estimator.reset_log[0].delta_p_ned, [0.0, 3.0, 0.0], atol=1e-5)
+    # The estimate stays in the executor's frame: no jump, where the vehicle really is.
+    np.testing.assert_allclose(estimator.estimate().s[:3], truth(new_times[-1])[0], atol=0.05)
+    assert estimator.estimate().t_s == pytest.approx(new_times[-1])

@@ -35,7 +35,7 @@ from diffwam_exec.posehead.config import PoseHeadConfig
 from diffwam_exec.posehead.dataset import check_layout
 from diffwam_exec.posehead.inputs import FeatureProvider, GeometryProvider
 from diffwam_exec.posehead.records import RecordStore
-from diffwam_exec.sources import DOWN_C, Condition, ProposalResult
+from diffwam_exec.sources import CLIMB_M, DOWN_C, Condition, ProposalResult
 
 
 def describe_condition(condition: Condition) -> str:
@@ -46,7 +46,7 @@ def describe_condition(condition: Condition) -> str:
         return text
     words = [condition.maneuver.replace("_", " ")]
     for key in sorted(condition.params):
-        if key == DOWN_C:  # the image's horizon, not a word of the instruction
+        if key in (DOWN_C, CLIMB_M):  # what the image shows (horizon, ground), not words of the instruction
             continue
         value = condition.params[key]
         if isinstance(value, tuple):

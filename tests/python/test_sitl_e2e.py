@@ -1,0 +1,174 @@
+"""End to end against the real autopilots: ArduCopter SITL and PX4 SIH (``../shared/sitl``), flown
+by ``diffwam-exec --mavlink`` exactly as a user runs it, measured by an independent listener on
+another MAVLink port of the autopilot (``sitl_harness``). Per autopilot, three flights in order:
+
+1. ``square`` from the ground (ArduCopter: the executor arms and takes off; PX4: its shell does);
+2. ``demo``, the executor killed with SIGKILL mid-orbit: the vehicle must come to rest within 3 m;
+3. ``demo`` again, started where the vehicle is (in the air on ArduCopter: no second take-off;
+   PX4 has landed by its failsafe and takes off again), to the landing on the pad.
+
+Skipped with the reason where ``../shared/sitl`` is absent (a user's machine); CI has it. About
+three minutes per autopilot, in real time.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+
+import numpy as np
+import pytest
+
+from sitl_harness import Autopilot, Listener, fly, horizontal_speed, reversals, sitl_missing_reason
+
+pytestmark = pytest.mark.skipif(sitl_missing_reason() is not None, reason=str(sitl_missing_reason()))
+
+LANDED_STATE_ON_GROUND = 1
+ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
+INSTANCE = {"ardupilot": 3, "px4": 3}  # ports away from a user's SITL on the defaults
+ALTITUDE_BAND_M = 0.3
+CLEARANCE_MIN_M = 1.2
+REST_RADIUS_M = 3.0
+# Perfect proposals: what is measured here is the executor on a real autopilot (frames, clock,
+# estimate, tilt, tracking, landing, failsafes). How the flight copes with a model's errors is
+# the flight-quality benchmark's (tools/bench/bench_flight_quality.py), which will move these
+# flights to the default "mild" once its targets hold.
+SOURCE = '[source]\nimperfections = "none"\n'
+
+
+class Vehicle:
+    """One autopilot with its listener, the executor's URL and config, kept over the module."""
+
+    def __init__(self, kind: str) -> None:
+        n = INSTANCE[kind]
+        self.kind = kind
+        if kind == "ardupilot":
+            self.autopilot = Autopilot("run-arducopter", "--instance", str(n))
+            self.url = f"tcp:127.0.0.1:{5760 + 10 * n}"
+            self.listener = Listener(f"tcp:127.0.0.1:{5762 + 10 * n}")
+            self.config = "[link]\narm = true\ntakeoff_altitude_m = 2.0\n" + SOURCE
+        else:
+            self.autopilot = Autopilot("run-px4-sih", "--instance", str(n))
+            self.url = f"udpin:127.0.0.1:{14540 + n}"
+            self.listener = Listener("udpin:127.0.0.1:14550")  # its ground-station link
+            self.config = "[link]\narm = true\n" + SOURCE
+        self.listener.wait_for(lambda listener: True, 60.0, "the autopilot's position")
+        self.runs = {}
+
+    def px4_take_off(self) -> None:
+        """PX4 takes off from its own shell (the executor does not: NAV_TAKEOFF wants AMSL)."""
+        deadline = time.monotonic() + 90.0
+        while time.monotonic() < deadline:  # arming is refused until the estimator is ready
+            if self.autopilot.shell("commander", "arm").returncode == 0 and self.listener.base_mode & ARMED:
+                break
+            time.sleep(2.0)
+        self.autopilot.shell("commander", "takeoff")
+        self.listener.wait_for(lambda listener: listener.latest().p_ned[2] < -2.0
+                               and abs(listener.latest().v_ned[2]) < 0.1, 60.0, "PX4 hovering after take-off")
+
+    def close(self) -> None:
+        self.listener.close()
+        self.autopilot.stop()
+
+
+@pytest.fixture(scope="module", params=["ardupilot", "px4"])
+def vehicle(request):
+    vehicle = Vehicle(request.param)
+    yield vehicle
+    vehicle.close()
+
+
+def _targets(output: str) -> dict[str, np.ndarray]:
+    """The mission's targets as the executor laid them out (its "mission:" lines)."""
+    found = {}
+    for index, maneuver, x, y, z in re.findall(r"^\s+(\d+): (\w+) at NED \(([-\d.]+), ([-\d.]+), ([-\d.]+)\)",
+                                               output, re.MULTILINE):
+        found.setdefault(maneuver, np.array([float(x), float(y), float(z)]))
+    return found
+
+
+def _report(vehicle: Vehicle, name: str, **figures) -> None:
+    print(f"\n{vehicle.kind} {name}: " + ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
+                                                    for k, v in figures.items()))
+
+
+def test_square_from_the_ground(vehicle, tmp_path):
+    if vehicle.kind == "px4":
+        vehicle.px4_take_off()
+    run = fly(vehicle.url, vehicle.config, "square", tmp_path, "square", duration_s=150.0)
+    assert run.code == 0, run.output
+    assert "mission complete" in run.output
+    stages = run.stage_boot_times()
+    assert sorted(stages) == list(range(8))
+    t_start = run.start_boot_time()
+    t, p, v = vehicle.listener.between(t_start, stages[7])
+    corners = [vehicle.listener.between(stages[i] - 0.05, stages[i] + 0.05)[1][0] for i in (1, 3, 5, 7)]
+    corners.insert(0, p[0])
+    legs = np.diff(np.array(corners)[:, :2], axis=0)
+    lengths = np.linalg.norm(legs, axis=1)
+    turns = [math.degrees(math.atan2(a[0] * b[1] - a[1] * b[0], a @ b)) for a, b in zip(legs[:-1], legs[1:])]
+    cruise = t > t_start + 3.0
+    altitude_error = np.abs(p[cruise, 2] - p[0, 2])
+    _report(vehicle, "square", legs_m=np.round(lengths, 2).tolist(), turns_deg=np.round(turns, 1).tolist(),
+            altitude_error_max_m=float(altitude_error.max()), closure_m=float(np.linalg.norm(corners[-1][:2] - corners[0][:2])),
+            reversals=reversals(t, v))
+    assert np.all(np.abs(lengths - 5.0) < 0.75), lengths
+    assert all(60.0 < turn < 120.0 for turn in turns), turns  # right turns (clockwise from above)
+    assert altitude_error.max() < ALTITUDE_BAND_M
+
+
+def test_sigkill_mid_orbit_comes_to_rest_within_3_m(vehicle, tmp_path):
+    run = fly(vehicle.url, vehicle.config, "demo", tmp_path, "killed",
+              kill_when=lambda out: out.count("stage 1/3 orbit") >= 8, listener=vehicle.listener)
+    assert run.killed_at_boot_s is not None, run.output
+    t_kill = run.killed_at_boot_s
+    time.sleep(12.0)
+    _, p_kill, v_kill = vehicle.listener.between(t_kill - 0.1, t_kill)
+    t, p, v = vehicle.listener.between(t_kill, t_kill + 12.0)
+    excursion = np.hypot(p[:, 0] - p_kill[-1, 0], p[:, 1] - p_kill[-1, 1])
+    rest = horizontal_speed(v[-10:]).max()
+    _report(vehicle, "SIGKILL", speed_at_kill_m_s=float(horizontal_speed(v_kill[-1:])[0]),
+            max_excursion_m=float(excursion.max()), rest_speed_m_s=float(rest))
+    assert float(horizontal_speed(v_kill[-1:])[0]) > 0.3  # it was moving: a real test of the extrapolation
+    assert excursion.max() < REST_RADIUS_M and rest < 0.2
+
+
+def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_pad(vehicle, tmp_path):
+    if vehicle.kind == "px4":  # PX4's offboard-loss failsafe landed it after the SIGKILL
+        vehicle.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 60.0, "landed")
+        vehicle.listener.wait_for(lambda listener: not listener.base_mode & ARMED, 30.0, "disarmed")
+        vehicle.px4_take_off()
+    run = fly(vehicle.url, vehicle.config, "demo", tmp_path, "demo", duration_s=200.0)
+    assert run.code == 0, run.output
+    if vehicle.kind == "ardupilot":
+        assert "take-off skipped" in run.output  # restarted in the air
+    assert "MAV_CMD_NAV_LAND accepted" in run.output
+    targets = _targets(run.output)
+    tree, pad = targets["pass_object"], targets["land"]
+    stages = run.stage_boot_times()
+    t_start = run.start_boot_time()
+    vehicle.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 30.0, "touchdown")
+    time.sleep(1.0)
+    t, p, v = vehicle.listener.between(t_start, stages[2] + 30.0)
+    to_tree = np.hypot(p[:, 0] - tree[0], p[:, 1] - tree[1])
+    cruise = (t > t_start + 3.0) & (t < stages[1])
+    altitude_error = np.abs(p[cruise, 2] - tree[2])
+    # The pass went by the tree's left: alongside it, the tree is on the vehicle's right.
+    heading = (tree[:2] - p[0, :2]) / np.linalg.norm(tree[:2] - p[0, :2])
+    along = (p[:, :2] - tree[:2]) @ heading
+    alongside = (np.abs(along) < 0.5) & (t < stages[0])
+    side = (p[alongside, :2] - tree[:2]) @ np.array([-heading[1], heading[0]])  # + is right of the heading
+    # The orbit: once round the tree.
+    orbit = (t >= stages[0]) & (t <= stages[1])
+    bearing = np.unwrap(np.arctan2(p[orbit, 1] - tree[1], p[orbit, 0] - tree[0]))
+    landed_at = p[-1]
+    _report(vehicle, "demo", closest_m=float(to_tree.min()), altitude_error_max_m=float(altitude_error.max()),
+            orbit_turns=float(abs(bearing[-1] - bearing[0]) / (2 * math.pi)),
+            orbit_radius_std_m=float(np.std(to_tree[orbit])),
+            pad_error_m=float(np.hypot(*(landed_at[:2] - pad[:2]))), reversals=reversals(t[cruise], v[cruise]))
+    assert to_tree.min() >= CLEARANCE_MIN_M
+    assert altitude_error.max() <= ALTITUDE_BAND_M
+    assert alongside.any() and np.all(side < 0.0)  # left of the tree
+    assert abs(bearing[-1] - bearing[0]) >= 0.9 * 2 * math.pi
+    assert np.hypot(*(landed_at[:2] - pad[:2])) <= 1.0  # on the pad (2 m across)
