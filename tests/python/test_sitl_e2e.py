@@ -4,8 +4,11 @@ another MAVLink port of the autopilot (``sitl_harness``). Per autopilot, three f
 
 1. ``square`` from the ground (ArduCopter: the executor arms and takes off; PX4: its shell does);
 2. ``demo``, the executor killed with SIGKILL mid-orbit: the vehicle must come to rest within 3 m;
-3. ``demo`` again, started where the vehicle is (in the air on ArduCopter: no second take-off;
-   PX4 has landed by its failsafe and takes off again), to the landing on the pad.
+3. ``demo`` again, started where the vehicle is (in the air on ArduCopter: no second take-off),
+   to the landing on the pad.
+
+PX4 fails safe to a landing whenever the executor's stream stops (the end of a flight, the
+SIGKILL), so it takes off again from its shell before flights 2 and 3.
 
 Skipped with the reason where ``../shared/sitl`` is absent (a user's machine); CI has it. About
 three minutes per autopilot, in real time.
@@ -58,14 +61,22 @@ class Vehicle:
 
     def px4_take_off(self) -> None:
         """PX4 takes off from its own shell (the executor does not: NAV_TAKEOFF wants AMSL)."""
+        z_ground = self.listener.latest().p_ned[2]  # PX4's local z of the ground moves between flights
         deadline = time.monotonic() + 90.0
         while time.monotonic() < deadline:  # arming is refused until the estimator is ready
             if self.autopilot.shell("commander", "arm").returncode == 0 and self.listener.base_mode & ARMED:
                 break
             time.sleep(2.0)
         self.autopilot.shell("commander", "takeoff")
-        self.listener.wait_for(lambda listener: listener.latest().p_ned[2] < -2.0
+        self.listener.wait_for(lambda listener: listener.latest().p_ned[2] < z_ground - 2.0
                                and abs(listener.latest().v_ned[2]) < 0.1, 60.0, "PX4 hovering after take-off")
+
+    def px4_take_off_again(self) -> None:
+        """After the executor's stream stopped PX4 fails safe to a landing: wait until it is down
+        and disarmed, then take off again."""
+        self.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 90.0, "landed")
+        self.listener.wait_for(lambda listener: not listener.base_mode & ARMED, 30.0, "disarmed")
+        self.px4_take_off()
 
     def close(self) -> None:
         self.listener.close()
@@ -119,13 +130,20 @@ def test_square_from_the_ground(vehicle, tmp_path):
 
 
 def test_sigkill_mid_orbit_comes_to_rest_within_3_m(vehicle, tmp_path):
+    if vehicle.kind == "px4":  # the square's end stopped the stream: PX4's failsafe lands it
+        vehicle.px4_take_off_again()
     run = fly(vehicle.url, vehicle.config, "demo", tmp_path, "killed",
               kill_when=lambda out: out.count("stage 1/3 orbit") >= 8, listener=vehicle.listener)
     assert run.killed_at_boot_s is not None, run.output
     t_kill = run.killed_at_boot_s
-    time.sleep(12.0)
+
+    def at_rest(listener) -> bool:  # a whole second below 0.2 m/s, from 3 s after the kill
+        t, _, v = listener.between(max(t_kill + 2.0, listener.latest().t_boot_s - 1.0), listener.latest().t_boot_s)
+        return t.size > 5 and t[-1] - t[0] > 0.9 and horizontal_speed(v).max() < 0.2
+
+    vehicle.listener.wait_for(at_rest, 25.0, "the vehicle at rest after the SIGKILL")
     _, p_kill, v_kill = vehicle.listener.between(t_kill - 0.1, t_kill)
-    t, p, v = vehicle.listener.between(t_kill, t_kill + 12.0)
+    t, p, v = vehicle.listener.between(t_kill, vehicle.listener.latest().t_boot_s)
     excursion = np.hypot(p[:, 0] - p_kill[-1, 0], p[:, 1] - p_kill[-1, 1])
     rest = horizontal_speed(v[-10:]).max()
     _report(vehicle, "SIGKILL", speed_at_kill_m_s=float(horizontal_speed(v_kill[-1:])[0]),
@@ -136,9 +154,7 @@ def test_sigkill_mid_orbit_comes_to_rest_within_3_m(vehicle, tmp_path):
 
 def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_pad(vehicle, tmp_path):
     if vehicle.kind == "px4":  # PX4's offboard-loss failsafe landed it after the SIGKILL
-        vehicle.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 60.0, "landed")
-        vehicle.listener.wait_for(lambda listener: not listener.base_mode & ARMED, 30.0, "disarmed")
-        vehicle.px4_take_off()
+        vehicle.px4_take_off_again()
     run = fly(vehicle.url, vehicle.config, "demo", tmp_path, "demo", duration_s=200.0)
     assert run.code == 0, run.output
     if vehicle.kind == "ardupilot":
