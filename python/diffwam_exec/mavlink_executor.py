@@ -160,9 +160,7 @@ class MavlinkExecutor:
         self._fatal: tuple[int, str] | None = None
         self._threads: list[threading.Thread] = []
         self._ever_engaged = False
-        self._interrupted = False
         self._skew_reported = 0.0
-        self.fitted_limits = config.limits  # [limits], tightened to the autopilot's own where it shapes
         self._position_resets_seen = 0
         self.ground_down_m = 0.0            # NED down of the ground (HOME_POSITION z where the autopilot says)
         self._landing_handed_over = False   # MAV_CMD_NAV_LAND sent over the pad: the autopilot touches down
@@ -201,7 +199,6 @@ class MavlinkExecutor:
     def stop(self) -> None:
         """Ask ``run`` to stop streaming and return EXIT_INTERRUPTED (from another thread or a
         signal handler: SIGTERM)."""
-        self._interrupted = True
         self._stop.set()
 
     def _run(self) -> int:
@@ -473,7 +470,6 @@ class MavlinkExecutor:
                       + "/".join(f"{v:g}" for v in fitted.max_velocity_m_s) + " m/s, acceleration "
                       + "/".join(f"{a:g}" for a in fitted.max_acceleration_m_s2) + " m/s^2, jerk "
                       + "/".join(f"{j:g}" for j in fitted.max_jerk_m_s3) + " m/s^3 (north/east/down)")
-        self.fitted_limits = fitted
 
     def _read_home(self) -> None:
         """The ground's NED down from HOME_POSITION (missions put their heights above it); 0
