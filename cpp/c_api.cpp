@@ -524,6 +524,25 @@ int dwm_reference_axis_derivatives_many(const dwm_reference* reference, const do
   });
 }
 
+int dwm_reference_extrema(const dwm_reference* reference, double* peaks, double* down_range_m) {
+  return guarded("dwm_reference_extrema", [&] {
+    require(reference, "reference");
+    require(peaks, "peaks");
+    require(down_range_m, "down_range_m");
+    const diffwam::ReferenceExtrema extrema = reference->reference.extrema();
+    std::array<double, 14> values{};
+    for (int m = 0; m < 3; ++m) {
+      for (int axis = 0; axis < diffwam::kReferenceAxes; ++axis) values[m * diffwam::kReferenceAxes + axis] = extrema.peak[m][axis];
+    }
+    values[12] = extrema.min_down_m;
+    values[13] = extrema.max_down_m;
+    require_finite_result(values, "the extrema");
+    std::copy(values.begin(), values.begin() + 12, peaks);
+    down_range_m[0] = values[12];
+    down_range_m[1] = values[13];
+  });
+}
+
 namespace {
 
 using RowMajorMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;

@@ -3,8 +3,10 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <limits>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include "diffwam/error.hpp"
 
@@ -105,7 +107,88 @@ double polynomial_value(const double* c, double x) {
   return value;
 }
 
+// Value of the polynomial sum_d c[d] x^d of degree `degree`.
+double horner(const double* c, int degree, double x) {
+  double value = c[degree];
+  for (int d = degree - 1; d >= 0; --d) value = value * x + c[d];
+  return value;
+}
+
+// The real roots in [lo, hi] of sum_d c[d] x^d (degree <= kMaxDegree), ascending: the roots of the
+// derivative split [lo, hi] into monotone pieces, each holding at most one root, found by
+// bisection to the last bit. Robust for the low degrees here; no companion matrix needed.
+std::vector<double> real_roots(const double* c, int degree, double lo, double hi) {
+  while (degree > 0 && c[degree] == 0.0) --degree;
+  std::vector<double> roots;
+  if (degree <= 0) return roots;
+  if (degree == 1) {
+    const double x = -c[0] / c[1];
+    if (x >= lo && x <= hi) roots.push_back(x);
+    return roots;
+  }
+  std::array<double, kCoefficients> derivative{};
+  for (int d = 1; d <= degree; ++d) derivative[d - 1] = d * c[d];
+  std::vector<double> points{lo};
+  for (double x : real_roots(derivative.data(), degree - 1, lo, hi)) points.push_back(x);
+  points.push_back(hi);
+  for (std::size_t i = 0; i + 1 < points.size(); ++i) {
+    double a = points[i], b = points[i + 1];
+    double fa = horner(c, degree, a), fb = horner(c, degree, b);
+    if (fa == 0.0) {
+      if (roots.empty() || roots.back() != a) roots.push_back(a);
+      continue;
+    }
+    if (fa * fb > 0.0) continue;
+    for (int iteration = 0; iteration < 200 && b - a > 0.0; ++iteration) {
+      const double m = 0.5 * (a + b);
+      if (m <= a || m >= b) break;
+      const double fm = horner(c, degree, m);
+      if ((fm < 0.0) == (fa < 0.0)) {
+        a = m;
+        fa = fm;
+      } else {
+        b = m;
+      }
+    }
+    roots.push_back(fb == 0.0 ? b : 0.5 * (a + b));
+  }
+  return roots;
+}
+
 }  // namespace
+
+ReferenceExtrema Reference::extrema() const {
+  ReferenceExtrema out;
+  out.min_down_m = std::numeric_limits<double>::infinity();
+  out.max_down_m = -std::numeric_limits<double>::infinity();
+  for (std::size_t segment = 0; segment < segment_count(); ++segment) {
+    const double length = knots_s_[segment + 1] - knots_s_[segment];
+    for (int axis = 0; axis < kReferenceAxes; ++axis) {
+      // derivatives[m]: coefficients of the m-th derivative (m = 0..4) of this piece.
+      std::array<std::array<double, kCoefficients>, 5> derivatives{};
+      for (int d = 0; d < kCoefficients; ++d) derivatives[0][d] = coefficients_[coefficient_index(segment, axis, d)];
+      for (int m = 1; m < 5; ++m) {
+        for (int d = 0; d + m < kCoefficients; ++d) derivatives[m][d] = (d + 1) * derivatives[m - 1][d + 1];
+      }
+      const int first = axis == 2 ? 0 : 1;  // down's own range is needed for the floor
+      for (int m = first; m <= 3; ++m) {
+        std::vector<double> at = real_roots(derivatives[m + 1].data(), kMaxDegree - m - 1, 0.0, length);
+        at.push_back(0.0);
+        at.push_back(length);
+        for (double x : at) {
+          const double value = horner(derivatives[m].data(), kMaxDegree - m, x);
+          if (m == 0) {
+            out.min_down_m = std::min(out.min_down_m, value);
+            out.max_down_m = std::max(out.max_down_m, value);
+          } else {
+            out.peak[m - 1][axis] = std::max(out.peak[m - 1][axis], std::abs(value));
+          }
+        }
+      }
+    }
+  }
+  return out;
+}
 
 double wrap_angle(double angle_rad) {
   double wrapped = std::remainder(angle_rad, 2.0 * kPi);  // in [-pi, pi]

@@ -53,6 +53,7 @@ relative to the working directory), prints a summary table and exits 0 if every 
 from __future__ import annotations
 
 import argparse
+import collections
 import hashlib
 from array import array
 import json
@@ -539,6 +540,7 @@ class SoakFlight(MissionFlight):
         self.fault_source = source
         self.monitor = SetpointMonitor(self.executor.config.handoff.limits, self.log.setpoints[0])
         self.log.setpoints = self.monitor  # type: ignore[assignment]  # MissionFlight only appends
+        self.log.stage_indices = collections.deque(maxlen=1)  # type: ignore[assignment]  # bounded memory
         self.fault_codes = bytearray()  # FAULT_KINDS index per request id
         self.coverage_violations: list[Violation] = []
         self.dropouts = DropoutRates() if dropouts is None else dropouts

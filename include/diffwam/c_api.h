@@ -209,6 +209,11 @@ DWM_API int dwm_reference_axis_derivatives(const dwm_reference* reference, doubl
 /* The same at n times (t_s, n values): out holds n * 4 values; every time is checked first. */
 DWM_API int dwm_reference_axis_derivatives_many(const dwm_reference* reference, const double* t_s, size_t n,
                                                 int axis, double* out);
+/* Exact extremes over the whole span: peaks (12 values) the largest |velocity| of north, east,
+ * down, yaw, then |acceleration|, then |jerk| (m/s, m/s^2, m/s^3; rad/s ...); down_range_m (2
+ * values) the smallest and largest NED down (m). Found at each polynomial piece's ends and at the
+ * real roots of the next derivative, so no peak between samples is missed. */
+DWM_API int dwm_reference_extrema(const dwm_reference* reference, double* peaks, double* down_range_m);
 
 /* ---- State propagation Phi (paper eq:prospective_state) ------------------------------------ */
 

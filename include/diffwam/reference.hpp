@@ -32,6 +32,17 @@ struct ContinuityTolerance {
   double yaw_rate_rad_s = 1e-6;
 };
 
+// Exact extremes of a reference over its span: the largest |first|, |second| and |third|
+// derivative per axis (north, east, down in m/s, m/s^2, m/s^3; yaw in rad/s, rad/s^2, rad/s^3)
+// and the range of NED down (m). Found on each polynomial piece at its ends and at the real roots
+// of the next derivative, so a peak between samples (a cubic spline's acceleration peaks at its
+// knots) is never missed.
+struct ReferenceExtrema {
+  std::array<std::array<double, kReferenceAxes>, 3> peak{};  // [derivative - 1][axis]
+  double min_down_m = 0.0;
+  double max_down_m = 0.0;
+};
+
 class Reference {
  public:
   // Segment i covers [knots_s[i], knots_s[i+1]]; its polynomial for axis x is
@@ -54,6 +65,8 @@ class Reference {
   void evaluate(double t_s, double* sample) const;
   // Value (yaw unwrapped) and first three derivatives of one axis at t_s in [start, expiry].
   std::array<double, 4> axis_derivatives(double t_s, int axis) const;
+  // Exact extremes over the whole span (see ReferenceExtrema).
+  ReferenceExtrema extrema() const;
   // n samples; every time is checked before any sample is written.
   void evaluate_many(const double* t_s, std::size_t n, double* samples) const;
 

@@ -122,6 +122,7 @@ _reference_shift = _declare("dwm_reference_shift", c_int, c_void_p, c_double, _H
 _reference_slice = _declare("dwm_reference_slice", c_int, c_void_p, c_double, c_double, _HANDLE_OUT)
 _reference_axis_derivatives = _declare("dwm_reference_axis_derivatives", c_int, c_void_p, c_double, c_int, _P)
 _reference_axis_derivatives_many = _declare("dwm_reference_axis_derivatives_many", c_int, c_void_p, _P, c_size_t, c_int, _P)
+_reference_extrema = _declare("dwm_reference_extrema", c_int, c_void_p, _P, _P)
 _qp_solve = _declare("dwm_qp_solve", c_int, c_size_t, _P, _P, c_size_t, _P, _P, c_size_t, _P, _P, _P,
                      POINTER(_QpSettings), _P, POINTER(_QpInfo))
 _transition_qp = _declare("dwm_transition_qp", c_int, c_void_p, c_void_p, c_double, c_double,
@@ -623,6 +624,17 @@ class Reference:
         if status:
             _raise_for(status)
         return out
+
+    def extrema(self) -> tuple[np.ndarray, float, float]:
+        """Exact extremes over the span: peaks (3, 4), the largest |v|, |a|, |j| (rows) of north,
+        east, down and yaw (columns), found at each polynomial piece's ends and the real roots of
+        the next derivative; and the smallest and largest NED down (m)."""
+        peaks = np.empty(12)
+        down = np.empty(2)
+        status = _reference_extrema(self._handle, _address(peaks), _address(down))
+        if status:
+            _raise_for(status)
+        return peaks.reshape(3, 4), float(down[0]), float(down[1])
 
     def retimed(self, speed_factor: float) -> Reference:
         """The same path ``speed_factor`` times faster (> 0), from the same start time."""

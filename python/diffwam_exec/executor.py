@@ -31,7 +31,7 @@ from diffwam_exec.fallback import MotionState, brake_and_hold
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.latency import COMMUNICATION, STAGES, LatencyModel
 from diffwam_exec.lifting import lift_proposal
-from diffwam_exec.mission import MissionManager, PromptRewriter, RuleBasedRewriter, StageCompletion
+from diffwam_exec.mission import MissionManager, PromptRewriter, RuleBasedRewriter, StageCompletion, held_in_place
 from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
 from diffwam_exec.scheduler import FallbackEntered, Scheduler, SchedulerConfig
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource
@@ -262,9 +262,11 @@ class MissionExecutor:
 
     def _lift(self, proposal, t_capture_s: float):
         """Lifted at the capture pose, with the camera's extrinsic at that pose (a stabilised
-        camera's B_T_C follows the body's tilt)."""
+        camera's B_T_C follows the body's tilt); held in place where the stage turns in place
+        (``mission.held_in_place``)."""
         T_w_b = Pose(self.history.at(t_capture_s))
-        return lift_proposal(proposal, self.extrinsic.at(T_w_b, t_capture_s), T_w_b, t_capture_s)
+        lifted = lift_proposal(proposal, self.extrinsic.at(T_w_b, t_capture_s), T_w_b, t_capture_s)
+        return held_in_place(self.mission.active_stage, lifted)
 
     def _latest_estimate(self) -> StateEstimate:
         return self._estimate

@@ -16,13 +16,13 @@ from __future__ import annotations
 import math
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from diffwam_exec import core
 from diffwam_exec.core import Reference
-from diffwam_exec.errors import CoreError
+from diffwam_exec.errors import CoreError, InvalidArgumentError
 from diffwam_exec.fallback import MotionState, minimum_duration
 from diffwam_exec.lifting import LiftedProposal
 from diffwam_exec.limits import MotionLimits
@@ -47,6 +47,25 @@ CONTINUITY = "continuity"                          # residual at t_h or the conn
 LIMITS = "limits"                                  # the assembled reference exceeds a limit
 CAPTURE_UNCOVERED = "capture_before_known_plans"   # the capture predates every plan kept: progress unknown
 BELOW_FLOOR = "below_floor"                        # the assembled reference goes below the ground's clearance
+REVERSAL = "reversal"                              # every feasible transition turns back while the proposal goes on
+
+
+HANDOFF_POLICIES = {
+    "progress": "ours: the prefix the vehicle's progress covered (progress.covered_prefix), candidates also "
+                "from the first sample ahead of it, no connection behind it and no transition flying backwards",
+    "replace": "replace at arrival: the new proposal from its start, joined by the transition (FUEL, "
+               "EGO-Planner's traj_server)",
+    "elapsed": "drop the time-elapsed prefix: skip (t_h - t_n) / delta samples (RTC, LeRobot's real-time chunking)",
+    "ensemble": "ACT-style temporal ensembling: the new proposal averaged with the committed plan where they "
+                "overlap (the old weight ramped out over the overlap's last second, so the reference stays "
+                "continuous), then the time-elapsed prefix dropped",
+}
+"""Handoff policies by name: ours and the peers' that the flight-quality benchmark compares on the
+same proposals (tools/bench/bench_flight_quality.py). Only "progress" is meant for flight."""
+
+ENSEMBLE_RAMP_S = 1.0
+"""Over the last this many seconds of the committed plan, the "ensemble" policy ramps its weight
+from an equal share down to zero, so that the averaged proposal has no step where the overlap ends."""
 
 
 @dataclass(frozen=True)
@@ -57,7 +76,7 @@ class HandoffConfig:
     tracking_weight: float = 1.0             # 1/s^6: distance to the blend against jerk energy
     bound_samples: int = 20                  # limit checks per axis inside the QP
     continuous_acceleration: bool = True
-    connection_offsets: tuple[int, ...] = (1, 4, 9, 15)  # connection samples tried after the covered prefix
+    connection_offsets: tuple[int, ...] = (1, 4, 9, 15, 22)  # connection samples tried after the covered prefix
     duration_factors: tuple[float, ...] = (1.3,)  # times ruckig's lower bound, besides the nominal
     min_duration_s: float = 0.2
     qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
@@ -68,12 +87,14 @@ class HandoffConfig:
     tracking_sigmas: float = 3.0
     estimate_age_tolerance_s: float = 0.1    # how far the estimate may predate the committed plan
     continuity_tolerance: float = 1e-9       # m, m/s, m/s^2 at t_h and at the connection
-    validation_step_s: float = 0.01          # dense check of the assembled reference
     floor_down_m: float = math.inf           # NED down no plan may go below (the ground less a clearance)
     limit_slack: float = 1e-6                # relative
     allow_prefix_skip: bool = True           # the task context allows skipping a covered prefix
     max_velocity_ratio: float = 3.0          # a proposal faster than this x the velocity limits is refused, not slowed
     progress: ProgressConfig = field(default_factory=ProgressConfig)
+    policy: str = "progress"                 # which prefix to skip and how to join: HANDOFF_POLICIES
+    reversal_speed_m_s: float = 0.2          # below this horizontal speed a direction is not a motion
+    reversal_behind_tolerance_m: float = 0.25  # a connection further behind the vehicle turns it back
 
 
 @dataclass(frozen=True)
@@ -99,27 +120,20 @@ class HandoffPlan:
     residuals: dict = field(default_factory=dict)
 
 
-def _peaks(reference: Reference, step_s: float) -> tuple[np.ndarray, float]:
-    """(3, 4): peak |v|, |a|, |j| (rows) per axis north, east, down, yaw (columns) over the span,
-    sampled every ``step_s`` and at the expiry; and the largest NED down (m) of those samples."""
-    # arange's last value can round past the expiry: clip it back inside the span.
-    times = np.minimum(np.append(np.arange(reference.start_s, reference.expiry_s, step_s), reference.expiry_s),
-                       reference.expiry_s)
-    samples = reference.evaluate_many(times)
-    lowest_down = float(samples[:, 2].max())
-    samples = np.abs(samples)
-    yaw = np.abs(reference.axis_derivatives_many(times, 3))
-    peaks = np.empty((3, 4))
-    peaks[:, :3] = [samples[:, 3:6].max(0), samples[:, 6:9].max(0), samples[:, 9:12].max(0)]
-    peaks[:, 3] = yaw[:, 1:4].max(0)
+def _peaks(reference: Reference) -> tuple[np.ndarray, float]:
+    """(3, 4): exact peak |v|, |a|, |j| (rows) per axis north, east, down, yaw (columns) over the
+    span, and the largest NED down (m): ``Reference.extrema`` in the core, at each polynomial
+    piece's ends and the roots of the next derivative (a sampled grid misses a cubic spline's
+    acceleration peaks, which sit on its knots)."""
+    peaks, _, lowest_down = reference.extrema()
     return peaks, lowest_down
 
 
-def _within_limits(reference: Reference, limits: MotionLimits, step_s: float, slack: float,
+def _within_limits(reference: Reference, limits: MotionLimits, slack: float,
                    floor_down_m: float = math.inf) -> tuple[str, str]:
     """("", "") when ``reference`` keeps every limit and stays above ``floor_down_m`` (NED down),
-    else the rejection reason (LIMITS or BELOW_FLOOR) and what broke it."""
-    peaks, lowest_down = _peaks(reference, step_s)
+    exactly (``_peaks``), else the rejection reason (LIMITS or BELOW_FLOOR) and what broke it."""
+    peaks, lowest_down = _peaks(reference)
     if lowest_down > floor_down_m:
         return BELOW_FLOOR, f"the plan goes down to NED z {lowest_down:.3f} m, below the floor at {floor_down_m:.3f} m"
     bounds = np.array([limits.velocity, limits.acceleration, limits.jerk])
@@ -132,12 +146,12 @@ def _within_limits(reference: Reference, limits: MotionLimits, step_s: float, sl
                     f"{names[kind][1]}, limit {bounds[kind, axis]:.6g}")
 
 
-def _within_limits_factor(peaks: np.ndarray, limits: MotionLimits) -> float:
-    """The speed factor (<= 1) that brings a reference with these ``_peaks`` inside the limits
-    when retimed."""
+def _within_limits_factor(peaks: np.ndarray, limits: MotionLimits, scale: float = 1.0) -> float:
+    """The speed factor (<= 1) that brings a reference with these ``_peaks`` inside ``scale`` x
+    the limits when retimed."""
     with np.errstate(divide="ignore"):  # a zero peak allows any speed
-        factors = [np.min(limits.velocity / peaks[0]), np.sqrt(np.min(limits.acceleration / peaks[1])),
-                   np.cbrt(np.min(limits.jerk / peaks[2]))]
+        factors = [np.min(scale * limits.velocity / peaks[0]), np.sqrt(np.min(scale * limits.acceleration / peaks[1])),
+                   np.cbrt(np.min(scale * limits.jerk / peaks[2]))]
     return float(min(1.0, *factors))
 
 
@@ -161,6 +175,98 @@ def _continuity_residuals(before: Reference, after: Reference, t_s: float) -> np
     return np.array([np.linalg.norm(a[0:3] - b[0:3]), np.linalg.norm(a[3:6] - b[3:6]), np.linalg.norm(a[6:9] - b[6:9])])
 
 
+REVERSAL_ANGLE_RAD = math.radians(120.0)
+REVERSAL_WINDOW_S = 1.0
+
+
+def turns_back(committed: Reference, transition: Reference, proposal: Reference, t_h: float, t_connection: float,
+               min_speed_m_s: float, behind_tolerance_m: float = 0.25, step_s: float = 0.05) -> tuple[str, str]:
+    """(why the candidate transition is refused, why it is a sharp turn): "" for no.
+
+    Only while the vehicle moves (horizontal speed at t_h at least ``min_speed_m_s``) and the
+    proposal goes on forward from the connection (its horizontal velocity there within 120 degrees
+    of the vehicle's); following a proposal that itself turns back is no reversal of ours.
+    Refused (the issue's two impossibilities):
+      * the connection lies more than ``behind_tolerance_m`` behind the vehicle, along the
+        proposal's own direction of motion there: the vehicle has passed it (a point a little
+        behind, where the proposal turns across the vehicle's path at an orbit's start, is joined
+        by turning);
+      * the transition's horizontal velocity points against the proposal's at the same time
+        (more than 96 degrees apart, both faster than ``min_speed_m_s``): it flies backwards. Against the proposal's, not the
+        vehicle's at t_h: along a curve the heading turns by right.
+    A sharp turn: the horizontal velocity of the committed plan's last second, the transition
+    and the proposal's first second after the connection turns by more than 120 degrees within
+    1 s where the transition is involved: the flight-quality definition of a reversal
+    (``diffwam_exec.flight_quality``). The planner takes such a candidate only when no other is
+    feasible: a sharp turn is better than losing the update and braking to a hover.
+    """
+    state_h = committed.evaluate(t_h)
+    v_h = state_h[3:5]
+    speed = float(np.linalg.norm(v_h))
+    if speed < min_speed_m_s:
+        return "", ""
+    target = proposal.evaluate(t_connection)
+    v_c = target[3:5]
+    speed_c = float(np.linalg.norm(v_c))
+    if float(v_c @ v_h) < math.cos(REVERSAL_ANGLE_RAD) * speed_c * speed:
+        return "", ""  # the proposal itself turns back: following it is not a reversal of ours
+    if speed_c >= min_speed_m_s:
+        behind = float((state_h[0:2] - target[0:2]) @ v_c) / speed_c
+        if behind > behind_tolerance_m:
+            return f"the connection lies {behind:.3f} m behind the vehicle", ""
+    before = np.arange(max(committed.start_s, t_h - REVERSAL_WINDOW_S), t_h, step_s)
+    during = np.linspace(t_h, t_connection, max(2, int(math.ceil((t_connection - t_h) / step_s)) + 1))
+    after = np.arange(t_connection + step_s, min(proposal.expiry_s, t_connection + REVERSAL_WINDOW_S), step_s)
+    v_during = transition.evaluate_many(during)[:, 3:5]
+    v_proposal = proposal.evaluate_many(np.clip(during, proposal.start_s, proposal.expiry_s))[:, 3:5]
+    against = np.einsum("ij,ij->i", v_during, v_proposal)
+    speeds = np.linalg.norm(v_during, axis=1) * np.linalg.norm(v_proposal, axis=1)
+    # Against: more than 96 degrees apart (cos < -0.1), not a perpendicular join at the start.
+    backwards = ((against < -0.1 * speeds) & (np.linalg.norm(v_during, axis=1) >= min_speed_m_s)
+                 & (np.linalg.norm(v_proposal, axis=1) >= min_speed_m_s))
+    if np.any(backwards):
+        i = int(np.argmax(backwards))
+        return (f"the transition flies backwards at {during[i]:.2f} s "
+                f"({float(against[i] / np.linalg.norm(v_proposal[i])):.3f} m/s along the proposal)"), ""
+    times = np.concatenate([before, during, after])
+    v = np.concatenate([committed.evaluate_many(before)[:, 3:5].reshape(-1, 2), v_during,
+                        proposal.evaluate_many(after)[:, 3:5].reshape(-1, 2)])
+    moving = np.linalg.norm(v, axis=1) >= min_speed_m_s
+    heading = np.arctan2(v[:, 1], v[:, 0])
+    involved = np.zeros(times.shape[0], dtype=bool)
+    involved[before.shape[0]:before.shape[0] + during.shape[0]] = True
+    # Every pair (i earlier, j later) within the window, both moving, the transition in it.
+    later = times[None, :] - times[:, None]
+    pairs = ((later > 0.0) & (later <= REVERSAL_WINDOW_S) & moving[:, None] & moving[None, :]
+             & (involved[:, None] | involved[None, :]))
+    turn = np.abs((heading[None, :] - heading[:, None] + np.pi) % (2.0 * np.pi) - np.pi)
+    sharp = pairs & (turn > REVERSAL_ANGLE_RAD)
+    if np.any(sharp):
+        i, j = np.argwhere(sharp)[0]
+        return "", (f"the velocity turns by {math.degrees(turn[i, j]):.0f} deg between {times[i]:.2f} s and "
+                    f"{times[j]:.2f} s")
+    return "", ""
+
+
+def first_sample_ahead(committed: Reference, t_h: float, p_w_bk: np.ndarray, alignment, covered: int,
+                       config: HandoffConfig) -> int:
+    """The first proposal sample after ``covered`` that does not lie behind the vehicle at t_h
+    (along its horizontal velocity), searched no further than the progress the vehicle can have
+    made (``projection_window`` x the executed progress): ``covered`` when the vehicle hovers or
+    none qualifies. Proximity beyond the distance flown never counts."""
+    state = committed.evaluate(t_h)
+    speed = float(np.linalg.norm(state[3:5]))
+    if speed < config.reversal_speed_m_s:
+        return covered
+    forward = state[3:5] / speed
+    limit = (config.progress.projection_window * alignment.executed_progress + config.progress.progress_tolerance_m)
+    window = int(np.searchsorted(alignment.proposal_progress, limit, side="right"))
+    for k in range(covered + 1, window):
+        if float((p_w_bk[k, 0:2] - state[0:2]) @ forward) >= 0.0:
+            return k - 1
+    return covered
+
+
 def _executed_motion(committed: Reference, earlier_plans: Sequence[Reference], t_capture_s: float,
                      t_h: float) -> tuple[np.ndarray, np.ndarray]:
     """Samples (times, core samples) of the motion flown on [t_n, t_h]: each time from the plan
@@ -177,6 +283,27 @@ def _executed_motion(committed: Reference, earlier_plans: Sequence[Reference], t
     return times, samples
 
 
+def ensembled(lifted: LiftedProposal, committed: Reference) -> LiftedProposal:
+    """The "ensemble" policy's proposal: at each sample time inside the committed plan, the body
+    position and yaw averaged with the committed plan's (ACT's weights exp(-m i) with m = 0.01 are
+    an equal share for two chunks), the committed plan's weight ramped to zero over its last
+    ``ENSEMBLE_RAMP_S``."""
+    t = lifted.times_s
+    inside = (t >= committed.start_s) & (t <= committed.expiry_s)
+    weight = np.zeros_like(t)
+    ramp = np.clip((committed.expiry_s - t) / ENSEMBLE_RAMP_S, 0.0, 1.0)
+    weight[inside] = 0.5 * ramp[inside]
+    old = committed.evaluate_many(np.clip(t, committed.start_s, committed.expiry_s))
+    T_w_bk = np.array(lifted.T_w_bk, copy=True)
+    T_w_bk[:, :3, 3] = (1.0 - weight[:, None]) * lifted.p_w_bk + weight[:, None] * old[:, 0:3]
+    new_yaw = np.unwrap(lifted.yaw_ned_rad)
+    old_yaw = new_yaw + np.angle(np.exp(1j * (old[:, 12] - new_yaw)))  # the committed yaw nearest each new one
+    yaw = (1.0 - weight) * new_yaw + weight * old_yaw
+    for array in (T_w_bk, yaw):
+        array.setflags(write=False)
+    return replace(lifted, T_w_bk=T_w_bk, yaw_ned_rad=yaw)
+
+
 def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_id: int, lifted: LiftedProposal,
                  t_handoff_s: float, estimate: StateEstimate, model: TrackingModel,
                  config: HandoffConfig = HandoffConfig(), earlier_plans: Sequence[Reference] = ()) -> HandoffPlan:
@@ -186,6 +313,9 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     flew between the capture time and ``committed``'s start when the capture predates it: the
     executed motion since capture is read from the plan in force at each time."""
     t_h = float(t_handoff_s)
+    if config.policy not in HANDOFF_POLICIES:
+        raise InvalidArgumentError(f"HandoffConfig.policy must be one of {sorted(HANDOFF_POLICIES)}, got {config.policy!r}")
+    ours = config.policy == "progress"
 
     def reject(reason: str, detail: str, **known) -> HandoffPlan:
         return HandoffPlan(False, reason, detail, t_h, **known)
@@ -202,18 +332,22 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     if mismatch:
         return reject(TRACKING_ERROR, mismatch, predicted_state=predicted)
 
+    if config.policy == "ensemble":
+        lifted = ensembled(lifted, committed)
     # The proposal as a reference, slowed down (path unchanged) if it asks for more than the limits.
     proposal = reference_from_lifted_proposal(lifted)
-    peaks, _ = _peaks(proposal, config.validation_step_s)
+    peaks, _ = _peaks(proposal)
     velocity_ratio = float(np.max(peaks[0] / config.limits.velocity))
     if velocity_ratio > config.max_velocity_ratio:
         # Far outside the limits: not a motion the model meant at a slower pace, but a bad proposal.
         return reject(LIMITS, f"the proposal is {velocity_ratio:.1f}x as fast as the velocity limits "
                       f"(refused beyond {config.max_velocity_ratio:g}x)", predicted_state=predicted)
-    speed_factor = _within_limits_factor(peaks, config.limits)
+    # Inside the QP's own margin: the transition must meet the proposal's velocity and acceleration
+    # at the connection within bounds qp_limit_margin tighter than the limits.
+    speed_factor = _within_limits_factor(peaks, config.limits, 1.0 - config.qp_limit_margin)
     proposal_times = lifted.times_s
     if speed_factor < 1.0:
-        speed_factor *= 0.98  # margin for peaks between the dense samples
+        speed_factor *= 1.0 - 1e-9  # the peaks are exact: only rounding to keep inside
         proposal = proposal.retimed(speed_factor)
         proposal_times = lifted.t_capture_s + (lifted.times_s - lifted.t_capture_s) / speed_factor
 
@@ -225,9 +359,17 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     alignment = covered_prefix(executed_t, executed[:, 0:3], executed[:, 12], proposal_times, lifted.p_w_bk,
                                lifted.yaw_ned_rad, config.allow_prefix_skip, config.progress)
     covered = alignment.covered_index
+    if config.policy == "replace":
+        covered = 0
+    elif config.policy in ("elapsed", "ensemble"):
+        covered = max(0, int(np.searchsorted(proposal_times, t_h, side="right")) - 1)
     last = len(proposal_times) - 2  # keep at least one proposal segment after the connection
-    # Spread out, so that one of them lies about where the vehicle's own motion carries it.
-    candidates = [covered + offset for offset in config.connection_offsets if covered + offset <= last]
+    # Spread out, so that one of them lies about where the vehicle's own motion carries it; and
+    # the same offsets from the first sample ahead of the vehicle, for a proposal whose start the
+    # vehicle has passed without the alignment seeing it (turns_back refuses those behind).
+    ahead = first_sample_ahead(committed, t_h, lifted.p_w_bk, alignment, covered, config) if ours else covered
+    candidates = sorted({base + offset for base in {covered, ahead} for offset in config.connection_offsets
+                         if base + offset <= last})
     if not candidates:
         return reject(NO_CONNECTION, f"the executed motion covers the proposal up to sample {covered}",
                       predicted_state=predicted, covered_index=covered, proposal_speed_factor=speed_factor)
@@ -240,6 +382,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     best = None
     tried = 0
     last_failure = ""
+    reversal_refused = False
     for k in candidates:
         t_connection = float(proposal_times[k])
         target = MotionState.from_reference(proposal, t_connection)
@@ -263,15 +406,27 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
             except CoreError as error:
                 last_failure = f"sample {k}, {duration:.3f} s: {error.message}"
                 continue
-            cost = info["objective"] + config.timing_weight * shift**2
+            # p+v-only joins rank after every fully continuous candidate (DESIGN.md: acceleration
+            # continuity where feasible), sharp turns after every candidate without one; then cost.
+            cost = (0 if info["acceleration_continuous"] else 1, info["objective"] + config.timing_weight * shift**2)
             if not info["acceleration_continuous"]:
                 jumps = [np.linalg.norm(committed.evaluate(t_h)[6:9] - transition.evaluate(t_h)[6:9]),
                          np.linalg.norm(transition.evaluate(t_h + duration)[6:9] - shifted.evaluate(t_h + duration)[6:9])]
-                cost += config.acceleration_jump_weight * max(jumps) ** 2
+                cost = (cost[0], cost[1] + config.acceleration_jump_weight * max(jumps) ** 2)
+            if best is not None and (0, *cost) >= best[0]:
+                continue  # cannot win even without a sharp turn: no need to look for one
+            refused, sharp_turn = turns_back(committed, transition, shifted, t_h, t_h + duration,
+                                             config.reversal_speed_m_s, config.reversal_behind_tolerance_m) \
+                if ours else ("", "")
+            if refused:
+                last_failure = f"sample {k}, {duration:.3f} s: {refused}"
+                reversal_refused = True
+                continue
+            cost = (1 if sharp_turn else 0, *cost)
             if best is None or cost < best[0]:
                 best = (cost, k, duration, t_min, shift, shifted, transition, info)
     if best is None:
-        return reject(NO_FEASIBLE_TRANSITION, last_failure or "no candidate", predicted_state=predicted,
+        return reject(REVERSAL if reversal_refused else NO_FEASIBLE_TRANSITION, last_failure or "no candidate", predicted_state=predicted,
                       covered_index=covered, candidates_tried=tried, proposal_speed_factor=speed_factor)
 
     _, k, duration, t_min, shift, shifted, transition, info = best
@@ -295,8 +450,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     for where, values in (("t_h", at_handoff), ("connection", at_connection)):
         if np.any(values[:derivatives] > config.continuity_tolerance):
             return reject(CONTINUITY, f"residual at {where}: {values[:derivatives].tolist()}", residuals=residuals, **known)
-    reason, detail = _within_limits(new_reference, limits, config.validation_step_s, config.limit_slack,
-                                    config.floor_down_m)
+    reason, detail = _within_limits(new_reference, limits, config.limit_slack, config.floor_down_m)
     if reason:
         return reject(reason, detail, residuals=residuals, **known)
     return HandoffPlan(True, None, "accepted", t_h, reference=new_reference, residuals=residuals, **known)

@@ -43,6 +43,7 @@ verified stays verified, but motion backwards has to be made good before it coun
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -59,6 +60,7 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     NotRotationError,
 )
+from diffwam_exec.lifting import LiftedProposal
 from diffwam_exec.sources import CLIMB_M, DOWN_C, MANEUVERS, Condition, ParamValue, ProposalResult, ProposalSource
 
 ROTATION_TOLERANCE = 1e-6
@@ -575,3 +577,20 @@ class ScriptedStageSource:
 
     def request(self, image: object, t_capture_s: float, condition: Condition) -> ProposalResult:
         return self.source.request(image, t_capture_s, scripted_condition(condition))
+
+
+TURNS_IN_PLACE = frozenset({"rotate_in_place"})
+"""Maneuvers whose meaning holds the position: any translation in their proposals is the model's
+error (a hover's noise of 0.25 m turns into 0.2-0.3 m/s of wandering, and reversals, at every
+corner of the square), so only the proposal's yaw is flown."""
+
+
+def held_in_place(stage: Stage | None, lifted: LiftedProposal) -> LiftedProposal:
+    """``lifted`` with every body position at the capture pose's when ``stage`` turns in place
+    (``TURNS_IN_PLACE``); otherwise ``lifted`` itself. The yaws are the proposal's."""
+    if stage is None or stage.maneuver not in TURNS_IN_PLACE:
+        return lifted
+    T_w_bk = np.array(lifted.T_w_bk, copy=True)
+    T_w_bk[:, :3, 3] = lifted.T_w_bk[0, :3, 3]
+    T_w_bk.setflags(write=False)
+    return dataclasses.replace(lifted, T_w_bk=T_w_bk)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diffwam_exec.executor import MissionExecutor, ProposalRequest, ask_source
+from diffwam_exec.flight_quality import FlightQuality, flight_quality
 from diffwam_exec.geometry import CameraExtrinsic
 from diffwam_exec.mission import MissionManager, Stage
 from diffwam_exec.recorder import Recorder
@@ -40,9 +41,11 @@ def body_pose(p_ned: np.ndarray, yaw_rad: float) -> np.ndarray:
 
 @dataclass
 class FlightLog:
-    """What the flight did, tick by tick: the setpoints (which the vehicle flew exactly)."""
+    """What the flight did, tick by tick: the setpoints (which the vehicle flew exactly) and the
+    index of the mission stage in force at each (the number of stages once complete)."""
 
     setpoints: list[ReferenceSample] = field(default_factory=list)
+    stage_indices: list[int] = field(default_factory=list)
 
     def positions_ned(self) -> np.ndarray:
         return np.array([s.p_ned for s in self.setpoints])
@@ -52,6 +55,12 @@ class FlightLog:
 
     def times_s(self) -> np.ndarray:
         return np.array([s.t_s for s in self.setpoints])
+
+    def quality(self, stages: Sequence[Stage]) -> FlightQuality:
+        """The flight-quality metrics of these setpoints (``diffwam_exec.flight_quality``)."""
+        return flight_quality(self.times_s(), self.positions_ned(), self.velocities_ned(),
+                              np.array([s.j_ned for s in self.setpoints]), np.array(self.stage_indices),
+                              [stage.maneuver for stage in stages], [stage.target_w for stage in stages])
 
 
 class MissionFlight:
@@ -80,7 +89,8 @@ class MissionFlight:
         self.executor = MissionExecutor(MissionManager(stages, mission_id), extrinsic or CameraExtrinsic(), 0.0,
                                         body_pose(p0, start_yaw_rad), estimate,
                                         config=config or SchedulerConfig(tick_period_s=tick_s), recorder=recorder)
-        self.log.setpoints.append(self.executor.on_tick(0.0).setpoint)
+        self.stages = tuple(stages)
+        self._log_tick(0.0)
 
     @property
     def now_s(self) -> float:
@@ -103,7 +113,14 @@ class MissionFlight:
         if self._step % self.frame_every == 0:
             for request in self.executor.on_frame(now, now - self.capture_delay_s, None):
                 self._launch(now, request)
-        self.log.setpoints.append(self.executor.on_tick(now).setpoint)
+        self._log_tick(now)
+
+    def _log_tick(self, now_s: float) -> None:
+        self.log.setpoints.append(self.executor.on_tick(now_s).setpoint)
+        self.log.stage_indices.append(self.mission.active_index)
+
+    def quality(self) -> FlightQuality:
+        return self.log.quality(self.stages)
 
     def _launch(self, now_s: float, request: ProposalRequest) -> None:
         result = ask_source(self.source, request, lambda: 0.0)

@@ -32,12 +32,14 @@ def _at(p0_ned: np.ndarray, yaw0_rad: float, ahead_m: float, right_m: float, hei
 
 
 def _demo(p0: np.ndarray, yaw0: float, ground: float) -> list[Stage]:
-    """Pass left of a tree 8 m ahead, orbit it once counter-clockwise seen from above (the
-    vehicle, facing the tree, moves to its right), land on a pad (2 m across) beyond it."""
+    """Pass left of a tree 8 m ahead, orbit it once clockwise seen from above, land on a pad (2 m
+    across) beyond it. Clockwise ("left": facing the tree, the vehicle moves to its left) goes on
+    the way the pass leaves the vehicle, heading on past the tree's west side; the other sense
+    would start the orbit by turning back, and end it heading away from the pad."""
     tree = _at(p0, yaw0, 8.0, 0.0, None)
     return [
         Stage("pass_object", {"target_w": tree, "target_id": "tree", "side": "left"}),
-        Stage("orbit", {"target_w": tree, "target_id": "tree", "direction": "right"}),
+        Stage("orbit", {"target_w": tree, "target_id": "tree", "direction": "left"}),
         Stage("land", {"target_w": _at(p0, yaw0, 16.0, 4.0, 0.0, ground), "target_id": "landing pad", "pad_radius_m": 1.0}),
     ]
 

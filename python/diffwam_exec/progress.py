@@ -27,6 +27,31 @@ The covered index is the largest k such that every j <= k matches and P_k <= exe
 ``progress_tolerance_m``. Since progress is monotone on both paths the alignment can never jump
 forward to a later pass through the same place.
 
+Projection (where the vehicle is along a proposal that disagrees with the executed path). A learned
+model sees one image, not the vehicle's velocity, and consecutive answers disagree by a few tenths
+of a metre, so its first samples often leave the capture pose in a direction 20-50 degrees off
+the executed motion and the sample-by-sample match above fails at sample 1 although the vehicle
+is plainly flying the same task. The vehicle's position at t_h is therefore also projected onto
+the proposal's polyline, searched only up to ``projection_window`` x the executed progress (plus
+the progress tolerance): the vehicle cannot be further along the task than it has flown, which
+keeps the guarantee that proximity never skips motion nobody flew (an orbit's end or a figure
+eight's second crossing lie far beyond that progress). The projection counts when
+  * the executed motion at t_h is moving (hovering is matched by time and yaw above);
+  * the projected point's distance is within ``position_tolerance_m`` +
+    ``position_tolerance_per_m`` x its progress (a model's error grows along its horizon);
+  * the proposal's direction of motion there is within ``projection_heading_tolerance_rad`` (90
+    degrees) of the executed direction at t_h: the vehicle moves forward along the proposal, not
+    across it. Consecutive model answers and the transitions between them differ in direction
+    by 20-80 degrees at the vehicle's position (measured on the demo with model-like proposals),
+    so a tighter bound would reject the proposals FastDreamer exists for; the distance bound is
+    what tells a bend of the model's from a different path.
+The covered index is then the largest of the prefix match's and the last sample at or before the
+projected point (reason ``"projected"`` when the projection decided). The paper's rule (sec:handoff,
+"progress-aware") is that skipping follows the progress actually made, not elapsed time and not
+mere proximity; the projection measures progress by where the vehicle is *along the task the
+proposal describes*, bounded by the distance really flown, which is that rule for a proposal that
+is offset, rotated or scaled against the flown path.
+
 Reason codes (``ProgressAlignment.reason``):
   * ``"skip_not_allowed"``: the task context forbids skipping; covered_index = 0.
   * ``"diverged_at_k"``: sample ``diverged_index`` (0 = the capture pose itself) did not match;
@@ -34,6 +59,8 @@ Reason codes (``ProgressAlignment.reason``):
   * ``"no_motion"``: the executed progress does not reach proposal sample 1; covered_index = 0.
   * ``"covered"``: every sample reached by the executed progress matched; covered_index >= 1 is
     the last of them and later samples remain.
+  * ``"projected"``: the prefix match covered less than the projection of the vehicle's position
+    (above), which set covered_index; ``diverged_index`` keeps where the prefix match stopped.
   * ``"fully_covered"``: the whole proposal was covered (covered_index = n - 1); nothing of it
     remains to connect to, so the planner should refresh rather than connect.
 """
@@ -79,6 +106,18 @@ class ProgressConfig:
     executed progress and still count as reached: rounding and the chord-versus-arc difference of
     two differently sampled polylines, not a distance the vehicle may be short by (at 1 m/s of
     hover progress that is 20 ms of hover).
+    ``position_tolerance_per_m`` (0.2): growth of the projection's distance tolerance per metre
+    of proposal progress. Twice the model-like errors (a 0.2 rad disagreement about a target, a
+    1 m bend at the horizon end, on top of DiffWAM's trajectory RMSE of about 0.35 m over 5 s)
+    put the proposal up to 0.5 + 0.2 x its progress from the flown path; a lane change of 4.5 m
+    not taken is further (1.38 m at 4.3 m, in the tests).
+    ``projection_window`` (1.5): the projection searches the proposal up to this multiple of the
+    executed progress: room for a proposal scaled against the flown path (DiffWAM's metric-scale
+    error is a few per cent) and for the detours of its noise (twice the model-like noise makes a
+    proposal's path up to 40 % longer than the task's over the first metre), far short of an
+    orbit's or a figure eight's return.
+    ``projection_heading_tolerance_rad`` (pi/2): largest angle between the proposal's direction of
+    motion at the projected point and the executed direction at t_h (module doc).
     """
 
     position_tolerance_m: float = 0.5
@@ -86,6 +125,9 @@ class ProgressConfig:
     stationary_speed_m_s: float = 0.2
     hover_progress_speed_m_s: float = 1.0
     progress_tolerance_m: float = 0.02
+    position_tolerance_per_m: float = 0.2
+    projection_window: float = 1.5
+    projection_heading_tolerance_rad: float = np.pi / 2.0
 
     def __post_init__(self) -> None:
         positive = {
@@ -93,15 +135,24 @@ class ProgressConfig:
             "heading_tolerance_rad": self.heading_tolerance_rad,
             "stationary_speed_m_s": self.stationary_speed_m_s,
             "hover_progress_speed_m_s": self.hover_progress_speed_m_s,
+            "projection_heading_tolerance_rad": self.projection_heading_tolerance_rad,
         }
         for name, value in positive.items():
             if not (np.isfinite(value) and value > 0.0):
                 raise InvalidArgumentError(
                     f"ProgressConfig.{name} must be a positive finite number, got {value}"
                 )
-        if not self.heading_tolerance_rad <= np.pi:
+        for name in ("heading_tolerance_rad", "projection_heading_tolerance_rad"):
+            if not getattr(self, name) <= np.pi:
+                raise InvalidArgumentError(f"ProgressConfig.{name} must be at most pi, got {getattr(self, name)}")
+        if not (np.isfinite(self.position_tolerance_per_m) and self.position_tolerance_per_m >= 0.0):
             raise InvalidArgumentError(
-                f"ProgressConfig.heading_tolerance_rad must be at most pi, got {self.heading_tolerance_rad}"
+                "ProgressConfig.position_tolerance_per_m must be a non-negative finite number, "
+                f"got {self.position_tolerance_per_m}"
+            )
+        if not (np.isfinite(self.projection_window) and 1.0 <= self.projection_window <= 2.0):
+            raise InvalidArgumentError(
+                f"ProgressConfig.projection_window must be in [1, 2], got {self.projection_window}"
             )
         if not (np.isfinite(self.progress_tolerance_m) and self.progress_tolerance_m >= 0.0):
             raise InvalidArgumentError(
@@ -116,6 +167,8 @@ class ProgressAlignment:
 
     ``covered_index``: largest proposal index k whose prefix 0..k is covered (0 = nothing skipped;
     index 0 is the capture pose). ``executed_progress`` (m): progress of the executed motion.
+    ``projected_progress`` (m): the proposal progress of the vehicle's projected position at t_h
+    when the projection counted (module doc), else None; ``projection_distance_m`` its distance.
     ``proposal_progress`` (n,) read-only (m): progress of each proposal sample, 0 at index 0.
     ``reason``: one of the codes in the module docstring. ``diverged_index``: the first sample that
     did not match when reason is ``"diverged_at_k"``, else None. ``detail``: human-readable cause.
@@ -127,6 +180,8 @@ class ProgressAlignment:
     reason: str
     diverged_index: int | None = None
     detail: str = ""
+    projected_progress: float | None = None
+    projection_distance_m: float | None = None
 
 
 def _check_path(name: str, t_s, p_ned, yaw_rad) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -209,7 +264,29 @@ def covered_prefix(
 
     if not allow_skip:
         return result(0, "skip_not_allowed", detail="task context does not allow skipping")
+    prefix = _prefix_match(exec_s, exec_p, exec_yaw, exec_moving, exec_dir, prop_s, prop_p, prop_yaw, prop_moving,
+                           prop_dir, config)
+    projection = _projection(exec_p[-1], exec_moving[-1], exec_dir[-1], executed_progress, prop_s, prop_p,
+                             prop_moving, prop_dir, config)
+    if projection is not None:
+        sigma, distance = projection
+        projected = int(np.searchsorted(prop_s, sigma + 1e-12, side="right")) - 1
+        if projected > prefix[0] and projected < prop_s.shape[0] - 1:
+            detail = (f"the vehicle projects onto the proposal at progress {sigma:.3f} m, {distance:.3f} m away; "
+                      f"the prefix match: {prefix[3] or prefix[1]}")
+            return ProgressAlignment(projected, executed_progress, prop_s, "projected", prefix[2], detail, sigma,
+                                     distance)
+    covered, reason, diverged, detail = prefix
+    return ProgressAlignment(covered, executed_progress, prop_s, reason, diverged, detail,
+                             None if projection is None else projection[0],
+                             None if projection is None else projection[1])
 
+
+def _prefix_match(exec_s, exec_p, exec_yaw, exec_moving, exec_dir, prop_s, prop_p, prop_yaw, prop_moving, prop_dir,
+                  config: ProgressConfig) -> tuple[int, str, int | None, str]:
+    """(covered index, reason, diverged index, detail) of the sample-by-sample match at equal
+    progress (module doc)."""
+    executed_progress = float(exec_s[-1])
     # Samples whose progress the executed motion reached: a prefix, since progress is monotone.
     reached = int(np.searchsorted(prop_s, executed_progress + config.progress_tolerance_m, side="right"))
 
@@ -244,11 +321,40 @@ def covered_prefix(
             detail = f"{what} differs by {heading_error[k - 1]:.3f} rad at progress {prop_s[k]:.3f} m"
         else:
             continue
-        return result(max(k - 1, 0), "diverged_at_k", k, f"sample {k}: {detail}")
+        return max(k - 1, 0), "diverged_at_k", k, f"sample {k}: {detail}"
 
     if reached == 1:
-        detail = f"executed progress {executed_progress:.3f} m < sample 1 at {prop_s[1]:.3f} m"
-        return result(0, "no_motion", detail=detail)
+        return 0, "no_motion", None, f"executed progress {executed_progress:.3f} m < sample 1 at {prop_s[1]:.3f} m"
     if reached == prop_s.shape[0]:
-        return result(reached - 1, "fully_covered")
-    return result(reached - 1, "covered")
+        return reached - 1, "fully_covered", None, ""
+    return reached - 1, "covered", None, ""
+
+
+def _projection(x_ned: np.ndarray, moving: bool, direction: np.ndarray, executed_progress: float,
+                prop_s: np.ndarray, prop_p: np.ndarray, prop_moving: np.ndarray, prop_dir: np.ndarray,
+                config: ProgressConfig) -> tuple[float, float] | None:
+    """(progress, distance) of the proposal's point abeam of the vehicle at t_h (module doc): where
+    the proposal first reaches the plane through ``x_ned`` normal to the executed ``direction``,
+    within the progress window; None when that point does not count. Abeam rather than nearest: a proposal that diverges sideways has its
+    nearest point behind the vehicle by the offset times the slope."""
+    if not moving:
+        return None
+    limit = config.projection_window * executed_progress + config.progress_tolerance_m
+    segments = min(int(np.searchsorted(prop_s, limit, side="left")), prop_s.shape[0] - 1)
+    if segments == 0:
+        return None
+    ahead = (prop_p[: segments + 1] - x_ned) @ direction  # signed distance ahead of the vehicle
+    # The proposal's first arrival at the plane: later crossings are the proposal coming back,
+    # and a hover of the proposal at the vehicle's position comes before the arrival's end.
+    arrived = np.flatnonzero(ahead >= 0.0)
+    if arrived.size == 0 or arrived[0] == 0:
+        return None
+    k = int(arrived[0])
+    u = -ahead[k - 1] / (ahead[k] - ahead[k - 1])
+    sigma = float(prop_s[k - 1] + u * (prop_s[k] - prop_s[k - 1]))
+    distance = float(np.linalg.norm(prop_p[k - 1] + u * (prop_p[k] - prop_p[k - 1]) - x_ned))
+    heading = float(np.arccos(np.clip(prop_dir[k - 1] @ direction, -1.0, 1.0)))
+    if (not prop_moving[k - 1] or sigma > limit or heading > config.projection_heading_tolerance_rad
+            or distance > config.position_tolerance_m + config.position_tolerance_per_m * sigma):
+        return None
+    return sigma, distance

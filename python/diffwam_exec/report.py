@@ -9,7 +9,7 @@ copied from the executor's own summary, so that comparing the two checks the rec
 * ``timeline.png``: one row per request as in the paper's fig:async: t_n, u_n, r_n, t_h, e_n,
   the fallback deadline e - R and the outcome; fallback intervals shaded;
 * ``kinematics.png``: speed, acceleration and jerk of the reference (setpoints) and of the
-  vehicle (estimates) over time, handoffs marked;
+  vehicle (estimates) over time, handoffs, near-stops and reversals (``flight_quality``) marked;
 * ``latency.png``: per-stage latency P50/P95 measured in this flight beside the paper's
   pipeline latencies (tab:runtime_archived).
 """
@@ -22,6 +22,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from diffwam_exec.flight_quality import FlightQuality, flight_quality
 from diffwam_exec.flight_record import FlightRecord, read_record
 from diffwam_exec.recorder import CONFIG, ESTIMATE, FALLBACK, PLAN, PROPOSAL, REQUEST, SETPOINT, STAGE, SUMMARY
 
@@ -58,16 +59,51 @@ def fallback_intervals(record: FlightRecord, t_end_s: float) -> list[tuple[float
     return intervals
 
 
+def record_quality(record: FlightRecord) -> FlightQuality | None:
+    """The flight-quality metrics (``diffwam_exec.flight_quality``) of the record's setpoints,
+    jerk by finite differences of their acceleration, each setpoint's stage from the STAGE
+    events and the stages' maneuvers and targets from CONFIG; None without setpoints."""
+    setpoints = [(ts, m) for ts, m in record.on(SETPOINT) if all(key in m for key in ("p_ned", "v_ned", "a_ned"))]
+    if len(setpoints) < 3:
+        return None
+    t = _array([ts for ts, _ in setpoints])
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    p, v, a = (_array([m[key] for _, m in setpoints])[order] for key in ("p_ned", "v_ned", "a_ned"))
+    dt = np.diff(t)
+    keep = np.concatenate([[True], dt > 1e-6])
+    t, p, v, a = t[keep], p[keep], v[keep], a[keep]
+    j = np.zeros_like(a)
+    j[1:] = np.diff(a, axis=0) / np.diff(t)[:, None]
+    completed = sorted(ts for ts, m in record.on(STAGE) if m["event"] == "completed")
+    stage_index = np.searchsorted(np.array(completed), t, side="right")
+    configs = record.on(CONFIG)
+    stages = configs[-1][1].get("stages", []) if configs else []
+    maneuvers = [stage["maneuver"] for stage in stages]
+    targets = [np.array(stage["params"]["target_w"], dtype=np.float64) if "target_w" in stage.get("params", {})
+               else None for stage in stages]
+    return flight_quality(t, p, v, j, stage_index, maneuvers, targets)
+
+
 def summarize(record: FlightRecord) -> dict:
     """The flight's figures recomputed from the record: outcome counts, preparation latency
-    P50/P95 (s), waiting fraction (fallback time over flight time), stages completed."""
+    P50/P95 (s), waiting fraction (fallback time over flight time), stages completed, and the
+    flight quality of the setpoints (near-stops, reversals, the integral of |j|^2; ``record_quality``)
+    with the handoffs that joined with p and v only."""
     requests = [m for _, m in record.on(REQUEST)]
     t_start, t_end = flight_span(record)
     counts = Counter(r["outcome"] for r in requests)
     preparation = [r["preparation_s"] for r in requests if r["preparation_s"] is not None]
     waited = sum(max(0.0, min(b, t_end) - max(a, t_start)) for a, b in fallback_intervals(record, t_end))
     stages = [m["stage_index"] for _, m in record.on(STAGE) if m["event"] == "completed"]
-    return {"outcomes": {name: counts.get(name, 0) for name in OUTCOMES}, "requests": len(requests),
+    quality = record_quality(record)
+    handoffs = [m for _, m in record.on(PLAN) if m["why"] == "handoff"]
+    return {"near_stops": None if quality is None else len(quality.near_stops),
+            "reversals": None if quality is None else len(quality.reversals),
+            "jerk_energy": None if quality is None else quality.jerk_energy,
+            "pv_only_joins": sum(1 for m in handoffs if m.get("acceleration_continuous") is False),
+            "handoffs": len(handoffs),
+            "outcomes": {name: counts.get(name, 0) for name in OUTCOMES}, "requests": len(requests),
             "preparation_p50_s": float(np.percentile(preparation, 50)) if preparation else None,
             "preparation_p95_s": float(np.percentile(preparation, 95)) if preparation else None,
             "waiting_fraction": waited / (t_end - t_start) if t_end > t_start else 0.0,
@@ -84,7 +120,12 @@ def summary_table(summary: dict, extra_rows: Sequence[tuple[str, str]] = ()) -> 
     rows += [(f"  {name}", str(count)) for name, count in summary["outcomes"].items()]
     p50, p95 = summary["preparation_p50_s"], summary["preparation_p95_s"]
     rows += [("preparation P50 / P95", "-" if p50 is None else f"{p50:.3f} / {p95:.3f} s"),
-             ("waiting fraction", f"{100 * summary['waiting_fraction']:.1f} %"), *extra_rows]
+             ("waiting fraction", f"{100 * summary['waiting_fraction']:.1f} %")]
+    if summary.get("reversals") is not None:
+        rows += [("near-stops (cruise stages)", str(summary["near_stops"])), ("reversals", str(summary["reversals"])),
+                 ("integral of |jerk|^2", f"{summary['jerk_energy']:.1f} m^2/s^5"),
+                 ("p+v-only joins", f"{summary['pv_only_joins']} of {summary['handoffs']} handoffs")]
+    rows += list(extra_rows)
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"  {name:<{width}}  {value}" for name, value in rows)
 
@@ -229,16 +270,26 @@ def kinematics(record: FlightRecord, path: str) -> None:
         axes[1].plot(t, accel, color=colour, lw=0.9, label=label)
         axes[2].plot(tj, jerk, color=colour, lw=0.7, label=label, alpha=0.8)
     handoffs = [m["start_s"] - t_start for _, m in record.on(PLAN) if m["why"] == "handoff"]
+    quality = record_quality(record)
+    episodes = [] if quality is None else [
+        *(("near-stop", "tab:orange", e) for e in quality.near_stops), *(("reversal", "tab:red", e) for e in quality.reversals)]
     for ax in axes:
         for i, th in enumerate(handoffs):
-            ax.axvline(th, color="tab:red", lw=0.5, alpha=0.4, label="handoff" if i == 0 and ax is axes[0] else None)
+            ax.axvline(th, color="tab:gray", lw=0.5, alpha=0.4, label="handoff" if i == 0 and ax is axes[0] else None)
+        labelled = set()
+        for kind, colour, episode in episodes:
+            ax.axvspan(episode.t_start_s - t_start, max(episode.t_end_s, episode.t_start_s + 0.05) - t_start,
+                       color=colour, alpha=0.25, lw=0,
+                       label=f"{kind} ({sum(1 for k, _, _ in episodes if k == kind)})"
+                       if ax is axes[0] and kind not in labelled else None)
+            labelled.add(kind)
         ax.grid(True, alpha=0.3)
     axes[0].set_ylabel("speed (m/s)")
     axes[1].set_ylabel("|acceleration| (m/s²)")
     axes[2].set_ylabel("|jerk| (m/s³)")
     axes[2].set_xlabel("time since start (s)")
     axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title("Speed, acceleration and jerk: reference and vehicle, handoffs marked")
+    axes[0].set_title("Speed, acceleration and jerk: reference and vehicle; handoffs, near-stops and reversals marked")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -214,5 +214,54 @@ TEST(Reference, WrapAngle) {
   EXPECT_NEAR(wrap_angle(-7.0), -7.0 + 2 * kPi, 1e-15);
 }
 
+TEST(Reference, ExtremaOfAQuinticAreAtTheRootsOfItsDerivatives) {
+  // p(t) = t^5 - 2.5 t^4 + 2 t^3 on [0, 2] (north): v = 5t^4 - 10t^3 + 6t^2,
+  // a = 20t^3 - 30t^2 + 12t (extremes at t = (3 +- sqrt 3) / 6 inside), j = 60t^2 - 60t + 12.
+  std::vector<double> coefficients(kReferenceAxes * kCoefficients, 0.0);
+  coefficients[3] = 2.0;
+  coefficients[4] = -2.5;
+  coefficients[5] = 1.0;
+  coefficients[2 * kCoefficients] = -3.0;  // down: a constant -3 m
+  const Reference reference({0.0, 2.0}, coefficients);
+  const ReferenceExtrema extrema = reference.extrema();
+  auto a = [](double t) { return 20 * t * t * t - 30 * t * t + 12 * t; };
+  const double a_inside = std::max(std::abs(a((3 - std::sqrt(3.0)) / 6)), std::abs(a((3 + std::sqrt(3.0)) / 6)));
+  EXPECT_NEAR(extrema.peak[0][0], 5 * 16 - 10 * 8 + 6 * 4, 1e-12);  // |v| largest at t = 2
+  EXPECT_NEAR(extrema.peak[1][0], std::max(a_inside, a(2.0)), 1e-12);
+  EXPECT_NEAR(extrema.peak[2][0], 132.0, 1e-12);
+  EXPECT_EQ(extrema.peak[0][1], 0.0);
+  EXPECT_EQ(extrema.min_down_m, -3.0);
+  EXPECT_EQ(extrema.max_down_m, -3.0);
+}
+
+TEST(Reference, ExtremaFindTheSplinesAccelerationPeakOnAKnotBetweenGridSamples) {
+  const std::vector<double> t{0.0, 1.005, 2.005, 3.005, 4.0};
+  std::vector<double> p, yaw(5, 0.0);
+  const double down[] = {-10.0, -9.0, -11.0, -9.0, -10.0};
+  for (int k = 0; k < 5; ++k) {
+    p.push_back(0.0);
+    p.push_back(0.0);
+    p.push_back(down[k]);
+  }
+  const Reference reference = Reference::cubic_spline(t.data(), p.data(), yaw.data(), 5);
+  double at_knots = 0.0;
+  for (double tk : t) at_knots = std::max(at_knots, std::abs(at(reference, tk)[kSampleAcceleration + 2]));
+  double on_grid = 0.0;
+  for (int i = 0; i < 400; ++i) on_grid = std::max(on_grid, std::abs(at(reference, 0.01 * i)[kSampleAcceleration + 2]));
+  EXPECT_NEAR(reference.extrema().peak[1][2], at_knots, 1e-12 * at_knots);
+  EXPECT_LT(on_grid, at_knots - 1e-4);  // what a 10 ms grid saw
+  // The spline overshoots its samples between the knots: the range holds the dense grid's.
+  double lowest = -1e9, highest = 1e9;
+  for (int i = 0; i <= 400000; ++i) {
+    const double down = at(reference, 1e-5 * i)[kSamplePosition + 2];
+    lowest = std::max(lowest, down);
+    highest = std::min(highest, down);
+  }
+  EXPECT_GE(reference.extrema().max_down_m, lowest);
+  EXPECT_NEAR(reference.extrema().max_down_m, lowest, 1e-9);
+  EXPECT_LE(reference.extrema().min_down_m, highest);
+  EXPECT_NEAR(reference.extrema().min_down_m, highest, 1e-9);
+}
+
 }  // namespace
 }  // namespace diffwam

@@ -25,6 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 from pymavlink import mavutil
 
+from diffwam_exec import flight_quality
 from diffwam_exec.flight_record import read_record
 
 mavlink = mavutil.mavlink
@@ -210,24 +211,11 @@ def fly(url: str, config_text: str, mission: str, tmp_path, name: str, duration_
 
 
 def horizontal_speed(v: np.ndarray) -> np.ndarray:
-    return np.hypot(v[:, 0], v[:, 1])
+    return flight_quality.horizontal_speed(v)
 
 
-def reversals(t: np.ndarray, v: np.ndarray, window_s: float = 1.0, min_speed_m_s: float = 0.2) -> int:
-    """Episodes where the horizontal velocity turns more than 120 degrees within ``window_s``
-    while moving faster than ``min_speed_m_s`` (the flight-quality issue's definition)."""
-    heading = np.arctan2(v[:, 1], v[:, 0])
-    moving = horizontal_speed(v) > min_speed_m_s
-    count, k = 0, 0
-    while k < t.shape[0]:
-        if moving[k]:
-            j = np.searchsorted(t, t[k] + window_s)
-            later = np.arange(k + 1, min(j, t.shape[0]))
-            later = later[moving[later]]
-            turned = np.abs(np.angle(np.exp(1j * (heading[later] - heading[k])))) > np.radians(120.0)
-            if np.any(turned):
-                count += 1
-                k = later[np.argmax(turned)] + 1
-                continue
-        k += 1
-    return count
+def reversals(t: np.ndarray, v: np.ndarray) -> int:
+    """Episodes where the horizontal velocity turns more than 120 degrees within 1 s while
+    moving faster than 0.2 m/s (``diffwam_exec.flight_quality``, the flight-quality issue's
+    definition)."""
+    return len(flight_quality.reversal_episodes(t, v))

@@ -77,6 +77,10 @@ def test_the_report_reproduces_the_flight_summary_from_the_raw_events(sim_record
     assert recomputed["waiting_fraction"] == pytest.approx(stored["waiting_fraction"], abs=1e-9)
     assert recomputed["stages_completed"] == stored["stages_completed"] == [0, 1]
     assert recomputed["mission_completed"] and stored["mission_completed"]
+    # Flight quality from the setpoints: the simulated pass-and-land with perfect proposals.
+    assert (recomputed["reversals"], recomputed["near_stops"]) == (0, 0)
+    assert 0.0 < recomputed["jerk_energy"] < 200.0
+    assert recomputed["pv_only_joins"] <= recomputed["handoffs"] and recomputed["handoffs"] >= 5
 
 
 def test_the_demo_made_its_figures_and_the_report_remakes_them(sim_record, tmp_path):
@@ -88,6 +92,8 @@ def test_the_demo_made_its_figures_and_the_report_remakes_them(sim_record, tmp_p
                             capture_output=True, text=True, timeout=120, env={**os.environ, "DISPLAY": ""})
     assert result.returncode == 0, result.stderr
     assert any(line.split() == ["mission", "completed", "yes"] for line in result.stdout.splitlines())
+    assert any(line.split() == ["reversals", "0"] for line in result.stdout.splitlines()), result.stdout
+    assert any(line.split()[:3] == ["near-stops", "(cruise", "stages)"] for line in result.stdout.splitlines())
     for name in FIGURES:
         figure = tmp_path / name
         assert figure.stat().st_size > 20_000

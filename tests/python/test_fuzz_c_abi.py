@@ -744,7 +744,7 @@ def test_fuzz_lifting(data, n):
 
 
 @fuzzes("dwm_reference_create", "dwm_reference_destroy", "dwm_reference_coefficients",
-        "dwm_reference_segment_count", "dwm_reference_span")
+        "dwm_reference_segment_count", "dwm_reference_span", "dwm_reference_extrema")
 @fuzz
 @given_(data=st.data(), n=st.one_of(st.integers(1, 4), st.just(0), st.sampled_from([2**20 + 1] + HUGE_COUNTS)))
 def test_fuzz_reference_create(data, n):
@@ -783,6 +783,12 @@ def test_fuzz_reference_create(data, n):
         if status == OK:
             np.testing.assert_array_equal(knots_out, knots)
             np.testing.assert_array_equal(values_out, coefficients)
+        # Exact extrema: any finite polynomials (or an overflow status), both outputs or neither.
+        peaks, down = null_or(data.draw, out(12)), null_or(data.draw, out(2))
+        status = call("dwm_reference_extrema", null_or(data.draw, reference), addr(peaks), addr(down),
+                      outputs=present(peaks, down))
+        if status == OK:
+            assert np.all(peaks >= 0.0) and down[0] <= down[1]
 
 
 @fuzzes("dwm_reference_create_cubic_spline")

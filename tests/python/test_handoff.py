@@ -236,7 +236,10 @@ def test_yaw_acceleration_and_jerk_limits_hold_on_the_assembled_plan():
     T_w_b = np.eye(4)
     T_w_b[:3, 3] = committed.evaluate(T_CAPTURE)[:3]
     lifted = lift_proposal(Proposal(poses), CameraExtrinsic(), Pose(T_w_b), T_CAPTURE)
-    config = HandoffConfig()
+    # Slowed to 0.19x, this proposal can only be joined by braking past the connection and coming
+    # back, which the reversal check refuses (REVERSAL); off here, to reach the limit checks.
+    config = HandoffConfig(reversal_speed_m_s=math.inf)
+    assert not plan_handoff(committed, 1, 1, lifted, T_HANDOFF, estimate, TrackingModel.second_order()).accepted
     plan = plan_handoff(committed, 1, 1, lifted, T_HANDOFF, estimate, TrackingModel.second_order(), config)
     assert plan.accepted, plan.detail
     assert plan.proposal_speed_factor < 1.0
@@ -289,3 +292,130 @@ def test_a_capture_before_every_plan_kept_is_rejected_not_raised():
     _, later = split_at(committed, 2.5)
     plan = plan_handoff(later, 8, 8, lifted, T_HANDOFF, estimate, TrackingModel.second_order(), HandoffConfig())
     assert not plan.accepted and plan.reason == CAPTURE_UNCOVERED
+
+
+@pytest.mark.parametrize("seed", [1033, 1, 2, 3, 4, 5])
+def test_an_accepted_plan_never_exceeds_a_limit_between_samples(seed):
+    """Found by an independent check: the retiming factor and the acceptance check used peaks
+    sampled every 10 ms, while a cubic spline's acceleration peaks sit on its knots, so a plan
+    could be accepted with its down acceleration at -2.0189 m/s^2 against a 2 m/s^2 limit. The
+    committed reference flies north at 2 m/s, 10 m up, on [0, 12] s; t_n = 4, t_h = 5, the
+    estimate exact at 4.95 s; the proposal flies forward at 2 m/s from a forward camera with
+    per-pose jitter sigma = 25.7 mm. The checks are now exact: no accepted plan exceeds a limit
+    anywhere, here judged by numpy's roots (test_reference.numpy_extrema) and a 0.1 ms grid."""
+    from test_reference import numpy_extrema
+
+    t = np.linspace(0.0, 12.0, 49)
+    committed = Reference.cubic_spline(t, np.column_stack([2.0 * t, np.zeros_like(t), np.full_like(t, -10.0)]),
+                                       np.zeros_like(t))
+    rng = np.random.default_rng(seed)
+    poses = np.repeat(np.eye(4)[None], 39, axis=0)
+    poses[1:, :3, 3] = np.column_stack([np.zeros(38), np.zeros(38), 2.0 * np.linspace(0, 5, 39)[1:]]) \
+        + rng.normal(0.0, 0.0257, (38, 3))
+    T_w_b = np.eye(4)
+    T_w_b[:3, 3] = committed.evaluate(4.0)[:3]
+    lifted = lift_proposal(Proposal(poses), CameraExtrinsic(), Pose(T_w_b), 4.0)
+    estimate = StateEstimate(4.95, committed.evaluate(4.95)[:9], np.eye(9) * 1e-4)
+    # The reversal check (tested elsewhere) would refuse the slowed proposal's joins: off, to reach
+    # the limit checks.
+    config = HandoffConfig(reversal_speed_m_s=math.inf)
+    plan = plan_handoff(committed, 1, 1, lifted, 5.0, estimate, TrackingModel.second_order(), config)
+    assert plan.accepted, plan.detail
+    assert plan.proposal_speed_factor < 1.0
+    limits = np.array([config.limits.velocity, config.limits.acceleration, config.limits.jerk])
+    peaks, _, _ = numpy_extrema(plan.reference)
+    assert np.all(peaks <= limits * (1 + 1e-6)), peaks / limits
+    dense = plan.reference.evaluate_many(np.arange(plan.reference.start_s, plan.reference.expiry_s, 1e-4))
+    assert np.all(np.abs(dense[:, 3:12]).reshape(-1, 3, 3).max(axis=0) <= limits[:, :3] * (1 + 1e-6))
+
+
+# --- reversals and the peers' policies ------------------------------------------------------
+
+
+def north_then(velocity_ne, t0=3.0, t1=6.0):
+    """A reference at 2 m/s north on [0, t0], then a linear blend of its velocity to
+    ``velocity_ne`` by t1 (and that velocity after)."""
+    t = np.linspace(0.0, t1, 61)
+    v = np.array([2.0, 0.0]) + np.clip((t - t0) / (t1 - t0), 0.0, 1.0)[:, None] * (np.asarray(velocity_ne) - [2.0, 0.0])
+    p = np.concatenate([[[0.0, 0.0]], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t)[:, None], axis=0)])
+    return Reference.cubic_spline(t, np.column_stack([p, np.full(t.shape, -10.0)]), np.zeros_like(t))
+
+
+def test_a_transition_that_flies_backwards_while_the_proposal_goes_on_is_refused():
+    from diffwam_exec.handoff import turns_back
+
+    committed = straight_committed(2.0)
+    backwards = north_then([-1.0, 0.0])       # turns back to 1 m/s south within 3 s
+    forward = straight_committed(2.0)
+    refused, _ = turns_back(committed, backwards, forward, 3.0, 6.0, 0.2)
+    assert "backwards" in refused
+    assert turns_back(committed, committed, forward, 3.0, 6.0, 0.2) == ("", "")
+    # The proposal itself turning back (its velocity at the connection 180 deg away) is followed.
+    assert turns_back(committed, backwards, north_then([-2.0, 0.0], 0.0, 0.01).shifted(5.99), 3.0, 6.0, 0.2)[0] == ""
+
+
+def velocity_path(t, v_ne, p0_ne=(0.0, 0.0)) -> Reference:
+    """The path integrating the horizontal velocity samples ``v_ne`` (n, 2) at times ``t``."""
+    v = np.asarray(v_ne, dtype=float)
+    p = np.asarray(p0_ne) + np.concatenate([[[0.0, 0.0]], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t)[:, None], axis=0)])
+    return Reference.cubic_spline(t, np.column_stack([p, np.full(t.shape, -10.0)]), np.zeros_like(t))
+
+
+def test_a_connection_behind_the_vehicle_is_refused_and_a_sharp_turn_flagged():
+    from diffwam_exec.handoff import turns_back
+
+    committed = straight_committed(2.0)            # at 6 m north at t_h = 3 s
+    behind = straight_committed(2.0).shifted(2.5)  # at 3 m north at t = 4 s, flying on north
+    refused, _ = turns_back(committed, committed, behind, 3.0, 4.0, 0.2)
+    assert refused == "the connection lies 3.000 m behind the vehicle"
+    assert turns_back(committed, committed, behind, 3.0, 4.0, 0.2, behind_tolerance_m=3.5)[0] == ""
+    # A transition from north that swings round to 150 degrees within 0.5 s and back to 90 (east
+    # of north... to the left, west) at the connection: the proposal goes on at 90 degrees, the
+    # transition turns by more than 120 within 1 s. Not refused, flagged.
+    t = np.linspace(3.0, 4.0, 101)
+    angle = np.radians(np.interp(t, [3.0, 3.5, 4.0], [0.0, 150.0, 90.0]))
+    swing = velocity_path(t, 2.0 * np.column_stack([np.cos(angle), np.sin(angle)]), committed.evaluate(3.0)[0:2])
+    t_after = np.linspace(4.0, 6.0, 21)
+    after = velocity_path(t_after, np.tile([0.0, 2.0], (21, 1)), swing.evaluate(4.0)[0:2])
+    refused, turn = turns_back(committed, swing, after, 3.0, 4.0, 0.2)
+    assert refused == "" and turn.startswith("the velocity turns by")
+    # The same end at 90 degrees reached without the swing: neither.
+    angle = np.radians(np.interp(t, [3.0, 4.0], [0.0, 90.0]))
+    smooth = velocity_path(t, 2.0 * np.column_stack([np.cos(angle), np.sin(angle)]), committed.evaluate(3.0)[0:2])
+    assert turns_back(committed, smooth, after, 3.0, 4.0, 0.2) == ("", "")
+
+
+@pytest.mark.parametrize("policy", ["progress", "replace", "elapsed", "ensemble"])
+def test_every_policy_keeps_the_acceptance_checks(policy):
+    committed, lifted, estimate = scenario()
+    plan = plan_handoff(committed, 7, 7, lifted, T_HANDOFF, estimate, TrackingModel.second_order(),
+                        HandoffConfig(policy=policy))
+    assert plan.accepted, plan.detail
+    assert max(plan.residuals["handoff"]) < 1e-9 and max(plan.residuals["connection"]) < 1e-9
+    if policy == "replace":
+        assert plan.covered_index == 0
+    if policy in ("elapsed", "ensemble"):
+        # (t_h - t_n) / delta = 1 s / (5 / 38 s): sample 7 (0.921 s) is the last elapsed.
+        assert plan.covered_index == 7
+
+
+def test_an_unknown_policy_is_an_error():
+    from diffwam_exec.errors import InvalidArgumentError
+
+    committed, lifted, estimate = scenario()
+    with pytest.raises(InvalidArgumentError, match="policy"):
+        plan_handoff(committed, 7, 7, lifted, T_HANDOFF, estimate, TrackingModel.second_order(),
+                     HandoffConfig(policy="nearest"))
+
+
+def test_ensembling_averages_with_the_committed_plan_and_ramps_out_at_its_expiry():
+    from diffwam_exec.handoff import ENSEMBLE_RAMP_S, ensembled
+
+    committed, lifted, _ = scenario()
+    committed = committed.sliced(0.0, 5.0)
+    out = ensembled(lifted, committed)
+    t = lifted.times_s
+    old = committed.evaluate_many(np.clip(t, committed.start_s, committed.expiry_s))[:, 0:3]
+    weight = np.where(t <= committed.expiry_s, 0.5 * np.clip((committed.expiry_s - t) / ENSEMBLE_RAMP_S, 0.0, 1.0), 0.0)
+    np.testing.assert_allclose(out.p_w_bk, (1 - weight[:, None]) * lifted.p_w_bk + weight[:, None] * old, atol=1e-12)
+    assert np.all(out.p_w_bk[t > committed.expiry_s] == lifted.p_w_bk[t > committed.expiry_s])

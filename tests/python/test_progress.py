@@ -107,21 +107,27 @@ def test_vehicle_that_went_another_way_covers_nothing(direction):
 
 
 def test_executed_start_away_from_the_capture_pose_establishes_no_progress():
+    # Parallel, 1 m to the east: further than a model's error after 2 m (0.5 + 0.2 x 2 = 0.9 m).
     prop_p = straight(PROPOSAL_T - T_N, 2.0)
     exec_t = executed_times(1.0)
-    exec_p = straight(exec_t - T_N, 2.0) + np.array([0.0, 0.8, 0.0])  # parallel, 0.8 m to the east
+    exec_p = straight(exec_t - T_N, 2.0) + np.array([0.0, 1.0, 0.0])
     out = align(exec_t, exec_p, np.zeros(exec_t.size), prop_p, np.zeros(39))
     assert (out.covered_index, out.reason, out.diverged_index) == (0, "diverged_at_k", 0)
+    # 0.8 m is within it: the vehicle is 2 m along the same task, 0.8 m beside the proposal.
+    out = align(exec_t, exec_p - np.array([0.0, 0.2, 0.0]), np.zeros(exec_t.size), prop_p, np.zeros(39))
+    assert (out.covered_index, out.reason, out.diverged_index) == (7, "projected", 0)
+    assert out.projection_distance_m == pytest.approx(0.8)
 
 
 # --- S-curve ----------------------------------------------------------------------------------
 
 
-def s_curve(t_rel: np.ndarray) -> np.ndarray:
-    """North at 2 m/s with a smooth 3 m lane change to the east over 5 s:
-    east = 3 (u - sin(2 pi u) / (2 pi)), u = t / 5; heading 0 at both ends, 31 deg at u = 0.5."""
+def s_curve(t_rel: np.ndarray, amplitude_m: float = 3.0) -> np.ndarray:
+    """North at 2 m/s with a smooth lane change of ``amplitude_m`` to the east over 5 s:
+    east = A (u - sin(2 pi u) / (2 pi)), u = t / 5; heading 0 at both ends, 31 deg at u = 0.5
+    for A = 3 m."""
     u = t_rel / 5.0
-    east = 3.0 * (u - np.sin(2.0 * np.pi * u) / (2.0 * np.pi))
+    east = amplitude_m * (u - np.sin(2.0 * np.pi * u) / (2.0 * np.pi))
     return START + np.stack([2.0 * t_rel, east, np.zeros_like(t_rel)], axis=1)
 
 
@@ -134,15 +140,29 @@ def test_s_curve_flown_for_two_seconds_covers_the_samples_of_those_two_seconds()
 
 
 def test_s_curve_not_taken_diverges_where_the_lane_change_departs():
-    # The vehicle flew straight north for 2 s (4 m, beyond sample 15). The proposal's east offset
-    # is <= 0.17 m and its heading <= 0.25 rad up to sample 8 (1.05 s), so those match; the offset
-    # first exceeds 0.5 m at sample 12 (0.51 m at 1.58 s), so 12 is never covered.
+    # The vehicle flew straight north for 2 s (4 m, beyond sample 15). A lane change of 4.5 m or
+    # more departs further than a model's error: abeam of the vehicle it is 1.38 m or more to the
+    # east (tolerance 0.5 + 0.2 x 4.3 m of progress = 1.36 m), so only the prefix flown alike is
+    # covered: up to the sample before the lane change's direction or offset departs.
     exec_t = executed_times(2.0)
     exec_p = straight(exec_t - T_N, 2.0)
-    out = align(exec_t, exec_p, np.zeros(exec_t.size), s_curve(PROPOSAL_T - T_N), np.zeros(39))
-    assert out.reason == "diverged_at_k"
-    assert 8 <= out.covered_index <= 11
-    assert out.diverged_index == out.covered_index + 1
+    for amplitude, last_matching in ((4.5, 8), (6.0, 7), (8.0, 6)):
+        out = align(exec_t, exec_p, np.zeros(exec_t.size), s_curve(PROPOSAL_T - T_N, amplitude), np.zeros(39))
+        assert (out.covered_index, out.reason, out.projected_progress) == (last_matching, "diverged_at_k", None)
+        assert out.diverged_index == out.covered_index + 1
+
+
+def test_a_lane_change_within_the_model_error_is_covered_abeam_of_the_vehicle():
+    # The 3 m lane change: the prefix match stops at sample 12 (0.514 m off at 3.22 m), but abeam
+    # of the vehicle (4 m north) the proposal is 0.92 m east, within a model's error at 4.16 m of
+    # progress (1.33 m): the vehicle is that far along the task, and the connection joins the lane
+    # change ahead of it (after sample 15 at 4.10 m) instead of turning back to sample 11.
+    exec_t = executed_times(2.0)
+    out = align(exec_t, straight(exec_t - T_N, 2.0), np.zeros(exec_t.size), s_curve(PROPOSAL_T - T_N), np.zeros(39))
+    assert (out.covered_index, out.reason, out.diverged_index) == (15, "projected", 12)
+    assert out.projected_progress == pytest.approx(4.1617, abs=1e-3)
+    assert out.projection_distance_m == pytest.approx(0.9199, abs=1e-3)
+    assert out.proposal_progress[15] <= out.projected_progress < out.proposal_progress[16]
 
 
 # --- hover, then move -------------------------------------------------------------------------
@@ -359,3 +379,100 @@ def test_bad_config_is_rejected(field, value):
 def test_config_of_the_wrong_type_is_rejected():
     with pytest.raises(InvalidArgumentError, match="ProgressConfig"):
         covered_prefix(*good_args(), config={"position_tolerance_m": 1.0})
+
+
+# --- model error: offset, rotated and scaled proposals ---------------------------------------
+
+
+def _arc(heading: float, speed: float, rate: float, t_rel: np.ndarray) -> np.ndarray:
+    """A level arc from START at ``speed`` with heading ``heading`` turning at ``rate`` rad/s."""
+    if abs(rate) < 1e-9:
+        return START + speed * t_rel[:, None] * np.array([np.cos(heading), np.sin(heading), 0.0])
+    h, r = heading + rate * t_rel, speed / rate
+    return START + np.stack([r * (np.sin(h) - np.sin(heading)), -r * (np.cos(h) - np.cos(heading)),
+                             np.zeros_like(h)], axis=1)
+
+
+def _erroneous_proposal(heading, speed, turn_rate, rotation, scale, bend_m, sigma_m, noise) -> np.ndarray:
+    """The arc as a model would propose it (Imperfections' errors): rotated about the capture pose,
+    scaled, bent sideways by ``bend_m`` at the horizon end, plus the source's smooth noise
+    sigma (a u + b sin(pi u)) with horizontal a, b = ``noise``."""
+    c, s = np.cos(rotation), np.sin(rotation)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    u = (PROPOSAL_T - T_N) / 5.0
+    side = np.array([-np.sin(heading), np.cos(heading), 0.0])
+    a, b = np.array([noise[0], noise[1], 0.0]), np.array([noise[2], noise[3], 0.0])
+    return (START + scale * (_arc(heading, speed, turn_rate, PROPOSAL_T - T_N) - START) @ R.T
+            + bend_m * u[:, None] * side + sigma_m * (u[:, None] * a + np.sin(np.pi * u)[:, None] * b))
+
+
+def _along_flown_path(heading, speed, turn_rate, prop_p) -> np.ndarray:
+    """How far along the flown path (continued) each proposal sample lies, by its nearest point (m)."""
+    dense_t = np.linspace(0.0, 8.0, 8001)
+    dense = _arc(heading, speed, turn_rate, dense_t)
+    return speed * dense_t[np.argmin(np.linalg.norm(prop_p[:, None, :] - dense[None], axis=2), axis=1)]
+
+
+model_error = dict(speed=st.floats(0.6, 2.0), flown_s=st.floats(0.6, 1.8), heading=st.floats(-np.pi, np.pi),
+                   turn_rate=st.floats(-0.15, 0.15), scale=st.floats(0.84, 1.16),
+                   noise=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4))
+
+
+@settings(max_examples=80, deadline=None)
+@given(rotation=st.floats(-0.1, 0.1), bend_m=st.floats(-0.5, 0.5), **model_error)
+def test_a_proposal_with_model_like_error_is_covered_within_one_sample(speed, flown_s, heading, rotation, scale,
+                                                                       bend_m, turn_rate, noise):
+    # The vehicle flew a gentle arc for flown_s. The proposal describes the same task with
+    # Imperfections.model_like()'s errors (the scale error twice): rotated about the capture pose
+    # by up to 0.1 rad (a 0.5 m disagreement about a target 5 m away), scaled by up to 16 %, bent
+    # sideways by up to 0.5 m at the horizon end, and noise of sigma 0.25 m within 1 standard
+    # deviation. Truth: the last sample that lies, along the flown path, not beyond the distance
+    # flown; the covered index is within one sample of it.
+    exec_t = executed_times(flown_s)
+    exec_p = _arc(heading, speed, turn_rate, exec_t - T_N)
+    prop_p = _erroneous_proposal(heading, speed, turn_rate, rotation, scale, bend_m, 0.25, noise)
+    out = align(exec_t, exec_p, wrapped(heading + turn_rate * (exec_t - T_N)), prop_p,
+                wrapped(heading + turn_rate * (PROPOSAL_T - T_N)))
+    along = _along_flown_path(heading, speed, turn_rate, prop_p)
+    truth = int(np.flatnonzero(along <= speed * flown_s + 1e-9).max())
+    assert abs(out.covered_index - truth) <= 1, (out.covered_index, truth, out.reason, out.detail)
+
+
+@settings(max_examples=80, deadline=None)
+@given(rotation=st.floats(-0.2, 0.2), bend_m=st.floats(-1.0, 1.0), **model_error)
+def test_a_proposal_with_twice_the_model_error_is_covered_near_where_the_vehicle_is(
+        speed, flown_s, heading, rotation, scale, bend_m, turn_rate, noise):
+    # The issue's offset, rotation and scale errors at twice Imperfections.model_like(): rotated
+    # by up to 0.2 rad, scaled by up to 16 %, bent sideways by up to 1 m at the horizon end, with
+    # the model-like noise (sigma 0.25 m within 1 standard deviation). Its first samples leave the
+    # capture pose up to 40 degrees off the flown direction, as consecutive model answers do, and
+    # the sample-by-sample match gives up at sample 1 (a turn back to the proposal's start).
+    # Where along the task a sideways-displaced sample lies is ambiguous by its offset times the
+    # slope, so the bound is on distance: the covered sample lies, along the flown path, within
+    # 25 % of the distance flown (or one sample) of the vehicle, and never beyond the progress
+    # window.
+    exec_t = executed_times(flown_s)
+    exec_p = _arc(heading, speed, turn_rate, exec_t - T_N)
+    prop_p = _erroneous_proposal(heading, speed, turn_rate, rotation, scale, bend_m, 0.25, noise)
+    out = align(exec_t, exec_p, wrapped(heading + turn_rate * (exec_t - T_N)), prop_p,
+                wrapped(heading + turn_rate * (PROPOSAL_T - T_N)))
+    along = _along_flown_path(heading, speed, turn_rate, prop_p)
+    flown = speed * flown_s
+    spacing = float(np.max(np.diff(along[: out.covered_index + 2]))) if out.covered_index < 38 else 0.0
+    assert abs(along[out.covered_index] - flown) <= max(0.25 * flown, spacing) + 1e-9, (
+        out.covered_index, along[out.covered_index], flown, out.reason, out.detail)
+    assert out.proposal_progress[out.covered_index] <= 1.5 * out.executed_progress + 0.02
+
+
+def test_the_projection_never_reaches_past_the_distance_flown():
+    # An orbit that returns to where the vehicle is after 1.2 m of flight along another line: the
+    # vehicle's position is on the orbit's end, but only 1.5 x 1.2 m of the orbit is searched.
+    exec_t = executed_times(1.2)
+    exec_p = straight(exec_t - T_N, 1.0, (0.0, -1.0, 0.0))  # west, while the orbit starts north
+    prop_p = circle(PROPOSAL_T - T_N, radius=0.19, period_s=5.0)  # returns to START every 5 s
+    prop_p = prop_p + (exec_p[-1] - START) * (PROPOSAL_T - T_N)[:, None] / 5.0  # ends at the vehicle
+    assert np.linalg.norm(prop_p[-1] - exec_p[-1]) < 1e-9
+    out = align(exec_t, exec_p, np.zeros(exec_t.size), prop_p, np.zeros(39))
+    limit = 1.5 * out.executed_progress + 0.02
+    assert out.proposal_progress[out.covered_index] <= limit
+    assert out.covered_index < 38

@@ -195,3 +195,70 @@ def test_reference_from_a_lifted_proposal_passes_through_the_body_poses():
     np.testing.assert_allclose(sample.p_ned, [6.0, 2.0, -5.0], atol=1e-12)
     np.testing.assert_allclose(sample.v_ned, [2.0, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(reference.evaluate_many(lifted.times_s)[:, :3], lifted.p_w_bk, atol=1e-12)
+
+
+# --- exact extrema --------------------------------------------------------------------------
+
+
+def numpy_extrema(reference: Reference) -> tuple[np.ndarray, float, float]:
+    """Independent reference: per piece and axis, |p^(m)| at the ends and at the real roots of
+    p^(m+1) found by numpy's companion-matrix eigenvalues (np.roots)."""
+    knots, coefficients = reference.polynomials()
+    peaks = np.zeros((3, 4))
+    downs = []
+    for i in range(knots.shape[0] - 1):
+        length = knots[i + 1] - knots[i]
+        for axis in range(4):
+            poly = np.polynomial.Polynomial(coefficients[i, axis])
+            for m in range(0 if axis == 2 else 1, 4):
+                derivative = poly.deriv(m)
+                roots = np.roots(derivative.deriv().coef[::-1]) if derivative.deriv().degree() > 0 else []
+                at = [0.0, length] + [r.real for r in roots if abs(r.imag) < 1e-9 and 0.0 <= r.real <= length]
+                values = derivative(np.array(at))
+                if m == 0:
+                    downs += list(values)
+                else:
+                    peaks[m - 1, axis] = max(peaks[m - 1, axis], np.abs(values).max())
+    return peaks, min(downs), max(downs)
+
+
+@settings(max_examples=300, deadline=None)
+@given(sampled_motion())
+def test_extrema_match_numpy_roots_and_bound_every_sample(motion):
+    t, p, yaw = motion
+    reference = Reference.cubic_spline(t, p, yaw)
+    peaks, low, high = reference.extrema()
+    expected, expected_low, expected_high = numpy_extrema(reference)
+    np.testing.assert_allclose(peaks, expected, rtol=1e-9, atol=1e-9)
+    assert (low, high) == pytest.approx((expected_low, expected_high), rel=1e-12, abs=1e-9)
+    dense = reference.evaluate_many(np.linspace(t[0], t[-1], 4001))
+    assert np.all(np.abs(dense[:, 3:12]).reshape(-1, 3, 3).max(axis=0) <= peaks[:, :3] * (1 + 1e-9) + 1e-12)
+    assert low - 1e-9 <= dense[:, 2].min() and dense[:, 2].max() <= high + 1e-9
+
+
+def test_extrema_find_a_cubic_splines_acceleration_peak_between_samples():
+    # A cubic spline's acceleration is piecewise linear: its peaks are on the knots. Knots at
+    # 0.005 s past a 10 ms grid are missed by sampling; the exact extrema find them.
+    t = np.array([0.0, 1.005, 2.005, 3.005, 4.0])
+    p = np.column_stack([np.zeros(5), np.zeros(5), -10.0 + np.array([0.0, 1.0, -1.0, 1.0, 0.0])])
+    reference = Reference.cubic_spline(t, p, np.zeros(5))
+    peaks, _, _ = reference.extrema()
+    at_knots = np.abs(reference.evaluate_many(t)[:, 8]).max()
+    assert peaks[1, 2] == pytest.approx(at_knots, rel=1e-12)
+    grid = np.arange(0.0, 4.0, 0.01)
+    assert np.abs(reference.evaluate_many(grid)[:, 8]).max() < at_knots - 1e-4
+
+
+def test_extrema_of_a_quintic_are_at_the_roots_of_its_derivatives():
+    # p(t) = t^5 - 2.5 t^4 + 2 t^3 on [0, 2]: v = 5t^4 - 10t^3 + 6t^2, a = 20t^3 - 30t^2 + 12t,
+    # j = 60t^2 - 60t + 12 (peaks at the ends: 12, 132 at t = 2), a at the ends and at
+    # t = (3 +- sqrt 3) / 6.
+    c = np.zeros((1, 4, 8))
+    c[0, 0, [3, 4, 5]] = [2.0, -2.5, 1.0]
+    reference = Reference.from_polynomials([0.0, 2.0], c)
+    peaks, _, _ = reference.extrema()
+    a = lambda x: 20 * x**3 - 30 * x**2 + 12 * x  # noqa: E731
+    v = lambda x: 5 * x**4 - 10 * x**3 + 6 * x**2  # noqa: E731
+    assert peaks[2, 0] == pytest.approx(132.0)
+    assert peaks[1, 0] == pytest.approx(max(abs(a(x)) for x in (0.0, 2.0, (3 - 3**0.5) / 6, (3 + 3**0.5) / 6)))
+    assert peaks[0, 0] == pytest.approx(v(2.0))

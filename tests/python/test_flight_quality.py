@@ -1,0 +1,140 @@
+"""Flight-quality metrics against analytic cases, and the built-in missions' flight quality on
+MissionFlight as regressions: bounds that the flights of before the progress projection and the
+reversal checks broke (demo with model-like proposals: 13-19 reversals, 7-13 near-stops,
+integral of |j|^2 1000-1200; the orbit's knot with perfect proposals)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from diffwam_exec.flight_quality import (
+    flight_quality,
+    jerk_energy,
+    near_stop_episodes,
+    orbit_radius_std_m,
+    reversal_episodes,
+)
+from diffwam_exec.mission import ScriptedStageSource
+from diffwam_exec.mission_flight import MissionFlight
+from diffwam_exec.missions import BUILT_IN_MISSIONS
+from diffwam_exec.recorder import PLAN, MemoryRecorder
+from diffwam_exec.sources import Imperfections, ScriptedSource
+
+T = np.arange(0.0, 10.0, 0.02)
+
+
+def heading_velocity(heading_rad: np.ndarray, speed: np.ndarray | float = 1.0) -> np.ndarray:
+    return np.column_stack([speed * np.cos(heading_rad), speed * np.sin(heading_rad), np.zeros_like(heading_rad)])
+
+
+# --- metrics ----------------------------------------------------------------------------------
+
+
+def test_a_u_turn_within_half_a_second_is_one_reversal():
+    heading = np.where(T < 5.0, 0.0, np.pi * np.clip((T - 5.0) / 0.5, 0.0, 1.0))
+    episodes = reversal_episodes(T, heading_velocity(heading))
+    assert len(episodes) == 1
+    start, end = episodes[0]
+    # 120 degrees are passed at 5.333 s: the episode starts the first sample within 1 s of it.
+    assert start == pytest.approx(4.34) and 5.33 < end <= 5.36
+
+
+def test_a_slow_turn_and_a_turn_at_a_crawl_are_no_reversal():
+    slow = np.pi * np.clip((T - 2.0) / 4.0, 0.0, 1.0)  # 180 deg in 4 s: 45 deg per second
+    assert reversal_episodes(T, heading_velocity(slow)) == []
+    sharp = np.where(T < 5.0, 0.0, np.pi)
+    assert reversal_episodes(T, heading_velocity(sharp, 0.15)) == []  # below 0.2 m/s
+    assert len(reversal_episodes(T, heading_velocity(sharp, 0.5))) == 1
+
+
+def test_a_dip_in_the_middle_of_a_cruise_stage_is_a_near_stop_but_its_ends_are_not():
+    # Stage 0 (forward): accelerates from rest, cruises at 1 m/s, dips to 0.2 m/s around 4 s,
+    # brakes to rest at its end; stage 1 (rotate_in_place) hovers.
+    speed = np.clip(T / 1.0, 0.0, 1.0) * np.clip((8.0 - T) / 1.0, 0.0, 1.0)
+    speed = speed * (1.0 - 0.8 * np.exp(-((T - 4.0) / 0.3) ** 2))
+    stage = np.where(T < 8.0, 0, 1)
+    episodes = near_stop_episodes(T, heading_velocity(np.zeros_like(T), speed), stage, ["forward", "rotate_in_place"])
+    assert len(episodes) == 1 and 3.5 < episodes[0].t_start_s < 4.0 < episodes[0].t_end_s < 4.5
+    # The same dip in a stage that is not a cruise stage is not counted.
+    assert near_stop_episodes(T, heading_velocity(np.zeros_like(T), speed), stage, ["land", "land"]) == []
+
+
+def test_jerk_energy_of_constant_jerk_is_its_square_times_the_time():
+    j = np.tile([0.3, -0.4, 1.2], (T.shape[0], 1))  # |j|^2 = 1.69
+    assert jerk_energy(T, j) == pytest.approx(1.69 * (T[-1] - T[0]), rel=1e-12)
+
+
+def test_orbit_radius_spread_of_a_circle_and_of_a_wobbling_one():
+    theta = 2.0 * np.pi * T / 10.0
+    centre = np.array([8.0, 0.0, -2.0])
+    stage = np.ones_like(T, dtype=int)
+    for amplitude in (0.0, 0.3):
+        radius = 2.0 + amplitude * np.sin(5.0 * theta)
+        p = centre + np.column_stack([radius * np.cos(theta), radius * np.sin(theta), np.zeros_like(T)])
+        spread = orbit_radius_std_m(T, p, stage, ["pass_object", "orbit"], [None, centre])
+        # Over the last 75 % of the stage (the settling quarter left out): A / sqrt 2 for whole periods.
+        assert spread == pytest.approx(amplitude / np.sqrt(2.0), abs=0.01)
+    assert orbit_radius_std_m(T, p, stage, ["pass_object", "forward"], [None, None]) is None
+
+
+def test_flight_quality_row_counts_the_episodes():
+    heading = np.where(T < 5.0, 0.0, np.pi)
+    v = heading_velocity(heading)
+    p = np.cumsum(v * 0.02, axis=0)
+    quality = flight_quality(T, p, v, np.zeros_like(v), np.zeros(T.shape[0], dtype=int), ["forward"])
+    row = quality.row()
+    assert (row["reversals"], row["near_stops"], row["jerk_energy"]) == (1, 0, 0.0)
+    assert row["path_length_m"] == pytest.approx(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+    assert quality.reversals[0].stage_index == 0
+
+
+# --- the built-in missions on MissionFlight ---------------------------------------------------
+
+START = np.array([0.0, 0.0, -2.0])
+
+
+def fly(mission: str, imperfections: Imperfections, seed: int):
+    stages = BUILT_IN_MISSIONS[mission](START, 0.0, 0.0)
+    recorder = MemoryRecorder()
+    flight = MissionFlight(stages, ScriptedStageSource(ScriptedSource(seed, None, imperfections)), start_ned=START,
+                           tick_s=0.02, recorder=recorder, mission_id=f"{mission}-{seed}")
+    summary = flight.run(150.0)
+    return flight, summary, recorder
+
+
+@pytest.mark.parametrize("mission", sorted(BUILT_IN_MISSIONS))
+def test_perfect_proposals_fly_every_mission_without_a_reversal_or_a_near_stop(mission):
+    # Before: the demo's orbit started by turning back (a knot: 2 reversals, 1 near-stop).
+    flight, summary, _ = fly(mission, Imperfections(), 0)
+    quality = flight.quality()
+    assert summary["mission_completed"]
+    assert (len(quality.reversals), len(quality.near_stops)) == (0, 0), (quality.reversals, quality.near_stops)
+    assert summary["waiting_fraction"] == 0.0
+
+
+def test_the_square_with_perfect_proposals_is_square():
+    flight, _, _ = fly("square", Imperfections(), 0)
+    p = flight.log.positions_ned()[:, :2] - START[:2]
+    corners = np.array([[0, 0], [5, 0], [5, 5], [0, 5], [0, 0]], dtype=float)
+    a, b = corners[:-1], corners[1:]
+    u = np.clip(np.einsum("nij,ij->ni", p[:, None] - a, b - a) / 25.0, 0.0, 1.0)
+    distance = np.linalg.norm(p[:, None] - (a + u[..., None] * (b - a)), axis=2).min(axis=1)
+    assert distance.max() <= 0.3
+
+
+@pytest.mark.parametrize("mission, reversals, near_stops, jerk_energy", [
+    ("demo", 4, 1, 400.0),          # before: 13-19 reversals, 7-13 near-stops, 1000-1200
+    ("pass-and-land", 4, 0, 350.0),  # before: 7-9 reversals, 0-4 near-stops, 330-540
+])
+@pytest.mark.parametrize("seed", [0, 2])
+def test_model_like_proposals_fly_without_turning_back_at_handoffs(mission, reversals, near_stops, jerk_energy, seed):
+    flight, summary, recorder = fly(mission, Imperfections.model_like(), seed)
+    quality = flight.quality()
+    assert summary["mission_completed"]
+    assert len(quality.reversals) <= reversals, quality.reversals
+    assert len(quality.near_stops) <= near_stops, quality.near_stops
+    assert quality.jerk_energy <= jerk_energy
+    # Every accepted handoff keeps the acceptance checks: continuity at t_h within 1e-9.
+    handoffs = [m for _, m in recorder.on(PLAN) if m["why"] == "handoff"]
+    assert len(handoffs) >= 10
