@@ -143,6 +143,25 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
         link.close()
         recorder.close()
         print(f"flight record: {record_path} ({recorder.written} events)", flush=True)
+        _print_flight_quality(record_path)
+
+
+def _print_flight_quality(record_path: str) -> None:
+    """The flight-quality rows of the summary (``report.summarize``), from the record just closed;
+    a record that cannot be read only says so (the flight's exit code stands)."""
+    from diffwam_exec.flight_record import read_record
+    from diffwam_exec.report import summarize
+
+    try:
+        summary = summarize(read_record(record_path))
+    except (OSError, ValueError, KeyError) as error:
+        print(f"flight quality: not computed ({type(error).__name__}: {error})", flush=True)
+        return
+    if summary["reversals"] is None:
+        return
+    print(f"flight quality (setpoints): {summary['near_stops']} near-stops in cruise stages, {summary['reversals']} "
+          f"reversals, integral of |jerk|^2 {summary['jerk_energy']:.1f} m^2/s^5, {summary['pv_only_joins']} of "
+          f"{summary['handoffs']} handoffs joined with p and v only", flush=True)
 
 
 def _die_with_parent() -> None:

@@ -77,10 +77,18 @@ def test_the_report_reproduces_the_flight_summary_from_the_raw_events(sim_record
     assert recomputed["waiting_fraction"] == pytest.approx(stored["waiting_fraction"], abs=1e-9)
     assert recomputed["stages_completed"] == stored["stages_completed"] == [0, 1]
     assert recomputed["mission_completed"] and stored["mission_completed"]
-    # Flight quality from the setpoints: the simulated pass-and-land with perfect proposals.
-    assert (recomputed["reversals"], recomputed["near_stops"]) == (0, 0)
+    # Flight quality from the setpoints: the simulated pass-and-land with mild proposals, in real
+    # time (it varies from run to run: 0-1 near-stops in the pass, 0-1 reversals in the landing's
+    # last metre over the pad were seen; the targets are the benchmark's, see issue 15). A sanity
+    # bound here (MissionFlight's pass-and-land with mild proposals had 2-4 near-stops and 3-5
+    # reversals before the progress projection).
+    assert recomputed["near_stops"] <= 3 and recomputed["reversals"] <= 3
     assert 0.0 < recomputed["jerk_energy"] < 200.0
     assert recomputed["pv_only_joins"] <= recomputed["handoffs"] and recomputed["handoffs"] >= 5
+    # ... and the same figures printed at the flight's end.
+    _, stdout = sim_record
+    assert (f"flight quality (setpoints): {recomputed['near_stops']} near-stops in cruise stages, "
+            f"{recomputed['reversals']} reversals, integral of |jerk|^2 {recomputed['jerk_energy']:.1f}") in stdout
 
 
 def test_the_demo_made_its_figures_and_the_report_remakes_them(sim_record, tmp_path):
@@ -92,7 +100,7 @@ def test_the_demo_made_its_figures_and_the_report_remakes_them(sim_record, tmp_p
                             capture_output=True, text=True, timeout=120, env={**os.environ, "DISPLAY": ""})
     assert result.returncode == 0, result.stderr
     assert any(line.split() == ["mission", "completed", "yes"] for line in result.stdout.splitlines())
-    assert any(line.split() == ["reversals", "0"] for line in result.stdout.splitlines()), result.stdout
+    assert any(line.split()[:1] == ["reversals"] and line.split()[1].isdigit() for line in result.stdout.splitlines())
     assert any(line.split()[:3] == ["near-stops", "(cruise", "stages)"] for line in result.stdout.splitlines())
     for name in FIGURES:
         figure = tmp_path / name
