@@ -413,6 +413,17 @@ def _along_flown_path(heading, speed, turn_rate, prop_p) -> np.ndarray:
     return speed * dense_t[np.argmin(np.linalg.norm(prop_p[:, None, :] - dense[None], axis=2), axis=1)]
 
 
+def _align_erroneous(speed, flown_s, heading, rotation, scale, bend_m, turn_rate, noise):
+    """The alignment of an erroneous proposal of the arc against the arc flown for ``flown_s``,
+    and how far along the flown path each proposal sample lies."""
+    exec_t = executed_times(flown_s)
+    exec_p = _arc(heading, speed, turn_rate, exec_t - T_N)
+    prop_p = _erroneous_proposal(heading, speed, turn_rate, rotation, scale, bend_m, 0.25, noise)
+    out = align(exec_t, exec_p, wrapped(heading + turn_rate * (exec_t - T_N)), prop_p,
+                wrapped(heading + turn_rate * (PROPOSAL_T - T_N)))
+    return out, _along_flown_path(heading, speed, turn_rate, prop_p)
+
+
 model_error = dict(speed=st.floats(0.6, 2.0), flown_s=st.floats(0.6, 1.8), heading=st.floats(-np.pi, np.pi),
                    turn_rate=st.floats(-0.15, 0.15), scale=st.floats(0.84, 1.16),
                    noise=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4))
@@ -428,12 +439,7 @@ def test_a_proposal_with_model_like_error_is_covered_within_one_sample(speed, fl
     # sideways by up to 0.5 m at the horizon end, and noise of sigma 0.25 m within 1 standard
     # deviation. Truth: the last sample that lies, along the flown path, not beyond the distance
     # flown; the covered index is within one sample of it.
-    exec_t = executed_times(flown_s)
-    exec_p = _arc(heading, speed, turn_rate, exec_t - T_N)
-    prop_p = _erroneous_proposal(heading, speed, turn_rate, rotation, scale, bend_m, 0.25, noise)
-    out = align(exec_t, exec_p, wrapped(heading + turn_rate * (exec_t - T_N)), prop_p,
-                wrapped(heading + turn_rate * (PROPOSAL_T - T_N)))
-    along = _along_flown_path(heading, speed, turn_rate, prop_p)
+    out, along = _align_erroneous(speed, flown_s, heading, rotation, scale, bend_m, turn_rate, noise)
     truth = int(np.flatnonzero(along <= speed * flown_s + 1e-9).max())
     assert abs(out.covered_index - truth) <= 1, (out.covered_index, truth, out.reason, out.detail)
 
@@ -451,12 +457,7 @@ def test_a_proposal_with_twice_the_model_error_is_covered_near_where_the_vehicle
     # slope, so the bound is on distance: the covered sample lies, along the flown path, within
     # 25 % of the distance flown (or one sample) of the vehicle, and never beyond the progress
     # window.
-    exec_t = executed_times(flown_s)
-    exec_p = _arc(heading, speed, turn_rate, exec_t - T_N)
-    prop_p = _erroneous_proposal(heading, speed, turn_rate, rotation, scale, bend_m, 0.25, noise)
-    out = align(exec_t, exec_p, wrapped(heading + turn_rate * (exec_t - T_N)), prop_p,
-                wrapped(heading + turn_rate * (PROPOSAL_T - T_N)))
-    along = _along_flown_path(heading, speed, turn_rate, prop_p)
+    out, along = _align_erroneous(speed, flown_s, heading, rotation, scale, bend_m, turn_rate, noise)
     flown = speed * flown_s
     spacing = float(np.max(np.diff(along[: out.covered_index + 2]))) if out.covered_index < 38 else 0.0
     assert abs(along[out.covered_index] - flown) <= max(0.25 * flown, spacing) + 1e-9, (
