@@ -20,6 +20,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 
 from diffwam_exec import __version__
 
@@ -111,7 +112,10 @@ def _versions() -> dict:
             "pymavlink": getattr(pymavlink, "__version__", "?"), "command": " ".join(sys.argv)}
 
 
-def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 57600) -> int:
+def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 57600, records: list | None = None) -> int:
+    """Fly the mission over the link at ``url``; the exit code. The flight record, read back once
+    at the end for the flight-quality line, is appended to ``records`` with its flight quality
+    (``report.record_quality``) when given."""
     from diffwam_exec.flight_record import McapRecorder
     from diffwam_exec.mavlink_executor import MavlinkExecutor
     from diffwam_exec.mavlink_link import AutopilotLink
@@ -143,25 +147,32 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
         link.close()
         recorder.close()
         print(f"flight record: {record_path} ({recorder.written} events)", flush=True)
-        _print_flight_quality(record_path)
+        read = _print_flight_quality(record_path)
+        if records is not None and read is not None:
+            records.append(read)
 
 
-def _print_flight_quality(record_path: str) -> None:
+def _print_flight_quality(record_path: str):
     """The flight-quality rows of the summary (``report.summarize``), from the record just closed;
-    a record that cannot be read only says so (the flight's exit code stands)."""
+    (the record, its flight quality), or None when it cannot be read: that is only said (the
+    exit code stands)."""
     from diffwam_exec.flight_record import read_record
-    from diffwam_exec.report import summarize
+    from diffwam_exec.report import record_quality, summarize
 
     try:
-        summary = summarize(read_record(record_path))
+        record = read_record(record_path)
+        quality = record_quality(record)
+        summary = summarize(record, quality)
     except (OSError, ValueError, KeyError) as error:
         print(f"flight quality: not computed ({type(error).__name__}: {error})", flush=True)
-        return
+        return None
     if summary["reversals"] is None:
+        return record, quality
         return
     print(f"flight quality (setpoints): {summary['near_stops']} near-stops in cruise stages, {summary['reversals']} "
           f"reversals, integral of |jerk|^2 {summary['jerk_energy']:.1f} m^2/s^5, {summary['pv_only_joins']} of "
           f"{summary['handoffs']} handoffs joined with p and v only", flush=True)
+    return record, quality
 
 
 def _die_with_parent() -> None:
@@ -194,11 +205,16 @@ def _run_sim(args, config) -> int:
               + (f", {args.speedup:g}x real time" if args.speedup != 1.0 else ""), flush=True)
         duration = 300.0 if args.duration is None else args.duration
         record_path = _record_path(args, "sim")
-        code = _fly(executor_url, config, clock, duration, record_path)
+        if config.tracking.model == "auto":  # the built-in vehicle flies the generic model, whatever its persona
+            config = replace(config, tracking=replace(config.tracking, model="generic"))
+        records = []
+        code = _fly(executor_url, config, clock, duration, record_path, records=records)
+        if not records:
+            return code
         from diffwam_exec.report import make_figures
-        from diffwam_exec.flight_record import read_record
 
-        figures = make_figures(read_record(record_path), os.path.splitext(record_path)[0])
+        record, quality = records[0]
+        figures = make_figures(record, os.path.splitext(record_path)[0], quality)
         print("figures:\n" + "\n".join(f"  {path}" for path in figures), flush=True)
         return code
     finally:

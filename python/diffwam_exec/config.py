@@ -59,6 +59,16 @@ in the key names. Example (all defaults except the mission)::
     imperfections = "mild"         # "mild" (0.1 m noise, 3 % scale, 0.15 m target disagreement),
                                    # "model_like" (0.25 m, 8 %, 0.5 m: DiffWAM-sized errors) or "none"
 
+    [tracking]                     # the tracking model of Phi (how the vehicle follows its setpoints)
+    model = "auto"                 # "auto": the one identified for the autopilot the heartbeat names
+                                   # (PX4, ArduPilot; the built-in vehicle's with --sim), "generic",
+                                   # "px4", "ardupilot", or "custom" with the four keys below
+                                   # (tools/identify_tracking_model.py prints them for a flight record)
+    omega_rad_s = [2.0, 2.0, 3.0]  # custom: natural frequency per axis north, east, down
+    zeta = [0.8, 0.8, 0.9]         # custom: damping per axis
+    accel_lag_s = [0.1, 0.1, 0.05] # custom: acceleration lag per axis
+    delay_s = 0.0                  # custom: how late the vehicle follows its setpoints
+
     [mission]
     name = "demo"                  # a built-in mission (see missions.py), or give stages:
     # [[mission.stages]]
@@ -137,6 +147,15 @@ class SourceConfig:
 
 
 @dataclass(frozen=True)
+class TrackingConfig:
+    model: str = "auto"
+    omega_rad_s: tuple[float, float, float] = (2.0, 2.0, 3.0)
+    zeta: tuple[float, float, float] = (0.8, 0.8, 0.9)
+    accel_lag_s: tuple[float, float, float] = (0.1, 0.1, 0.05)
+    delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class MissionConfig:
     name: str = "demo"
     stages: tuple[Mapping[str, object], ...] = ()
@@ -149,16 +168,18 @@ class ExecutorConfig:
     limits: MotionLimits = field(default_factory=MotionLimits)
     camera: CameraConfig = field(default_factory=CameraConfig)
     source: SourceConfig = field(default_factory=SourceConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
 
 
 _POSITIVE = {"heartbeat_timeout_s", "estimate_timeout_s", "telemetry_loss_s", "telemetry_abort_s", "setpoint_hz",
              "telemetry_hz", "latency_p50_s", "latency_p95_s", "frame_s", "frame_silence_s"}
 _NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms", "land_handover_height_m",
-                 "ardupilot_guid_timeout_s"}
+                 "ardupilot_guid_timeout_s", "delay_s"}
 _PROBABILITY = {"failure_probability", "timeout_probability"}
 _CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_like", "none"),
-            "frames": ("clock", "mavlink", "device"), "mount": ("fixed", "stabilised", "gimbal")}
+            "frames": ("clock", "mavlink", "device"), "mount": ("fixed", "stabilised", "gimbal"),
+            "model": ("auto", "generic", "px4", "ardupilot", "custom")}
 
 
 def _is_id_pair(text: str) -> bool:
@@ -258,7 +279,7 @@ def parse_config(text: str, where: str = "<config>") -> ExecutorConfig:
         raise ConfigError(f"{where}: unknown sections {unknown}; known: {[f.name for f in fields(ExecutorConfig)]}")
     try:
         changes = {}
-        for name in ("link", "rates", "camera", "source"):
+        for name in ("link", "rates", "camera", "source", "tracking"):
             if name in document:
                 changes[name] = _section(name, document[name], getattr(config, name))
         if "limits" in document:
@@ -282,6 +303,14 @@ def parse_config(text: str, where: str = "<config>") -> ExecutorConfig:
     if config.link.ardupilot_guid_timeout_s and not 0.1 <= config.link.ardupilot_guid_timeout_s <= 5.0:
         raise ConfigError(f"{where}: link.ardupilot_guid_timeout_s must be 0 (keep) or in [0.1, 5] s "
                           "(ArduPilot's range)")
+    custom = {"omega_rad_s", "zeta", "accel_lag_s", "delay_s"} & set(document.get("tracking", {}))
+    if custom and config.tracking.model != "custom":
+        raise ConfigError(f"{where}: tracking.{sorted(custom)[0]} needs tracking.model = \"custom\"")
+    if config.tracking.model == "custom":
+        try:
+            tracking_model(config.tracking, "")
+        except InvalidArgumentError as error:
+            raise ConfigError(f"{where}: [tracking]: {error}") from None
     if config.link.telemetry_abort_s < config.link.telemetry_loss_s:
         raise ConfigError(f"{where}: link.telemetry_abort_s must be >= telemetry_loss_s")
     return config
@@ -294,3 +323,17 @@ def load_config(path: str) -> ExecutorConfig:
     except OSError as error:
         raise ConfigError(f"cannot read config {path}: {error.strerror}") from None
     return parse_config(text, path)
+
+
+def tracking_model(tracking: TrackingConfig, autopilot: str):
+    """The ``TrackingModel`` that ``[tracking]`` asks for; "auto" takes the one identified for the
+    heartbeat's ``autopilot`` ("px4", "ardupilot"), the generic one for any other."""
+    from diffwam_exec.trajectory import AUTOPILOT_TRACKING, TrackingModel  # trajectory loads the core
+
+    if tracking.model == "custom":
+        return TrackingModel.second_order(tracking.omega_rad_s, tracking.zeta, tracking.accel_lag_s,
+                                          delay_s=tracking.delay_s)
+    if tracking.model == "auto":
+        kind = autopilot if autopilot in AUTOPILOT_TRACKING else "generic"
+        return TrackingModel.for_autopilot(kind)
+    return TrackingModel.for_autopilot(tracking.model)

@@ -125,11 +125,30 @@ def near_stop_episodes(t_s: np.ndarray, v_ned: np.ndarray, stage_index: np.ndarr
     return episodes
 
 
+def finite_difference_jerk(t_s: np.ndarray, a_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The jerk between consecutive acceleration samples (setpoints carry no jerk): for each pair
+    more than 1 us apart, the index of the later sample (m,) and (a_later - a_earlier) / dt (m, 3)."""
+    t = np.asarray(t_s, dtype=np.float64)
+    a = np.asarray(a_ned, dtype=np.float64)
+    dt = np.diff(t)
+    pairs = np.flatnonzero(dt > 1e-6)
+    return pairs + 1, (a[pairs + 1] - a[pairs]) / dt[pairs, None]
+
+
 def jerk_energy(t_s: np.ndarray, j_ned: np.ndarray) -> float:
     """The integral of |j|^2 dt (m^2/s^5), trapezoidal."""
     t = np.asarray(t_s, dtype=np.float64)
     squared = np.sum(np.asarray(j_ned, dtype=np.float64) ** 2, axis=1)
     return float(np.sum(0.5 * (squared[1:] + squared[:-1]) * np.diff(t)))
+
+
+def polyline_deviation_m(p_ne: np.ndarray, corners_ne: np.ndarray) -> float:
+    """The largest distance (m) of the horizontal points ``p_ne`` (n, 2) from the polyline
+    through ``corners_ne`` (k, 2): each point's distance to its nearest segment."""
+    a, b = np.asarray(corners_ne, dtype=np.float64)[:-1], np.asarray(corners_ne, dtype=np.float64)[1:]
+    p = np.asarray(p_ne, dtype=np.float64)[:, None, :2]
+    u = np.clip(np.einsum("nij,ij->ni", p - a, b - a) / np.einsum("ij,ij->i", b - a, b - a), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + u[..., None] * (b - a)), axis=2).min(axis=1).max())
 
 
 def path_length_m(p_ned: np.ndarray) -> float:

@@ -4,7 +4,9 @@ reference, or a machine-readable rejection (paper sec:handoff).
     plan id check -> Phi at t_h (eq:prospective_state) -> proposal within limits (retimed if not)
     -> progress-aware covered prefix -> candidate (connection index, duration) pairs, each
     duration at least ruckig's time-optimal bound -> transition QP per candidate (core)
-    -> best feasible -> transition + retained proposal -> acceptance checks on the assembly.
+    -> reversal checks per candidate (``turns_back``: refused behind the vehicle or flying
+    backwards, sharp turns ranked last) -> best feasible -> transition + retained proposal
+    -> acceptance checks on the assembly.
 
 The retained proposal keeps its order and its own timing; only its start moves, by
 ``timing_shift_s`` = (t_h + T) - (the connection sample's nominal time), which the candidate cost
@@ -120,20 +122,13 @@ class HandoffPlan:
     residuals: dict = field(default_factory=dict)
 
 
-def _peaks(reference: Reference) -> tuple[np.ndarray, float]:
-    """(3, 4): exact peak |v|, |a|, |j| (rows) per axis north, east, down, yaw (columns) over the
-    span, and the largest NED down (m): ``Reference.extrema`` in the core, at each polynomial
-    piece's ends and the roots of the next derivative (a sampled grid misses a cubic spline's
-    acceleration peaks, which sit on its knots)."""
-    peaks, _, lowest_down = reference.extrema()
-    return peaks, lowest_down
-
-
 def _within_limits(reference: Reference, limits: MotionLimits, slack: float,
                    floor_down_m: float = math.inf) -> tuple[str, str]:
     """("", "") when ``reference`` keeps every limit and stays above ``floor_down_m`` (NED down),
-    exactly (``_peaks``), else the rejection reason (LIMITS or BELOW_FLOOR) and what broke it."""
-    peaks, lowest_down = _peaks(reference)
+    exactly, else the rejection reason (LIMITS or BELOW_FLOOR) and what broke it. Exactly:
+    ``Reference.extrema`` in the core, at each polynomial piece's ends and the roots of the next
+    derivative (a sampled grid misses a cubic spline's acceleration peaks, on its knots)."""
+    peaks, _, lowest_down = reference.extrema()  # (3, 4): peak |v|, |a|, |j| per axis N, E, D, yaw
     if lowest_down > floor_down_m:
         return BELOW_FLOOR, f"the plan goes down to NED z {lowest_down:.3f} m, below the floor at {floor_down_m:.3f} m"
     bounds = np.array([limits.velocity, limits.acceleration, limits.jerk])
@@ -147,7 +142,7 @@ def _within_limits(reference: Reference, limits: MotionLimits, slack: float,
 
 
 def _within_limits_factor(peaks: np.ndarray, limits: MotionLimits, scale: float = 1.0) -> float:
-    """The speed factor (<= 1) that brings a reference with these ``_peaks`` inside ``scale`` x
+    """The speed factor (<= 1) that brings a reference with these peaks (``Reference.extrema``) inside ``scale`` x
     the limits when retimed."""
     with np.errstate(divide="ignore"):  # a zero peak allows any speed
         factors = [np.min(scale * limits.velocity / peaks[0]), np.sqrt(np.min(scale * limits.acceleration / peaks[1])),
@@ -157,8 +152,10 @@ def _within_limits_factor(peaks: np.ndarray, limits: MotionLimits, scale: float 
 
 def tracking_mismatch(predicted: PredictedState, committed: Reference, config: HandoffConfig) -> str:
     """Why ``predicted`` (with its covariance) is incompatible with ``committed`` at its time, or
-    "" when it is compatible: position and velocity within the tolerances plus k sigma."""
-    reference_state = committed.evaluate(predicted.t_s)
+    "" when it is compatible: position and velocity within the tolerances plus k sigma, after the
+    lag the tracking model expects (``PredictedState.lag``: a vehicle following its setpoints
+    late is tracking them, not off them)."""
+    reference_state = committed.evaluate(predicted.t_s)[:9] + predicted.lag
     for name, rows, tolerance, unit in (("position", slice(0, 3), config.tracking_tolerance_m, "m"),
                                         ("velocity", slice(3, 6), config.tracking_tolerance_m_s, "m/s")):
         error = np.linalg.norm(predicted.s[rows] - reference_state[rows])
@@ -179,9 +176,32 @@ REVERSAL_ANGLE_RAD = math.radians(120.0)
 REVERSAL_WINDOW_S = 1.0
 
 
-def turns_back(committed: Reference, transition: Reference, proposal: Reference, t_h: float, t_connection: float,
-               min_speed_m_s: float, behind_tolerance_m: float = 0.25, step_s: float = 0.05) -> tuple[str, str]:
-    """(why the candidate transition is refused, why it is a sharp turn): "" for no.
+@dataclass(frozen=True)
+class MotionAtHandoff:
+    """The committed plan around t_h, as every candidate's reversal check needs it (computed once
+    per handoff, not per candidate): the state at t_h (14,), its horizontal velocity and speed,
+    and the horizontal velocities of the last ``REVERSAL_WINDOW_S`` before t_h (every ``step_s``)."""
+
+    t_h: float
+    state: np.ndarray
+    v_h: np.ndarray
+    speed_m_s: float
+    before_t: np.ndarray
+    before_v: np.ndarray
+    step_s: float
+
+    @classmethod
+    def of(cls, committed: Reference, t_h: float, step_s: float = 0.05) -> MotionAtHandoff:
+        state = committed.evaluate(t_h)
+        before_t = np.arange(max(committed.start_s, t_h - REVERSAL_WINDOW_S), t_h, step_s)
+        before_v = committed.evaluate_many(before_t)[:, 3:5].reshape(-1, 2)
+        return cls(t_h, state, state[3:5], float(np.linalg.norm(state[3:5])), before_t, before_v, step_s)
+
+
+def turns_back(motion: MotionAtHandoff, transition: Reference, proposal: Reference, t_connection: float,
+               min_speed_m_s: float, behind_tolerance_m: float = 0.25) -> tuple[str, str]:
+    """(why the candidate transition is refused, why it is a sharp turn): "" for no. ``motion``:
+    the committed plan around t_h (``MotionAtHandoff.of``).
 
     Only while the vehicle moves (horizontal speed at t_h at least ``min_speed_m_s``) and the
     proposal goes on forward from the connection (its horizontal velocity there within 120 degrees
@@ -200,9 +220,7 @@ def turns_back(committed: Reference, transition: Reference, proposal: Reference,
     (``diffwam_exec.flight_quality``). The planner takes such a candidate only when no other is
     feasible: a sharp turn is better than losing the update and braking to a hover.
     """
-    state_h = committed.evaluate(t_h)
-    v_h = state_h[3:5]
-    speed = float(np.linalg.norm(v_h))
+    state_h, v_h, speed, t_h, step_s = motion.state, motion.v_h, motion.speed_m_s, motion.t_h, motion.step_s
     if speed < min_speed_m_s:
         return "", ""
     target = proposal.evaluate(t_connection)
@@ -214,7 +232,7 @@ def turns_back(committed: Reference, transition: Reference, proposal: Reference,
         behind = float((state_h[0:2] - target[0:2]) @ v_c) / speed_c
         if behind > behind_tolerance_m:
             return f"the connection lies {behind:.3f} m behind the vehicle", ""
-    before = np.arange(max(committed.start_s, t_h - REVERSAL_WINDOW_S), t_h, step_s)
+    before = motion.before_t
     during = np.linspace(t_h, t_connection, max(2, int(math.ceil((t_connection - t_h) / step_s)) + 1))
     after = np.arange(t_connection + step_s, min(proposal.expiry_s, t_connection + REVERSAL_WINDOW_S), step_s)
     v_during = transition.evaluate_many(during)[:, 3:5]
@@ -229,7 +247,7 @@ def turns_back(committed: Reference, transition: Reference, proposal: Reference,
         return (f"the transition flies backwards at {during[i]:.2f} s "
                 f"({float(against[i] / np.linalg.norm(v_proposal[i])):.3f} m/s along the proposal)"), ""
     times = np.concatenate([before, during, after])
-    v = np.concatenate([committed.evaluate_many(before)[:, 3:5].reshape(-1, 2), v_during,
+    v = np.concatenate([motion.before_v, v_during,
                         proposal.evaluate_many(after)[:, 3:5].reshape(-1, 2)])
     moving = np.linalg.norm(v, axis=1) >= min_speed_m_s
     heading = np.arctan2(v[:, 1], v[:, 0])
@@ -248,17 +266,16 @@ def turns_back(committed: Reference, transition: Reference, proposal: Reference,
     return "", ""
 
 
-def first_sample_ahead(committed: Reference, t_h: float, p_w_bk: np.ndarray, alignment, covered: int,
+def first_sample_ahead(motion: MotionAtHandoff, p_w_bk: np.ndarray, alignment, covered: int,
                        config: HandoffConfig) -> int:
     """The first proposal sample after ``covered`` that does not lie behind the vehicle at t_h
     (along its horizontal velocity), searched no further than the progress the vehicle can have
     made (``projection_window`` x the executed progress): ``covered`` when the vehicle hovers or
     none qualifies. Proximity beyond the distance flown never counts."""
-    state = committed.evaluate(t_h)
-    speed = float(np.linalg.norm(state[3:5]))
+    state, speed = motion.state, motion.speed_m_s
     if speed < config.reversal_speed_m_s:
         return covered
-    forward = state[3:5] / speed
+    forward = motion.v_h / speed
     limit = (config.progress.projection_window * alignment.executed_progress + config.progress.progress_tolerance_m)
     window = int(np.searchsorted(alignment.proposal_progress, limit, side="right"))
     for k in range(covered + 1, window):
@@ -336,7 +353,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
         lifted = ensembled(lifted, committed)
     # The proposal as a reference, slowed down (path unchanged) if it asks for more than the limits.
     proposal = reference_from_lifted_proposal(lifted)
-    peaks, _ = _peaks(proposal)
+    peaks, _, _ = proposal.extrema()
     velocity_ratio = float(np.max(peaks[0] / config.limits.velocity))
     if velocity_ratio > config.max_velocity_ratio:
         # Far outside the limits: not a motion the model meant at a slower pace, but a bad proposal.
@@ -367,7 +384,8 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     # Spread out, so that one of them lies about where the vehicle's own motion carries it; and
     # the same offsets from the first sample ahead of the vehicle, for a proposal whose start the
     # vehicle has passed without the alignment seeing it (turns_back refuses those behind).
-    ahead = first_sample_ahead(committed, t_h, lifted.p_w_bk, alignment, covered, config) if ours else covered
+    motion = MotionAtHandoff.of(committed, t_h)
+    ahead = first_sample_ahead(motion, lifted.p_w_bk, alignment, covered, config) if ours else covered
     candidates = sorted({base + offset for base in {covered, ahead} for offset in config.connection_offsets
                          if base + offset <= last})
     if not candidates:
@@ -410,14 +428,13 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
             # continuity where feasible), sharp turns after every candidate without one; then cost.
             cost = (0 if info["acceleration_continuous"] else 1, info["objective"] + config.timing_weight * shift**2)
             if not info["acceleration_continuous"]:
-                jumps = [np.linalg.norm(committed.evaluate(t_h)[6:9] - transition.evaluate(t_h)[6:9]),
+                jumps = [np.linalg.norm(motion.state[6:9] - transition.evaluate(t_h)[6:9]),
                          np.linalg.norm(transition.evaluate(t_h + duration)[6:9] - shifted.evaluate(t_h + duration)[6:9])]
                 cost = (cost[0], cost[1] + config.acceleration_jump_weight * max(jumps) ** 2)
             if best is not None and (0, *cost) >= best[0]:
                 continue  # cannot win even without a sharp turn: no need to look for one
-            refused, sharp_turn = turns_back(committed, transition, shifted, t_h, t_h + duration,
-                                             config.reversal_speed_m_s, config.reversal_behind_tolerance_m) \
-                if ours else ("", "")
+            refused, sharp_turn = turns_back(motion, transition, shifted, t_h + duration, config.reversal_speed_m_s,
+                                             config.reversal_behind_tolerance_m) if ours else ("", "")
             if refused:
                 last_failure = f"sample {k}, {duration:.3f} s: {refused}"
                 reversal_refused = True

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from diffwam_exec.clock import Clock
-from diffwam_exec.config import ExecutorConfig
+from diffwam_exec.config import ExecutorConfig, tracking_model
 from diffwam_exec.errors import CoreError
 from diffwam_exec.executor import MissionExecutor
 from diffwam_exec.frames import (CLOCK, DEVICE, MAVLINK, CapturedFrame, ClockFrames, DeviceFrames, FrameWatchdog,
@@ -66,6 +66,7 @@ from diffwam_exec.limits import ARDUPILOT_SHAPING_PARAMETERS, within_ardupilot_s
 from diffwam_exec.source_process import ProcessSourceWorker, SourceWorker
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
+from diffwam_exec.trajectory import describe_tracking
 
 
 AUTOPILOT_LIMIT_MARGIN = 0.9
@@ -252,12 +253,16 @@ class MavlinkExecutor:
         pose = Pose(T_w_b)
         stages = (self._stages if self._stages is not None
                   else mission_stages(self.config.mission, pose.p, pose.yaw_ned, self.ground_down_m))
+        model = tracking_model(self.config.tracking, self.link.autopilot.kind)
         self.recorder.write(CONFIG, t0_s, {"config": self.config, "autopilot": self.link.autopilot.kind,
+                                           "tracking_model": describe_tracking(model),
                                            "stages": [{"maneuver": s.maneuver, "params": dict(s.params),
                                                        "repetitions": s.repetitions} for s in stages]})
+        self._say("tracking model: " + describe_tracking(model))
         with self._lock:
             self.core = MissionExecutor(MissionManager(stages, self.config.mission.name or "mission"), self.extrinsic,
-                                        t0_s, T_w_b, estimate, config=self.scheduler_config, recorder=self.recorder,
+                                        t0_s, T_w_b, estimate, model=model, config=self.scheduler_config,
+                                        recorder=self.recorder,
                                         rewriter=RuleBasedRewriter(self.config.link.land_handover_height_m))
             self.core.engaged = False
         self._say("mission:\n" + "\n".join(describe(stages)))

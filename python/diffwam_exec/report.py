@@ -19,10 +19,11 @@ from __future__ import annotations
 import os
 from collections import Counter
 from collections.abc import Sequence
+from functools import partial
 
 import numpy as np
 
-from diffwam_exec.flight_quality import FlightQuality, flight_quality
+from diffwam_exec.flight_quality import FlightQuality, finite_difference_jerk, flight_quality
 from diffwam_exec.flight_record import FlightRecord, read_record
 from diffwam_exec.recorder import CONFIG, ESTIMATE, FALLBACK, PLAN, PROPOSAL, REQUEST, SETPOINT, STAGE, SUMMARY
 
@@ -70,11 +71,11 @@ def record_quality(record: FlightRecord) -> FlightQuality | None:
     order = np.argsort(t, kind="stable")
     t = t[order]
     p, v, a = (_array([m[key] for _, m in setpoints])[order] for key in ("p_ned", "v_ned", "a_ned"))
-    dt = np.diff(t)
-    keep = np.concatenate([[True], dt > 1e-6])
+    keep = np.concatenate([[True], np.diff(t) > 1e-6])
     t, p, v, a = t[keep], p[keep], v[keep], a[keep]
     j = np.zeros_like(a)
-    j[1:] = np.diff(a, axis=0) / np.diff(t)[:, None]
+    later, jerk = finite_difference_jerk(t, a)
+    j[later] = jerk
     completed = sorted(ts for ts, m in record.on(STAGE) if m["event"] == "completed")
     stage_index = np.searchsorted(np.array(completed), t, side="right")
     configs = record.on(CONFIG)
@@ -85,18 +86,19 @@ def record_quality(record: FlightRecord) -> FlightQuality | None:
     return flight_quality(t, p, v, j, stage_index, maneuvers, targets)
 
 
-def summarize(record: FlightRecord) -> dict:
+def summarize(record: FlightRecord, quality: FlightQuality | None = None) -> dict:
     """The flight's figures recomputed from the record: outcome counts, preparation latency
     P50/P95 (s), waiting fraction (fallback time over flight time), stages completed, and the
     flight quality of the setpoints (near-stops, reversals, the integral of |j|^2; ``record_quality``)
-    with the handoffs that joined with p and v only."""
+    with the handoffs that joined with p and v only. ``quality``: ``record_quality(record)`` if
+    the caller has it already."""
     requests = [m for _, m in record.on(REQUEST)]
     t_start, t_end = flight_span(record)
     counts = Counter(r["outcome"] for r in requests)
     preparation = [r["preparation_s"] for r in requests if r["preparation_s"] is not None]
     waited = sum(max(0.0, min(b, t_end) - max(a, t_start)) for a, b in fallback_intervals(record, t_end))
     stages = [m["stage_index"] for _, m in record.on(STAGE) if m["event"] == "completed"]
-    quality = record_quality(record)
+    quality = record_quality(record) if quality is None else quality
     handoffs = [m for _, m in record.on(PLAN) if m["why"] == "handoff"]
     return {"near_stops": None if quality is None else len(quality.near_stops),
             "reversals": None if quality is None else len(quality.reversals),
@@ -242,14 +244,14 @@ def timeline(record: FlightRecord, path: str) -> None:
 
 def _norms_and_jerk(t: np.ndarray, v: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """|v|, |a|, and |j| by finite differences of a (at the midpoints' times)."""
-    dt = np.diff(t)
-    keep = dt > 1e-6
-    j = np.diff(a, axis=0)[keep] / dt[keep, None]
-    tj = 0.5 * (t[1:] + t[:-1])[keep]
+    later, j = finite_difference_jerk(t, a)
+    tj = 0.5 * (t[later] + t[later - 1])
     return np.linalg.norm(v, axis=1), np.linalg.norm(a, axis=1), tj, np.linalg.norm(j, axis=1)
 
 
-def kinematics(record: FlightRecord, path: str) -> None:
+def kinematics(record: FlightRecord, path: str, quality: FlightQuality | None = None) -> None:
+    """Speed, acceleration and jerk of the setpoints and the estimate, with the handoffs and the
+    near-stops and reversals of ``quality`` (default: ``record_quality(record)``) marked."""
     plt = _pyplot()
     t_start, _ = flight_span(record)
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), dpi=100, sharex=True)
@@ -270,7 +272,7 @@ def kinematics(record: FlightRecord, path: str) -> None:
         axes[1].plot(t, accel, color=colour, lw=0.9, label=label)
         axes[2].plot(tj, jerk, color=colour, lw=0.7, label=label, alpha=0.8)
     handoffs = [m["start_s"] - t_start for _, m in record.on(PLAN) if m["why"] == "handoff"]
-    quality = record_quality(record)
+    quality = record_quality(record) if quality is None else quality
     episodes = [] if quality is None else [
         *(("near-stop", "tab:orange", e) for e in quality.near_stops), *(("reversal", "tab:red", e) for e in quality.reversals)]
     for ax in axes:
@@ -345,11 +347,12 @@ def latency(record: FlightRecord, path: str) -> None:
     plt.close(fig)
 
 
-def make_figures(record: FlightRecord, out_dir: str) -> list[str]:
-    """All four figures into ``out_dir`` (created); returns their paths."""
+def make_figures(record: FlightRecord, out_dir: str, quality: FlightQuality | None = None) -> list[str]:
+    """All four figures into ``out_dir`` (created); returns their paths. ``quality``:
+    ``record_quality(record)`` if the caller has it already."""
     os.makedirs(out_dir, exist_ok=True)
     paths = []
-    for name, draw in zip(FIGURES, (top_view, timeline, kinematics, latency)):
+    for name, draw in zip(FIGURES, (top_view, timeline, partial(kinematics, quality=quality), latency)):
         path = os.path.join(out_dir, name)
         draw(record, path)
         paths.append(path)
@@ -365,9 +368,10 @@ def report(record_path: str, out_dir: str | None = None, out=None) -> dict:
     record = read_record(record_path)
     if not record.events:
         raise ValueError(f"{record_path}: no events in the record")
-    summary = summarize(record)
+    quality = record_quality(record)
+    summary = summarize(record, quality)
     out_dir = out_dir or os.path.splitext(record_path)[0]
-    paths = make_figures(record, out_dir)
+    paths = make_figures(record, out_dir, quality)
     status = "complete" if record.complete else "cut off (read up to its last complete event)"
     print(f"record {record_path}: {len(record.events)} events, {status}", file=out)
     print(summary_table(summary), file=out)

@@ -25,6 +25,23 @@ from diffwam_exec import core
 from diffwam_exec.core import Reference
 from diffwam_exec.lifting import LiftedProposal
 
+MAX_TRACKING_DELAY_S = 2.0
+"""A vehicle more than this late behind its setpoints is not tracking them."""
+
+AUTOPILOT_TRACKING: dict[str, dict] = {
+    "ardupilot": {"delay_s": 0.046},
+    "px4": {"delay_s": 0.30},
+}
+"""Per autopilot, the ``second_order`` arguments identified with tools/identify_tracking_model.py
+on the three SITL flights of tests/python/test_sitl_e2e.py each (square, demo killed mid-orbit,
+demo; perfect proposals; ArduCopter V4.7.0-dev SITL, PX4 v1.14 SIH). Each vehicle follows its
+setpoints late by a near constant time: 46 ms on ArduCopter (GUIDED's input shaping), 0.30 s on
+PX4 SIH (its position loop). The loop fitted behind the delay predicted the vehicle no better
+than the generic loop at any horizon from 0.05 to 1 s (PX4, position RMS at 0.5 s: 0.099 m
+fitted, 0.099 generic, 0.085 generic + delay; at 1 s 0.206 / 0.220 / 0.160; ArduCopter within
+3 mm of each other throughout), and ArduCopter's vertical fit ran to its bounds, so the generic
+loop is kept and only the delay shipped. README, "Flying a real autopilot", has the command."""
+
 SPLINE_OVERSHOOT_BOUND = 0.12
 """Largest distance of the reference from the samples' polyline, in units of the distance flown
 between neighbouring samples, on sharp (90 degree) turns at constant speed."""
@@ -83,9 +100,11 @@ class TrackingModel:
 
     ``second_order`` builds the default family: a position loop of natural frequency omega and
     damping zeta whose commanded acceleration the vehicle reaches with a first-order lag; the
-    defaults (2 rad/s, 0.8, 0.1 s; 3 rad/s, 0.9, 0.05 s vertically) suit a small multirotor under
-    PX4 or ArduPilot position control and should be identified per vehicle with
-    ``tools/identify_tracking_model.py``.
+    defaults (2 rad/s, 0.8, 0.1 s; 3 rad/s, 0.9, 0.05 s vertically, no delay) are the built-in
+    simulated vehicle's. ``delay_s`` is a pure delay in front of that loop: the vehicle follows
+    the reference ``delay_s`` late, e = s - s_ref(t - delay_s) (a real autopilot's setpoint
+    shaping and estimator latency). ``for_autopilot`` gives the models identified on the SITL
+    flights; identify a vehicle of your own with ``tools/identify_tracking_model.py``.
     """
 
     error_dynamics: np.ndarray = field(repr=False)
@@ -93,22 +112,54 @@ class TrackingModel:
     omega_rad_s: np.ndarray | None = None
     zeta: np.ndarray | None = None
     accel_lag_s: np.ndarray | None = None
+    delay_s: float = 0.0
 
     @classmethod
     def second_order(cls, omega_rad_s=(2.0, 2.0, 3.0), zeta=(0.8, 0.8, 0.9), accel_lag_s=(0.1, 0.1, 0.05),
-                     jerk_noise_psd=(0.5, 0.5, 0.5)) -> TrackingModel:
+                     jerk_noise_psd=(0.5, 0.5, 0.5), delay_s: float = 0.0) -> TrackingModel:
+        if not (np.isfinite(delay_s) and 0.0 <= delay_s <= MAX_TRACKING_DELAY_S):
+            raise core.InvalidArgumentError(f"tracking delay {delay_s} s must be in [0, {MAX_TRACKING_DELAY_S}] s")
         A, q = core.tracking_model_second_order(omega_rad_s, zeta, accel_lag_s, jerk_noise_psd)
         as3 = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (3,)).copy()  # noqa: E731
-        return cls(A, q, as3(omega_rad_s), as3(zeta), as3(accel_lag_s))
+        return cls(A, q, as3(omega_rad_s), as3(zeta), as3(accel_lag_s), float(delay_s))
+
+    @classmethod
+    def for_autopilot(cls, kind: str) -> TrackingModel:
+        """The model identified for ``kind`` ("px4", "ardupilot"; "generic": ``second_order()``'s
+        defaults). See ``AUTOPILOT_TRACKING`` for where the numbers come from."""
+        if kind == "generic":
+            return cls.second_order()
+        if kind not in AUTOPILOT_TRACKING:
+            raise core.InvalidArgumentError(f"no identified tracking model for autopilot {kind!r}; "
+                                            f"known: generic, {', '.join(AUTOPILOT_TRACKING)}")
+        return cls.second_order(**AUTOPILOT_TRACKING[kind])
+
+    def reference_time_s(self, t_s: float, committed: Reference) -> float:
+        """The reference time the vehicle is following at ``t_s``: t_s - delay_s, not before the
+        plan's start (before it, the plan's start state stands in for the older plans)."""
+        return max(t_s - self.delay_s, committed.start_s)
+
+
+def describe_tracking(model: TrackingModel) -> str:
+    """One line: the model's parameters per axis (north, east, down) and its delay."""
+    if model.omega_rad_s is None:
+        return f"custom error dynamics, delay {model.delay_s:.3g} s"
+    listed = lambda values: "/".join(f"{v:.3g}" for v in values)  # noqa: E731
+    return (f"omega {listed(model.omega_rad_s)} rad/s, zeta {listed(model.zeta)}, acceleration lag "
+            f"{listed(model.accel_lag_s)} s, delay {model.delay_s:.3g} s")
 
 
 @dataclass(frozen=True)
 class PredictedState:
-    """``s`` (9,) = p, v, a in NED at ``t_s``, with covariance ``P`` (9, 9)."""
+    """``s`` (9,) = p, v, a in NED at ``t_s``, with covariance ``P`` (9, 9). ``lag`` (9,): where
+    the tracking model expects the vehicle against the reference at ``t_s`` when it tracks it
+    well, s_ref(t_s - delay) - s_ref(t_s) (zeros without a delay); ``tracking_mismatch`` judges
+    s - lag against the reference."""
 
     t_s: float
     s: np.ndarray
     P: np.ndarray
+    lag: np.ndarray = field(default_factory=lambda: np.zeros(9))
 
     @property
     def p_ned(self) -> np.ndarray:
@@ -126,7 +177,19 @@ class PredictedState:
 def phi(s_estimate, P_estimate, t_estimate_s: float, committed: Reference, model: TrackingModel,
         t_handoff_s: float) -> PredictedState:
     """eq:prospective_state: s~_h = Phi(s(t_s), tau^-, t_h - t_s), propagated from the estimate's
-    own time t_s (not the capture time) to the handoff t_h >= t_s, both inside ``committed``."""
+    own time t_s (not the capture time) to the handoff t_h >= t_s, both inside ``committed``.
+
+    With a delay d (``model.delay_s``) the error is taken against the reference d earlier:
+    s~_h = s_ref(t_h - d) + Phi_A(t_h - t_s) (s(t_s) - s_ref(t_s - d)). The core propagates
+    against s_ref(t); shifting its input and output by s_ref(t - d) - s_ref(t) gives exactly that."""
+    def lag_at(t_s: float) -> np.ndarray:
+        return committed.evaluate(model.reference_time_s(t_s, committed))[:9] - committed.evaluate(t_s)[:9]
+
+    delayed = model.delay_s > 0.0
+    s = np.asarray(s_estimate, dtype=float)
     s, P = core.propagate_state(committed, model.error_dynamics, model.jerk_noise_psd, t_estimate_s,
-                                s_estimate, P_estimate, t_handoff_s - t_estimate_s)
-    return PredictedState(t_handoff_s, s, P)
+                                s - lag_at(t_estimate_s) if delayed else s, P_estimate, t_handoff_s - t_estimate_s)
+    if not delayed:
+        return PredictedState(t_handoff_s, s, P)
+    lag = lag_at(t_handoff_s)
+    return PredictedState(t_handoff_s, s + lag, P, lag)

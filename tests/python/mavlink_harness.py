@@ -14,7 +14,7 @@ from dataclasses import replace
 os.environ.setdefault("MAVLINK20", "1")
 
 from diffwam_exec.clock import MonotonicClock
-from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig
+from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig, TrackingConfig
 from diffwam_exec.mavlink_executor import MavlinkExecutor
 from diffwam_exec.mavlink_link import AutopilotLink
 from diffwam_exec.recorder import MemoryRecorder
@@ -100,10 +100,12 @@ def stop(process: subprocess.Popen) -> None:
 
 
 def config(mission: str = "pass-and-land", **link) -> ExecutorConfig:
-    """Telemetry counts as lost after 1 s of clock time (0.5 s wall) unless a test says otherwise."""
+    """Telemetry counts as lost after 1 s of clock time (0.5 s wall) unless a test says otherwise.
+    The tracking model is the generic one, as ``--sim`` flies it: the built-in vehicle's dynamics
+    are the generic model's, whichever autopilot it presents itself as."""
     link = {"telemetry_loss_s": 1.0, **link}
     return ExecutorConfig(link=replace(LinkConfig(), **link), rates=RatesConfig(progress_s=0.0),
-                          mission=MissionConfig(name=mission))
+                          tracking=TrackingConfig(model="generic"), mission=MissionConfig(name=mission))
 
 
 class Flight:

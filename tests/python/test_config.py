@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
-from diffwam_exec.config import ConfigError, ExecutorConfig, load_config, parse_config
+from diffwam_exec.config import ConfigError, ExecutorConfig, load_config, parse_config, tracking_model
 from diffwam_exec.missions import BUILT_IN_MISSIONS, mission_stages, proposal_source
 from diffwam_exec.config import MissionConfig
 from diffwam_exec.sources import RecordedSource, ScriptedSource
+from diffwam_exec.trajectory import AUTOPILOT_TRACKING, TrackingModel
 
 FULL = """
 [link]
@@ -47,6 +49,13 @@ failure_probability = 0.1
 timeout_probability = 0.05
 imperfections = "none"
 
+[tracking]
+model = "custom"
+omega_rad_s = [1.0, 1.5, 2.5]
+zeta = [0.7, 0.7, 1.0]
+accel_lag_s = [0.2, 0.2, 0.1]
+delay_s = 0.25
+
 [mission]
 [[mission.stages]]
 maneuver = "pass_object"
@@ -79,6 +88,26 @@ def test_every_key_is_read():
     assert stages[0].target_w.tolist() == [8.0, 0.0, -2.0]
     source = proposal_source(config)
     assert isinstance(source.source, ScriptedSource) and source.source.latency.p50_s == 0.8
+    model = tracking_model(config.tracking, "px4")
+    assert model.omega_rad_s.tolist() == [1.0, 1.5, 2.5] and model.delay_s == 0.25
+
+
+def test_the_tracking_model_follows_the_autopilot():
+    """"auto" (the default) takes the model identified for the heartbeat's autopilot, the generic
+    one for an autopilot without one; a named model is taken whatever the heartbeat says."""
+    def same(a: TrackingModel, b: TrackingModel) -> bool:
+        return np.array_equal(a.error_dynamics, b.error_dynamics) and a.delay_s == b.delay_s
+
+    auto = parse_config("").tracking
+    assert sorted(AUTOPILOT_TRACKING) == ["ardupilot", "px4"]
+    for kind in AUTOPILOT_TRACKING:
+        assert same(tracking_model(auto, kind), TrackingModel.for_autopilot(kind))
+        assert tracking_model(auto, kind).delay_s > 0.0  # real autopilots follow late
+    assert same(tracking_model(auto, "other"), TrackingModel.second_order())
+    assert same(tracking_model(parse_config('[tracking]\nmodel = "generic"\n').tracking, "px4"),
+                TrackingModel.second_order())
+    named = parse_config('[tracking]\nmodel = "ardupilot"\n').tracking
+    assert same(tracking_model(named, "px4"), TrackingModel.for_autopilot("ardupilot"))
 
 
 @pytest.mark.parametrize("text, names", [
@@ -100,6 +129,10 @@ def test_every_key_is_read():
     ("[source]\nlatency_p50_s = 2.0\nlatency_p95_s = 1.0\n", "latency_p95_s"),
     ("[source]\nkind = \"recorded\"\n", "source.path"),
     ("[mission]\nstages = 3\n", "mission.stages"),
+    ("[tracking]\nmodel = \"fast\"\n", "model"),
+    ("[tracking]\ndelay_s = 0.2\n", "tracking.delay_s needs tracking.model = \"custom\""),
+    ("[tracking]\nmodel = \"custom\"\ndelay_s = 3.0\n", "tracking delay"),
+    ("[tracking]\nmodel = \"custom\"\nzeta = [0.7, 0.0, 1.0]\n", "zeta"),
     ("[mission]\n[[mission.stages]]\nside = \"left\"\n", "maneuver"),
     ("this is not toml", "TOML"),
 ])

@@ -13,6 +13,7 @@ from diffwam_exec.flight_quality import (
     jerk_energy,
     near_stop_episodes,
     orbit_radius_std_m,
+    polyline_deviation_m,
     reversal_episodes,
 )
 from diffwam_exec.mission import ScriptedStageSource
@@ -117,10 +118,15 @@ def test_the_square_with_perfect_proposals_is_square():
     flight, _, _ = fly("square", Imperfections(), 0)
     p = flight.log.positions_ned()[:, :2] - START[:2]
     corners = np.array([[0, 0], [5, 0], [5, 5], [0, 5], [0, 0]], dtype=float)
-    a, b = corners[:-1], corners[1:]
-    u = np.clip(np.einsum("nij,ij->ni", p[:, None] - a, b - a) / 25.0, 0.0, 1.0)
-    distance = np.linalg.norm(p[:, None] - (a + u[..., None] * (b - a)), axis=2).min(axis=1)
-    assert distance.max() <= 0.3
+    assert polyline_deviation_m(p, corners) <= 0.3
+
+
+def test_polyline_deviation_is_the_distance_to_the_nearest_segment():
+    corners = np.array([[0, 0], [5, 0], [5, 5]], dtype=float)
+    assert polyline_deviation_m(np.array([[2.0, 0.3]]), corners) == pytest.approx(0.3)  # beside the first leg
+    assert polyline_deviation_m(np.array([[5.4, 2.0], [1.0, 0.0]]), corners) == pytest.approx(0.4)  # the second
+    assert polyline_deviation_m(np.array([[-3.0, -4.0]]), corners) == pytest.approx(5.0)  # beyond the start corner
+    assert polyline_deviation_m(np.array([[6.0, 6.0]]), corners) == pytest.approx(np.sqrt(2.0))  # beyond the end
 
 
 @pytest.mark.parametrize("mission, reversals, near_stops, jerk_energy", [

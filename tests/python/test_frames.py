@@ -138,3 +138,90 @@ def test_mavlink_frames_carry_their_source_into_the_record():
     code = flight.run()
     assert code == EXIT_OK, flight.output()
     assert {m["frame_source"] for _, m in flight.recorder.on(LAUNCH)} == {"mavlink"}
+
+
+def _write_video(path, frames: int = 30, size=(64, 48)) -> None:
+    """An MJPEG .avi whose frame k is a flat grey of brightness 8 k mod 256 (decodes to within a few levels)."""
+    cv2 = pytest.importorskip("cv2")
+    import numpy as np
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, size)
+    assert writer.isOpened()
+    for k in range(frames):
+        writer.write(np.full((size[1], size[0], 3), 8 * k % 256, dtype=np.uint8))
+    writer.release()
+
+
+def test_a_real_opencv_capture_is_read_in_order_decoded_and_stamped_by_its_read_time(tmp_path):
+    """OpenCV's own decoder behind DeviceFrames (no camera exists on a test machine: a video file
+    through the same VideoCapture): every frame arrives, in order, as an image; a file's
+    timestamps are positions, not CLOCK_MONOTONIC, so each frame is stamped by its read time."""
+    from diffwam_exec.errors import InvalidArgumentError
+    from diffwam_exec.frames import open_video_device
+
+    path = tmp_path / "camera.avi"
+    _write_video(path)
+    reads = iter(range(1000))
+    device = DeviceFrames(open_video_device(str(path)), lambda t: t, monotonic=lambda: 100.0 + 0.1 * next(reads))
+    got = []
+    while (frame := device.read_one()) is not None:
+        got.append(frame)
+    device.stop()
+    assert len(got) == 30 and device.read_failures == 1
+    assert {f.source for f in got} == {DEVICE_READ}
+    assert [f.t_capture_s for f in got] == pytest.approx([100.0 + 0.1 * k for k in range(30)])
+    assert all(f.image.shape == (48, 64, 3) for f in got)
+    brightness = [float(f.image.mean()) for f in got]
+    assert all(abs(b - 8 * k) < 3.0 for k, b in enumerate(brightness)), brightness
+    with pytest.raises(InvalidArgumentError, match="cannot be opened"):
+        open_video_device(str(tmp_path / "no-such-camera.avi"))
+
+
+class PacedCapture:
+    """A camera's pace for a video file: each read waits for the next frame period, as a camera's
+    driver blocks until its next buffer; the decoding is OpenCV's."""
+
+    def __init__(self, capture, fps: float) -> None:
+        import time
+
+        self.capture, self.period_s, self._clock = capture, 1.0 / fps, time.monotonic
+        self._next = self._clock()
+
+    def read(self):
+        import time
+
+        time.sleep(max(0.0, self._next - self._clock()))
+        self._next += self.period_s
+        return self.capture.read()
+
+    def get(self, prop):
+        return self.capture.get(prop)
+
+    def release(self):
+        self.capture.release()
+
+
+def test_device_frames_fly_the_executor_and_a_camera_that_stops_is_said(tmp_path, monkeypatch):
+    """The executor with [camera] frames = "device" on OpenCV (a 10 Hz file for a camera): its
+    requests carry the device's frames, stamped by their read time; when the camera stops (the
+    file ends), the silence is reported and no request is made without a frame."""
+    import diffwam_exec.mavlink_executor as mavlink_executor
+    from diffwam_exec.frames import open_video_device
+
+    path = tmp_path / "camera.avi"
+    _write_video(path, frames=25)  # 2.5 s of a 10 Hz camera: 5 s of the harness clock at its 2x
+    opened = []
+    monkeypatch.setattr(mavlink_executor, "open_video_device",
+                        lambda device: opened.append(device) or PacedCapture(open_video_device(device), 10.0))
+    cfg = config()
+    cfg = replace(cfg, camera=replace(cfg.camera, frames="device", device=str(path)),
+                  rates=replace(cfg.rates, progress_s=1.0))
+    flight = Flight("px4", cfg, max_duration_s=9.0, vehicle_args=("--camera-rate", "0"))
+    flight.run()
+    out = flight.output()
+    launches = [(t, m) for t, m in flight.recorder.on(LAUNCH)]
+    assert opened == [str(path)]
+    assert launches and {m["frame_source"] for _, m in launches} == {DEVICE_READ}, out
+    assert "NO FRAMES for" in out, out
+    silence = [t for t, m in flight.recorder.on(LINK) if m["event"] == "no_frames"]
+    assert silence and all(t < silence[0] for t, _ in launches)  # nothing launched on a stale frame

@@ -342,16 +342,17 @@ def north_then(velocity_ne, t0=3.0, t1=6.0):
 
 
 def test_a_transition_that_flies_backwards_while_the_proposal_goes_on_is_refused():
-    from diffwam_exec.handoff import turns_back
+    from diffwam_exec.handoff import MotionAtHandoff, turns_back
 
     committed = straight_committed(2.0)
     backwards = north_then([-1.0, 0.0])       # turns back to 1 m/s south within 3 s
     forward = straight_committed(2.0)
-    refused, _ = turns_back(committed, backwards, forward, 3.0, 6.0, 0.2)
+    motion = MotionAtHandoff.of(committed, 3.0)  # t_h = 3 s
+    refused, _ = turns_back(motion, backwards, forward, 6.0, 0.2)
     assert "backwards" in refused
-    assert turns_back(committed, committed, forward, 3.0, 6.0, 0.2) == ("", "")
+    assert turns_back(motion, committed, forward, 6.0, 0.2) == ("", "")
     # The proposal itself turning back (its velocity at the connection 180 deg away) is followed.
-    assert turns_back(committed, backwards, north_then([-2.0, 0.0], 0.0, 0.01).shifted(5.99), 3.0, 6.0, 0.2)[0] == ""
+    assert turns_back(motion, backwards, north_then([-2.0, 0.0], 0.0, 0.01).shifted(5.99), 6.0, 0.2)[0] == ""
 
 
 def velocity_path(t, v_ne, p0_ne=(0.0, 0.0)) -> Reference:
@@ -362,13 +363,14 @@ def velocity_path(t, v_ne, p0_ne=(0.0, 0.0)) -> Reference:
 
 
 def test_a_connection_behind_the_vehicle_is_refused_and_a_sharp_turn_flagged():
-    from diffwam_exec.handoff import turns_back
+    from diffwam_exec.handoff import MotionAtHandoff, turns_back
 
     committed = straight_committed(2.0)            # at 6 m north at t_h = 3 s
     behind = straight_committed(2.0).shifted(2.5)  # at 3 m north at t = 4 s, flying on north
-    refused, _ = turns_back(committed, committed, behind, 3.0, 4.0, 0.2)
+    motion = MotionAtHandoff.of(committed, 3.0)
+    refused, _ = turns_back(motion, committed, behind, 4.0, 0.2)
     assert refused == "the connection lies 3.000 m behind the vehicle"
-    assert turns_back(committed, committed, behind, 3.0, 4.0, 0.2, behind_tolerance_m=3.5)[0] == ""
+    assert turns_back(motion, committed, behind, 4.0, 0.2, behind_tolerance_m=3.5)[0] == ""
     # A transition from north that swings round to 150 degrees within 0.5 s and back to 90 (east
     # of north... to the left, west) at the connection: the proposal goes on at 90 degrees, the
     # transition turns by more than 120 within 1 s. Not refused, flagged.
@@ -377,12 +379,12 @@ def test_a_connection_behind_the_vehicle_is_refused_and_a_sharp_turn_flagged():
     swing = velocity_path(t, 2.0 * np.column_stack([np.cos(angle), np.sin(angle)]), committed.evaluate(3.0)[0:2])
     t_after = np.linspace(4.0, 6.0, 21)
     after = velocity_path(t_after, np.tile([0.0, 2.0], (21, 1)), swing.evaluate(4.0)[0:2])
-    refused, turn = turns_back(committed, swing, after, 3.0, 4.0, 0.2)
+    refused, turn = turns_back(motion, swing, after, 4.0, 0.2)
     assert refused == "" and turn.startswith("the velocity turns by")
     # The same end at 90 degrees reached without the swing: neither.
     angle = np.radians(np.interp(t, [3.0, 4.0], [0.0, 90.0]))
     smooth = velocity_path(t, 2.0 * np.column_stack([np.cos(angle), np.sin(angle)]), committed.evaluate(3.0)[0:2])
-    assert turns_back(committed, smooth, after, 3.0, 4.0, 0.2) == ("", "")
+    assert turns_back(motion, smooth, after, 4.0, 0.2) == ("", "")
 
 
 @pytest.mark.parametrize("policy", ["progress", "replace", "elapsed", "ensemble"])

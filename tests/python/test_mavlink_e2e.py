@@ -153,6 +153,27 @@ def test_the_command_line_flies_the_mission_on_the_built_in_vehicle(autopilot, t
     assert "mission complete" in result.stdout and "mission completed        yes" in result.stdout
     assert "stage 1/2 land" in result.stdout  # live progress
     assert "waiting fraction" in result.stdout
+    # --sim flies the generic tracking model, whatever persona the built-in vehicle has.
+    assert "tracking model: omega 2/2/3 rad/s, zeta 0.8/0.8/0.9, acceleration lag 0.1/0.1/0.05 s, delay 0 s" \
+        in result.stdout
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_the_tracking_model_is_the_one_identified_for_the_autopilot_of_the_heartbeat(autopilot):
+    """[tracking] model = "auto" (the default) with a vehicle that says it is PX4 or ArduPilot:
+    the model identified on that autopilot's SITL, said and recorded."""
+    from dataclasses import replace
+
+    from diffwam_exec.config import TrackingConfig
+    from diffwam_exec.recorder import CONFIG
+    from diffwam_exec.trajectory import AUTOPILOT_TRACKING
+
+    flight = Flight(autopilot, replace(config(), tracking=TrackingConfig()), max_duration_s=2.0)
+    flight.run()
+    delay = AUTOPILOT_TRACKING[autopilot]["delay_s"]
+    assert f"delay {delay:.3g} s" in flight.output()
+    recorded = [m for _, m in flight.recorder.on(CONFIG)]
+    assert recorded and recorded[0]["autopilot"] == autopilot and f"delay {delay:.3g} s" in recorded[0]["tracking_model"]
 
 
 def test_an_autopilot_clock_running_10_percent_slow_still_flies_and_is_flagged():

@@ -99,3 +99,54 @@ def test_an_unstable_model_that_overflows_is_an_error_not_nan():
     unstable = TrackingModel(np.stack([100.0 * np.eye(3)] * 3), np.zeros(3))
     with pytest.raises(InvalidArgumentError, match="overflowed"):
         phi(reference.evaluate(10.0)[:9] + 1.0, np.eye(9), 10.0, reference, unstable, 19.9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_phi_with_a_delay_integrates_the_error_against_the_late_reference(seed):
+    """With delay d the model is e = s - s_ref(t - d): numeric integration of e from t_s to t_h,
+    added to s_ref(t_h - d), is what phi predicts; the lag it reports is s_ref(t_h - d) - s_ref(t_h)."""
+    rng = np.random.default_rng(seed)
+    delay = rng.uniform(0.01, 0.8)
+    model = TrackingModel.second_order(omega_rad_s=rng.uniform(0.5, 4.0, 3), zeta=rng.uniform(0.3, 1.5, 3),
+                                       accel_lag_s=rng.uniform(0.05, 0.5, 3), jerk_noise_psd=rng.uniform(0.0, 2.0, 3),
+                                       delay_s=delay)
+    reference = committed_reference(seed % 7)
+    t_s = rng.uniform(11.0, 15.0)
+    t_h = t_s + rng.uniform(0.0, 4.0)
+    error0 = rng.normal(size=9)
+    P0 = np.diag(rng.uniform(0.0, 0.1, 9))
+    s0 = reference.evaluate(t_s - delay)[:9] + error0
+    predicted = phi(s0, P0, t_s, reference, model, t_h)
+    expected_error, expected_P = integrate(model, error0, P0, t_h - t_s)
+    np.testing.assert_allclose(predicted.s, reference.evaluate(t_h - delay)[:9] + expected_error, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(predicted.P, expected_P, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(predicted.lag, reference.evaluate(t_h - delay)[:9] - reference.evaluate(t_h)[:9],
+                               rtol=0, atol=1e-12)
+
+
+def test_a_vehicle_that_follows_late_is_tracking_not_off_its_plan():
+    """Flying north at 3 m/s 0.4 s late is 1.2 m behind the setpoint: the generic model calls that
+    a tracking error (it expects the vehicle to catch up), a model with the delay does not; a vehicle 1.2 m off to the side is an
+    error for both."""
+    from diffwam_exec.handoff import HandoffConfig, tracking_mismatch
+
+    t = np.linspace(0.0, 10.0, 41)
+    reference = Reference.cubic_spline(t, np.column_stack([3.0 * t, 0 * t, 0 * t - 2.0]), 0 * t)
+    late = reference.evaluate(4.6)[:9]  # where the reference was 0.4 s before 5.0 s
+    P = np.eye(9) * 1e-4
+    generic, delayed = TrackingModel.second_order(), TrackingModel.second_order(delay_s=0.4)
+    config = HandoffConfig()
+    assert "error" in tracking_mismatch(phi(late, P, 5.0, reference, generic, 5.5), reference, config)
+    assert tracking_mismatch(phi(late, P, 5.0, reference, delayed, 5.5), reference, config) == ""
+    aside = late + np.array([1.2, 1.2, 0, 0, 0, 0, 0, 0, 0])
+    assert "position error" in tracking_mismatch(phi(aside, P, 5.0, reference, delayed, 5.5), reference, config)
+
+
+def test_for_autopilot_and_bad_delays():
+    assert TrackingModel.for_autopilot("generic").delay_s == 0.0
+    with pytest.raises(InvalidArgumentError, match="no identified tracking model"):
+        TrackingModel.for_autopilot("betaflight")
+    for bad in (-0.1, float("nan"), 5.0):
+        with pytest.raises(InvalidArgumentError, match="tracking delay"):
+            TrackingModel.second_order(delay_s=bad)

@@ -23,6 +23,11 @@ import time
 import numpy as np
 import pytest
 
+from diffwam_exec.handoff import TRACKING_ERROR
+from diffwam_exec.identification import tracking_error_m
+from diffwam_exec.recorder import REQUEST
+from diffwam_exec.report import summarize
+from diffwam_exec.scheduler import REJECTED
 from sitl_harness import Autopilot, Listener, fly, horizontal_speed, reversals, sitl_missing_reason
 
 pytestmark = pytest.mark.skipif(sitl_missing_reason() is not None, reason=str(sitl_missing_reason()))
@@ -104,6 +109,23 @@ def _report(vehicle: Vehicle, name: str, **figures) -> None:
                                                     for k, v in figures.items()))
 
 
+def _flight_quality(vehicle: Vehicle, name: str, run) -> None:
+    """The flight-quality targets of perfect proposals, from the executor's record (the setpoints
+    it sent; ``report.summarize``): no reversal, no near-stop in cruise, no p+v-only join; and the
+    vehicle tracks them as the identified model expects: no request rejected for a tracking error.
+    The vehicle's distance from its setpoints is reported (issue 21's 0.5 m P95 target)."""
+    record = run.record()
+    summary = summarize(record)
+    tracking = tracking_error_m(record)
+    rejected = [m["reason"] for _, m in record.on(REQUEST) if m["outcome"] == REJECTED]
+    _report(vehicle, f"{name} flight quality", reversals=summary["reversals"], near_stops=summary["near_stops"],
+            jerk_energy=summary["jerk_energy"], pv_only_joins=summary["pv_only_joins"],
+            waiting_fraction=summary["waiting_fraction"], tracking_p95_m=tracking["p95_m"],
+            tracking_max_m=tracking["max_m"], rejected=rejected)
+    assert summary["reversals"] == 0 and summary["near_stops"] == 0 and summary["pv_only_joins"] == 0, summary
+    assert not [reason for reason in rejected if reason.startswith(TRACKING_ERROR)], rejected
+
+
 def test_square_from_the_ground(vehicle, tmp_path):
     if vehicle.kind == "px4":
         vehicle.px4_take_off()
@@ -124,6 +146,7 @@ def test_square_from_the_ground(vehicle, tmp_path):
     _report(vehicle, "square", legs_m=np.round(lengths, 2).tolist(), turns_deg=np.round(turns, 1).tolist(),
             altitude_error_max_m=float(altitude_error.max()), closure_m=float(np.linalg.norm(corners[-1][:2] - corners[0][:2])),
             reversals=reversals(t, v))
+    _flight_quality(vehicle, "square", run)
     assert np.all(np.abs(lengths - 5.0) < 0.75), lengths
     assert all(60.0 < turn < 120.0 for turn in turns), turns  # right turns (clockwise from above)
     assert altitude_error.max() < ALTITUDE_BAND_M
@@ -183,6 +206,7 @@ def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_
             orbit_turns=float(abs(bearing[-1] - bearing[0]) / (2 * math.pi)),
             orbit_radius_std_m=float(np.std(to_tree[orbit])),
             pad_error_m=float(np.hypot(*(landed_at[:2] - pad[:2]))), reversals=reversals(t[cruise], v[cruise]))
+    _flight_quality(vehicle, "demo", run)
     assert to_tree.min() >= CLEARANCE_MIN_M
     assert altitude_error.max() <= ALTITUDE_BAND_M
     assert alongside.any() and np.all(side < 0.0)  # left of the tree

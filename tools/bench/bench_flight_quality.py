@@ -41,6 +41,7 @@ from diffwam_exec.mission import ScriptedStageSource
 from diffwam_exec.mission_flight import MissionFlight
 from diffwam_exec.missions import BUILT_IN_MISSIONS
 from diffwam_exec.flight_record import read_record
+from diffwam_exec.flight_quality import polyline_deviation_m
 from diffwam_exec.recorder import PLAN, MemoryRecorder
 from diffwam_exec.report import summarize
 from diffwam_exec.scheduler import SchedulerConfig
@@ -78,11 +79,7 @@ def ideal_deviation_m(mission: str, p_ned: np.ndarray, stage_index: np.ndarray, 
     distance to the tree) during the orbit stage; None for others."""
     if mission == "square":
         corners = START_NED[:2] + np.array([[0, 0], [5, 0], [5, 5], [0, 5], [0, 0]], dtype=float)
-        a, b = corners[:-1], corners[1:]
-        p = p_ned[:, None, :2]
-        u = np.clip(np.einsum("nij,ij->ni", p - a, b - a) / np.einsum("ij,ij->i", b - a, b - a), 0.0, 1.0)
-        distance = np.linalg.norm(p - (a + u[..., None] * (b - a)), axis=2).min(axis=1)
-        return float(distance.max())
+        return polyline_deviation_m(p_ned[:, :2], corners)
     if mission == "demo":
         orbit = [i for i, stage in enumerate(stages) if stage.maneuver == "orbit"][0]
         inside = stage_index == orbit
