@@ -126,7 +126,7 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
     key = read_signing_key(link_config.signing_key_file) if link_config.signing_key_file else None
     try:
         link = AutopilotLink(url, clock, baud=baud, signing_key=key, require_signing=link_config.require_signing,
-                             allowed_ids=link_config.allowed_pairs())
+                             allowed_ids=link_config.allowed_pairs(), repin_silence_s=link_config.telemetry_abort_s)
     except OSError as error:  # refused TCP connection, missing serial device, address in use
         print(f"error: cannot open the link {url}: {error.strerror or error}", flush=True)
         from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT

@@ -273,6 +273,20 @@ class MavlinkExecutor:
         finally:
             worker.stop()
 
+    def _watch_peer(self) -> None:
+        """Says and records each address the udpin link pinned as the autopilot's (the only one
+        it answers)."""
+        changes = self.link.peer_changes
+        while changes:
+            change = changes.popleft()
+            address = f"{change.address[0]}:{change.address[1]}"
+            self._say(f"link: answering only {address} ({change.why})" if change.previous is None else
+                      f"link: the autopilot moved from {change.previous[0]}:{change.previous[1]} to {address} "
+                      f"({change.why}); answering only it")
+            self.recorder.write(LINK, change.t_s, {"event": "peer_pinned", "address": address, "why": change.why,
+                                                   "previous": None if change.previous is None else
+                                                   f"{change.previous[0]}:{change.previous[1]}"})
+
     def _control_loop(self, t0_s: float, worker: SourceWorker | ProcessSourceWorker) -> int:
         period = 1.0 / self.config.rates.setpoint_hz
         t_next = self.clock.now_s()
@@ -314,6 +328,7 @@ class MavlinkExecutor:
                 t_heartbeat = now
                 self._watch_clock_skew(now)
             self._collect_frames()
+            self._watch_peer()
             self._deliver(now, worker)
             self._watch_frames(now)
             lost_since = self._watch_telemetry(now, lost_since)

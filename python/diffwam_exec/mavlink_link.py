@@ -33,6 +33,7 @@ import os
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 from the start
 
+import errno
 import math
 import socket
 import threading
@@ -82,6 +83,18 @@ LANDED_STATE_LANDING = 4
 
 class LinkError(RuntimeError):
     """The link or the autopilot did not do what was asked; the message says what and why."""
+
+
+@dataclass(frozen=True)
+class PeerChange:
+    """The ``udpin`` link pinned the autopilot's address: at executor time ``t_s``, from
+    ``previous`` (None: the first pin) to ``address``, and why ("first heartbeat", "signed
+    heartbeat", "silent for X s")."""
+
+    t_s: float
+    previous: tuple | None
+    address: tuple
+    why: str
 
 
 class PeerSet(set):
@@ -327,12 +340,20 @@ class AutopilotLink:
     def __init__(self, url: str, clock: Clock, baud: int = 57600, system_id: int = 1,
                  component_id: int = ONBOARD_COMPONENT, signing_key: bytes | None = None,
                  require_signing: bool = False, allowed_ids: Iterable[tuple[int, int]] = (),
-                 core_frames: bool = True) -> None:
+                 core_frames: bool = True, repin_silence_s: float = 10.0) -> None:
         """``signing_key``: MAVLink 2 signing of everything sent; with ``require_signing`` only
         signed messages are accepted. ``allowed_ids``: the (system, component) pairs whose
         heartbeats, telemetry and ACKs count; empty: the first autopilot heard, and only it.
         ``core_frames``: the tick's setpoints framed by the core (False: by pymavlink, as a
-        signed link always is; for comparison)."""
+        signed link always is; for comparison).
+
+        On ``udpin`` the link answers one address only, the autopilot's: the address of the
+        first allowed autopilot heartbeat (pymavlink's own udpin answers every sender, so any
+        host that sent one packet would receive the setpoint stream). Nothing is sent before it.
+        Messages from any other address are dropped (``rejected["unpinned_address"]``). It
+        re-pins to a new address only on a signed heartbeat of the autopilot (a link with a
+        signing key), or on the autopilot's heartbeat after it was silent for
+        ``repin_silence_s``; every pin is in ``peer_changes``."""
         self.url = check_connection_string(url)
         self.clock = clock
         if require_signing and signing_key is None:
@@ -341,11 +362,18 @@ class AutopilotLink:
         self.connection = mavutil.mavlink_connection(url, baud=baud, source_system=system_id,
                                                      source_component=component_id, autoreconnect=True)
         udp = isinstance(self.connection, mavutil.mavudp)
+        self.repin_silence_s = float(repin_silence_s)
+        self.peer: tuple | None = None  # udpin: the autopilot's address, the only one answered
+        self.peer_changes: deque[PeerChange] = deque(maxlen=64)
+        self._sender: tuple | None = None  # udpin: the address of the datagram received last
+        self._pinning = udp and bool(getattr(self.connection, "udp_server", False))
         if udp:
             # pymavlink's udpin send iterates the peers it has heard from while the receive
             # thread adds new ones: a peer first heard mid-send raised "Set changed size during
             # iteration" out of the tick's send. Sends iterate a snapshot instead.
             self.connection.clients = PeerSet(self.connection.clients)
+        if self._pinning:
+            self.connection.recv = self._receive_datagram  # senders are not made peers
         if signing_key is not None:
             setup_signing(self.connection, signing_key, require_signing)
         self.signing = signing_key is not None
@@ -582,6 +610,9 @@ class AutopilotLink:
         if not self._allowed(message):
             self.rejected["unexpected_sender"] += 1
             return message, now
+        if self._pinning and self._sender != self.peer and not self._may_pin(message, now):
+            self.rejected["unpinned_address"] += 1  # the autopilot's ids from another address
+            return message, now
         if kind == "HEARTBEAT":
             self._on_heartbeat(message, now)
         elif kind == "EXTENDED_SYS_STATE" and self.from_autopilot(message):
@@ -672,5 +703,46 @@ class AutopilotLink:
             self.autopilot = AutopilotInfo(kind, message.get_srcSystem(), message.get_srcComponent(), message.type)
         elif not self.from_autopilot(message):
             return  # another vehicle on the same link: not ours
+        if self._pinning and self._sender != self.peer:
+            self._pin(now, self._why_pin(message, now))
         self.mode = decode_mode(kind, message.base_mode, message.custom_mode)
         self.t_last_heartbeat_s = now
+
+    # -- udpin peer pinning --------------------------------------------------------------------------
+
+    def _receive_datagram(self, n=None) -> bytes:
+        """pymavlink's ``mavudp.recv`` for udpin, without making the sender a peer: it only
+        notes the sender's address for ``receive``."""
+        try:
+            data, address = self.connection.port.recvfrom(mavutil.UDP_MAX_PACKET_LEN)
+        except OSError as error:
+            if error.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return b""
+            raise
+        self._sender = address
+        return data
+
+    def _may_pin(self, message, now: float) -> bool:
+        """Whether ``message``, from an address that is not the pinned one, may still be looked
+        at: only a heartbeat that could pin its address (``_why_pin``)."""
+        if message.get_type() != "HEARTBEAT" or autopilot_kind(message.autopilot) is None:
+            return False
+        if self.autopilot is not None and not self.from_autopilot(message):
+            return False
+        return self._why_pin(message, now) != ""
+
+    def _why_pin(self, message, now: float) -> str:
+        """Why an autopilot heartbeat from a new address pins it ("" for: it does not)."""
+        if self.peer is None:
+            return "first heartbeat"
+        if self.signing and message.get_signed():
+            return "signed heartbeat"
+        silent = math.inf if self.t_last_heartbeat_s is None else now - self.t_last_heartbeat_s
+        return f"silent for {silent:.1f} s" if silent >= self.repin_silence_s else ""
+
+    def _pin(self, now: float, why: str) -> None:
+        previous, self.peer = self.peer, self._sender
+        # One assignment each, so a send on another thread sees the old peer or the new one.
+        self.connection.clients_last_alive = {self.peer: time.time()}
+        self.connection.clients = PeerSet({self.peer})
+        self.peer_changes.append(PeerChange(now, previous, self.peer, why))

@@ -186,6 +186,7 @@ class Impostor:
     def __init__(self, port: int) -> None:
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=2, source_component=1)
         self.raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.received = 0  # bytes the executor sent to either of its sockets
         self.port = port
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self.run, daemon=True)
@@ -205,6 +206,13 @@ class Impostor:
             self.raw.sendto(bytes(rng.integers(0, 256, 64, dtype=np.uint8)), ("127.0.0.1", self.port))  # garbage
             self.raw.sendto(b"\xfd" + bytes(rng.integers(0, 256, 20, dtype=np.uint8)), ("127.0.0.1", self.port))
             time.sleep(0.05)
+            for sock in (self.conn.port, self.raw):
+                sock.setblocking(False)
+                try:
+                    while True:
+                        self.received += len(sock.recv(65535))
+                except (BlockingIOError, OSError):
+                    pass
 
     def close(self) -> None:
         self.stop.set()
@@ -222,6 +230,7 @@ def test_senders_off_the_allowlist_and_malformed_frames_change_nothing():
         impostor.close()
     assert flight.link.autopilot.system_id == 1
     assert flight.link.rejected["unexpected_sender"] > 10
+    assert impostor.received == 0  # udpin answers the pinned autopilot only (issue 19)
     assert flight.link.rejected["malformed"] > 0
     assert "OFFBOARD accepted" in flight.output()  # the impostor's DENIED ACKs did not count
     positions = np.array([m["s"][:3] for _, m in flight.recorder.on(ESTIMATE)])

@@ -38,6 +38,10 @@ def test_the_mission_completes_its_stages_in_order_over_mavlink(mission_flight):
     assert completions == [0, 1]
     assert f"autopilot: {autopilot}" in flight.output()
     assert ("OFFBOARD" if autopilot == "px4" else "GUIDED") + " accepted" in flight.output()
+    # udpin: the link answered the vehicle's address only, pinned once at its first heartbeat.
+    pins = [m for _, m in flight.recorder.on(LINK) if m["event"] == "peer_pinned"]
+    assert [(p["previous"], p["why"]) for p in pins] == [(None, "first heartbeat")]
+    assert f"link: answering only {pins[0]['address']} (first heartbeat)" in flight.output()
 
 
 def test_handoffs_happened_and_the_setpoints_are_continuous(mission_flight):

@@ -491,3 +491,112 @@ def test_the_gimbal_of_the_autopilots_vehicle_is_heard_and_other_components_are_
         assert not link._allowed(position)  # only the gimbal's attitude, not telemetry from a component
     finally:
         link.close()
+
+
+class Impostor:
+    """A host on the udpin port that is not the autopilot: a UDP socket of its own that sends
+    MAVLink (``heartbeat`` as a GCS, or claiming to be the autopilot) and counts what it gets."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.bind(("127.0.0.1", 0))
+        self.socket.setblocking(False)
+        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)  # the autopilot's ids: a spoof
+
+    def send(self, message) -> None:
+        self.socket.sendto(message.pack(self.mav), ("127.0.0.1", self.port))
+
+    def heartbeat(self, autopilot: int = mavlink.MAV_AUTOPILOT_PX4) -> None:
+        self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, autopilot, 0, 0, 0, 3))
+
+    def received_bytes(self) -> int:
+        total = 0
+        while True:
+            try:
+                total += len(self.socket.recv(65535))
+            except BlockingIOError:
+                return total
+
+    def close(self) -> None:
+        self.socket.close()
+
+
+def _receiving(link):
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: [link.receive(0.02) for _ in iter(stop.is_set, True)], daemon=True)
+    thread.start()
+    return stop, thread
+
+
+def test_udpin_answers_the_autopilot_only_not_an_impostor_that_spoke_first():
+    """An impostor sends first (a GCS heartbeat and a spoofed position), and then heartbeats
+    with the autopilot's own ids from its own address: it receives 0 bytes, while the autopilot
+    gets the heartbeats and setpoints; its messages are dropped, the pin is said once."""
+    port = free_port()
+    link = AutopilotLink(f"udpin:127.0.0.1:{port}", MonotonicClock())
+    impostor = Impostor(port)
+    impostor.heartbeat(mavlink.MAV_AUTOPILOT_INVALID)  # a GCS: no autopilot to pin
+    impostor.send(mavlink.MAVLink_local_position_ned_message(1000, 9.0, 9.0, -9.0, 0, 0, 0))
+    time.sleep(0.1)
+    fake = FakeAutopilot(port, mavlink.MAV_AUTOPILOT_PX4)
+    stop = thread = None
+    try:
+        link.wait_heartbeat(5.0)
+        stop, thread = _receiving(link)
+        _wait_synchronised(link)
+        for _ in range(10):
+            impostor.heartbeat()  # the autopilot's ids, from another address
+            link.send_heartbeat()
+            link.send_setpoint(1.0, (1, 2, -3), (0, 0, 0), (0, 0, 0), 0.0)
+            time.sleep(0.03)
+        _wait_setpoints(fake, 5)
+        time.sleep(0.2)
+        assert impostor.received_bytes() == 0
+        assert link.peer == ('127.0.0.1', fake.conn.port.getsockname()[1])
+        assert link.rejected["unpinned_address"] >= 10
+        assert [(c.previous, c.address, c.why) for c in link.peer_changes] == [(None, link.peer, "first heartbeat")]
+    finally:
+        if stop is not None:
+            stop.set()
+            thread.join(1.0)
+        fake.close()
+        impostor.close()
+        link.close()
+
+
+def test_udpin_repins_after_the_autopilot_was_silent_or_on_a_signed_heartbeat():
+    """A new address is taken for the autopilot's only when it speaks after the pinned one was
+    silent for repin_silence_s, or at once when its heartbeat is signed; an unsigned heartbeat
+    from a third address while the autopilot speaks changes nothing."""
+    port = free_port()
+    key = bytes(range(32))
+    link = AutopilotLink(f"udpin:127.0.0.1:{port}", MonotonicClock(), signing_key=key, repin_silence_s=0.5)
+    first = FakeAutopilot(port, mavlink.MAV_AUTOPILOT_PX4, signing_key=key)
+    stop = thread = None
+    try:
+        link.wait_heartbeat(5.0)
+        stop, thread = _receiving(link)
+        assert link.peer[1] == first.conn.port.getsockname()[1]
+        first.close()
+        second = FakeAutopilot(port, mavlink.MAV_AUTOPILOT_PX4, signing_key=key)  # signed, a new address
+        time.sleep(0.3)  # under repin_silence_s: the signature pins it
+        assert link.peer[1] == second.conn.port.getsockname()[1]
+        impostor = Impostor(port)  # unsigned, while the autopilot speaks: ignored
+        for _ in range(5):
+            impostor.heartbeat()
+            time.sleep(0.05)
+        assert link.peer[1] == second.conn.port.getsockname()[1]
+        second.close()
+        time.sleep(0.8)  # silent for longer than repin_silence_s
+        impostor.heartbeat()
+        time.sleep(0.2)
+        assert link.peer == impostor.socket.getsockname()
+        assert [c.why for c in link.peer_changes][:2] == ["first heartbeat", "signed heartbeat"]
+        assert link.peer_changes[-1].why.startswith("silent for")
+        impostor.close()
+    finally:
+        if stop is not None:
+            stop.set()
+            thread.join(1.0)
+        link.close()
