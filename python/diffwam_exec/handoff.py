@@ -179,23 +179,30 @@ REVERSAL_WINDOW_S = 1.0
 @dataclass(frozen=True)
 class MotionAtHandoff:
     """The committed plan around t_h, as every candidate's reversal check needs it (computed once
-    per handoff, not per candidate): the state at t_h (14,), its horizontal velocity and speed,
-    and the horizontal velocities of the last ``REVERSAL_WINDOW_S`` before t_h (every ``step_s``)."""
+    per handoff, not per candidate): the state at t_h (14,), and the horizontal velocities of the
+    last ``REVERSAL_WINDOW_S`` before t_h (every ``step_s``)."""
 
     t_h: float
     state: np.ndarray
-    v_h: np.ndarray
-    speed_m_s: float
     before_t: np.ndarray
     before_v: np.ndarray
     step_s: float
+
+    @property
+    def v_h(self) -> np.ndarray:
+        """Horizontal velocity (2,) at t_h, m/s."""
+        return self.state[3:5]
+
+    @property
+    def speed_m_s(self) -> float:
+        return float(np.linalg.norm(self.state[3:5]))
 
     @classmethod
     def of(cls, committed: Reference, t_h: float, step_s: float = 0.05) -> MotionAtHandoff:
         state = committed.evaluate(t_h)
         before_t = np.arange(max(committed.start_s, t_h - REVERSAL_WINDOW_S), t_h, step_s)
         before_v = committed.evaluate_many(before_t)[:, 3:5].reshape(-1, 2)
-        return cls(t_h, state, state[3:5], float(np.linalg.norm(state[3:5])), before_t, before_v, step_s)
+        return cls(t_h, state, before_t, before_v, step_s)
 
 
 def turns_back(motion: MotionAtHandoff, transition: Reference, proposal: Reference, t_connection: float,

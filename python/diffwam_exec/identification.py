@@ -161,6 +161,14 @@ def _checked(t_s, reference, measured) -> Flight:
     return t, ref, meas
 
 
+def _delayed_error(flight: Flight, delay_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t_s, e_d = measured - reference(t - delay_s)) of a flight, from its first sample plus the
+    delay on (before it, the delayed reference is only held)."""
+    t, ref, meas = flight
+    judged = t >= t[0] + delay_s
+    return t[judged], (meas - delayed(t, ref, delay_s))[judged]
+
+
 def identify_flights(flights: Sequence[Flight], horizon_s=PHI_HORIZONS_S, max_delay_s: float = 1.0) -> list[AxisFit]:
     """Fits for north, east and down from several flights' ``(t_s, reference, measured)``, states
     (n, 9): one delay for all axes and flights (``fit_delay``; ``max_delay_s`` 0 fits without
@@ -169,10 +177,7 @@ def identify_flights(flights: Sequence[Flight], horizon_s=PHI_HORIZONS_S, max_de
     if not flights:
         raise ValueError("no flights to identify from")
     delay = fit_delay(flights, max_delay_s) if max_delay_s > 0.0 else 0.0
-    segments = []
-    for t, ref, meas in flights:
-        judged = t >= t[0] + delay  # before it, the delayed reference is only held
-        segments.append((t[judged], (meas - delayed(t, ref, delay))[judged]))
+    segments = [_delayed_error(flight, delay) for flight in flights]
     fits = [fit_axis([(t, e[:, [axis, 3 + axis, 6 + axis]]) for t, e in segments], horizon_s, AXES[axis])
             for axis in range(3)]
     return [AxisFit(f.axis, f.omega_rad_s, f.zeta, f.accel_lag_s, f.residual_rms, f.pairs, delay) for f in fits]
@@ -191,11 +196,9 @@ def prediction_error_m(flights: Sequence[Flight], error_dynamics_per_axis, delay
     (``TrackingModel.error_dynamics`` and ``delay_s``)."""
     transitions = [expm(np.asarray(A, dtype=float) * horizon_s) for A in error_dynamics_per_axis]
     misses = []
-    for t, ref, meas in (_checked(*flight) for flight in flights):
-        error = meas - delayed(t, ref, delay_s)
-        j = np.searchsorted(t, t + horizon_s)
-        i = np.flatnonzero((j < t.shape[0]) & (t >= t[0] + delay_s))
-        j = j[i]
+    for flight in flights:
+        t, error = _delayed_error(_checked(*flight), delay_s)
+        i, j, _ = _pairs(t, horizon_s)
         miss = np.column_stack([error[i][:, [axis, 3 + axis, 6 + axis]] @ transitions[axis][0] - error[j, axis]
                                 for axis in range(3)])
         misses.append(np.linalg.norm(miss, axis=1))

@@ -610,9 +610,12 @@ class AutopilotLink:
         if not self._allowed(message):
             self.rejected["unexpected_sender"] += 1
             return message, now
-        if self._pinning and self._sender != self.peer and not self._may_pin(message, now):
-            self.rejected["unpinned_address"] += 1  # the autopilot's ids from another address
-            return message, now
+        if self._pinning and self._sender != self.peer:
+            why = self._why_pin(message, now)
+            if not why:
+                self.rejected["unpinned_address"] += 1  # the autopilot's ids from another address
+                return message, now
+            self._pin(now, why)
         if kind == "HEARTBEAT":
             self._on_heartbeat(message, now)
         elif kind == "EXTENDED_SYS_STATE" and self.from_autopilot(message):
@@ -703,8 +706,6 @@ class AutopilotLink:
             self.autopilot = AutopilotInfo(kind, message.get_srcSystem(), message.get_srcComponent(), message.type)
         elif not self.from_autopilot(message):
             return  # another vehicle on the same link: not ours
-        if self._pinning and self._sender != self.peer:
-            self._pin(now, self._why_pin(message, now))
         self.mode = decode_mode(kind, message.base_mode, message.custom_mode)
         self.t_last_heartbeat_s = now
 
@@ -722,17 +723,14 @@ class AutopilotLink:
         self._sender = address
         return data
 
-    def _may_pin(self, message, now: float) -> bool:
-        """Whether ``message``, from an address that is not the pinned one, may still be looked
-        at: only a heartbeat that could pin its address (``_why_pin``)."""
-        if message.get_type() != "HEARTBEAT" or autopilot_kind(message.autopilot) is None:
-            return False
-        if self.autopilot is not None and not self.from_autopilot(message):
-            return False
-        return self._why_pin(message, now) != ""
-
     def _why_pin(self, message, now: float) -> str:
-        """Why an autopilot heartbeat from a new address pins it ("" for: it does not)."""
+        """Why ``message``, from an address that is not the pinned one, pins that address: only
+        the autopilot's heartbeat can, and only the first, a signed one, or one after the
+        autopilot was silent for ``repin_silence_s``; "" for: it does not (it is dropped)."""
+        if message.get_type() != "HEARTBEAT" or autopilot_kind(message.autopilot) is None:
+            return ""
+        if self.autopilot is not None and not self.from_autopilot(message):
+            return ""
         if self.peer is None:
             return "first heartbeat"
         if self.signing and message.get_signed():
