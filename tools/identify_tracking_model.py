@@ -11,7 +11,10 @@ times.
 
 The fit (method: diffwam_exec.identification) is what ``[tracking] model = "px4"`` and
 ``"ardupilot"`` ship (``TrackingModel.for_autopilot``); the last lines print it as a config
-section to paste under ``[tracking]`` for a vehicle of your own.
+section to paste under ``[tracking]`` for a vehicle of your own. Records of flights whose
+setpoints led the reference (``[tracking] lead_s``, recorded) fit what the lead left: the
+vehicle against the reference; the section then gives the delay behind the setpoints (the fit's
+plus the lead) and that lead.
 """
 
 from __future__ import annotations
@@ -49,16 +52,23 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         flights = []
+        leads = set()
         for path in args.recordings:
             if path.endswith(".mcap"):
                 record = read_record(path)
+                leads.add(_setpoint_lead_s(record))
                 flights.append(tracking_from_record(record))
                 error = tracking_error_m(record)
                 print(f"{path}: vehicle vs setpoint: mean {error['mean_m']:.3f} m, P95 {error['p95_m']:.3f} m, "
                       f"max {error['max_m']:.3f} m")
             else:
+                leads.add(0.0)
                 with np.load(path) as data:
                     flights.append((data["t_s"], data["reference"], data["measured"]))
+        if len(leads) > 1:
+            raise ValueError(f"the flights were flown with different setpoint leads {sorted(leads)} s: fit those "
+                             "of one lead together")
+        (lead_s,) = leads
         fits = identify_flights(flights, args.horizon, args.max_delay)
     except (OSError, KeyError, ValueError) as error:
         print(f"identify_tracking_model: {error}", file=sys.stderr)
@@ -68,7 +78,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{fit.axis:6s} {fit.omega_rad_s:14.4f} {fit.zeta:8.4f} {fit.accel_lag_s:9.4f} "
               f"{fit.residual_rms:9.4f} {fit.pairs:7d}" + ("  at the fit's bounds: not determined by these "
                                                             "flights" if fit.at_bound else ""))
-    print(f"delay of the vehicle behind its setpoints: {fits[0].delay_s:.3f} s")
+    if lead_s:
+        print(f"delay of the vehicle behind the reference: {fits[0].delay_s:.3f} s, its setpoints sent "
+              f"{lead_s:.3g} s ahead: {fits[0].delay_s + lead_s:.3f} s behind them")
+    else:
+        print(f"delay of the vehicle behind its setpoints: {fits[0].delay_s:.3f} s")
     # What matters to Phi is the prediction, not the parameters: compare the fit with the
     # generic loop, with and without the delay, at the horizons it is used at.
     fitted = TrackingModel.second_order([f.omega_rad_s for f in fits], [f.zeta for f in fits],
@@ -83,8 +97,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{horizon:12.2f}" + "".join(f"{rms:11.3f} / {p95:5.3f}" for rms, p95 in cells))
     listed = lambda name: "[" + ", ".join(f"{getattr(fit, name):.3g}" for fit in fits) + "]"  # noqa: E731
     print(f"[tracking]\nmodel = \"custom\"\nomega_rad_s = {listed('omega_rad_s')}\nzeta = {listed('zeta')}\n"
-          f"accel_lag_s = {listed('accel_lag_s')}\ndelay_s = {fits[0].delay_s:.3g}")
+          f"accel_lag_s = {listed('accel_lag_s')}\ndelay_s = {fits[0].delay_s + lead_s:.3g}"
+          + (f"\nlead_s = {lead_s:.3g}" if lead_s else ""))
     return 0
+
+
+def _setpoint_lead_s(record) -> float:
+    """How far ahead of the reference a recorded flight sent its setpoints (0 before leads)."""
+    configs = record.on("config")
+    return float(configs[0][1].get("setpoint_lead_s", 0.0)) if configs else 0.0
 
 
 if __name__ == "__main__":

@@ -68,6 +68,9 @@ in the key names. Example (all defaults except the mission)::
     zeta = [0.8, 0.8, 0.9]         # custom: damping per axis
     accel_lag_s = [0.1, 0.1, 0.05] # custom: acceleration lag per axis
     delay_s = 0.0                  # custom: how late the vehicle follows its setpoints
+    # lead_s = 0.3                 # send the setpoints this far ahead of the reference (p + lead v,
+                                   # v + lead a); absent: the model's delay, so the vehicle flies the
+                                   # reference itself (0: send the reference as it is)
 
     [mission]
     name = "demo"                  # a built-in mission (see missions.py), or give stages:
@@ -153,6 +156,7 @@ class TrackingConfig:
     zeta: tuple[float, float, float] = (0.8, 0.8, 0.9)
     accel_lag_s: tuple[float, float, float] = (0.1, 0.1, 0.05)
     delay_s: float = 0.0
+    lead_s: float | None = None  # None: "auto", the model's delay (setpoint_lead_s)
 
 
 @dataclass(frozen=True)
@@ -172,6 +176,7 @@ class ExecutorConfig:
     mission: MissionConfig = field(default_factory=MissionConfig)
 
 
+MAX_LEAD_S = 2.0  # trajectory.MAX_TRACKING_DELAY_S: no lead beyond the longest delay a model may have
 _POSITIVE = {"heartbeat_timeout_s", "estimate_timeout_s", "telemetry_loss_s", "telemetry_abort_s", "setpoint_hz",
              "telemetry_hz", "latency_p50_s", "latency_p95_s", "frame_s", "frame_silence_s"}
 _NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms", "land_handover_height_m",
@@ -206,6 +211,10 @@ def _value(where: str, name: str, value: object, default: object) -> object:
         if name in _CHOICES and value not in _CHOICES[name]:
             raise ConfigError(f"{where}.{name} must be one of {_CHOICES[name]}, got {value!r}")
         return value
+    elif name == "lead_s":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= MAX_LEAD_S:
+            raise ConfigError(f"{where}.{name} must be a number of seconds in [0, {MAX_LEAD_S:g}], got {value!r}")
+        return float(value)
     elif name == "allowed_ids":
         if not isinstance(value, list) or not all(isinstance(v, str) and _is_id_pair(v) for v in value):
             raise ConfigError(f"{where}.{name} must be a list of \"SYSTEM:COMPONENT\" strings with ids in 0..255, "
@@ -323,6 +332,13 @@ def load_config(path: str) -> ExecutorConfig:
     except OSError as error:
         raise ConfigError(f"cannot read config {path}: {error.strerror}") from None
     return parse_config(text, path)
+
+
+def setpoint_lead_s(tracking: TrackingConfig, model) -> float:
+    """How far ahead of the reference the setpoints are sent (s): ``tracking.lead_s`` when set,
+    else the tracking model's delay, so that an autopilot that follows its setpoints that late
+    flies the reference itself (PX4 SIH: 0.30 s, vehicle-vs-reference P95 0.6 -> 0.2 m)."""
+    return model.delay_s if tracking.lead_s is None else tracking.lead_s
 
 
 def tracking_model(tracking: TrackingConfig, autopilot: str):

@@ -31,7 +31,14 @@ from diffwam_exec.fallback import MotionState, brake_and_hold
 from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.latency import COMMUNICATION, STAGES, LatencyModel
 from diffwam_exec.lifting import lift_proposal
-from diffwam_exec.mission import MissionManager, PromptRewriter, RuleBasedRewriter, StageCompletion, held_in_place
+from diffwam_exec.mission import (
+    MissionManager,
+    PassCrossing,
+    PromptRewriter,
+    RuleBasedRewriter,
+    StageCompletion,
+    held_in_place,
+)
 from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
 from diffwam_exec.scheduler import FallbackEntered, Scheduler, SchedulerConfig
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource
@@ -116,6 +123,8 @@ class MissionExecutor:
         self.engaged = True
         self.estimate_ok = True
         self._scheduler: Scheduler | None = None  # made below, once the first pose is in
+        # Each forward crossing of a pass_object stage's line: (t_s, stage index, the crossing).
+        self.pass_crossings: list[tuple[float, int, PassCrossing]] = []
         self._estimate: StateEstimate | None = None
         self.t_start_s = float(t_s)
         self.on_estimate(estimate)
@@ -138,10 +147,28 @@ class MissionExecutor:
         Returns the stage completed, if any (the scheduler is told at once)."""
         pose = Pose(np.asarray(T_w_b, dtype=np.float64))  # validated before anything changes
         self.history.push(t_s, pose.matrix)
+        stage_index = self.mission.active_index
         completions = self.mission.update(t_s, pose.p, pose.yaw_ned)
+        crossing = self.mission.pass_crossing
+        if crossing is not None and not (self.pass_crossings and self.pass_crossings[-1][2] is crossing):
+            self.pass_crossings.append((t_s, stage_index, crossing))
+            self.recorder.write(STAGE, t_s, {"event": "crossed", "stage_index": stage_index, "offset_m": crossing.offset_m,
+                                             "band_m": list(crossing.band_m), "counted": crossing.counted})
+        return self._stages_completed(t_s, completions)
+
+    def on_touchdown(self, t_s: float) -> tuple[StageCompletion, ...]:
+        """The autopilot's land detector reports the vehicle on the ground after the executor
+        handed the landing over: an active land stage is complete
+        (``MissionManager.confirm_touchdown``). Returns the stage completed, if any."""
+        return self._stages_completed(t_s, self.mission.confirm_touchdown(t_s), by="land_detector")
+
+    def _stages_completed(self, t_s: float, completions: tuple[StageCompletion, ...],
+                          by: str = "motion") -> tuple[StageCompletion, ...]:
+        """Record the stages just completed (``by`` what: the executed motion or the autopilot's
+        land detector) and tell the scheduler at once."""
         for completion in completions:
             self.recorder.write(STAGE, t_s, {"event": "completed", "stage_index": completion.stage_index,
-                                             "maneuver": completion.maneuver})
+                                             "maneuver": completion.maneuver, "by": by})
             if self.mission.completed:
                 self.recorder.write(STAGE, t_s, {"event": "mission_completed", "mission_id": self.mission.mission_id})
             if self._scheduler is not None:

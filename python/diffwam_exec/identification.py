@@ -26,6 +26,7 @@ tracking error is driven by white jerk, omega comes out within 5 %, zeta and the
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -208,13 +209,28 @@ def prediction_error_m(flights: Sequence[Flight], error_dynamics_per_axis, delay
     return float(np.sqrt(np.mean(miss**2))), float(np.percentile(miss, 95))
 
 
+def followed_span_s(record) -> tuple[float, float]:
+    """When the autopilot followed the executor's setpoints (executor clock, s): from the link's
+    first ``engaged`` to the next ``disengaged`` or ``landing_handed_over`` (after which the
+    autopilot lands by itself), or to the end; the whole record where the link says neither (a
+    record without a MAVLink link)."""
+    events = [(t, m["event"]) for t, m in record.on("link")]
+    engaged = [t for t, event in events if event == "engaged"]
+    if not engaged:
+        return -math.inf, math.inf
+    ends = [t for t, event in events if t > engaged[0] and event in ("disengaged", "landing_handed_over")]
+    return engaged[0], (ends[0] if ends else math.inf)
+
+
 def tracking_from_record(record) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t_s, reference, measured)`` for ``identify`` from a flight record
     (``flight_record.FlightRecord``): at each state estimate's time (the ``estimate`` channel:
     p, v, a of the filter), the setpoints sent (the ``setpoint`` channel: p, v, a of the
-    reference) interpolated linearly, over the span where both exist."""
-    setpoints = record.on("setpoint")
-    estimates = record.on("estimate")
+    reference) interpolated linearly, over the span where both exist and the autopilot followed
+    them (``followed_span_s``)."""
+    t_first, t_last = followed_span_s(record)
+    setpoints = [(t, m) for t, m in record.on("setpoint") if t_first <= t <= t_last]
+    estimates = [(t, m) for t, m in record.on("estimate") if t_first <= t <= t_last]
     if len(setpoints) < 2 or len(estimates) < 2:
         raise ValueError(f"the record has {len(setpoints)} setpoints and {len(estimates)} estimates; need 2 of each")
     t_ref = np.array([t for t, _ in setpoints])

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from diffwam_exec.clock import Clock
-from diffwam_exec.config import ExecutorConfig, tracking_model
+from diffwam_exec.config import ExecutorConfig, setpoint_lead_s, tracking_model
 from diffwam_exec.errors import CoreError
 from diffwam_exec.executor import MissionExecutor
 from diffwam_exec.frames import (CLOCK, DEVICE, MAVLINK, CapturedFrame, ClockFrames, DeviceFrames, FrameWatchdog,
@@ -56,7 +56,7 @@ from diffwam_exec.mavlink_link import (
     NoHeartbeatError,
 )
 from diffwam_exec.mission import MissionManager, RuleBasedRewriter
-from diffwam_exec.missions import describe, mission_stages, proposal_source
+from diffwam_exec.missions import describe, describe_crossing, mission_stages, proposal_source
 from diffwam_exec.realtime import realtime_interpreter
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
 from diffwam_exec.report import summary_table
@@ -152,6 +152,9 @@ class MavlinkExecutor:
         self.frames_received = 0
         self._frames_seen = 0  # frames_received at the last watchdog check
         self.frame_watchdog = FrameWatchdog(camera.frame_silence_s)
+        self._refusals_said: set[int] = set()  # request ids whose rejection or missed handoff was said
+        self._refusals_open_from = 0           # requests before this index are all closed and said
+        self._crossings_said = 0               # core.pass_crossings said so far
         self._clock_frames = ClockFrames(camera.frame_s) if camera.frames == CLOCK else None
         self._device_frames: DeviceFrames | None = None  # opened when the flight starts
         self._lock = threading.Lock()
@@ -253,12 +256,20 @@ class MavlinkExecutor:
         pose = Pose(T_w_b)
         stages = (self._stages if self._stages is not None
                   else mission_stages(self.config.mission, pose.p, pose.yaw_ned, self.ground_down_m))
-        model = tracking_model(self.config.tracking, self.link.autopilot.kind)
+        # The vehicle follows its setpoints the autopilot's delay late: sent that far ahead of
+        # the reference, they make it fly the reference itself, and Phi models what is left.
+        autopilot_model = tracking_model(self.config.tracking, self.link.autopilot.kind)
+        lead_s = setpoint_lead_s(self.config.tracking, autopilot_model)
+        model = autopilot_model.led_by(lead_s)
+        self.link.setpoint_lead_s = lead_s
+        described = describe_tracking(autopilot_model) + (
+            f"; setpoints sent {lead_s:.3g} s ahead of the reference, which the vehicle then follows "
+            f"{model.delay_s:.3g} s late" if lead_s else "")
         self.recorder.write(CONFIG, t0_s, {"config": self.config, "autopilot": self.link.autopilot.kind,
-                                           "tracking_model": describe_tracking(model),
+                                           "tracking_model": described, "setpoint_lead_s": lead_s,
                                            "stages": [{"maneuver": s.maneuver, "params": dict(s.params),
                                                        "repetitions": s.repetitions} for s in stages]})
-        self._say("tracking model: " + describe_tracking(model))
+        self._say("tracking model: " + described)
         with self._lock:
             self.core = MissionExecutor(MissionManager(stages, self.config.mission.name or "mission"), self.extrinsic,
                                         t0_s, T_w_b, estimate, model=model, config=self.scheduler_config,
@@ -341,10 +352,15 @@ class MavlinkExecutor:
                 return self._finish(now, complete=False, code=EXIT_ESTIMATE_LOST)
             if self.config.rates.progress_s > 0 and now - t_progress >= self.config.rates.progress_s:
                 self._say(self.progress_line(now))
+                for line in self.refusal_lines():
+                    self._say(line)
                 t_progress = now
+            self._say_pass_crossings(t0_s)
             self._hand_over_landing(now)
             if t_completed is None and self._landing_handed_over and self.link.landed_state == LANDED_STATE_ON_GROUND:
                 t_completed = now  # the autopilot touched down where the executor handed over
+                with self._lock:
+                    self.core.on_touchdown(now)
                 self._say(f"[{now - t0_s:6.1f} s] landed: the autopilot reports the vehicle on the ground")
             if t_completed is None and self.core.mission.completed:
                 t_completed = now
@@ -369,6 +385,9 @@ class MavlinkExecutor:
         ``code``, by default EXIT_OK or EXIT_INCOMPLETE."""
         with self._lock:
             self.summary = self.core.finish(now, self._shell_stats())
+        if self.config.rates.progress_s > 0:  # refusals since the last progress line, none lost
+            for line in self.refusal_lines():
+                self._say(line)
         if (complete and self.config.link.land_at_end and self.core.mission.stages[-1].maneuver == "land"
                 and not self._landing_handed_over):
             try:
@@ -512,6 +531,7 @@ class MavlinkExecutor:
         clearance_m = min(GROUND_CLEARANCE_M, self.config.link.land_handover_height_m)
         self.scheduler_config = replace(self.scheduler_config, handoff=replace(
             self.scheduler_config.handoff, floor_down_m=self.ground_down_m - clearance_m))
+        self.link.setpoint_floor_down_m = self.ground_down_m - clearance_m  # the lead keeps above it too
 
     def _set_guid_timeout(self) -> None:
         """ArduPilot: GUID_TIMEOUT short before GUIDED, so that a dead executor's last setpoint
@@ -813,6 +833,29 @@ class MavlinkExecutor:
         if core.engaged and not mission.completed and silent > self.frame_watchdog.silence_s:
             line += f" | NO FRAMES for {silent:.1f} s"
         return line
+
+    def _say_pass_crossings(self, t0_s: float) -> None:
+        """Each pass by a pass_object stage's object, once, with whether it counted: a pass that
+        did not leaves the stage open, and the output says why."""
+        for t_s, index, crossing in self.core.pass_crossings[self._crossings_said:]:
+            stage = self.core.mission.stages[index]
+            self._say(f"[{t_s - t0_s:6.1f} s] stage {index} {stage.maneuver}: {describe_crossing(stage, crossing)}")
+            self._crossings_said += 1
+
+    def refusal_lines(self) -> list[str]:
+        """One line per request rejected or missing its handoff since the last call, with the
+        reason: the progress line counts them, this says why (a tracking error, a plan below the
+        floor, ...)."""
+        records = self.core.scheduler.records
+        lines = []
+        for record in records[self._refusals_open_from:]:
+            if record.outcome in (REJECTED, MISSED_HANDOFF) and record.request_id not in self._refusals_said:
+                self._refusals_said.add(record.request_id)
+                lines.append(f"  request {record.request_id} {record.outcome}: {record.reason}")
+        while self._refusals_open_from < len(records) and records[self._refusals_open_from].outcome is not None:
+            self._refusals_said.discard(records[self._refusals_open_from].request_id)
+            self._refusals_open_from += 1
+        return lines
 
     def summary_table(self) -> str:
         s = self.summary

@@ -115,11 +115,13 @@ class PreparedSetpoint:
     time_boot_ms: int
     seq: int
     target: AutopilotInfo
+    adjustment: tuple  # (lead_s, offset_ned) the frame was made with
     frame: bytes
 
-    def matches(self, reference: Reference, t_s: float, time_boot_ms: int, seq: int, target: AutopilotInfo) -> bool:
+    def matches(self, reference: Reference, t_s: float, time_boot_ms: int, seq: int, target: AutopilotInfo,
+                adjustment: tuple) -> bool:
         return (self.reference is reference and self.t_s == t_s and self.time_boot_ms == time_boot_ms
-                and self.seq == seq and self.target is target)
+                and self.seq == seq and self.target is target and self.adjustment == adjustment)
 
 
 class SendPathWarmer:
@@ -392,6 +394,12 @@ class AutopilotLink:
         # Autopilot local frame - executor frame (m, NED), set after the autopilot's EKF reset its
         # position (StateEstimator): added to every reference setpoint sent. None: no offset.
         self.setpoint_offset_ned: tuple[float, float, float] | None = None
+        # How far ahead of the reference setpoints are sent (s): p + lead v, v + lead a, the
+        # reference that far ahead to first order, for an autopilot that follows them that late
+        # (config.setpoint_lead_s). The lead never takes a setpoint below the floor (NED down,
+        # executor frame) that the reference itself keeps above.
+        self.setpoint_lead_s = 0.0
+        self.setpoint_floor_down_m = math.inf
         # The core writes unsigned MAVLink 2 frames only.
         self._core_frames = core_frames and signing_key is None and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
         self._warmer = SendPathWarmer(self.connection.port) if udp and self._core_frames else None
@@ -429,39 +437,58 @@ class AutopilotLink:
 
     def send_reference_setpoint(self, t_s: float, reference: Reference):
         """The control tick's send: ``reference`` sampled at executor time ``t_s`` (inside its
-        span) and sent as ``send_setpoint`` would, sampled and framed in one core call (or the
-        frame ``prepare_reference_setpoint`` made for this very send). ``setpoint_offset_ned``,
-        when set, is added to the position sent. Returns the sample (``Reference.evaluate``'s
-        layout, in the executor's frame), a buffer that the next call overwrites."""
+        span) and sent as ``send_setpoint`` would (``sent_sample``: with the lead and the offset),
+        sampled and framed in one core call where nothing is added (or the frame
+        ``prepare_reference_setpoint`` made for this very send). Returns the reference's sample
+        (``Reference.evaluate``'s layout, in the executor's frame, without the lead), a buffer
+        that the next call overwrites."""
         target = self._target()
         encoder = self._encoder
         prepared, self._prepared = self._prepared, None
-        offset = self.setpoint_offset_ned
-        if not self._core_frames or offset is not None:
-            # Sampled, offset into the autopilot's frame, framed (pymavlink's encoder where the
-            # core does not frame): rare (a signed link, or after an EKF reset), so not warmed.
+        if not self._core_frames:  # pymavlink's encoder (a signed link)
             sample = reference.evaluate(t_s)
-            shifted = sample.copy()
-            if offset is not None:
-                shifted[0:3] += offset
-            if not self._core_frames:
-                self.send_setpoint(t_s, shifted[0:3], shifted[3:6], shifted[6:9], shifted[12])
-            else:
-                with self._send_lock:
-                    self._write(encoder.sample_frame(shifted, self._boot_ms(t_s), self.connection.mav.seq,
-                                                     target.system_id, target.component_id))
-            encoder.sample[:] = sample  # returned in the executor's frame, as without an offset
+            sent = self.sent_sample(sample)
+            self.send_setpoint(t_s, sent[0:3], sent[3:6], sent[6:9], sent[12])
+            encoder.sample[:] = sample
             return encoder.sample
         mav = self.connection.mav
         time_boot_ms = self._boot_ms(t_s)
         with self._send_lock:  # the sequence number is shared with pymavlink's own sends
-            if prepared is not None and prepared.matches(reference, t_s, time_boot_ms, mav.seq, target):
+            adjustment = (self.setpoint_lead_s, self.setpoint_offset_ned)
+            if prepared is not None and prepared.matches(reference, t_s, time_boot_ms, mav.seq, target, adjustment):
                 frame = prepared.frame
-            else:  # not prepared, another send took its sequence number, or the time mapping moved
-                frame = encoder.reference_frame(reference, t_s, time_boot_ms, mav.seq, target.system_id,
-                                                target.component_id)
+            else:  # not prepared, another send took its sequence number, the time mapping or an offset moved
+                frame = self._tick_frame(reference, t_s, time_boot_ms, mav.seq, target)
             self._write(frame)
         return encoder.sample
+
+    def sent_sample(self, sample: np.ndarray) -> np.ndarray:
+        """What is sent for a reference ``sample`` (executor frame): led by ``setpoint_lead_s``
+        (position + lead velocity, velocity + lead acceleration; continuous wherever the
+        reference's p, v, a are), no lower than the floor unless the reference is, and offset into
+        the autopilot's frame by ``setpoint_offset_ned``. A new array."""
+        sent = np.array(sample, dtype=np.float64)
+        lead = self.setpoint_lead_s
+        if lead:
+            sent[0:3] += lead * sample[3:6]
+            sent[3:6] += lead * sample[6:9]
+            sent[2] = min(sent[2], max(sample[2], self.setpoint_floor_down_m))  # NED: down is +z
+        if self.setpoint_offset_ned is not None:
+            sent[0:3] += self.setpoint_offset_ned
+        return sent
+
+    def _tick_frame(self, reference: Reference, t_s: float, time_boot_ms: int, seq: int, target) -> bytes:
+        """The core-made frame of the tick at ``t_s``, the reference's sample left in the
+        encoder's ``sample``: one core call when nothing is added to the sample (the usual case,
+        warmed by ``prepare_reference_setpoint``), else sampled, adjusted and framed."""
+        encoder = self._encoder
+        if not self.setpoint_lead_s and self.setpoint_offset_ned is None:
+            return encoder.reference_frame(reference, t_s, time_boot_ms, seq, target.system_id, target.component_id)
+        sample = reference.evaluate(t_s)
+        frame = encoder.sample_frame(self.sent_sample(sample), time_boot_ms, seq, target.system_id,
+                                     target.component_id)
+        encoder.sample[:] = sample  # returned in the executor's frame and without the lead
+        return frame
 
     def _write(self, frame: bytes) -> None:
         """A frame made with the connection's next sequence number, written with pymavlink's
@@ -482,13 +509,13 @@ class AutopilotLink:
         thread that sends the ticks: it uses their buffers."""
         self._prepared = None
         target = self.autopilot
-        if target is None or not self._core_frames or self.setpoint_offset_ned is not None:
+        if target is None or not self._core_frames:
             return
         seq = self.connection.mav.seq
         time_boot_ms = self._boot_ms(t_s)
-        frame = self._encoder.reference_frame(reference, t_s, time_boot_ms, seq, target.system_id,
-                                              target.component_id)
-        self._prepared = PreparedSetpoint(reference, t_s, time_boot_ms, seq, target, frame)
+        adjustment = (self.setpoint_lead_s, self.setpoint_offset_ned)
+        frame = self._tick_frame(reference, t_s, time_boot_ms, seq, target)
+        self._prepared = PreparedSetpoint(reference, t_s, time_boot_ms, seq, target, adjustment, frame)
         if self._warmer is not None:
             self._warmer.warm(frame)
 

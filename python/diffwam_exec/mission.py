@@ -211,6 +211,17 @@ class StageCompletion:
     t_s: float
 
 
+@dataclass(frozen=True)
+class PassCrossing:
+    """The vehicle crossed a pass_object stage's line through the object (perpendicular to the
+    pass axis) going forwards: ``offset_m`` from the object on the side the stage asks for
+    (negative: the wrong side), ``counted`` whether that is inside ``band_m`` (m)."""
+
+    offset_m: float
+    band_m: tuple[float, float]
+    counted: bool
+
+
 # --------------------------------------------------------------------------------------------
 # Progress trackers: each turns executed samples into a count of verified repetitions.
 
@@ -324,6 +335,7 @@ class _PassTracker:
         self.beyond_m = config.pass_beyond_m
         self.previous = p
         self.crossed_correctly = False
+        self.crossing: PassCrossing | None = None  # the latest forward crossing
 
     def _along_left(self, p: np.ndarray) -> tuple[float, float]:
         """Along-track (beyond the object > 0) and left-of-object (> 0) coordinates, metres."""
@@ -337,9 +349,10 @@ class _PassTracker:
         along1, left1 = self._along_left(p)
         self.previous = p
         if along0 < 0.0 <= along1:
-            left = left0 + (left1 - left0) * (-along0) / (along1 - along0)
+            offset = self.side * (left0 + (left1 - left0) * (-along0) / (along1 - along0))
             # The latest forward crossing decides: going back and round again re-judges the side.
-            self.crossed_correctly = self.band_m[0] <= self.side * left <= self.band_m[1]
+            self.crossed_correctly = self.band_m[0] <= offset <= self.band_m[1]
+            self.crossing = PassCrossing(offset, self.band_m, self.crossed_correctly)
         return int(self.crossed_correctly and along1 >= self.beyond_m)
 
 
@@ -428,6 +441,12 @@ class MissionManager:
         """Completed stages in order, with the times that completed them."""
         return tuple(self._history)
 
+    @property
+    def pass_crossing(self) -> PassCrossing | None:
+        """The active pass_object stage's latest forward crossing of the object's line (a new
+        object for each crossing), None before one or in another kind of stage."""
+        return getattr(self._tracker, "crossing", None)
+
     def remaining(self, p_ned) -> dict[str, float]:
         """The active stage's parameters that say how much of it is left, seen from ``p_ned``
         (world NED): ``distance_m`` of a forward, lateral, ascend or descend stage given by
@@ -470,6 +489,23 @@ class MissionManager:
         self._repetitions_done = 0
         following = self.active_stage
         self._tracker = None if following is None else _TRACKERS[following.maneuver](following, self.config, p, yaw_rad)
+        return (completion,)
+
+    def confirm_touchdown(self, t_s: float) -> tuple[StageCompletion, ...]:
+        """The autopilot's land detector reports the vehicle on the ground at ``t_s`` after a
+        hand-over over the pad (MAV_CMD_NAV_LAND): that completes an active land stage, whatever
+        the estimate's height above the pad says. The pad's height is the home position's, and an
+        autopilot's barometric altitude drifts decimetres from it over a flight (PX4 SIH: 0.4 m),
+        so the touchdown-height criterion can miss a vehicle standing on the ground. Returns the
+        completion (none if the active stage is not a land stage)."""
+        stage = self.active_stage
+        if stage is None or stage.maneuver != "land":
+            return ()
+        completion = StageCompletion(self._index, stage.maneuver, float(t_s))
+        self._history.append(completion)
+        self._index += 1
+        self._repetitions_done = 0
+        self._tracker = None  # the next stage's tracker starts with its first sample
         return (completion,)
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from diffwam_exec.config import ConfigError, ExecutorConfig, MissionConfig
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.mission import ScriptedStageSource, Stage
+from diffwam_exec.mission import PassCrossing, ScriptedStageSource, Stage
 from diffwam_exec.sources import Imperfections, LatencyDistribution, ProposalSource, RecordedSource, ScriptedSource
 
 
@@ -108,3 +108,16 @@ def describe(stages: Sequence[Stage]) -> list[str]:
         where = "" if stage.target_w is None else " at NED (" + ", ".join(f"{v:.1f}" for v in stage.target_w) + ")"
         lines.append(f"  {i}: {stage.maneuver}{where}" + (f" [{what}]" if what else ""))
     return lines
+
+
+def describe_crossing(stage: Stage, crossing: PassCrossing) -> str:
+    """A pass_object stage's crossing of its object's line, for the terminal: where the vehicle
+    went by and whether that counts."""
+    what = stage.params.get("target_id", "object")
+    asked = str(stage.params["side"])
+    other = "right" if asked == "left" else "left"
+    where = f"{crossing.offset_m:.2f} m to its {asked}" if crossing.offset_m >= 0.0 else \
+        f"{-crossing.offset_m:.2f} m to its {other}, the wrong side"
+    low, high = crossing.band_m
+    verdict = "counted" if crossing.counted else f"NOT counted (the stage asks for {low:.2f}-{high:.2f} m to its {asked})"
+    return f"passed the {what} {where}: {verdict}"

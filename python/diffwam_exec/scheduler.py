@@ -38,7 +38,7 @@ from diffwam_exec.trajectory import TrackingModel, phi
 
 # Request outcomes (exactly one per request).
 ACCEPTED = "accepted"            # activated; t_activated_s recorded beside t_h
-REJECTED = "rejected"            # the handoff planner refused it; reason = the planner's
+REJECTED = "rejected"            # the handoff planner refused it; reason = "<its code>: <detail>"
 MISSED_HANDOFF = "missed_handoff"  # ready too late to hand off before e - R
 UNFINISHED = "unfinished"        # failed, timed out, or still open when the flight ended
 SUPERSEDED = "superseded"        # the plan it was planned against is no longer committed, or the stage changed
@@ -261,7 +261,8 @@ class Scheduler:
         except (CoreError, ValueError) as error:  # a bad proposal or lift is a rejection, never a crash
             return self._close(now_s, record, REJECTED, f"{PLANNING_ERROR}: {type(error).__name__}: {error}")
         if not plan.accepted:
-            return self._close(now_s, record, REJECTED, plan.reason)
+            # The reason code first (what summaries count), then what broke it.
+            return self._close(now_s, record, REJECTED, f"{plan.reason}: {plan.detail}" if plan.detail else plan.reason)
         self._pending = _Pending(record, plan)
         return []
 

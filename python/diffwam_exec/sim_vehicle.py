@@ -69,7 +69,8 @@ LAND; PX4 OFFBOARD only with a live setpoint stream) and disarms on the ground (
 with param2 = 21196, after which the vehicle falls); MAV_CMD_NAV_LAND (21) or the LAND mode
 descends at ``land_speed_m_s`` and disarms ``auto_disarm_s`` after touchdown (as after any
 touchdown from the air); MAV_CMD_SET_MESSAGE_INTERVAL (511: param2 interval µs, 0 default, -1
-off) and MAV_CMD_REQUEST_MESSAGE (512) for the streamed messages, DENIED for others;
+off) and MAV_CMD_REQUEST_MESSAGE (512) for the streamed messages (and HOME_POSITION (242), only
+when ``home_down_m`` is set), DENIED for others;
 TIMESYNC requests (tc1 = 0) answered with tc1 = vehicle time since boot in ns and ts1 echoed;
 CAMERA_TRIGGER (112) at ``camera_rate_hz`` with time_usec = capture time since boot (the image is
 not sent); EXTENDED_SYS_STATE landed_state; STATUSTEXT on failsafes and landing. Every
@@ -226,6 +227,11 @@ class VehicleConfig:
     it reports positions ``position_reset_ned`` away from before, and reads the position of
     setpoints in that moved frame, as PX4 and ArduPilot do after a reset."""
     position_reset_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    home_down_m: Optional[float] = None
+    """The NED down of the HOME_POSITION the vehicle answers (at the start's north and east), m;
+    None: no HOME_POSITION (the executor then takes the ground at down 0). Away from 0 it is a
+    home altitude off the true ground (z = 0), as an autopilot's barometer drifts from the
+    altitude it armed at (PX4 SIH: 0.4 m over a flight)."""
     tilt: bool = False
     """Report roll and pitch from the direction of the thrust (acceleration minus gravity). Off by
     default: the attitude is reported level with the vehicle's yaw, because the executor's
@@ -311,6 +317,8 @@ class VehicleConfig:
         elif start[2] != 0.0:
             raise InvalidArgumentError(f"VehicleConfig.start_ned z must be 0 (on the ground) unless start_airborne, "
                                        f"got z = {start[2]}")
+        if self.home_down_m is not None and not math.isfinite(self.home_down_m):
+            raise InvalidArgumentError(f"VehicleConfig.home_down_m must be finite or None, got {self.home_down_m!r}")
         if self.boot_time_s is not None and not math.isfinite(self.boot_time_s):
             raise InvalidArgumentError(f"VehicleConfig.boot_time_s must be finite or None, got {self.boot_time_s!r}")
         for name in ("system_id", "component_id"):
@@ -1274,6 +1282,8 @@ class SimulatedVehicle:
         ]
         if self._persona.name == "px4":  # ArduCopter does not stream ODOMETRY
             rates.append((m.MAVLINK_MSG_ID_ODOMETRY, cfg.odometry_rate_hz, self._send_odometry))
+        if cfg.home_down_m is not None:  # not streamed: sent when requested
+            rates.append((m.MAVLINK_MSG_ID_HOME_POSITION, 0.0, self._send_home_position))
         streams = {}
         for msg_id, rate_hz, send in rates:
             interval = 1.0 / rate_hz if rate_hz > 0 else None
@@ -1378,6 +1388,11 @@ class SimulatedVehicle:
     def _send_extended_sys_state(self, t: float) -> None:
         self.conn.mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
 
+    def _send_home_position(self, t: float) -> None:
+        north, east, _ = self.config.start_ned
+        self.conn.mav.home_position_send(0, 0, 0, float(north), float(east), float(self.config.home_down_m),
+                                         [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._boot_us(t))
+
     def _send_camera_trigger(self, t: float) -> None:
         """A frame captured at ``t`` (its due time on the capture grid)."""
         frame = CameraFrame(self._camera_seq, t, self._boot_us(t), tuple(self._dyn.p), self._dyn.yaw)
@@ -1446,6 +1461,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--tilt", action="store_true", help="report roll/pitch from the acceleration")
     parser.add_argument("--position-reset", metavar="T,DN,DE,DD",
                         help="simulate an EKF reset at vehicle time T (s): the local frame moves by (DN, DE, DD) m")
+    parser.add_argument("--home-down", type=float, default=None, metavar="M",
+                        help="answer HOME_POSITION with NED down M (a home altitude off the ground at 0, as a "
+                             "barometer drifts); default: no HOME_POSITION")
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
     parser.add_argument("--require-signing", action="store_true", help="with --signing-key: drop unsigned messages")
     parser.add_argument("--offboard-loss-timeout", type=float, default=defaults.offboard_loss_timeout_s,
@@ -1484,7 +1502,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             odometry_rate_hz=args.odometry_rate, camera_rate_hz=args.camera_rate, latency_s=args.latency,
             position_noise_m=args.position_noise, velocity_noise_m_s=args.velocity_noise, seed=args.seed,
             tilt=args.tilt, offboard_loss_timeout_s=args.offboard_loss_timeout,
-            **_position_reset(args.position_reset),
+            **_position_reset(args.position_reset), home_down_m=args.home_down,
             guided_timeout_s=args.guided_timeout, auto_disarm_s=args.auto_disarm,
             signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
             require_signing=args.require_signing)

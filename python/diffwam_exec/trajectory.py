@@ -17,7 +17,7 @@ that is 8 cm.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -133,6 +133,14 @@ class TrackingModel:
             raise core.InvalidArgumentError(f"no identified tracking model for autopilot {kind!r}; "
                                             f"known: generic, {', '.join(AUTOPILOT_TRACKING)}")
         return cls.second_order(**AUTOPILOT_TRACKING[kind])
+
+    def led_by(self, lead_s: float) -> TrackingModel:
+        """This model against the reference when the setpoints sent lead it by ``lead_s``
+        (``mavlink_link.AutopilotLink.setpoint_lead_s``: p + lead v, v + lead a, the reference
+        ``lead_s`` ahead to first order): the same loop, ``lead_s`` less delay (never below 0)."""
+        if not (np.isfinite(lead_s) and 0.0 <= lead_s <= MAX_TRACKING_DELAY_S):
+            raise core.InvalidArgumentError(f"setpoint lead {lead_s} s must be in [0, {MAX_TRACKING_DELAY_S}] s")
+        return replace(self, delay_s=max(0.0, self.delay_s - float(lead_s)))
 
     def reference_time_s(self, t_s: float, committed: Reference) -> float:
         """The reference time the vehicle is following at ``t_s``: t_s - delay_s, not before the

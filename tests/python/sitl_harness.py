@@ -145,6 +145,32 @@ class Autopilot:
         return subprocess.run([os.path.join(self.workdir, "bin", f"px4-{command[0]}"), "--instance", self.instance,
                                *command[1:]], cwd=self.workdir, env=env, capture_output=True, text=True, timeout=30)
 
+    def log_lines(self) -> list[str]:
+        """The autopilot's own log (PX4's px4.log, ArduCopter's sitl.log), non-empty lines."""
+        for name in ("px4.log", "sitl.log"):
+            path = os.path.join(self.workdir, name)
+            if os.path.exists(path):
+                with open(path, errors="replace") as log:
+                    return [line.rstrip() for line in log if line.strip()]
+        return []
+
+    def breakdown_since(self, mark: int, markers: tuple[str, ...]) -> str | None:
+        """The first log line after line ``mark`` that holds one of ``markers``, None if none."""
+        return next((line for line in self.log_lines()[mark:] if any(m in line for m in markers)), None)
+
+    def log_tail(self, lines: int = 25) -> str:
+        """The last ``lines`` distinct lines of the autopilot's own log, repeats counted: for a
+        failing test's message."""
+        folded: list[list] = []
+        for line in self.log_lines():
+            if folded and folded[-1][0] == line:
+                folded[-1][1] += 1
+            else:
+                folded.append([line, 1])
+        if not folded:
+            return f"(no autopilot log in {self.workdir!r})"
+        return "\n".join(line + (f"  (x{count})" if count > 1 else "") for line, count in folded[-lines:])
+
     def stop(self) -> None:
         try:
             os.kill(self.pid, signal.SIGTERM)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,16 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from diffwam_exec.identification import delayed, error_dynamics, fit_delay, identify, identify_flights
+from diffwam_exec.identification import (
+    delayed,
+    error_dynamics,
+    fit_delay,
+    followed_span_s,
+    identify,
+    identify_flights,
+    tracking_error_m,
+    tracking_from_record,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -117,6 +127,62 @@ def test_tool_prints_the_fit(tmp_path):
     bad = subprocess.run([sys.executable, str(ROOT / "tools" / "identify_tracking_model.py"), str(tmp_path / "none.npz")],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 1 and "identify_tracking_model:" in bad.stderr
+
+
+def _record(path, t, reference, measured, lead_s=None, link_events=()):
+    """A flight record with the channels the fit reads: config (with the lead), setpoints (the
+    reference), estimates (the vehicle) and link events."""
+    from diffwam_exec.flight_record import McapRecorder
+
+    with McapRecorder(path) as recorder:
+        recorder.write("config", float(t[0]), {"config": {}, **({} if lead_s is None else {"setpoint_lead_s": lead_s})})
+        for t_s, event in link_events:
+            recorder.write("link", t_s, {"event": event})
+        for t_s, ref, mea in zip(t, reference, measured):
+            recorder.write("setpoint", float(t_s), {"p_ned": ref[0:3], "v_ned": ref[3:6], "a_ned": ref[6:9], "yaw_rad": 0.0})
+            recorder.write("estimate", float(t_s), {"s": mea, "P_diag": np.zeros(9)})
+
+
+def test_only_what_the_autopilot_followed_counts_from_engagement_to_the_landing_hand_over(tmp_path):
+    from diffwam_exec.flight_record import read_record
+
+    t = np.arange(0.0, 10.0, 0.02)
+    reference = np.zeros((t.size, 9))
+    measured = np.zeros((t.size, 9))
+    measured[(t < 2.0) | (t > 8.0), 2] = 0.5  # 0.5 m off before engagement and after the hand-over
+    _record(tmp_path / "f.mcap", t, reference, measured,
+            link_events=[(2.0, "engaged"), (8.0, "landing_handed_over"), (8.1, "disengaged")])
+    record = read_record(tmp_path / "f.mcap")
+    assert followed_span_s(record) == (2.0, 8.0)
+    assert tracking_error_m(record)["max_m"] == 0.0
+    t_kept, _, _ = tracking_from_record(record)
+    assert t_kept[0] >= 2.0 and t_kept[-1] <= 8.0
+    _record(tmp_path / "g.mcap", t, reference, measured)  # no link: all of it
+    assert followed_span_s(read_record(tmp_path / "g.mcap")) == (-math.inf, math.inf)
+    assert tracking_error_m(read_record(tmp_path / "g.mcap"))["max_m"] == pytest.approx(0.5)
+
+
+def test_tool_fits_a_flight_flown_with_a_lead_as_the_delay_behind_the_setpoints(tmp_path):
+    """A vehicle 0.3 s behind the reference in a flight whose setpoints led it by 0.2 s: the fit
+    is 0.3 s behind the reference, so 0.5 s behind its setpoints; the section says both."""
+    t, reference, _ = simulated_flight((2.0, 2.0, 2.0), (0.8, 0.8, 0.8), (0.1, 0.1, 0.1), seed=5)
+    measured = delayed(t, reference, 0.3)
+    _record(tmp_path / "led.mcap", t, reference, measured, lead_s=0.2)
+    result = subprocess.run([sys.executable, str(ROOT / "tools" / "identify_tracking_model.py"),
+                             str(tmp_path / "led.mcap")], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "its setpoints sent 0.2 s ahead" in result.stdout
+    lines = result.stdout.strip().splitlines()
+    from diffwam_exec.config import parse_config, setpoint_lead_s, tracking_model
+
+    pasted = parse_config("\n".join(lines[lines.index("[tracking]"):]))
+    model = tracking_model(pasted.tracking, "px4")
+    assert model.delay_s == pytest.approx(0.5, abs=0.01) and setpoint_lead_s(pasted.tracking, model) == 0.2
+    _record(tmp_path / "unled.mcap", t, reference, measured)
+    mixed = subprocess.run([sys.executable, str(ROOT / "tools" / "identify_tracking_model.py"),
+                            str(tmp_path / "led.mcap"), str(tmp_path / "unled.mcap")],
+                           capture_output=True, text=True, timeout=120)
+    assert mixed.returncode == 1 and "different setpoint leads" in mixed.stderr
 
 
 def test_bad_recordings_are_refused():

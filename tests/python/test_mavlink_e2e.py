@@ -3,8 +3,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -15,6 +17,8 @@ import numpy as np
 import pytest
 
 from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.config import RatesConfig
+from diffwam_exec.handoff import BELOW_FLOOR
 from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
 from diffwam_exec.mavlink_link import AutopilotLink
 from diffwam_exec.mission import ScriptedStageSource
@@ -36,6 +40,9 @@ def test_the_mission_completes_its_stages_in_order_over_mavlink(mission_flight):
     assert flight.executor.summary["stages_completed"] == [0, 1]
     completions = [m["stage_index"] for _, m in flight.recorder.on(STAGE) if m["event"] == "completed"]
     assert completions == [0, 1]
+    crossings = [m for _, m in flight.recorder.on(STAGE) if m["event"] == "crossed"]
+    assert len(crossings) == 1 and crossings[0]["counted"] and 0.5 <= crossings[0]["offset_m"] <= 2.5
+    assert f"stage 0 pass_object: passed the tree {crossings[0]['offset_m']:.2f} m to its left: counted" in flight.output()
     assert f"autopilot: {autopilot}" in flight.output()
     assert ("OFFBOARD" if autopilot == "px4" else "GUIDED") + " accepted" in flight.output()
     # udpin: the link answered the vehicle's address only, pinned once at its first heartbeat.
@@ -112,6 +119,35 @@ def test_when_the_source_stops_answering_the_fallback_brakes_and_holds():
     assert max(speed_before) > 0.5 and max(speed_after) < 0.1  # it was flying; it holds
 
 
+class DivesEveryThird:
+    """Every third proposal dives 6 m over its 5 s (camera +y is down): into the ground from 2 m."""
+
+    def __init__(self) -> None:
+        self.inner = ScriptedStageSource(ScriptedSource(0))
+        self.count = 0
+
+    def request(self, image, t_capture_s, condition):
+        result = self.inner.request(image, t_capture_s, condition)
+        self.count += 1
+        if self.count % 3 or result.proposal is None:
+            return result
+        poses = result.proposal.poses_cn_ck.copy()
+        poses[:, 1, 3] += np.linspace(0.0, 6.0, len(poses))
+        return dataclasses.replace(result, proposal=dataclasses.replace(result.proposal, poses_cn_ck=poses))
+
+
+def test_each_rejection_is_said_once_with_its_reason():
+    """The progress lines count the refusals; a line per refusal says why, once."""
+    flight = Flight("px4", dataclasses.replace(config(), rates=RatesConfig(progress_s=0.5)), source=DivesEveryThird(),
+                    max_duration_s=20.0)
+    flight.run()
+    refused = {m["request_id"]: m["reason"] for _, m in flight.recorder.on(REQUEST)
+               if m["outcome"] in ("rejected", "missed_handoff")}
+    said = re.findall(r"^  request (\d+) (?:rejected|missed_handoff): (.*)$", flight.output(), re.MULTILINE)
+    assert len(refused) >= 3 and any(reason.startswith(BELOW_FLOOR) for reason in refused.values())
+    assert sorted((int(i), reason) for i, reason in said) == sorted(refused.items())
+
+
 def test_telemetry_loss_puts_the_executor_on_its_fallback_and_it_recovers():
     flight = Flight("ardupilot", config(), max_duration_s=40.0)
 
@@ -178,6 +214,29 @@ def test_the_tracking_model_is_the_one_identified_for_the_autopilot_of_the_heart
     assert f"delay {delay:.3g} s" in flight.output()
     recorded = [m for _, m in flight.recorder.on(CONFIG)]
     assert recorded and recorded[0]["autopilot"] == autopilot and f"delay {delay:.3g} s" in recorded[0]["tracking_model"]
+    # Its delay is the setpoints' lead by default: the vehicle then flies the reference itself.
+    assert recorded[0]["setpoint_lead_s"] == delay and flight.link.setpoint_lead_s == delay
+    assert f"setpoints sent {delay:.3g} s ahead of the reference" in flight.output()
+
+
+def test_setpoints_led_by_the_autopilots_delay_make_a_late_vehicle_fly_the_reference():
+    """A vehicle that takes its setpoints 0.3 s late (``--latency``, PX4 SIH's identified delay),
+    modelled as such: sent as they are, it trails the reference by 0.3 s of motion; led by 0.3 s
+    (the default for that model), it flies the reference itself, within a third of that."""
+    from diffwam_exec.config import TrackingConfig
+    from diffwam_exec.identification import tracking_error_m
+
+    errors = {}
+    for lead_s in (0.0, None):
+        tracking = TrackingConfig(model="custom", delay_s=0.3, lead_s=lead_s)
+        flight = Flight("px4", dataclasses.replace(config(), tracking=tracking), vehicle_args=("--latency", "0.3"))
+        code = flight.run()
+        assert code == EXIT_OK, flight.output()
+        errors[lead_s] = tracking_error_m(flight.recorder)  # the vehicle against the reference recorded
+        sent = [m for _, m in flight.recorder.on(SETPOINT)]
+        assert sent and flight.link.setpoint_lead_s == (0.3 if lead_s is None else 0.0)
+    assert errors[0.0]["p95_m"] > 0.2  # the lag is real: about 0.3 s at the pass's 1 m/s
+    assert errors[None]["p95_m"] < errors[0.0]["p95_m"] / 3, errors
 
 
 def test_an_autopilot_clock_running_10_percent_slow_still_flies_and_is_flagged():
@@ -193,6 +252,21 @@ def test_an_autopilot_clock_running_10_percent_slow_still_flies_and_is_flagged()
     skews = [m["skew"] for m in events if m["event"] == "clock_skew"]
     assert skews and skews[0] == pytest.approx(1 / 0.9 - 1, abs=0.01) and skews[0] > 0.02
     assert flight.link.time.skew == pytest.approx(1 / 0.9 - 1, abs=0.005)
+
+
+def test_a_touchdown_the_autopilot_reports_completes_the_landing_when_home_is_off_the_ground():
+    """The autopilot's home altitude 0.4 m below the ground the vehicle stands on (PX4 SIH's
+    barometer drifts that much over a flight): the pad is laid out there, so the vehicle on the
+    ground is 0.4 m "above" it and the touchdown-height criterion never holds. The autopilot's
+    land detector after the hand-over completes the land stage, recorded as such."""
+    flight = Flight("px4", config(), vehicle_args=("--home-down", "0.4"))
+    code = flight.run()
+    assert code == EXIT_OK, flight.output()
+    assert "the ground is at down 0.40 m" in flight.output()
+    completed = [m for _, m in flight.recorder.on(STAGE) if m["event"] == "completed"]
+    assert [(m["stage_index"], m["by"]) for m in completed] == [(0, "motion"), (1, "land_detector")]
+    assert flight.executor.summary["stages_completed"] == [0, 1]
+    assert "mission_completed" in [m["event"] for _, m in flight.recorder.on(STAGE)]
 
 
 def test_an_ekf_reset_of_the_local_frame_changes_nothing_the_vehicle_flies():

@@ -232,7 +232,7 @@ def test_the_core_framed_tick_setpoint_is_the_reference_sample_in_sequence_with_
 def test_after_an_ekf_reset_the_setpoints_carry_the_frame_offset_and_the_sample_stays_ours(pair):
     """``setpoint_offset_ned`` (the autopilot's local frame minus ours) is added to the position
     sent, and to nothing else; the sample returned stays in the executor's frame; the warm-up makes
-    no frame then (the tick frames its own), and the sequence has no hole."""
+    the frame with the offset, and the sequence has no hole."""
     link, fake, clock = pair
     _wait_synchronised(link)
     t0 = clock.now_s()
@@ -244,7 +244,7 @@ def test_after_an_ekf_reset_the_setpoints_carry_the_frame_offset_and_the_sample_
     samples = []
     for t_s in times:
         link.prepare_reference_setpoint(t_s, reference)
-        assert link._prepared is None
+        assert link._prepared is not None and link._prepared.adjustment == (0.0, offset)
         samples.append(link.send_reference_setpoint(t_s, reference).copy())
     received = _wait_setpoints(fake, len(times) + 1)
     assert len(received) == len(times) + 1
@@ -256,6 +256,58 @@ def test_after_an_ekf_reset_the_setpoints_carry_the_frame_offset_and_the_sample_
         assert _sent_values(sp) == list(np.float32(shifted[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]))
         assert sp.time_boot_ms == round(link.time.to_autopilot_s(t_s) * 1000.0)
     assert fake.conn.mav_loss == 0
+
+
+def test_an_offset_set_between_the_warm_up_and_the_tick_is_in_the_frame_sent(pair):
+    """The estimator sets the offset from another thread at any time: a frame prepared before it
+    is not sent; the tick frames again with the offset."""
+    link, fake, clock = pair
+    _wait_synchronised(link)
+    t0 = clock.now_s()
+    reference = _orbit_reference(t0)
+    link.prepare_reference_setpoint(t0, reference)
+    link.setpoint_offset_ned = (0.5, 0.0, -0.25)
+    link.send_reference_setpoint(t0, reference)
+    expected = reference.evaluate(t0)
+    expected[0:3] += (0.5, 0.0, -0.25)
+    (sp,) = _wait_setpoints(fake, 1)
+    assert _sent_values(sp) == list(np.float32(expected[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]))
+
+
+def test_led_setpoints_carry_p_plus_lead_v_and_v_plus_lead_a_never_below_the_floor(pair):
+    """``setpoint_lead_s`` 0.3 s: the position sent is p + 0.3 v, the velocity v + 0.3 a, the
+    acceleration and yaw as they are; the sample returned is the reference's own. A reference
+    descending through the floor's height (NED down -0.3 m): while it is above the floor the lead
+    never takes the setpoint below it; below it (the reference's own doing), the reference's z."""
+    link, fake, clock = pair
+    _wait_synchronised(link)
+    t0 = clock.now_s()
+    t = t0 + np.linspace(0.0, 5.0, 11)
+    p = np.stack([0.5 * (t - t0), np.zeros_like(t), -0.5 + 0.1 * (t - t0)], axis=1)  # down 0.1 m/s
+    reference = Reference.cubic_spline(t, p, np.zeros_like(t))
+    link.setpoint_lead_s, link.setpoint_floor_down_m = 0.3, -0.3
+    times = [t0 + 0.5 * i for i in range(1, 8)]
+    samples = []
+    for t_s in times:
+        link.prepare_reference_setpoint(t_s, reference)
+        samples.append(link.send_reference_setpoint(t_s, reference).copy())
+    received = _wait_setpoints(fake, len(times))
+    assert len(received) == len(times) and fake.conn.mav_loss == 0
+    below_floor_seen = above_floor_seen = False
+    for sp, t_s, sample in zip(received, times, samples):
+        ref = reference.evaluate(t_s)
+        np.testing.assert_array_equal(sample, ref)
+        led = ref.copy()
+        led[0:3] += 0.3 * ref[3:6]
+        led[3:6] += 0.3 * ref[6:9]
+        if ref[2] <= -0.3:  # the reference above the floor: the led setpoint stays above it too
+            led[2] = min(led[2], -0.3)
+            above_floor_seen = True
+        else:
+            led[2] = ref[2]
+            below_floor_seen = True
+        assert _sent_values(sp) == list(np.float32(led[[0, 1, 2, 3, 4, 5, 6, 7, 8, 12]]))
+    assert above_floor_seen and below_floor_seen
 
 
 def test_a_prepared_tick_sends_the_frame_made_ahead_and_frames_again_when_anything_changed(pair, monkeypatch):

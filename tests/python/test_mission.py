@@ -28,6 +28,7 @@ from diffwam_exec.mission import (
     Stage,
     scripted_condition,
 )
+from diffwam_exec.missions import describe_crossing
 from diffwam_exec.sources import Condition, ScriptedSource, maneuver_poses
 
 TREE_W = (10.0, 0.0, -2.0)
@@ -183,11 +184,39 @@ def test_a_pass_not_flown_as_commanded_keeps_stage_zero_active_even_after_landin
     assert mission.active_index == 0 and mission.history == () and not mission.completed
 
 
+@pytest.mark.parametrize("y_m, offset_m, counted", [(-1.5, 1.5, True), (1.5, -1.5, False), (-4.0, 4.0, False)],
+                         ids=["left_in_band", "wrong_side", "too_far_left"])
+def test_each_crossing_of_the_tree_line_is_reported_with_its_offset_and_verdict(y_m, offset_m, counted):
+    mission = two_stage_mission()  # heading north to the tree: its left is west (-y)
+    t = feed(mission, path((0, 0, -2), (5, y_m, -2), (10.05, y_m, -2)))
+    crossing = mission.pass_crossing
+    assert crossing is not None and crossing.counted == counted and crossing.band_m == (0.5, 2.5)
+    assert crossing.offset_m == pytest.approx(offset_m, abs=1e-9)
+    assert describe_crossing(mission.active_stage, crossing).startswith(
+        f"passed the tree on the right {abs(offset_m):.2f} m to its " + ("left" if offset_m > 0 else "right, the wrong side"))
+    feed(mission, path((10.05, y_m, -2), (10.5, y_m, -2)), t0_s=t)
+    assert mission.pass_crossing is crossing  # no new crossing: the same report
+
+
 def test_landing_before_passing_completes_nothing():
     mission = two_stage_mission()
     # The mat is beyond the tree; the vehicle goes round it wide to the east and lands.
     feed(mission, path((0, 0, -2), (0, 6, -2), (20, 6, -2), (20, 0, -2), (20, 0, -0.1)))
     assert mission.active_index == 0 and mission.history == () and not mission.completed
+
+
+def test_the_land_detector_completes_a_land_stage_the_height_above_the_pad_does_not():
+    """The autopilot's touchdown completes the active land stage, even 0.4 m "above" the pad (a
+    home altitude the barometer drifted from); it completes nothing before the land stage."""
+    mission = two_stage_mission()
+    assert mission.confirm_touchdown(1.0) == () and mission.active_index == 0  # pass not yet flown
+    t = feed(mission, path((0, 0, -2), (5, -1.5, -2), (11.5, -1.5, -2)))
+    t = feed(mission, path((11.5, -1.5, -2), (20, 0, -2), (20, 0, -0.4)), t0_s=t)
+    assert mission.active_index == 1  # 0.4 m above the mat: not landed by the height criterion
+    completions = mission.confirm_touchdown(t + 1.0)
+    assert [(c.stage_index, c.maneuver, c.t_s) for c in completions] == [(1, "land", t + 1.0)]
+    assert mission.completed and [c.stage_index for c in mission.history] == [0, 1]
+    assert mission.confirm_touchdown(t + 2.0) == () and len(mission.history) == 2
 
 
 def test_pass_after_a_wrong_side_attempt_counts_once_flown_correctly():

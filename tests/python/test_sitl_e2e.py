@@ -8,7 +8,8 @@ another MAVLink port of the autopilot (``sitl_harness``). Per autopilot, three f
    to the landing on the pad.
 
 PX4 fails safe to a landing whenever the executor's stream stops (the end of a flight, the
-SIGKILL), so it takes off again from its shell before flights 2 and 3.
+SIGKILL), so it takes off from its shell before each flight. PX4 SIH breaks down now and then on a
+busy 2-core machine (``SIH_BREAKDOWN``): that flight is flown once more on a fresh PX4, said so.
 
 Skipped with the reason where ``../shared/sitl`` is absent (a user's machine); CI has it. About
 three minutes per autopilot, in real time.
@@ -38,6 +39,7 @@ INSTANCE = {"ardupilot": 3, "px4": 3}  # ports away from a user's SITL on the de
 ALTITUDE_BAND_M = 0.3
 CLEARANCE_MIN_M = 1.2
 REST_RADIUS_M = 3.0
+TRACKING_P95_MAX_M = 0.5
 # Perfect proposals: what is measured here is the executor on a real autopilot (frames, clock,
 # estimate, tilt, tracking, landing, failsafes). How the flight copes with a model's errors is
 # the flight-quality benchmark's (tools/bench/bench_flight_quality.py), which will move these
@@ -45,13 +47,22 @@ REST_RADIUS_M = 3.0
 SOURCE = '[source]\nimperfections = "none"\n'
 
 
+# PX4 SIH breaking down, in its own log: now and then on a busy 2-core virtual machine its
+# threads (SCHED_FIFO already) miss their deadlines by 20-50 ms, its IMU times out and the
+# simulated vehicle falls (seen with and without the executor flying it).
+SIH_BREAKDOWN = ("Imbalanced propeller", "fail: TIMEOUT", "fail:  TIMEOUT", "blind land")
+
+
 class Vehicle:
     """One autopilot with its listener, the executor's URL and config, kept over the module."""
 
     def __init__(self, kind: str) -> None:
-        n = INSTANCE[kind]
         self.kind = kind
-        if kind == "ardupilot":
+        self._start()
+
+    def _start(self) -> None:
+        n = INSTANCE[self.kind]
+        if self.kind == "ardupilot":
             self.autopilot = Autopilot("run-arducopter", "--instance", str(n))
             self.url = f"tcp:127.0.0.1:{5760 + 10 * n}"
             self.listener = Listener(f"tcp:127.0.0.1:{5762 + 10 * n}")
@@ -62,26 +73,63 @@ class Vehicle:
             self.listener = Listener("udpin:127.0.0.1:14550")  # its ground-station link
             self.config = "[link]\narm = true\n" + SOURCE
         self.listener.wait_for(lambda listener: True, 60.0, "the autopilot's position")
-        self.runs = {}
+        self._log_mark = 0  # the autopilot's log line where the last flight began
 
     def px4_take_off(self) -> None:
-        """PX4 takes off from its own shell (the executor does not: NAV_TAKEOFF wants AMSL)."""
-        z_ground = self.listener.latest().p_ned[2]  # PX4's local z of the ground moves between flights
+        """PX4 takes off from its own shell (the executor does not: NAV_TAKEOFF wants AMSL), to
+        MIS_TAKEOFF_ALT (2.5 m) above where it armed: PX4 SIH's height estimate wanders by up to
+        0.7 m on the ground before arming, so the ground is taken once armed."""
         deadline = time.monotonic() + 90.0
         while time.monotonic() < deadline:  # arming is refused until the estimator is ready
             if self.autopilot.shell("commander", "arm").returncode == 0 and self.listener.base_mode & ARMED:
                 break
             time.sleep(2.0)
+        z_ground = self.listener.latest().p_ned[2]
         self.autopilot.shell("commander", "takeoff")
         self.listener.wait_for(lambda listener: listener.latest().p_ned[2] < z_ground - 2.0
                                and abs(listener.latest().v_ned[2]) < 0.1, 60.0, "PX4 hovering after take-off")
 
     def px4_take_off_again(self) -> None:
         """After the executor's stream stopped PX4 fails safe to a landing: wait until it is down
-        and disarmed, then take off again."""
-        self.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 90.0, "landed")
+        and disarmed, then take off again. A vehicle still in the air without landing (a test
+        before failed and left it hovering in its own mode) is landed from the shell first."""
+        try:
+            self.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 60.0, "landed")
+        except AssertionError:
+            self.autopilot.shell("commander", "land")
+            self.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 60.0,
+                                   "landed after 'commander land'")
         self.listener.wait_for(lambda listener: not listener.base_mode & ARMED, 30.0, "disarmed")
         self.px4_take_off()
+
+    def fly(self, *args, **kwargs):
+        """``sitl_harness.fly`` on this vehicle, ready in the air first (PX4: taken off from its
+        shell; ArduCopter: the executor takes off). A PX4 SIH that breaks down (``SIH_BREAKDOWN``
+        in its log, or a take-off from its own shell that never settles) is replaced by a fresh
+        one and the flight flown once more, said in the output: the simulator's failure is not the
+        executor's."""
+        if self.kind == "px4" and (broke := self.autopilot.breakdown_since(self._log_mark, SIH_BREAKDOWN)):
+            self._replace(f"after the last flight ended: {broke}")
+        for attempt in (1, 2):
+            mark = self._log_mark = len(self.autopilot.log_lines())
+            try:
+                if self.kind == "px4":
+                    self.px4_take_off_again()
+            except AssertionError as error:
+                if attempt == 2:
+                    raise
+                broke = f"its take-off: {error}"
+            else:
+                run = fly(self.url, self.config, *args, listener=self.listener, **kwargs)
+                broke = self.autopilot.breakdown_since(mark, SIH_BREAKDOWN) if self.kind == "px4" else None
+                if broke is None or attempt == 2:
+                    return run
+            self._replace(broke)
+
+    def _replace(self, why: str) -> None:
+        print(f"\n{self.kind}: the simulator broke down ({why}): replaced by a fresh one")
+        self.close()
+        self._start()
 
     def close(self) -> None:
         self.listener.close()
@@ -104,6 +152,25 @@ def _targets(output: str) -> dict[str, np.ndarray]:
     return found
 
 
+def _explain(vehicle: Vehicle, run) -> str:
+    """A failed flight's message: the executor's output, then (what a truncated log still shows,
+    its end) the output's refusals, passes, warnings and errors, where the listener saw the
+    vehicle every 10 s, and the end of the autopilot's own log."""
+    notable = [line for line in run.output.splitlines()
+               if re.search(r"request \d+ (rejected|missed)|passed the|error|warning|fallback|lost", line)]
+    t_end = vehicle.listener.latest().t_boot_s
+    try:
+        t_start = run.start_boot_time()
+    except (IndexError, ValueError, OSError):  # no record, or no telemetry in it
+        t_start = t_end - 200.0
+    t, p, v = vehicle.listener.between(t_start, t_end)
+    track = [f"  {ti - t_start:6.1f} s  NED ({pi[0]:7.2f}, {pi[1]:7.2f}, {pi[2]:6.2f})  {horizontal_speed(vi[None])[0]:.2f} m/s"
+             for ti, pi, vi in zip(t[::200], p[::200], v[::200])]  # 20 Hz: every 10 s
+    return "\n".join([run.output, "--- notable lines of the output ---", *notable[-20:],
+                      "--- the vehicle as the listener saw it ---", *track,
+                      "--- the end of the autopilot's log ---", vehicle.autopilot.log_tail(15)])
+
+
 def _report(vehicle: Vehicle, name: str, **figures) -> None:
     print(f"\n{vehicle.kind} {name}: " + ", ".join(f"{k} {v:.2f}" if isinstance(v, float) else f"{k} {v}"
                                                     for k, v in figures.items()))
@@ -112,8 +179,9 @@ def _report(vehicle: Vehicle, name: str, **figures) -> None:
 def _flight_quality(vehicle: Vehicle, name: str, run) -> None:
     """The flight-quality targets of perfect proposals, from the executor's record (the setpoints
     it sent; ``report.summarize``): no reversal, no near-stop in cruise, no p+v-only join; and the
-    vehicle tracks them as the identified model expects: no request rejected for a tracking error.
-    The vehicle's distance from its setpoints is reported (issue 21's 0.5 m P95 target)."""
+    vehicle tracks them as the identified model expects: no request rejected for a tracking error,
+    and its distance from the reference while it follows the executor within 0.5 m at P95
+    (issue 21's target; the setpoints lead the reference by the autopilot's delay)."""
     record = run.record()
     summary = summarize(record)
     tracking = tracking_error_m(record)
@@ -124,13 +192,12 @@ def _flight_quality(vehicle: Vehicle, name: str, run) -> None:
             tracking_max_m=tracking["max_m"], rejected=rejected)
     assert summary["reversals"] == 0 and summary["near_stops"] == 0 and summary["pv_only_joins"] == 0, summary
     assert not [reason for reason in rejected if reason.startswith(TRACKING_ERROR)], rejected
+    assert tracking["p95_m"] <= TRACKING_P95_MAX_M, tracking
 
 
 def test_square_from_the_ground(vehicle, tmp_path):
-    if vehicle.kind == "px4":
-        vehicle.px4_take_off()
-    run = fly(vehicle.url, vehicle.config, "square", tmp_path, "square", duration_s=150.0)
-    assert run.code == 0, run.output
+    run = vehicle.fly("square", tmp_path, "square", duration_s=150.0)
+    assert run.code == 0, _explain(vehicle, run)
     assert "mission complete" in run.output
     stages = run.stage_boot_times()
     assert sorted(stages) == list(range(8))
@@ -153,11 +220,8 @@ def test_square_from_the_ground(vehicle, tmp_path):
 
 
 def test_sigkill_mid_orbit_comes_to_rest_within_3_m(vehicle, tmp_path):
-    if vehicle.kind == "px4":  # the square's end stopped the stream: PX4's failsafe lands it
-        vehicle.px4_take_off_again()
-    run = fly(vehicle.url, vehicle.config, "demo", tmp_path, "killed",
-              kill_when=lambda out: out.count("stage 1/3 orbit") >= 8, listener=vehicle.listener)
-    assert run.killed_at_boot_s is not None, run.output
+    run = vehicle.fly("demo", tmp_path, "killed", kill_when=lambda out: out.count("stage 1/3 orbit") >= 8)
+    assert run.killed_at_boot_s is not None, _explain(vehicle, run)
     t_kill = run.killed_at_boot_s
 
     def at_rest(listener) -> bool:  # a whole second below 0.2 m/s, from 3 s after the kill
@@ -176,10 +240,8 @@ def test_sigkill_mid_orbit_comes_to_rest_within_3_m(vehicle, tmp_path):
 
 
 def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_pad(vehicle, tmp_path):
-    if vehicle.kind == "px4":  # PX4's offboard-loss failsafe landed it after the SIGKILL
-        vehicle.px4_take_off_again()
-    run = fly(vehicle.url, vehicle.config, "demo", tmp_path, "demo", duration_s=200.0)
-    assert run.code == 0, run.output
+    run = vehicle.fly("demo", tmp_path, "demo", duration_s=200.0)
+    assert run.code == 0, _explain(vehicle, run)
     if vehicle.kind == "ardupilot":
         assert "take-off skipped" in run.output  # restarted in the air
     assert "MAV_CMD_NAV_LAND accepted" in run.output
@@ -190,6 +252,9 @@ def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_
     vehicle.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 30.0, "touchdown")
     time.sleep(1.0)
     t, p, v = vehicle.listener.between(t_start, stages[2] + 30.0)
+    # Where it touched down: when the land stage completed (on the pad low enough, or the land
+    # detector's touchdown). PX4 SIH's estimate drifts on the ground afterwards (0.5 m in 5 s).
+    landed_at = p[np.searchsorted(t, stages[2]).clip(max=len(t) - 1)]
     to_tree = np.hypot(p[:, 0] - tree[0], p[:, 1] - tree[1])
     cruise = (t > t_start + 3.0) & (t < stages[1])
     altitude_error = np.abs(p[cruise, 2] - tree[2])
@@ -201,7 +266,6 @@ def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_
     # The orbit: once round the tree.
     orbit = (t >= stages[0]) & (t <= stages[1])
     bearing = np.unwrap(np.arctan2(p[orbit, 1] - tree[1], p[orbit, 0] - tree[0]))
-    landed_at = p[-1]
     _report(vehicle, "demo", closest_m=float(to_tree.min()), altitude_error_max_m=float(altitude_error.max()),
             orbit_turns=float(abs(bearing[-1] - bearing[0]) / (2 * math.pi)),
             orbit_radius_std_m=float(np.std(to_tree[orbit])),
