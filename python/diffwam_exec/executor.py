@@ -172,7 +172,7 @@ class MissionExecutor:
             if self.mission.completed:
                 self.recorder.write(STAGE, t_s, {"event": "mission_completed", "mission_id": self.mission.mission_id})
             if self._scheduler is not None:
-                self._scheduler.on_stage_change(t_s, self.mission.active_index)
+                self._scheduler.on_stage_change(t_s, self.mission.active_index, self.mission.completed)
         return completions
 
     @property

@@ -116,6 +116,15 @@ class FallbackEntered:
     reason: str
 
 
+@dataclass(frozen=True)
+class HeldAtEnd:
+    """The mission is complete and its last plan ran out: a brake-and-hold, the planned end of
+    the flight (no fallback: nothing more was wanted)."""
+    plan_id: int
+    reference: Reference
+    t_s: float
+
+
 @dataclass
 class _Pending:
     record: RequestRecord
@@ -129,7 +138,7 @@ PLAN_SAMPLE_STEP_S = 0.1
 def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None, reserve_s: float,
                  handoff: HandoffPlan | None = None) -> dict:
     """The ``PLAN`` record of a committed plan: its id, why it was committed ("initial",
-    "handoff" from request ``request_id``, "fallback"), its span, its reserve R and the plan
+    "handoff" from request ``request_id``, "fallback", "end_hold" after the mission), its span, its reserve R and the plan
     sampled every ``PLAN_SAMPLE_STEP_S`` (and at its expiry): times (s), NED p (m), v (m/s),
     a (m/s^2) and yaw (rad). A hold of 30 s is 300 samples; the record stays small. A handoff's
     plan also carries its transition: duration (s, from t_h = start_s), the proposal samples it
@@ -172,6 +181,7 @@ class Scheduler:
         self.recorder.write(PLAN, initial_plan.start_s, plan_message(0, initial_plan, "initial", None,
                                                                      self._committed_reserve_s))
         self.stage_index = 0
+        self.mission_complete = False  # no more proposals are wanted: the last plan's end is held
         self.in_fallback = False
         self.records: list[RequestRecord] = []
         self.fallback_intervals: list[list[float]] = []  # [start, end] while in the fallback
@@ -207,8 +217,8 @@ class Scheduler:
 
     def on_frame(self, now_s: float, t_capture_s: float) -> list[Launch]:
         """An image captured at ``t_capture_s`` is available at ``now_s``: launch a request if
-        one may be in flight and the budget admits it."""
-        if len(self._open) >= self.config.max_in_flight or self._pending is not None:
+        one may be in flight and the budget admits it (never once the mission is complete)."""
+        if self.mission_complete or len(self._open) >= self.config.max_in_flight or self._pending is not None:
             return []
         if self.config.policy == "stop_and_wait" and not self.in_fallback:
             return []
@@ -294,6 +304,8 @@ class Scheduler:
         if self._pending is None and now_s + self.config.tick_period_s > self.fallback_deadline_s():
             if self.in_fallback:
                 actions.append(self._extend_hold(now_s))
+            elif self.mission_complete:
+                actions.append(self._hold_at_end(now_s))
             else:
                 actions.append(self._enter_fallback(now_s, "no valid update by e - R"))
         return actions
@@ -310,10 +322,12 @@ class Scheduler:
             self._leave_fallback(now_s)
         return self._enter_fallback(now_s, reason, state)
 
-    def on_stage_change(self, now_s: float, stage_index: int) -> None:
+    def on_stage_change(self, now_s: float, stage_index: int, mission_complete: bool = False) -> None:
         """The mission moved to ``stage_index``: results of requests launched for another stage
-        never activate (they are recorded as superseded)."""
+        never activate (they are recorded as superseded). ``mission_complete``: that was the
+        last stage; the last plan's end is then held (``HeldAtEnd``), not a fallback."""
         self.stage_index = stage_index
+        self.mission_complete = mission_complete
 
     def outcome_counts(self) -> dict[str, int]:
         """How many requests ended in each outcome so far."""
@@ -385,6 +399,14 @@ class Scheduler:
                                               "t_rest_s": fallback.t_rest_s,
                                               "hold_position_ned": fallback.hold_position_ned})
         return FallbackEntered(self.committed_plan_id, self.committed, now_s, reason)
+
+    def _hold_at_end(self, now_s: float) -> HeldAtEnd:
+        """The mission is complete and the committed plan runs out: brake and hold, committed as
+        the plan "end_hold" (extended the same way when it runs out in turn)."""
+        state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
+        hold = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
+        self._commit(now_s, hold.reference, "end_hold", None)
+        return HeldAtEnd(self.committed_plan_id, self.committed, now_s)
 
     def _extend_hold(self, now_s: float) -> FallbackEntered:
         """Still nothing valid at the end of the hold: a new brake-and-hold from the committed

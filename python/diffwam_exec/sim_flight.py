@@ -18,7 +18,7 @@ from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.latency import BACKBONE, STAGES, LatencyModel
 from diffwam_exec.lifting import lift_proposal
 from diffwam_exec.proposal import Proposal
-from diffwam_exec.scheduler import Activated, FallbackEntered, Scheduler, SchedulerConfig
+from diffwam_exec.scheduler import Activated, FallbackEntered, HeldAtEnd, Scheduler, SchedulerConfig
 from diffwam_exec.state_estimation import StateEstimate
 from diffwam_exec.trajectory import TrackingModel
 
@@ -101,7 +101,7 @@ class SimulatedFlight:
                     self._arrivals.append((self.now_s + latency, launch.request_id))
             for action in self.scheduler.on_tick(self.now_s):
                 self.events.append(action)
-                if isinstance(action, (Activated, FallbackEntered)):
+                if isinstance(action, (Activated, FallbackEntered, HeldAtEnd)):
                     self.plans.append((self.now_s, action.reference))
             committed = self.scheduler.committed
             assert committed.start_s - 1e-9 <= self.now_s <= committed.expiry_s, "vehicle without a valid reference"

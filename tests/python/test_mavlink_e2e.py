@@ -280,7 +280,7 @@ def test_an_ekf_reset_of_the_local_frame_changes_nothing_the_vehicle_flies():
     assert code == EXIT_OK, flight.output()
     resets = [m for _, m in flight.recorder.on(LINK) if m["event"] == "position_reset"]
     assert len(resets) == 1 and np.allclose(resets[0]["delta_p_ned"], delta, atol=0.05)
-    assert not [m for _, m in flight.recorder.on(FALLBACK) if m["event"] == "entered"]
+    assert not [m for _, m in flight.recorder.on(FALLBACK) if m["event"] == "entered"], flight.output()
     estimates = np.array([m["s"][:3] for _, m in flight.recorder.on(ESTIMATE)])
     assert np.max(np.linalg.norm(np.diff(estimates, axis=0), axis=1)) < 0.1  # no jump in our frame
     setpoints = np.array([m["p_ned"] for _, m in flight.recorder.on(SETPOINT)])

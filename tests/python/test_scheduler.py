@@ -112,6 +112,41 @@ def test_a_stage_change_mid_request_supersedes_its_result():
     assert any(r.outcome == ACCEPTED and r.stage_index == 1 for r in flight.scheduler.records[3:])
 
 
+def test_the_end_of_a_completed_mission_is_held_and_is_no_fallback():
+    """The last stage completes while request 2 is in flight (CI, issue 21: the result came a
+    moment after the land stage completed): its result is superseded, nothing more is launched,
+    and the last plan's end is braked to and held as the plan "end_hold", extended for as long as
+    the flight goes on. No fallback (the waiting fraction counts none): nothing more was wanted."""
+    from diffwam_exec.recorder import FALLBACK, PLAN, MemoryRecorder
+    from diffwam_exec.scheduler import HeldAtEnd, SchedulerConfig
+
+    flight = SimulatedFlight([1.0], config=SchedulerConfig(tick_period_s=TICK, hold_s=3.0))
+    flight.scheduler.recorder = recorder = MemoryRecorder()
+    original_on_frame = flight.scheduler.on_frame
+
+    def frame_then_complete(now_s, t_capture_s):
+        launches = original_on_frame(now_s, t_capture_s)
+        if launches and launches[0].request_id == 2:
+            flight.scheduler.on_stage_change(now_s + 0.5, stage_index=1, mission_complete=True)
+        return launches
+
+    flight.scheduler.on_frame = frame_then_complete
+    flight.run(25.0)  # asserts a committed reference at every tick
+    records = flight.scheduler.records
+    assert len(records) == 3 and records[2].outcome == SUPERSEDED and "stage 1" in records[2].reason
+    holds = [e for e in flight.events if isinstance(e, HeldAtEnd)]
+    assert len(holds) >= 2  # the hold, then extended before it ran out
+    last_plan = [p for t, p in flight.plans if t < holds[0].t_s][-1]
+    # Braked from the last plan where it was at e - R, to rest within the limits, then held.
+    end = holds[0].reference.evaluate(holds[0].reference.expiry_s)
+    assert np.allclose(end[3:9], 0.0, atol=1e-6)
+    assert holds[0].t_s <= last_plan.expiry_s - flight.scheduler.reserve_for(last_plan) + TICK
+    assert np.allclose(holds[1].reference.evaluate(holds[1].t_s)[:3], end[:3], atol=1e-6)
+    assert not flight.scheduler.fallback_intervals and not recorder.on(FALLBACK)
+    assert [m["why"] for _, m in recorder.on(PLAN)].count("end_hold") == len(holds)
+    assert flight.waiting_fraction() == 0.0
+
+
 def test_a_vehicle_that_drifts_off_after_planning_is_rejected_at_activation():
     from diffwam_exec.scheduler import REJECTED, STATE_MISMATCH
 
