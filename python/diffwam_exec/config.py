@@ -88,7 +88,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.limits import MotionLimits
+from diffwam_exec.limits import MAX_TRACKING_DELAY_S, MotionLimits
 
 
 class ConfigError(InvalidArgumentError):
@@ -176,7 +176,7 @@ class ExecutorConfig:
     mission: MissionConfig = field(default_factory=MissionConfig)
 
 
-MAX_LEAD_S = 2.0  # trajectory.MAX_TRACKING_DELAY_S: no lead beyond the longest delay a model may have
+MAX_LEAD_S = MAX_TRACKING_DELAY_S  # no lead beyond the longest delay a tracking model may have
 _POSITIVE = {"heartbeat_timeout_s", "estimate_timeout_s", "telemetry_loss_s", "telemetry_abort_s", "setpoint_hz",
              "telemetry_hz", "latency_p50_s", "latency_p95_s", "frame_s", "frame_silence_s"}
 _NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms", "land_handover_height_m",

@@ -13,6 +13,10 @@ import numpy as np
 
 from diffwam_exec.errors import InvalidArgumentError
 
+MAX_TRACKING_DELAY_S = 2.0
+"""A vehicle more than this late behind its setpoints is not tracking them (s): the bound of a
+tracking model's delay and of the setpoint lead that compensates it."""
+
 
 @dataclass(frozen=True)
 class MotionLimits:

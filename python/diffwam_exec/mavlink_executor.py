@@ -352,8 +352,7 @@ class MavlinkExecutor:
                 return self._finish(now, complete=False, code=EXIT_ESTIMATE_LOST)
             if self.config.rates.progress_s > 0 and now - t_progress >= self.config.rates.progress_s:
                 self._say(self.progress_line(now))
-                for line in self.refusal_lines():
-                    self._say(line)
+                self._say_refusals()
                 t_progress = now
             self._say_pass_crossings(t0_s)
             self._hand_over_landing(now)
@@ -386,8 +385,7 @@ class MavlinkExecutor:
         with self._lock:
             self.summary = self.core.finish(now, self._shell_stats())
         if self.config.rates.progress_s > 0:  # refusals since the last progress line, none lost
-            for line in self.refusal_lines():
-                self._say(line)
+            self._say_refusals()
         if (complete and self.config.link.land_at_end and self.core.mission.stages[-1].maneuver == "land"
                 and not self._landing_handed_over):
             try:
@@ -841,6 +839,10 @@ class MavlinkExecutor:
             stage = self.core.mission.stages[index]
             self._say(f"[{t_s - t0_s:6.1f} s] stage {index} {stage.maneuver}: {describe_crossing(stage, crossing)}")
             self._crossings_said += 1
+
+    def _say_refusals(self) -> None:
+        for line in self.refusal_lines():
+            self._say(line)
 
     def refusal_lines(self) -> list[str]:
         """One line per request rejected or missing its handoff since the last call, with the

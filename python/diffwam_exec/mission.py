@@ -483,10 +483,7 @@ class MissionManager:
         self._repetitions_done = min(stage.repetitions, max(self._repetitions_done, self._tracker.step(p, yaw_rad)))
         if self._repetitions_done < stage.repetitions:
             return ()
-        completion = StageCompletion(self._index, stage.maneuver, t_s)
-        self._history.append(completion)
-        self._index += 1
-        self._repetitions_done = 0
+        completion = self._advance(t_s)
         following = self.active_stage
         self._tracker = None if following is None else _TRACKERS[following.maneuver](following, self.config, p, yaw_rad)
         return (completion,)
@@ -501,12 +498,18 @@ class MissionManager:
         stage = self.active_stage
         if stage is None or stage.maneuver != "land":
             return ()
-        completion = StageCompletion(self._index, stage.maneuver, float(t_s))
+        completion = self._advance(float(t_s))
+        self._tracker = None  # the next stage's tracker starts with its first sample
+        return (completion,)
+
+    def _advance(self, t_s: float) -> StageCompletion:
+        """The active stage is complete at ``t_s``: recorded, and the next one becomes active
+        (its tracker is the caller's to start)."""
+        completion = StageCompletion(self._index, self.stages[self._index].maneuver, t_s)
         self._history.append(completion)
         self._index += 1
         self._repetitions_done = 0
-        self._tracker = None  # the next stage's tracker starts with its first sample
-        return (completion,)
+        return completion
 
 
 # --------------------------------------------------------------------------------------------

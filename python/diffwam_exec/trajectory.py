@@ -24,9 +24,7 @@ import numpy as np
 from diffwam_exec import core
 from diffwam_exec.core import Reference
 from diffwam_exec.lifting import LiftedProposal
-
-MAX_TRACKING_DELAY_S = 2.0
-"""A vehicle more than this late behind its setpoints is not tracking them."""
+from diffwam_exec.limits import MAX_TRACKING_DELAY_S
 
 AUTOPILOT_TRACKING: dict[str, dict] = {
     "ardupilot": {"delay_s": 0.046},

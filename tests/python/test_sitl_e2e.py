@@ -111,7 +111,7 @@ class Vehicle:
         if self.kind == "px4" and (broke := self.autopilot.breakdown_since(self._log_mark, SIH_BREAKDOWN)):
             self._replace(f"after the last flight ended: {broke}")
         for attempt in (1, 2):
-            mark = self._log_mark = len(self.autopilot.log_lines())
+            self._log_mark = len(self.autopilot.log_lines())
             try:
                 if self.kind == "px4":
                     self.px4_take_off_again()
@@ -121,7 +121,7 @@ class Vehicle:
                 broke = f"its take-off: {error}"
             else:
                 run = fly(self.url, self.config, *args, listener=self.listener, **kwargs)
-                broke = self.autopilot.breakdown_since(mark, SIH_BREAKDOWN) if self.kind == "px4" else None
+                broke = self.autopilot.breakdown_since(self._log_mark, SIH_BREAKDOWN) if self.kind == "px4" else None
                 if broke is None or attempt == 2:
                     return run
             self._replace(broke)
