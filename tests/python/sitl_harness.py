@@ -110,13 +110,14 @@ class Listener:
         return (np.array([s.t_boot_s for s in chosen]), np.array([s.p_ned for s in chosen]).reshape(-1, 3),
                 np.array([s.v_ned for s in chosen]).reshape(-1, 3))
 
-    def wait_for(self, predicate, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+    def wait_for(self, predicate, timeout_s: float, what: str) -> float:
+        """Waits until ``predicate(listener)`` holds; returns how long that took (s)."""
+        start = time.monotonic()
+        while time.monotonic() < start + timeout_s:
             with self._lock:
                 ready = bool(self.samples) and predicate(self)
             if ready:
-                return
+                return time.monotonic() - start
             time.sleep(0.1)
         raise AssertionError(f"listener: {what} not seen within {timeout_s:.0f} s")
 

@@ -78,28 +78,37 @@ class Vehicle:
     def px4_take_off(self) -> None:
         """PX4 takes off from its own shell (the executor does not: NAV_TAKEOFF wants AMSL), to
         MIS_TAKEOFF_ALT (2.5 m) above where it armed: PX4 SIH's height estimate wanders by up to
-        0.7 m on the ground before arming, so the ground is taken once armed."""
-        deadline = time.monotonic() + 90.0
-        while time.monotonic() < deadline:  # arming is refused until the estimator is ready
+        0.7 m on the ground before arming, so the ground is taken once armed. Hold mode first:
+        after an offboard-loss failsafe the mode selected is still Offboard, without its signal,
+        and PX4 refuses to arm in it ("Resolve system health failures first") for as long."""
+        self.autopilot.shell("commander", "mode", "auto:loiter")
+        start = time.monotonic()
+        while time.monotonic() < start + 90.0:  # arming is refused until the estimator is ready
             if self.autopilot.shell("commander", "arm").returncode == 0 and self.listener.base_mode & ARMED:
                 break
             time.sleep(2.0)
+        armed_s = time.monotonic() - start
         z_ground = self.listener.latest().p_ned[2]
         self.autopilot.shell("commander", "takeoff")
-        self.listener.wait_for(lambda listener: listener.latest().p_ned[2] < z_ground - 2.0
-                               and abs(listener.latest().v_ned[2]) < 0.1, 60.0, "PX4 hovering after take-off")
+        hover_s = self.listener.wait_for(lambda listener: listener.latest().p_ned[2] < z_ground - 2.0
+                                         and abs(listener.latest().v_ned[2]) < 0.1, 60.0, "PX4 hovering after take-off")
+        print(f"\npx4 take-off: armed after {armed_s:.1f} s, hovering {hover_s:.1f} s later")
 
     def px4_take_off_again(self) -> None:
         """After the executor's stream stopped PX4 fails safe to a landing: wait until it is down
         and disarmed, then take off again. A vehicle still in the air without landing (a test
         before failed and left it hovering in its own mode) is landed from the shell first."""
+        how = "failsafe"
         try:
-            self.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 60.0, "landed")
+            down_s = self.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 60.0,
+                                            "landed")
         except AssertionError:
+            how = "'commander land' after 60 s"
             self.autopilot.shell("commander", "land")
-            self.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND, 60.0,
-                                   "landed after 'commander land'")
-        self.listener.wait_for(lambda listener: not listener.base_mode & ARMED, 30.0, "disarmed")
+            down_s = 60.0 + self.listener.wait_for(lambda listener: listener.landed_state == LANDED_STATE_ON_GROUND,
+                                                   60.0, "landed after 'commander land'")
+        disarmed_s = self.listener.wait_for(lambda listener: not listener.base_mode & ARMED, 30.0, "disarmed")
+        print(f"\npx4 down ({how}) after {down_s:.1f} s, disarmed {disarmed_s:.1f} s later")
         self.px4_take_off()
 
     def fly(self, *args, **kwargs):
