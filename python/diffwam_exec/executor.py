@@ -36,6 +36,7 @@ from diffwam_exec.mission import (
     PassCrossing,
     PromptRewriter,
     RuleBasedRewriter,
+    TURNS_IN_PLACE,
     StageCompletion,
     held_in_place,
 )
@@ -69,6 +70,10 @@ class Tick:
 
     setpoint: ReferenceSample
     actions: tuple
+
+
+REST_SPEED_M_S = 0.1
+"""A plan slower than this (m/s) is at rest: a turn in place holds where the committed plan comes to rest."""
 
 
 def ask_source(source: ProposalSource, request: ProposalRequest, elapsed_s) -> ProposalResult:
@@ -293,7 +298,24 @@ class MissionExecutor:
         (``mission.held_in_place``)."""
         T_w_b = Pose(self.history.at(t_capture_s))
         lifted = lift_proposal(proposal, self.extrinsic.at(T_w_b, t_capture_s), T_w_b, t_capture_s)
-        return held_in_place(self.mission.active_stage, lifted)
+        stage = self.mission.active_stage
+        if stage is None or stage.maneuver not in TURNS_IN_PLACE:
+            return lifted
+        return held_in_place(stage, lifted, self._rest_point_w(self._latest_estimate().t_s))
+
+    def _rest_point_w(self, t_s: float) -> np.ndarray:
+        """Where the vehicle comes to rest from ``t_s`` on (world NED m): where the committed plan
+        first slows below ``REST_SPEED_M_S``, else where braking from it at ``t_s`` stops. A turn
+        in place holds there, so a vehicle still flying out the stage before is never pulled back."""
+        committed = self.scheduler.committed
+        t_from = min(max(t_s, committed.start_s), committed.expiry_s)
+        times = np.append(np.arange(t_from, committed.expiry_s, 0.05), committed.expiry_s)
+        samples = committed.evaluate_many(times)
+        slow = np.flatnonzero(np.linalg.norm(samples[:, 3:6], axis=1) < REST_SPEED_M_S)
+        if slow.size:
+            return samples[slow[0], 0:3]
+        state = MotionState.from_reference(committed, t_from)
+        return np.asarray(brake_and_hold(state, t_from, self.scheduler.config.handoff.limits, 1.0).hold_position_ned)
 
     def _latest_estimate(self) -> StateEstimate:
         return self._estimate

@@ -26,6 +26,7 @@ from diffwam_exec import core
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import CoreError, InvalidArgumentError
 from diffwam_exec.fallback import MotionState, minimum_duration
+from diffwam_exec.flight_quality import REVERSAL_ANGLE_RAD, REVERSAL_WINDOW_S, reversal_episodes
 from diffwam_exec.lifting import LiftedProposal
 from diffwam_exec.limits import MotionLimits
 from diffwam_exec.progress import ProgressConfig, covered_prefix
@@ -97,6 +98,9 @@ class HandoffConfig:
     policy: str = "progress"                 # which prefix to skip and how to join: HANDOFF_POLICIES
     reversal_speed_m_s: float = 0.2          # below this horizontal speed a direction is not a motion
     reversal_behind_tolerance_m: float = 0.25  # a connection further behind the vehicle turns it back
+    reversal_retreat_m: float = 1.5          # ours: a plan turning back less far than this, where the committed one does not, is refused
+    reversal_horizon_s: float = 2.5          # ... looked for over this long from t_h (what the next handoffs leave flown)
+    reversal_keep_s: float = 3.0             # ... and only while the committed plan lasts this long after t_h (no fallback for it)
 
 
 @dataclass(frozen=True)
@@ -170,10 +174,6 @@ def _continuity_residuals(before: Reference, after: Reference, t_s: float) -> np
     """|p|, |v|, |a| jumps (3,) between two references at t_s (NED axes)."""
     a, b = before.evaluate(t_s), after.evaluate(t_s)
     return np.array([np.linalg.norm(a[0:3] - b[0:3]), np.linalg.norm(a[3:6] - b[3:6]), np.linalg.norm(a[6:9] - b[6:9])])
-
-
-REVERSAL_ANGLE_RAD = math.radians(120.0)
-REVERSAL_WINDOW_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -271,6 +271,48 @@ def turns_back(motion: MotionAtHandoff, transition: Reference, proposal: Referen
         return "", (f"the velocity turns by {math.degrees(turn[i, j]):.0f} deg between {times[i]:.2f} s and "
                     f"{times[j]:.2f} s")
     return "", ""
+
+
+def needless_reversal(committed: Reference, new_reference: Reference, t_h: float, config: HandoffConfig) -> str:
+    """Why the new plan turns back needlessly ("" if it does not): over ``reversal_horizon_s``
+    from t_h (with the committed plan's second before), its horizontal velocity reverses (the
+    flight-quality definition: more than 120 degrees within 1 s, faster than
+    ``reversal_speed_m_s``), the committed plan does not over the same span, and the retreat (how
+    far the new plan goes back, along the direction the vehicle moved in when the reversal began,
+    from the furthest point it reached) is under ``reversal_retreat_m``. That is a model
+    disagreeing by a few decimetres about where to stop (a corner, a pad): the committed plan
+    already stops about there, and flying it is smoother than chasing the stop backwards. A
+    target really behind (a longer retreat) is flown back to, and so is any when the committed
+    plan has less than ``reversal_keep_s`` left after t_h: a reversal is better than a fallback.
+    (Stopping the new plan where it would turn back, with a time-optimal brake, was tried
+    instead: its jerk doubled the flights' integral of |j|^2.)"""
+    if committed.expiry_s - t_h < config.reversal_keep_s:
+        return ""  # refusing would leave too little of the committed plan for the next request: a fallback
+    step = 0.05
+    t_from = max(committed.start_s, t_h - REVERSAL_WINDOW_S)
+    t_to = min(new_reference.expiry_s, t_h + config.reversal_horizon_s)
+    before = np.arange(t_from, t_h, step)
+    after = np.append(np.arange(t_h, t_to, step), t_to)
+    v_before = committed.evaluate_many(before)[:, 3:6] if before.size else np.empty((0, 3))
+    new = new_reference.evaluate_many(after)
+    times = np.concatenate([before, after])
+    velocities = np.concatenate([v_before, new[:, 3:6]])
+    turned = [episode for episode in reversal_episodes(times, velocities, REVERSAL_WINDOW_S, config.reversal_speed_m_s,
+                                                       REVERSAL_ANGLE_RAD) if episode[1] >= t_h]
+    if not turned:
+        return ""
+    old_times = np.append(np.arange(t_from, min(committed.expiry_s, t_to), step), min(committed.expiry_s, t_to))
+    if reversal_episodes(old_times, committed.evaluate_many(old_times)[:, 3:6], REVERSAL_WINDOW_S,
+                         config.reversal_speed_m_s, REVERSAL_ANGLE_RAD):
+        return ""  # the committed plan turns back as well: the new one is no worse
+    t_start, t_end = turned[0]
+    v_start = velocities[int(np.searchsorted(times, t_start)), 0:2]
+    along = (new[:, 0:2] - new[0, 0:2]) @ (v_start / np.linalg.norm(v_start))
+    retreat = float(np.max(np.maximum.accumulate(along) - along))
+    if retreat >= config.reversal_retreat_m:
+        return ""
+    return (f"the plan turns back between {t_start:.2f} s and {t_end:.2f} s, {retreat:.2f} m "
+            f"(under {config.reversal_retreat_m:g} m), where the committed plan does not")
 
 
 def first_sample_ahead(motion: MotionAtHandoff, p_w_bk: np.ndarray, alignment, covered: int,
@@ -477,4 +519,6 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     reason, detail = _within_limits(new_reference, limits, config.limit_slack, config.floor_down_m)
     if reason:
         return reject(reason, detail, residuals=residuals, **known)
+    if ours and (why := needless_reversal(committed, new_reference, t_h, config)):
+        return reject(REVERSAL, why, residuals=residuals, **known)
     return HandoffPlan(True, None, "accepted", t_h, reference=new_reference, residuals=residuals, **known)

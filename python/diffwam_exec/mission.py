@@ -624,12 +624,14 @@ error (a hover's noise of 0.25 m turns into 0.2-0.3 m/s of wandering, and revers
 corner of the square), so only the proposal's yaw is flown."""
 
 
-def held_in_place(stage: Stage | None, lifted: LiftedProposal) -> LiftedProposal:
-    """``lifted`` with every body position at the capture pose's when ``stage`` turns in place
-    (``TURNS_IN_PLACE``); otherwise ``lifted`` itself. The yaws are the proposal's."""
+def held_in_place(stage: Stage | None, lifted: LiftedProposal, p_rest_w=None) -> LiftedProposal:
+    """``lifted`` with every body position at one place when ``stage`` turns in place
+    (``TURNS_IN_PLACE``); otherwise ``lifted`` itself. The yaws are the proposal's. The place is
+    ``p_rest_w`` (world NED m: where the committed plan comes to rest, so a vehicle still braking
+    from the stage before is not pulled back to where it was at capture), else the capture pose's."""
     if stage is None or stage.maneuver not in TURNS_IN_PLACE:
         return lifted
     T_w_bk = np.array(lifted.T_w_bk, copy=True)
-    T_w_bk[:, :3, 3] = lifted.T_w_bk[0, :3, 3]
+    T_w_bk[:, :3, 3] = lifted.T_w_bk[0, :3, 3] if p_rest_w is None else np.asarray(p_rest_w, dtype=np.float64)
     T_w_bk.setflags(write=False)
     return dataclasses.replace(lifted, T_w_bk=T_w_bk)

@@ -130,8 +130,14 @@ def test_polyline_deviation_is_the_distance_to_the_nearest_segment():
 
 
 @pytest.mark.parametrize("mission, reversals, near_stops, jerk_energy", [
-    ("demo", 4, 1, 400.0),          # before: 13-19 reversals, 7-13 near-stops, 1000-1200
-    ("pass-and-land", 4, 0, 350.0),  # before: 7-9 reversals, 0-4 near-stops, 330-540
+    # Before the needless-reversal refusal and the turn in place held where the vehicle comes to
+    # rest (seeds 0 and 2): demo 4 / 0 reversals, 234 / 125; pass-and-land 2 / 0, 127 / 59;
+    # square 3 / 6 reversals, 0 / 3 near-stops, 287 / 224. Now 1 / 0, 143 / 125; 0 / 0, 86 / 34;
+    # 2 / 0, 0 / 0, 242 / 139. Before the progress projection: demo 13-19 reversals, 7-13
+    # near-stops, 1000-1200; pass-and-land 7-9, 0-4, 330-540.
+    ("demo", 1, 1, 200.0),
+    ("pass-and-land", 0, 0, 100.0),
+    ("square", 2, 0, 250.0),
 ])
 @pytest.mark.parametrize("seed", [0, 2])
 def test_model_like_proposals_fly_without_turning_back_at_handoffs(mission, reversals, near_stops, jerk_energy, seed):
@@ -144,3 +150,22 @@ def test_model_like_proposals_fly_without_turning_back_at_handoffs(mission, reve
     # Every accepted handoff keeps the acceptance checks: continuity at t_h within 1e-9.
     handoffs = [m for _, m in recorder.on(PLAN) if m["why"] == "handoff"]
     assert len(handoffs) >= 10
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_a_turn_in_place_holds_where_the_vehicle_comes_to_rest_not_where_it_was(seed):
+    """The square's corners with model-like proposals: the forward leg before a corner often ends
+    still moving (the proposal's scale error), and the turn in place used to hold at the capture
+    pose, behind the vehicle: it flew back up to 0.46 m (seed 2) / 0.21 m (seed 3). It now holds
+    where the committed plan comes to rest (0.14 / 0.06 m: the proposals' own noise)."""
+    flight, summary, _ = fly("square", Imperfections.model_like(), seed)
+    assert summary["mission_completed"]
+    stage_index = np.array(flight.log.stage_indices)
+    p, v = flight.log.positions_ned()[:, :2], flight.log.velocities_ned()[:, :2]
+    turns = [k for k, stage in enumerate(flight.stages) if stage.maneuver == "rotate_in_place"]
+    assert len(turns) == 4
+    for k in turns:
+        inside = np.flatnonzero(stage_index == k)
+        direction = v[inside[0]] / max(np.linalg.norm(v[inside[0]]), 1e-9)  # moving when the turn began
+        along = (p[inside] - p[inside[0]]) @ direction
+        assert np.max(np.maximum.accumulate(along) - along) <= 0.2, (k, seed)

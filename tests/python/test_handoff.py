@@ -421,3 +421,72 @@ def test_ensembling_averages_with_the_committed_plan_and_ramps_out_at_its_expiry
     weight = np.where(t <= committed.expiry_s, 0.5 * np.clip((committed.expiry_s - t) / ENSEMBLE_RAMP_S, 0.0, 1.0), 0.0)
     np.testing.assert_allclose(out.p_w_bk, (1 - weight[:, None]) * lifted.p_w_bk + weight[:, None] * old, atol=1e-12)
     assert np.all(out.p_w_bk[t > committed.expiry_s] == lifted.p_w_bk[t > committed.expiry_s])
+
+
+def braking_then(t, v_after, t_brake=3.0, t_stop=4.5):
+    """North at 1 m/s, braking linearly from ``t_brake`` to rest at ``t_stop``, then the north
+    velocities ``v_after(t)`` (m/s) from there on."""
+    v_north = np.where(t < t_brake, 1.0, np.where(t < t_stop, (t_stop - t) / (t_stop - t_brake), v_after(t)))
+    return velocity_path(t, np.column_stack([v_north, np.zeros_like(t)]))
+
+
+def test_a_plan_that_chases_a_stop_point_a_little_behind_is_refused_not_one_far_behind():
+    """The committed plan brakes to rest; the new one turns back to a stop point a few decimetres
+    behind, as a model disagreeing about a corner or a pad does: refused as a needless reversal
+    (the committed plan already stops about there). A stop point 2 m behind is flown back to, a
+    committed plan that turns back as well makes the new one no worse, and one about to run out
+    is not kept at the price of a fallback."""
+    from diffwam_exec.handoff import needless_reversal
+
+    t = np.linspace(0.0, 10.0, 1001)
+    committed = braking_then(t, lambda t: 0.0 * t)
+    # From t_h = 3.5 s: through rest at 4.2 s to 0.5 m/s south, back to rest by 5.2 s.
+    a_little = velocity_path(t, np.column_stack([np.interp(t, [0.0, 3.0, 4.0, 4.5, 4.9, 5.2, 10.0],
+                                                           [1.0, 1.0, 1 / 3, -0.5, -0.5, 0.0, 0.0]), 0 * t]))
+    far = velocity_path(t, np.column_stack([np.interp(t, [0.0, 3.0, 4.0, 4.5, 6.5, 7.0, 10.0],
+                                                      [1.0, 1.0, 1 / 3, -1.0, -1.0, 0.0, 0.0]), 0 * t]))
+    config = HandoffConfig()
+    why = needless_reversal(committed, a_little, 3.5, config)
+    assert why.startswith("the plan turns back between ") and "(under 1.5 m), where the committed plan does not" in why
+    retreat = float(why.split(", ")[1].split(" m")[0])
+    p_north = a_little.evaluate_many(np.linspace(3.5, 6.0, 251))[:, 0]
+    assert retreat == pytest.approx(p_north.max() - p_north[-1], abs=0.01)  # about 0.36 m
+    assert needless_reversal(committed, far, 3.5, config) == ""            # 2.1 m back: a real target behind
+    assert needless_reversal(a_little, a_little, 3.5, config) == ""        # the committed plan turns back too
+    assert needless_reversal(committed, committed, 3.5, config) == ""      # no reversal at all
+    assert needless_reversal(committed, a_little, 3.5, HandoffConfig(reversal_retreat_m=0.3)) == ""
+    # The committed plan ends 1.5 s after t_h: refusing would leave no time for the next request.
+    assert needless_reversal(committed.sliced(0.0, 5.0), a_little, 3.5, config) == ""
+
+
+def test_the_planner_refuses_the_needless_reversal_and_the_peers_policies_fly_it():
+    """A whole handoff: the vehicle brakes from 1 m/s to rest; the proposal (captured at 2 s)
+    stops 0.3 m behind where the vehicle is at t_h, a model's disagreement about the stop. Ours
+    refuses it with its reason; replace-at-arrival takes it and turns back."""
+    from diffwam_exec.flight_quality import reversal_episodes
+    from diffwam_exec.handoff import REVERSAL
+
+    t = np.linspace(0.0, 10.0, 1001)
+    committed = braking_then(t, lambda t: 0.0 * t, t_brake=3.0, t_stop=5.0)
+    t_capture, t_h = 2.0, 3.4
+    start = committed.evaluate(t_capture)
+    stop_m = committed.evaluate(t_h)[0] - 0.3 - start[0]  # ahead of the capture pose
+    # Forward along the optical axis (camera z: north for the default forward camera), braking
+    # smoothly to rest at stop_m by 2.5 s.
+    u = np.clip(np.linspace(0.0, 5.0, 39) / 2.5, 0.0, 1.0)
+    poses = np.repeat(np.eye(4)[None], 39, axis=0)
+    poses[:, 2, 3] = stop_m * (3 * u**2 - 2 * u**3)
+    T_w_b = np.eye(4)
+    T_w_b[:3, 3] = start[:3]
+    lifted = lift_proposal(Proposal(poses), CameraExtrinsic(), Pose(T_w_b), t_capture)
+    assert np.allclose(lifted.p_w_bk[-1, :2], [start[0] + stop_m, 0.0], atol=1e-6)  # north, along the flight
+    estimate = StateEstimate(t_h - 0.05, committed.evaluate(t_h - 0.05)[:9], np.eye(9) * 1e-4)
+    model = TrackingModel.second_order()
+    ours = plan_handoff(committed, 3, 3, lifted, t_h, estimate, model, HandoffConfig())
+    assert not ours.accepted and ours.reason == REVERSAL and "where the committed plan does not" in ours.detail
+    replace = plan_handoff(committed, 3, 3, lifted, t_h, estimate, model, HandoffConfig(policy="replace"))
+    assert replace.accepted, replace.detail
+    times = np.arange(t_h - 1.0, t_h + 2.5, 0.02)
+    flown = np.concatenate([committed.evaluate_many(times[times < t_h]),
+                            replace.reference.evaluate_many(times[times >= t_h])])
+    assert reversal_episodes(times, flown[:, 3:6])  # what ours refused: it turns back

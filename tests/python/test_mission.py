@@ -398,3 +398,21 @@ def test_bad_missions_and_camera_poses_are_rejected():
         rewriter.rewrite(None, mission, [], np.full((4, 4), math.nan))
     with pytest.raises(InvalidArgumentError):
         rewriter.rewrite(None, "mission", [], np.eye(4))
+
+
+def test_a_turn_in_place_holds_every_pose_where_it_is_told_and_keeps_the_yaws():
+    from diffwam_exec import CameraExtrinsic, Pose, Proposal, lift_proposal
+    from diffwam_exec.mission import held_in_place
+
+    poses = maneuver_poses("rotate_in_place", {"direction": "right", "angle_rad": 1.0})
+    poses[:, 0, 3] += np.linspace(0.0, 0.4, 39)  # a model's drift during the turn
+    T_w_b = np.eye(4)
+    T_w_b[:3, 3] = [2.0, 1.0, -3.0]
+    lifted = lift_proposal(Proposal(poses), CameraExtrinsic(), Pose(T_w_b), 0.0)
+    turn = Stage("rotate_in_place", {"direction": "right", "angle_rad": 1.0})
+    at_capture = held_in_place(turn, lifted)
+    np.testing.assert_allclose(at_capture.p_w_bk, np.tile([2.0, 1.0, -3.0], (39, 1)), atol=1e-12)
+    at_rest = held_in_place(turn, lifted, [2.6, 1.1, -3.0])  # where the committed plan comes to rest
+    np.testing.assert_allclose(at_rest.p_w_bk, np.tile([2.6, 1.1, -3.0], (39, 1)), atol=1e-12)
+    np.testing.assert_array_equal(at_rest.yaw_ned_rad, lifted.yaw_ned_rad)
+    assert held_in_place(Stage("forward", {"distance_m": 5.0}), lifted, [2.6, 1.1, -3.0]) is lifted
