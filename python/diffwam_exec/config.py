@@ -11,6 +11,9 @@ in the key names. Example (all defaults except the mission)::
     telemetry_abort_s = 10.0       # lost this long: stop streaming, the autopilot's failsafe acts; exit 5
     request_offboard = true        # switch PX4 to OFFBOARD / ArduPilot to GUIDED once streaming
     arm = false                    # arm (MAV_CMD_COMPONENT_ARM_DISARM) after the mode switch
+    mode_switch_timeout_s = 60.0   # OFFBOARD/GUIDED refused "for now" (TEMPORARILY_REJECTED, IN_PROGRESS,
+                                   # ArduPilot's FAILED): asked again with backoff until then; then exit 6
+    arm_timeout_s = 60.0           # the same for arming and ArduPilot's take-off (pre-arm checks settling)
     takeoff_altitude_m = 0.0       # > 0: ArduPilot MAV_CMD_NAV_TAKEOFF to this height first
     land_at_end = true             # MAV_CMD_NAV_LAND once a mission ending in "land" completes
     land_handover_height_m = 0.5   # > 0: land proposals stop this high over the pad, where the executor
@@ -103,6 +106,8 @@ class LinkConfig:
     telemetry_abort_s: float = 10.0
     request_offboard: bool = True
     arm: bool = False
+    mode_switch_timeout_s: float = 60.0
+    arm_timeout_s: float = 60.0
     takeoff_altitude_m: float = 0.0
     land_at_end: bool = True
     land_handover_height_m: float = 0.5
@@ -178,6 +183,7 @@ class ExecutorConfig:
 
 MAX_LEAD_S = MAX_TRACKING_DELAY_S  # no lead beyond the longest delay a tracking model may have
 _POSITIVE = {"heartbeat_timeout_s", "estimate_timeout_s", "telemetry_loss_s", "telemetry_abort_s", "setpoint_hz",
+             "mode_switch_timeout_s", "arm_timeout_s",
              "telemetry_hz", "latency_p50_s", "latency_p95_s", "frame_s", "frame_silence_s"}
 _NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms", "land_handover_height_m",
                  "ardupilot_guid_timeout_s", "delay_s"}

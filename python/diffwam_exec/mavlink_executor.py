@@ -87,6 +87,9 @@ EXIT_ESTIMATE_LOST = 5      # telemetry lost beyond telemetry_abort_s: stream st
 EXIT_MODE_REFUSED = 6       # the autopilot refused OFFBOARD/GUIDED or arming
 EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsafe
 
+RETRY_FIRST_S = 0.5         # a command refused "for now" is asked again after this, then twice as long
+RETRY_MAX_S = 4.0           # ... up to this (s, clock time)
+
 
 @dataclass
 class FlightStats:
@@ -717,10 +720,10 @@ class MavlinkExecutor:
         kind = self.link.autopilot.kind
         try:
             if link_cfg.request_offboard and not (mode is not None and mode.is_offboard(kind)):
-                self._until_accepted(self.link.request_offboard)
+                self._until_accepted(self.link.request_offboard, link_cfg.mode_switch_timeout_s, "mode_switch_timeout_s")
                 self._say("mode: " + ("OFFBOARD" if kind == PX4 else "GUIDED") + " accepted")
             if link_cfg.arm and not (self.link.mode is not None and self.link.mode.armed):
-                self._until_accepted(self.link.arm)
+                self._until_accepted(self.link.arm, link_cfg.arm_timeout_s, "arm_timeout_s")
                 self._say("armed")
         except LinkError as error:
             if fatal:
@@ -735,10 +738,11 @@ class MavlinkExecutor:
             return EXIT_OK
         self._set_guid_timeout()
         try:
-            self._until_accepted(self.link.request_offboard)
+            link_cfg = self.config.link
+            self._until_accepted(self.link.request_offboard, link_cfg.mode_switch_timeout_s, "mode_switch_timeout_s")
             if not (self.link.mode is not None and self.link.mode.armed):
-                self._until_accepted(self.link.arm)
-            self._until_accepted(lambda: self.link.takeoff(altitude_m))
+                self._until_accepted(self.link.arm, link_cfg.arm_timeout_s, "arm_timeout_s")
+            self._until_accepted(lambda: self.link.takeoff(altitude_m), link_cfg.arm_timeout_s, "arm_timeout_s")
         except LinkError as error:
             self._say(f"error: {error}")
             return EXIT_MODE_REFUSED
@@ -777,23 +781,29 @@ class MavlinkExecutor:
         wall clock (which must be synchronised with the camera's)."""
         return self.clock.now_s() - (time.time() - t_unix_s) * getattr(self.clock, "speedup", 1.0)
 
-    def _until_accepted(self, command, patience_s: float = 60.0) -> None:
-        """``command()`` again every 2 s while the autopilot answers "try again later"
-        (TEMPORARILY_REJECTED, or ArduPilot's FAILED before its pre-arm checks pass), for up to
-        ``patience_s``; each new reason it gives is said once. A final refusal, or patience run
-        out, raises the last ``CommandRejectedError``."""
+    def _until_accepted(self, command, patience_s: float, option: str) -> None:
+        """``command()`` again while the autopilot answers "not now" (``may_pass_later``:
+        TEMPORARILY_REJECTED, IN_PROGRESS without a final result, ArduPilot's FAILED before its
+        pre-arm checks pass), after 0.5 s, then twice as long each time up to ``RETRY_MAX_S``,
+        for up to ``patience_s`` (the ``[link]`` ``option``); each new reason is said once. A
+        final refusal raises its ``CommandRejectedError``; patience run out, one saying so."""
         deadline = self.clock.now_s() + patience_s
         said = set()
+        wait_s = RETRY_FIRST_S
         while True:
             try:
                 return command()
             except CommandRejectedError as error:
-                if not error.may_pass_later or self.clock.now_s() >= deadline or self._stop.is_set():
+                if not error.may_pass_later or self._stop.is_set():
                     raise
+                if self.clock.now_s() + wait_s > deadline:
+                    raise CommandRejectedError(f"{error}, still after {patience_s:g} s ([link] {option})",
+                                               error.result, error.autopilot) from error
                 if str(error) not in said:
                     said.add(str(error))
-                    self._say(f"waiting: {error}; asking again every 2 s (for up to {patience_s:.0f} s)")
-                self._sleep(2.0)
+                    self._say(f"waiting: {error}; asking again (for up to {patience_s:g} s, [link] {option})")
+                self._sleep(wait_s)
+                wait_s = min(2.0 * wait_s, RETRY_MAX_S)
 
     def _landed_state(self, timeout_s: float) -> int:
         """The autopilot's landed state (EXTENDED_SYS_STATE), waiting up to ``timeout_s`` for the

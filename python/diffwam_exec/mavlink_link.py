@@ -161,15 +161,19 @@ class CommandRejectedError(LinkError):
     """A COMMAND_LONG was answered with a result other than ACCEPTED (``result``), or not
     answered (``result`` None)."""
 
-    def __init__(self, message: str, result: int | None = None) -> None:
+    def __init__(self, message: str, result: int | None = None, autopilot: str | None = None) -> None:
         super().__init__(message)
         self.result = result
+        self.autopilot = autopilot
 
     @property
     def may_pass_later(self) -> bool:
-        """TEMPORARILY_REJECTED ("try again later": PX4 before the stream is established), or
-        FAILED, which ArduPilot answers while its pre-arm checks (EKF, GPS) have not passed."""
-        return self.result in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_FAILED)
+        """TEMPORARILY_REJECTED ("try again later": PX4 before the stream is established, or
+        while its estimator settles), IN_PROGRESS still without its final result, or, from
+        ArduPilot only, FAILED, which it answers while its pre-arm checks (EKF, GPS) have not
+        passed. DENIED, UNSUPPORTED and PX4's FAILED are final."""
+        return (self.result in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_IN_PROGRESS)
+                or (self.result == mavlink.MAV_RESULT_FAILED and self.autopilot == ARDUPILOT))
 
 
 @dataclass(frozen=True)
@@ -534,9 +538,23 @@ class AutopilotLink:
             self._send(self.connection.mav.command_long_send, target.system_id, target.component_id, command,
                        confirmation, *p)
             result = self._await_answer(self._acks, command, t_sent, t_sent + timeout_s / (retries + 1))
+            if result == mavlink.MAV_RESULT_IN_PROGRESS:
+                return self._await_final(command, self.clock.now_s() + timeout_s)
             if result is not None:
                 return result
         raise CommandRejectedError(f"command {command} not acknowledged within {timeout_s} s")
+
+    def _await_final(self, command: int, deadline_s: float) -> int:
+        """The result that follows an IN_PROGRESS acknowledgement of ``command`` (accepted and
+        running: not a reason to send it again), waiting until ``deadline_s``; IN_PROGRESS if
+        nothing else came by then."""
+        with self._ack_event:
+            while True:
+                result = self._acks[command][0]
+                remaining = deadline_s - self.clock.now_s()
+                if result != mavlink.MAV_RESULT_IN_PROGRESS or remaining <= 0:
+                    return result
+                self._ack_event.wait(min(remaining, 0.05))
 
     def _await_answer(self, answers: dict, key, t_sent_s: float, deadline_s: float):
         """The value that the receive thread put in ``answers[key]`` (as (value, t)) after
@@ -556,7 +574,8 @@ class AutopilotLink:
         if result != mavlink.MAV_RESULT_ACCEPTED:
             name = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else str(result)
             reason = f" ({self.last_statustext})" if self.last_statustext else ""
-            raise CommandRejectedError(f"{what or command}: the autopilot answered {name}{reason}", result)
+            raise CommandRejectedError(f"{what or command}: the autopilot answered {name}{reason}", result,
+                                       self._target().kind)
 
     def set_message_interval(self, message_id: int, rate_hz: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL; returns the MAV_RESULT (ArduPilot denies ODOMETRY)."""

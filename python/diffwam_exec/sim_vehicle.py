@@ -119,6 +119,9 @@ __all__ = ["AUTOPILOTS", "CameraFrame", "CommandRecord", "Setpoint", "SetpointCo
 GRAVITY_M_S2 = 9.80665
 FORCE_ARM_DISARM_MAGIC = 21196
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces the transition (both autopilots)."""
+IN_PROGRESS_COMMANDS = frozenset({mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE,
+                                  mavlink.MAVLINK_MSG_ID_SET_MODE, mavlink.MAV_CMD_NAV_TAKEOFF})
+"""What ``VehicleConfig.ack_in_progress_s`` acknowledges IN_PROGRESS first."""
 
 # SET_POSITION_TARGET_LOCAL_NED.type_mask: "ignore" bits.
 MASK_X, MASK_Y, MASK_Z = 1, 2, 4
@@ -269,6 +272,13 @@ class VehicleConfig:
     preflight_disarm_s: float = math.inf
     """Disarm when armed on the ground this long without taking off (the autopilots use 10 s;
     off by default so that tests and demos can take their time)."""
+    ekf_settling_s: float = 0.0
+    """For this long after boot the estimator is settling: arming and the switch to
+    OFFBOARD/GUIDED are refused "for now" (PX4 TEMPORARILY_REJECTED, ArduPilot FAILED), with a
+    STATUSTEXT saying why, as the autopilots do until their EKF and GPS checks pass."""
+    ack_in_progress_s: float = 0.0
+    """> 0: arming, mode switches and take-off are first acknowledged MAV_RESULT_IN_PROGRESS and
+    their final result follows this long after (a command that takes time to complete)."""
     signing_key: Optional[bytes] = None
     """MAVLink 2 signing key (32 bytes): sign everything sent; None: no signing."""
     require_signing: bool = False
@@ -299,6 +309,10 @@ class VehicleConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise InvalidArgumentError(f"VehicleConfig.{name} must be finite and > 0, got {value!r}")
+        for name in ("ekf_settling_s", "ack_in_progress_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+                raise InvalidArgumentError(f"VehicleConfig.{name} must be finite and >= 0, got {value!r}")
         for name in ("auto_disarm_s", "preflight_disarm_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not math.isnan(value) and value >= 0.0):
@@ -708,6 +722,7 @@ class SimulatedVehicle:
         self._setpoint_log: deque = deque(maxlen=self.config.setpoint_log_size)
         self._frames: deque = deque(maxlen=self.config.frame_log_size)
         self._commands: list[CommandRecord] = []
+        self._due_acks: list[tuple[float, int, int, int, int]] = []  # (t due, command, result, to system, component)
         self._camera_seq = 0
         self._link_eof = False
         self._streams = self._make_streams()
@@ -923,8 +938,10 @@ class SimulatedVehicle:
                                        names.index(name))
 
     def _supervise(self, t: float) -> None:
-        """The autopilots' timers: offboard loss, guided timeout, take-off done, auto-disarm."""
+        """The autopilots' timers: offboard loss, guided timeout, take-off done, auto-disarm;
+        acknowledgements that are due."""
         cfg = self.config
+        self._send_due_acks(t)
         if self._persona.name == "px4":
             if self._mode == "OFFBOARD" and self._armed and t - self._last_setpoint_rx > self.parameter("COM_OF_LOSS_T"):
                 self._set_mode("POSCTL", t)
@@ -1030,11 +1047,21 @@ class SimulatedVehicle:
     def _mode_change_result(self, mode: Optional[str], t: float) -> int:
         if mode is None:
             return self._persona.unknown_mode
+        if mode in ("OFFBOARD", "GUIDED") and mode != self._mode and self._ekf_settling(t):
+            return self._persona.refused
         if mode == "OFFBOARD" and mode != self._mode and not self._setpoint_stream_ok(t):
             self._statustext(mavlink.MAV_SEVERITY_WARNING, "Offboard rejected: no setpoint stream")
             return self._persona.refused
         self._set_mode(mode, t)
         return mavlink.MAV_RESULT_ACCEPTED
+
+    def _ekf_settling(self, t: float) -> bool:
+        """Within ``ekf_settling_s`` of boot (said in a STATUSTEXT, as the autopilots say why)."""
+        if t - self._boot_s >= self.config.ekf_settling_s:
+            return False
+        self._statustext(mavlink.MAV_SEVERITY_WARNING, "PreArm: EKF not settled" if self._persona.name == "ardupilot"
+                         else "Preflight Fail: ekf2 not settled")
+        return True
 
     def _setpoint_stream_ok(self, t: float) -> bool:
         """PX4: valid setpoints have arrived faster than offboard_min_rate_hz for longer than
@@ -1118,7 +1145,21 @@ class SimulatedVehicle:
     def _answer(self, msg, command: int, params: tuple, now: float) -> None:
         result = self._command(command, params, now)
         self._commands.append(CommandRecord(now, command, tuple(params), result))
-        self.conn.mav.command_ack_send(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        self._acknowledge(command, result, msg.get_srcSystem(), msg.get_srcComponent(), now)
+
+    def _acknowledge(self, command: int, result: int, system: int, component: int, now: float) -> None:
+        """COMMAND_ACK now, or (``ack_in_progress_s``, for arming, mode switches and take-off)
+        IN_PROGRESS now and the result when it is due (``_send_due_acks``)."""
+        if self.config.ack_in_progress_s > 0.0 and command in IN_PROGRESS_COMMANDS:
+            self.conn.mav.command_ack_send(command, mavlink.MAV_RESULT_IN_PROGRESS, 0, 0, system, component)
+            self._due_acks.append((now + self.config.ack_in_progress_s, command, result, system, component))
+        else:
+            self.conn.mav.command_ack_send(command, result, 0, 0, system, component)
+
+    def _send_due_acks(self, t: float) -> None:
+        while self._due_acks and self._due_acks[0][0] <= t:
+            _, command, result, system, component = self._due_acks.pop(0)
+            self.conn.mav.command_ack_send(command, result, 0, 0, system, component)
 
     def _handle_set_mode(self, msg, now: float) -> None:
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -1127,7 +1168,7 @@ class SimulatedVehicle:
             result = self._mode_change_result(self._persona.mode_from_custom(msg.custom_mode), now)
         command = mavlink.MAVLINK_MSG_ID_SET_MODE if self._persona.name == "ardupilot" else mavlink.MAV_CMD_DO_SET_MODE
         self._commands.append(CommandRecord(now, command, (float(msg.base_mode), float(msg.custom_mode)), result))
-        self.conn.mav.command_ack_send(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        self._acknowledge(command, result, msg.get_srcSystem(), msg.get_srcComponent(), now)
 
     def _command(self, command: int, p: tuple, now: float) -> int:
         """The MAV_RESULT of one command (params p[0..6] = param1..param7)."""
@@ -1159,7 +1200,7 @@ class SimulatedVehicle:
                 return mavlink.MAV_RESULT_ACCEPTED
             if not forced:
                 kind = self._persona.kind(self._mode)
-                if kind == _LAND or not self._dyn.on_ground:
+                if kind == _LAND or not self._dyn.on_ground or self._ekf_settling(now):
                     return self._persona.refused
                 if self._mode == "OFFBOARD" and now - self._last_setpoint_rx > self.parameter("COM_OF_LOSS_T"):
                     return self._persona.refused
@@ -1472,6 +1513,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="ArduCopter GUID_TIMEOUT, s (default %(default)s)")
     parser.add_argument("--auto-disarm", type=float, default=defaults.auto_disarm_s,
                         help="disarm this long after touchdown, s (default %(default)s)")
+    parser.add_argument("--ekf-settling", type=float, default=defaults.ekf_settling_s, metavar="S",
+                        help="refuse arming and OFFBOARD/GUIDED 'for now' for S s after boot (default %(default)s)")
+    parser.add_argument("--ack-in-progress", type=float, default=defaults.ack_in_progress_s, metavar="S",
+                        help="acknowledge arming, mode switches and take-off IN_PROGRESS, the result S s later "
+                             "(default %(default)s: at once)")
     return parser
 
 
@@ -1504,6 +1550,7 @@ def main(argv: Optional[list[str]] = None) -> int:
             tilt=args.tilt, offboard_loss_timeout_s=args.offboard_loss_timeout,
             **_position_reset(args.position_reset), home_down_m=args.home_down,
             guided_timeout_s=args.guided_timeout, auto_disarm_s=args.auto_disarm,
+            ekf_settling_s=args.ekf_settling, ack_in_progress_s=args.ack_in_progress,
             signing_key=read_signing_key(args.signing_key) if args.signing_key else None,
             require_signing=args.require_signing)
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):

@@ -82,11 +82,13 @@ class UdpRelay:
         self.executor_side.close()
 
 
-def start_vehicle(autopilot: str, url: str, clock: MonotonicClock, *extra: str) -> subprocess.Popen:
+def start_vehicle(autopilot: str, url: str, clock: MonotonicClock, *extra: str, airborne: bool = True) -> subprocess.Popen:
+    """The simulated vehicle hovering 2 m up, armed (``airborne``), or disarmed on the ground."""
+    where = ["--start-ned", "0,0,-2", "--start-airborne", "--start-armed"] if airborne else ["--start-ned", "0,0,0"]
     return subprocess.Popen(
         [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", url, "--autopilot", autopilot,
-         "--speedup", repr(clock.speedup), "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2",
-         "--start-airborne", "--start-armed", "--start-mode", "posctl" if autopilot == "px4" else "loiter", *extra],
+         "--speedup", repr(clock.speedup), "--epoch", repr(clock.epoch_s), *where,
+         "--start-mode", "posctl" if autopilot == "px4" else "loiter", *extra],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
@@ -112,12 +114,12 @@ class Flight:
     """One executor flight against a simulated vehicle, through a relay."""
 
     def __init__(self, autopilot: str, cfg: ExecutorConfig, source=None, max_duration_s: float = 120.0,
-                 vehicle_args=(), **link_options):
+                 vehicle_args=(), airborne: bool = True, **link_options):
         self.clock = MonotonicClock(SPEEDUP)
         port = free_port()
         self.relay = UdpRelay(port)
         self.vehicle = start_vehicle(autopilot, f"udpout:127.0.0.1:{self.relay.vehicle_port}", self.clock,
-                                     *vehicle_args)
+                                     *vehicle_args, airborne=airborne)
         self.link = AutopilotLink(f"udpin:127.0.0.1:{port}", self.clock, **link_options)
         self.recorder = MemoryRecorder()
         self.lines: list[str] = []

@@ -21,6 +21,8 @@ telemetry_loss_s = 0.3
 telemetry_abort_s = 6.0
 request_offboard = false
 arm = true
+mode_switch_timeout_s = 20.0
+arm_timeout_s = 90
 takeoff_altitude_m = 2.5
 land_at_end = false
 
@@ -77,6 +79,7 @@ def test_every_key_is_read():
     config = parse_config(FULL)
     assert config.link.heartbeat_timeout_s == 4.0 and config.link.arm and not config.link.request_offboard
     assert config.link.takeoff_altitude_m == 2.5 and not config.link.land_at_end
+    assert (config.link.mode_switch_timeout_s, config.link.arm_timeout_s) == (20.0, 90.0)
     assert config.rates.setpoint_hz == 100.0 and isinstance(config.rates.setpoint_hz, float)
     assert config.rates.progress_s == 0.0 and config.rates.warm_up_ms == 0.25
     assert config.limits.max_velocity_m_s == (2.0, 2.0, 1.0) and config.limits.max_yaw_rate_rad_s == 0.5
@@ -116,6 +119,8 @@ def test_the_tracking_model_follows_the_autopilot():
     ("[link]\nheartbeat_timeout_s = -1.0\n", "heartbeat_timeout_s"),
     ("[link]\nheartbeat_timeout_s = \"soon\"\n", "heartbeat_timeout_s"),
     ("[link]\narm = 1\n", "arm"),
+    ("[link]\nmode_switch_timeout_s = 0\n", "mode_switch_timeout_s"),
+    ("[link]\narm_timeout_s = -5\n", "arm_timeout_s"),
     ("[link]\ntelemetry_loss_s = 2.0\ntelemetry_abort_s = 1.0\n", "telemetry_abort_s"),
     ("[rates]\nsetpoint_hz = 0\n", "setpoint_hz"),
     ("[rates]\nsetpoint_hz = nan\n", "setpoint_hz"),

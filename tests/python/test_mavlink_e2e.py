@@ -19,7 +19,7 @@ import pytest
 from diffwam_exec.clock import MonotonicClock
 from diffwam_exec.config import RatesConfig
 from diffwam_exec.handoff import BELOW_FLOOR
-from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
+from diffwam_exec.mavlink_executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
 from diffwam_exec.mavlink_link import AutopilotLink
 from diffwam_exec.mission import ScriptedStageSource
 from diffwam_exec.recorder import ESTIMATE, FALLBACK, LAUNCH, LINK, PLAN, REQUEST, SETPOINT, STAGE
@@ -309,3 +309,57 @@ def test_a_vehicle_that_tilts_as_it_accelerates_still_flies_level():
     tilts = [m["T_w_c"] for _, m in flight.recorder.on(LAUNCH)]
     down_c = [abs(np.asarray(T)[2, 1]) for T in tilts]  # the camera's y axis against world down
     assert min(down_c) < math.cos(math.radians(3.0))  # the captures really were tilted
+
+
+def test_a_mode_switch_refused_for_now_is_asked_again_until_the_autopilot_accepts():
+    """The vehicle's EKF settles for 6 s after boot (``--ekf-settling``): PX4 answers the switch to
+    OFFBOARD TEMPORARILY_REJECTED meanwhile. The executor says so once, asks again with backoff,
+    and flies the mission once it is accepted (issue 19: this used to end the flight, exit 6)."""
+    flight = Flight("px4", config(), vehicle_args=("--ekf-settling", "6"))
+    code = flight.run()
+    assert code == EXIT_OK, flight.output()
+    assert flight.output().count("waiting: switch to OFFBOARD: the autopilot answered MAV_RESULT_TEMPORARILY_REJECTED "
+                                 "(Preflight Fail: ekf2 not settled); asking again (for up to 60 s, "
+                                 "[link] mode_switch_timeout_s)") == 1, flight.output()
+    assert "mode: OFFBOARD accepted" in flight.output()
+    assert flight.executor.summary["stages_completed"] == [0, 1]
+
+
+def test_a_refusal_that_outlasts_its_timeout_ends_the_flight_naming_the_option():
+    flight = Flight("px4", config(mode_switch_timeout_s=3.0), vehicle_args=("--ekf-settling", "60"),
+                    max_duration_s=30.0)
+    code = flight.run()
+    assert code == EXIT_MODE_REFUSED, flight.output()
+    assert ("error: switch to OFFBOARD: the autopilot answered MAV_RESULT_TEMPORARILY_REJECTED (Preflight Fail: "
+            "ekf2 not settled), still after 3 s ([link] mode_switch_timeout_s)") in flight.output()
+
+
+def test_arducopter_on_the_ground_waits_for_its_prearm_checks_and_acknowledgements_in_progress():
+    """ArduCopter on the ground, its EKF settling for 5 s (GUIDED and arming answered FAILED, which
+    ArduPilot means as "not yet"), every mode switch, arming and take-off acknowledged IN_PROGRESS
+    first and ACCEPTED 0.5 s later: the executor waits for the final result (never sends a command
+    again for an IN_PROGRESS), arms, takes off and flies the mission."""
+    cfg = config()
+    cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, arm=True, takeoff_altitude_m=2.0))
+    flight = Flight("ardupilot", cfg, airborne=False, vehicle_args=("--ekf-settling", "5", "--ack-in-progress", "0.5"))
+    code = flight.run()
+    assert code == EXIT_OK, flight.output()
+    assert "waiting: switch to GUIDED: the autopilot answered MAV_RESULT_FAILED (PreArm: EKF not settled)" in flight.output()
+    assert "IN_PROGRESS" not in flight.output()
+    assert "taking off to 2.0 m" in flight.output()
+    assert flight.executor.summary["stages_completed"] == [0, 1]
+
+
+def test_what_may_pass_later_depends_on_the_result_and_the_autopilot():
+    from pymavlink.dialects.v20 import common as mav
+
+    from diffwam_exec.mavlink_link import ARDUPILOT, PX4, CommandRejectedError
+
+    def later(result, autopilot):
+        return CommandRejectedError("x", result, autopilot).may_pass_later
+
+    for autopilot in (PX4, ARDUPILOT):
+        assert later(mav.MAV_RESULT_TEMPORARILY_REJECTED, autopilot) and later(mav.MAV_RESULT_IN_PROGRESS, autopilot)
+        assert not later(mav.MAV_RESULT_DENIED, autopilot) and not later(mav.MAV_RESULT_UNSUPPORTED, autopilot)
+        assert not later(None, autopilot)  # no answer at all
+    assert later(mav.MAV_RESULT_FAILED, ARDUPILOT) and not later(mav.MAV_RESULT_FAILED, PX4)

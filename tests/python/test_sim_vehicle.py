@@ -816,3 +816,41 @@ def test_attitude_is_level_by_default_and_tilts_on_request():
     assert math.asin(2.0 * (w * y - z * x)) == pytest.approx(-math.atan2(1.0, 9.80665), abs=1e-9)
     assert math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)) == pytest.approx(math.pi / 2)
     assert w * w + x * x + y * y + z * z == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("autopilot", PERSONAS)
+def test_while_the_ekf_settles_arming_and_the_setpoint_mode_are_refused_for_now(sim, autopilot):
+    """``ekf_settling_s``: as the autopilots do until their estimator and GPS checks pass, for
+    that long after boot arming and OFFBOARD/GUIDED are refused with the "not now" result, and a
+    STATUSTEXT says why; afterwards the same commands pass."""
+    vehicle, gcs, clock = sim(autopilot, ekf_settling_s=3.0)
+    with gcs.send_lock:
+        gcs.conn.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    text = gcs.recv("STATUSTEXT", 3.0, lambda m: "settled" in m.text)  # the reason, then the answer
+    assert text is not None and ("PreArm: EKF" if autopilot == "ardupilot" else "ekf2") in text.text
+    ack = gcs.recv("COMMAND_ACK", 3.0, lambda m: m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert ack is not None and ack.result == REFUSED[autopilot]
+    if autopilot == "ardupilot":
+        guided = (mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+        assert gcs.command(*guided) == REFUSED[autopilot]
+    assert not vehicle.armed
+    wait_clock(clock, 3.2)
+    assert gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED and vehicle.armed
+
+
+def test_commands_acknowledged_in_progress_get_their_result_later(sim):
+    """``ack_in_progress_s``: arming is acknowledged IN_PROGRESS at once and ACCEPTED that long
+    after; a command outside the set (SET_MESSAGE_INTERVAL) is answered at once."""
+    vehicle, gcs, clock = sim("ardupilot", ack_in_progress_s=1.0)
+    gcs.drain()
+    t_sent = clock.now_s()
+    with gcs.send_lock:
+        gcs.conn.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    acks = []
+    while len(acks) < 2 and clock.now_s() < t_sent + 4.0:
+        ack = gcs.recv("COMMAND_ACK", 3.0, lambda m: m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM)
+        if ack is not None:
+            acks.append((clock.now_s() - t_sent, ack.result))
+    assert [result for _, result in acks] == [mav.MAV_RESULT_IN_PROGRESS, mav.MAV_RESULT_ACCEPTED]
+    assert acks[0][0] < 0.5 and 0.9 <= acks[1][0] < 2.0
+    assert gcs.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 1e5) == mav.MAV_RESULT_ACCEPTED
