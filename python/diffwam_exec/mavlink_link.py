@@ -458,7 +458,7 @@ class AutopilotLink:
         mav = self.connection.mav
         time_boot_ms = self._boot_ms(t_s)
         with self._send_lock:  # the sequence number is shared with pymavlink's own sends
-            adjustment = (self.setpoint_lead_s, self.setpoint_offset_ned)
+            adjustment = self._adjustment()
             if prepared is not None and prepared.matches(reference, t_s, time_boot_ms, mav.seq, target, adjustment):
                 frame = prepared.frame
             else:  # not prepared, another send took its sequence number, the time mapping or an offset moved
@@ -480,6 +480,10 @@ class AutopilotLink:
         if self.setpoint_offset_ned is not None:
             sent[0:3] += self.setpoint_offset_ned
         return sent
+
+    def _adjustment(self) -> tuple:
+        """What ``sent_sample`` adds now (lead, offset): a prepared frame is valid while it holds."""
+        return (self.setpoint_lead_s, self.setpoint_offset_ned)
 
     def _tick_frame(self, reference: Reference, t_s: float, time_boot_ms: int, seq: int, target) -> bytes:
         """The core-made frame of the tick at ``t_s``, the reference's sample left in the
@@ -517,7 +521,7 @@ class AutopilotLink:
             return
         seq = self.connection.mav.seq
         time_boot_ms = self._boot_ms(t_s)
-        adjustment = (self.setpoint_lead_s, self.setpoint_offset_ned)
+        adjustment = self._adjustment()
         frame = self._tick_frame(reference, t_s, time_boot_ms, seq, target)
         self._prepared = PreparedSetpoint(reference, t_s, time_boot_ms, seq, target, adjustment, frame)
         if self._warmer is not None:

@@ -383,12 +383,13 @@ class Scheduler:
         self.recorder.write(REQUEST, now_s, asdict(record))
         return []
 
-    def _commit_brake_and_hold(self, now_s: float, state: MotionState | None = None):
-        """Commits a brake-and-hold from ``state`` (default: the committed reference at now)."""
+    def _commit_brake_and_hold(self, now_s: float, state: MotionState | None = None, why: str = "fallback"):
+        """Commits a brake-and-hold from ``state`` (default: the committed reference at now), as
+        the plan ``why``."""
         if state is None:
             state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
         fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
-        self._commit(now_s, fallback.reference, "fallback", None)
+        self._commit(now_s, fallback.reference, why, None)
         return fallback
 
     def _enter_fallback(self, now_s: float, reason: str, state: MotionState | None = None) -> FallbackEntered:
@@ -403,9 +404,7 @@ class Scheduler:
     def _hold_at_end(self, now_s: float) -> HeldAtEnd:
         """The mission is complete and the committed plan runs out: brake and hold, committed as
         the plan "end_hold" (extended the same way when it runs out in turn)."""
-        state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
-        hold = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
-        self._commit(now_s, hold.reference, "end_hold", None)
+        self._commit_brake_and_hold(now_s, why="end_hold")
         return HeldAtEnd(self.committed_plan_id, self.committed, now_s)
 
     def _extend_hold(self, now_s: float) -> FallbackEntered:
