@@ -247,6 +247,13 @@ class _AngleTracker:
         if stage.maneuver in _ORBIT_KINDS:
             self.centre = stage.target_w
             self.radius_m = stage.params.get("radius_m")
+            # The circle every proposal of the stage is asked to keep (``remaining``): the stage's
+            # radius_m, else fixed in ``step`` once the vehicle has joined a circle. Each proposal
+            # taking its own capture distance made them disagree by up to 1 m on PX4 SIH, and the
+            # speed swing 0.4-1.7 m/s to meet each one's timing.
+            self.circle_radius_m = self.radius_m
+            self._swept_rad = 0.0  # bearing swept so far (rad), and the distance integrated over it
+            self._swept_distance_m_rad = 0.0
             # "left" is clockwise from above: the bearing atan2(east, north) increases.
             self.sign = -_sign(stage.params["direction"])
             self.unit_rad = 2.0 * math.pi if stage.maneuver == "orbit" else math.pi
@@ -275,13 +282,19 @@ class _AngleTracker:
             change = _wrap(angle - self.previous)
             if abs(change) <= self.config.max_angle_step_rad:
                 self.net_rad += self.sign * change
+                if self.centre is not None and self.circle_radius_m is None:
+                    self._swept_rad += abs(change)
+                    self._swept_distance_m_rad += abs(change) * math.hypot(p[0] - self.centre[0], p[1] - self.centre[1])
+                    if self.net_rad >= ORBIT_JOIN_RAD and self._swept_rad > 0.0:
+                        self.circle_radius_m = self._swept_distance_m_rad / self._swept_rad
         self.previous = angle
         return math.floor((self.net_rad + self.config.angle_tolerance_rad) / self.unit_rad)
 
     def remaining(self, repetitions: int, _p: np.ndarray) -> dict[str, float]:
-        """What is left of a rotation in place, for the next proposal: ``angle_rad``."""
+        """What is left of a rotation in place, for the next proposal: ``angle_rad``; for an
+        orbit, the circle to keep: ``radius_m``."""
         if self.centre is not None:
-            return {}
+            return {} if self.circle_radius_m is None else {"radius_m": float(self.circle_radius_m)}
         return {"angle_rad": max(_MIN_REMAINING, repetitions * self.unit_rad - self.net_rad)}
 
 
@@ -314,6 +327,13 @@ class _DistanceTracker:
             return int(-self.axis[2] * (-p[2] - self.altitude_m) >= -self.tolerance_m)
         return math.floor((float((p - self.start) @ self.axis) + self.tolerance_m) / self.unit_m)
 
+
+ORBIT_JOIN_RAD = 1.0
+"""An orbit stage without ``radius_m`` keeps, once the vehicle has swept this much bearing about
+the target (57 degrees), the mean distance over that arc: the circle it joined, whereas the
+distance at any one moment of the entry is not (on the demo it joins from a pass moving away
+from the tree: 1.8 m at the stage's start, 2.9 m a second later, 2.0 m two seconds after that).
+Until then each proposal circles at its own capture distance."""
 
 _MIN_REMAINING = 0.01
 """The least distance (m) or angle (rad) a proposal is asked for (the maneuvers want > 0)."""
@@ -556,7 +576,9 @@ class RuleBasedRewriter:
     ``target_c`` (capture camera frame RDF, metres), ``repetitions_remaining`` added, and the
     mission id and stage index attached. Target identity, side, altitude and direction are copied
     unchanged; ``distance_m`` and a rotation's ``angle_rad`` become what is left of the stage
-    (``MissionManager.remaining``). The image and history are not needed by the rules.
+    (``MissionManager.remaining``), and an orbit gets the circle to keep, ``radius_m``: the
+    stage's, else the circle the vehicle joined (``ORBIT_JOIN_RAD``). The
+    image and history are not needed by the rules.
 
     ``land_handover_height_m`` > 0: a ``land`` stage's proposals aim that far above the pad, not
     at it: the autopilot does the touchdown (the MAVLink executor hands over with
@@ -594,13 +616,10 @@ class RuleBasedRewriter:
 
 def scripted_condition(condition: Condition) -> Condition:
     """``condition`` with only the parameters ``sources.ScriptedSource`` accepts for its
-    maneuver (it rejects the rest); an orbit's ``radius_m`` goes when ``target_c`` is there,
-    since a scripted orbit takes one of the two and its radius is the current distance."""
+    maneuver (it rejects the rest)."""
     if condition.maneuver not in MANEUVERS:
         raise InvalidArgumentError(f"unknown maneuver {condition.maneuver!r}; known: {sorted(MANEUVERS)}")
     accepted = set(MANEUVERS[condition.maneuver].parameters) | {DOWN_C, CLIMB_M}
-    if condition.maneuver in _ORBIT_KINDS and "target_c" in condition.params:
-        accepted.discard("radius_m")
     params = {key: value for key, value in condition.params.items() if key in accepted}
     return Condition(condition.maneuver, params, condition.mission_id, condition.stage_index)
 

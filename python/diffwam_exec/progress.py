@@ -14,6 +14,15 @@ length; otherwise it is *hovering* and adds ``hover_progress_speed_m_s`` x its d
 with a 1 s hover is covered by 1 s of hover and not instantly). There is no separate turning term:
 turning in place is hovering, so it advances progress with time and is checked by comparing yaw.
 
+Common start: proposal sample 0 is the capture pose, the vehicle's *estimate* at t_n, while the
+executed motion starts at the committed *reference* at t_n. Their difference is the tracking error
+at capture (0.3-0.5 m on PX4 SIH, whose estimate strays from its setpoints), known exactly and no
+error of the model's, so the proposal is translated by it before the comparison: what is compared
+is the motion from a common start. Without it, that tracking error alone used up the position
+tolerance at sample 0 and nothing was covered: the connections tried began at the proposal's
+start, up to 1.4 m behind the vehicle (seen on PX4 SIH's orbit, where only a p+v-only join was left). The connection itself still joins the proposal where it
+lies (the handoff's transition absorbs the offset).
+
 Alignment: proposal sample k (progress P_k) is compared with the executed path at the same
 progress P_k (linear interpolation over progress). Sample k matches when
   * the positions differ by at most ``position_tolerance_m``;
@@ -88,10 +97,9 @@ class ProgressConfig:
     """Tolerances of the progress alignment; SI units.
 
     ``position_tolerance_m`` (0.5 m): largest distance between the executed and the proposed
-    position at equal progress. It has to absorb the tracking error between the estimated capture
-    pose (proposal index 0) and the committed reference at t_n plus the error of a learned
-    proposal; half the 1 m indoor endpoint-success radius keeps a covered prefix well inside what
-    counts as reaching a target.
+    position at equal progress, both from a common start (the tracking error at capture is
+    removed first, module doc): the error of a learned proposal; half the 1 m indoor
+    endpoint-success radius keeps a covered prefix well inside what counts as reaching a target.
     ``heading_tolerance_rad`` (0.35 rad, 20 deg): largest difference in direction of motion
     (moving) or yaw (hovering, and at the capture pose). Loose enough for the direction jitter of
     predicted samples 0.13 s apart, tight enough that a turn not taken is caught within a sample
@@ -172,6 +180,8 @@ class ProgressAlignment:
     ``proposal_progress`` (n,) read-only (m): progress of each proposal sample, 0 at index 0.
     ``reason``: one of the codes in the module docstring. ``diverged_index``: the first sample that
     did not match when reason is ``"diverged_at_k"``, else None. ``detail``: human-readable cause.
+    ``capture_offset_m``: distance from the committed reference at t_n to the capture pose (the
+    tracking error at capture), removed from the proposal before the comparison (module doc).
     """
 
     covered_index: int
@@ -182,6 +192,7 @@ class ProgressAlignment:
     detail: str = ""
     projected_progress: float | None = None
     projection_distance_m: float | None = None
+    capture_offset_m: float = 0.0
 
 
 def _check_path(name: str, t_s, p_ned, yaw_rad) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -254,13 +265,21 @@ def covered_prefix(
             f"proposal_t_s[0] = {prop_t[0]}"
         )
 
+    # Sample 0 is the capture pose, the vehicle's estimate at t_n; the executed motion starts at
+    # the committed reference there. Their difference is the tracking error at capture, known
+    # exactly and no error of the model's: both paths are compared from a common start.
+    capture_offset = prop_p[0] - exec_p[0]
+    prop_p = prop_p - capture_offset
     exec_s, exec_moving, exec_dir = _progress(exec_t, exec_p, config)
     prop_s, prop_moving, prop_dir = _progress(prop_t, prop_p, config)
     prop_s.setflags(write=False)
     executed_progress = float(exec_s[-1])
 
+    capture_offset_m = float(np.linalg.norm(capture_offset))
+
     def result(covered: int, reason: str, diverged: int | None = None, detail: str = "") -> ProgressAlignment:
-        return ProgressAlignment(covered, executed_progress, prop_s, reason, diverged, detail)
+        return ProgressAlignment(covered, executed_progress, prop_s, reason, diverged, detail,
+                                 capture_offset_m=capture_offset_m)
 
     if not allow_skip:
         return result(0, "skip_not_allowed", detail="task context does not allow skipping")
@@ -275,11 +294,11 @@ def covered_prefix(
             detail = (f"the vehicle projects onto the proposal at progress {sigma:.3f} m, {distance:.3f} m away; "
                       f"the prefix match: {prefix[3] or prefix[1]}")
             return ProgressAlignment(projected, executed_progress, prop_s, "projected", prefix[2], detail, sigma,
-                                     distance)
+                                     distance, capture_offset_m)
     covered, reason, diverged, detail = prefix
     return ProgressAlignment(covered, executed_progress, prop_s, reason, diverged, detail,
                              None if projection is None else projection[0],
-                             None if projection is None else projection[1])
+                             None if projection is None else projection[1], capture_offset_m)
 
 
 def _prefix_match(exec_s, exec_p, exec_yaw, exec_moving, exec_dir, prop_s, prop_p, prop_yaw, prop_moving, prop_dir,

@@ -454,39 +454,64 @@ def _forward_turn(p: _Params, delta_s: np.ndarray, _target_c: np.ndarray | None)
     return _poses(positions, psi)
 
 
+ORBIT_RADIUS_SETTLE_S = 2.0
+"""An orbit given ``radius_m`` as well as ``target_c`` starts where the camera is and reaches that
+radius over this long (smootherstep), then keeps it: consecutive proposals of one stage agree on
+the circle even when the vehicle is off it (a real autopilot's tracking error, a transition)."""
+
+
 def _orbit_centre(p: _Params, target_c: np.ndarray) -> np.ndarray:
-    """The orbit centre: ``target_c`` projected on the camera's horizontal plane (y = 0). The
-    radius is the current horizontal distance to it, since an orbit starts where the camera is."""
+    """The orbit centre: ``target_c`` projected on the camera's horizontal plane (y = 0)."""
     centre = np.array([target_c[0], 0.0, target_c[2]])
     if np.hypot(centre[0], centre[2]) == 0.0:
         raise InvalidArgumentError(f"{p.maneuver}: target_c {target_c} is straight above or below the camera")
     return centre
 
 
-def _rotate_about(centre: np.ndarray, psi: np.ndarray) -> np.ndarray:
-    """Poses of the capture camera turned by psi about the vertical line through ``centre``: the
-    target keeps its bearing in the image, so a centred target stays centred."""
+def _orbit_radius(p: _Params, delta_s: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """The orbit's radius (m) at each offset: from the current horizontal distance to
+    ``radius_m`` (when given, with ``target_c``) over ``ORBIT_RADIUS_SETTLE_S``, else the current
+    distance throughout (an orbit starts where the camera is)."""
+    current = float(np.hypot(centre[0], centre[2]))
+    wanted = p.positive("radius_m") if p.has("radius_m") else current
+    return wanted + (current - wanted) * (1.0 - _smootherstep(delta_s / ORBIT_RADIUS_SETTLE_S))
+
+
+def _rotate_about(centre: np.ndarray, psi: np.ndarray, radius_m: np.ndarray) -> np.ndarray:
+    """Poses of the capture camera turned by psi about the vertical line through ``centre``, at
+    ``radius_m`` from it: the target keeps its bearing in the image, so a centred target stays
+    centred."""
     R = _rot_y(psi)
-    positions = centre + np.einsum("nij,j->ni", R, -centre)
+    scale = radius_m / float(np.hypot(centre[0], centre[2]))
+    positions = centre + scale[:, None] * np.einsum("nij,j->ni", R, -centre)
     return _poses(positions, psi)
 
 
 def _orbit(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarray:
-    """Circle the target at the current horizontal distance and height. ``direction`` is where
-    the vehicle starts moving in the image; with the camera facing the target, "left" is
-    clockwise seen from above and turns the heading right (psi > 0)."""
+    """Circle the target at its height, at ``radius_m`` (reached over ``ORBIT_RADIUS_SETTLE_S``)
+    or at the current horizontal distance. ``direction`` is where the vehicle starts moving in
+    the image; with the camera facing the target, "left" is clockwise seen from above and turns
+    the heading right (psi > 0). ``speed_m_s`` is along the circle, whatever its radius."""
     centre = _orbit_centre(p, target_c)
-    radius = float(np.hypot(centre[0], centre[2]))
+    radius = _orbit_radius(p, delta_s, centre)
     if p.has("angular_speed_rad_s") and p.has("speed_m_s"):
         raise InvalidArgumentError(f"{p.maneuver}: give angular_speed_rad_s or speed_m_s, not both")
-    rate = p.positive("angular_speed_rad_s") if p.has("angular_speed_rad_s") else p.positive("speed_m_s", 1.0) / radius
-    return _rotate_about(centre, -p.side("direction") * rate * delta_s)
+    if p.has("angular_speed_rad_s"):
+        angle = p.positive("angular_speed_rad_s") * delta_s
+    else:  # the bearing's rate is speed / radius: integrated on a fine grid while the radius settles
+        fine = np.linspace(0.0, float(delta_s[-1]), 2001)
+        rate = p.positive("speed_m_s", 1.0) / _orbit_radius(p, fine, centre)
+        swept = np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(fine))))
+        angle = np.interp(delta_s, fine, swept)
+    return _rotate_about(centre, -p.side("direction") * angle, radius)
 
 
 def _half_orbit(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarray:
-    """Half a circle around the target over the whole horizon, ending diametrically opposite."""
+    """Half a circle around the target over the whole horizon, ending diametrically opposite, at
+    ``radius_m`` as ``orbit`` has it."""
     centre = _orbit_centre(p, target_c)
-    return _rotate_about(centre, -p.side("direction") * math.pi * delta_s / delta_s[-1])
+    return _rotate_about(centre, -p.side("direction") * math.pi * delta_s / delta_s[-1],
+                         _orbit_radius(p, delta_s, centre))
 
 
 # Peak of sin(2 pi u) sin(pi u) on [0, 1] is 4 / (3 sqrt 3): dividing by it makes amplitude_m the peak.
@@ -603,8 +628,8 @@ def _land(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarray:
     return _poses(positions, np.zeros_like(delta_s))
 
 
-# Whether a maneuver has a target: target_c required; an orbit's target_c, or radius_m meaning a
-# target that far straight ahead; no target.
+# Whether a maneuver has a target: target_c required; an orbit's target_c (with or without the
+# radius_m to circle it at), or radius_m alone meaning a target that far straight ahead; no target.
 _TARGET_REQUIRED, _TARGET_ORBIT, _TARGET_NONE = "required", "orbit", "none"
 
 
@@ -616,7 +641,7 @@ class _ManeuverSpec:
 
 
 _LINEAR_PARAMS = frozenset({"speed_m_s", "distance_m", "decel_m_s2"})
-_ORBIT_PARAMS = frozenset({"direction", "target_c", "radius_m"})  # target_c or radius_m
+_ORBIT_PARAMS = frozenset({"direction", "target_c", "radius_m"})  # target_c, radius_m or both
 
 MANEUVERS: Mapping[str, _ManeuverSpec] = MappingProxyType({
     "forward": _ManeuverSpec(_linear((0.0, 0.0, 1.0), 1.0), _LINEAR_PARAMS, _TARGET_NONE),
@@ -651,9 +676,9 @@ def nominal_target_c(condition: Condition) -> np.ndarray | None:
     if spec.target == _TARGET_NONE:
         return None
     if spec.target == _TARGET_ORBIT:
-        if p.has("target_c") == p.has("radius_m"):
-            raise InvalidArgumentError(f"{condition.maneuver}: give exactly one of target_c and radius_m")
-        if p.has("radius_m"):
+        if not (p.has("target_c") or p.has("radius_m")):
+            raise InvalidArgumentError(f"{condition.maneuver}: give target_c, radius_m or both")
+        if not p.has("target_c"):
             return np.array([0.0, 0.0, p.positive("radius_m")])
     return p.vector("target_c")
 

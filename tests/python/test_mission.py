@@ -308,6 +308,36 @@ def test_rewriter_keeps_target_side_and_remaining_repetitions():
     assert condition.params["clearance_m"] == 2.0 and condition.params[REPETITIONS_REMAINING] == 1.0
 
 
+def test_an_orbit_keeps_the_circle_the_vehicle_joined_and_the_scripted_orbit_is_asked_for_it():
+    # Joining from 2 m out: the distance grows to 3 m over the first 0.8 rad of bearing, then
+    # stays. Until 1 rad is swept each proposal circles at its own capture distance (no
+    # radius_m); from then on every one is asked for the mean distance over that first radian.
+    mission = MissionManager([orbit_stage(1, "left")])
+    bearing = math.pi + np.linspace(0.0, 2.0, 201)  # "left" = clockwise from above: bearing grows
+    distance = np.minimum(2.0 + (bearing - math.pi) / 0.8, 3.0)
+    points = np.column_stack([TREE_W[0] + distance * np.cos(bearing), TREE_W[1] + distance * np.sin(bearing),
+                              np.full(bearing.size, TREE_W[2])])
+    rewriter = RuleBasedRewriter()
+    T = np.eye(4)
+    T[:3, :3] = R_W_C_NORTH
+    feed(mission, points[:90])  # 0.89 rad swept
+    assert "radius_m" not in rewriter.rewrite(None, mission, [], T).params
+    feed(mission, points[90:], t0_s=9.0)
+    joined = bearing <= math.pi + 1.0 + 1e-9
+    steps = np.diff(bearing[joined])
+    expected = float(np.sum(steps * distance[joined][1:]) / np.sum(steps))  # mean over the arc, by hand
+    condition = rewriter.rewrite(None, mission, [], T)
+    assert condition.params["radius_m"] == pytest.approx(expected, abs=0.011)  # one 0.01 rad sample
+    assert expected == pytest.approx(2.6, abs=0.01)  # 0.8 rad at 2.5 m on average, 0.2 rad at 3 m
+    reduced = scripted_condition(condition)
+    assert reduced.params["radius_m"] == condition.params["radius_m"] and "target_c" in reduced.params
+    assert ScriptedSource().request(None, 0.0, reduced).status == "ok"
+    # A stage's own radius_m is the circle from the start.
+    mission = MissionManager([Stage("orbit", {"target_w": TREE_W, "direction": "left", "radius_m": 2.5})])
+    feed(mission, points[:10])
+    assert rewriter.rewrite(None, mission, [], T).params["radius_m"] == 2.5
+
+
 def test_rewriter_target_in_a_north_facing_camera_by_hand():
     mission = MissionManager([Stage("approach", {"target_w": (10.0, 2.0, 1.0), "target_id": "rock"})])
     T = np.eye(4)

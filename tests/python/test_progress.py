@@ -106,17 +106,35 @@ def test_vehicle_that_went_another_way_covers_nothing(direction):
     assert "direction of motion" in out.detail
 
 
-def test_executed_start_away_from_the_capture_pose_establishes_no_progress():
-    # Parallel, 1 m to the east: further than a model's error after 2 m (0.5 + 0.2 x 2 = 0.9 m).
+def test_a_capture_pose_beside_the_reference_is_compared_by_the_motion_from_it():
+    # The vehicle was 1 m east of the reference it followed when the image was taken (a tracking
+    # error), and then flew parallel to the proposal for 1 s: that is 2 m of the task done. Sample
+    # 0 is the capture pose, so the offset is known exactly and is not the model's error.
     prop_p = straight(PROPOSAL_T - T_N, 2.0)
     exec_t = executed_times(1.0)
     exec_p = straight(exec_t - T_N, 2.0) + np.array([0.0, 1.0, 0.0])
     out = align(exec_t, exec_p, np.zeros(exec_t.size), prop_p, np.zeros(39))
-    assert (out.covered_index, out.reason, out.diverged_index) == (0, "diverged_at_k", 0)
-    # 0.8 m is within it: the vehicle is 2 m along the same task, 0.8 m beside the proposal.
-    out = align(exec_t, exec_p - np.array([0.0, 0.2, 0.0]), np.zeros(exec_t.size), prop_p, np.zeros(39))
-    assert (out.covered_index, out.reason, out.diverged_index) == (7, "projected", 0)
-    assert out.projection_distance_m == pytest.approx(0.8)
+    assert (out.covered_index, out.reason) == (7, "covered")  # delta_7 = 0.921 s <= 1 s < delta_8
+    assert out.capture_offset_m == pytest.approx(1.0)
+    # The same offset does not hide motion nobody flew: flown east instead of north.
+    exec_p = straight(exec_t - T_N, 2.0, (0.0, 1.0, 0.0)) + np.array([0.0, 1.0, 0.0])
+    out = align(exec_t, exec_p, np.zeros(exec_t.size), prop_p, np.zeros(39))
+    assert (out.covered_index, out.reason, out.diverged_index) == (0, "diverged_at_k", 1)
+
+
+def test_a_proposal_that_departs_sideways_from_a_common_start_establishes_no_progress():
+    # From the capture pose the proposal drifts east at 1 m/s while the vehicle flew north:
+    # abeam of the vehicle after 2 m it is 1 m east, beyond a model's error after 2 m (0.5 + 0.2 x
+    # 2 = 0.9 m), and its direction departs by 27 degrees from the first sample.
+    prop_p = START + np.stack([2.0 * (PROPOSAL_T - T_N), 1.0 * (PROPOSAL_T - T_N), np.zeros(39)], axis=1)
+    exec_t = executed_times(1.0)
+    out = align(exec_t, straight(exec_t - T_N, 2.0), np.zeros(exec_t.size), prop_p, np.zeros(39))
+    assert (out.covered_index, out.reason, out.diverged_index) == (0, "diverged_at_k", 1)
+    assert out.projected_progress is None
+    # Half that drift (0.5 m abeam, 14 degrees) is within a model's error: covered by projection.
+    prop_p = START + np.stack([2.0 * (PROPOSAL_T - T_N), 0.5 * (PROPOSAL_T - T_N), np.zeros(39)], axis=1)
+    out = align(exec_t, straight(exec_t - T_N, 2.0), np.zeros(exec_t.size), prop_p, np.zeros(39))
+    assert out.covered_index >= 6 and out.reason in ("covered", "projected")
 
 
 # --- S-curve ----------------------------------------------------------------------------------

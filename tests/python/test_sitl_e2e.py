@@ -26,7 +26,7 @@ import pytest
 
 from diffwam_exec.handoff import TRACKING_ERROR
 from diffwam_exec.identification import tracking_error_m
-from diffwam_exec.recorder import REQUEST
+from diffwam_exec.recorder import REQUEST, SETPOINT
 from diffwam_exec.report import summarize
 from diffwam_exec.scheduler import REJECTED
 from sitl_harness import Autopilot, Listener, fly, horizontal_speed, reversals, sitl_missing_reason
@@ -37,9 +37,16 @@ LANDED_STATE_ON_GROUND = 1
 ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 INSTANCE = {"ardupilot": 3, "px4": 3}  # ports away from a user's SITL on the defaults
 ALTITUDE_BAND_M = 0.3
-CLEARANCE_MIN_M = 1.2
 REST_RADIUS_M = 3.0
 TRACKING_P95_MAX_M = 0.5
+# The pass's clearance (the scripted pass keeps 1.5 m from the tree): the reference keeps it to
+# within a few centimetres, and the flown path to within the autopilot's tracking tolerance.
+# PX4 SIH's own estimate strays up to 0.45 m from its setpoints for seconds at a time (its GNSS
+# and mag fusion pull it while the true vehicle follows them: seen in its ulog, estimate against
+# ground truth), so what the vehicle reports can come 0.4 m closer than the reference did.
+PASS_CLEARANCE_M = 1.5
+REFERENCE_CLEARANCE_MIN_M = PASS_CLEARANCE_M - 0.05
+FLOWN_CLEARANCE_MIN_M = PASS_CLEARANCE_M - TRACKING_P95_MAX_M
 # Perfect proposals: what is measured here is the executor on a real autopilot (frames, clock,
 # estimate, tilt, tracking, landing, failsafes). How the flight copes with a model's errors is
 # the flight-quality benchmark's (tools/bench/bench_flight_quality.py), which will move these
@@ -275,12 +282,17 @@ def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_
     # The orbit: once round the tree.
     orbit = (t >= stages[0]) & (t <= stages[1])
     bearing = np.unwrap(np.arctan2(p[orbit, 1] - tree[1], p[orbit, 0] - tree[0]))
-    _report(vehicle, "demo", closest_m=float(to_tree.min()), altitude_error_max_m=float(altitude_error.max()),
+    record = run.record()
+    reference_p = np.array([m["p_ned"] for _, m in record.on(SETPOINT)])
+    reference_to_tree = np.hypot(reference_p[:, 0] - tree[0], reference_p[:, 1] - tree[1])
+    _report(vehicle, "demo", closest_m=float(to_tree.min()), reference_closest_m=float(reference_to_tree.min()),
+            altitude_error_max_m=float(altitude_error.max()),
             orbit_turns=float(abs(bearing[-1] - bearing[0]) / (2 * math.pi)),
             orbit_radius_std_m=float(np.std(to_tree[orbit])),
             pad_error_m=float(np.hypot(*(landed_at[:2] - pad[:2]))), reversals=reversals(t[cruise], v[cruise]))
     _flight_quality(vehicle, "demo", run)
-    assert to_tree.min() >= CLEARANCE_MIN_M
+    assert reference_to_tree.min() >= REFERENCE_CLEARANCE_MIN_M
+    assert to_tree.min() >= FLOWN_CLEARANCE_MIN_M
     assert altitude_error.max() <= ALTITUDE_BAND_M
     assert alongside.any() and np.all(side < 0.0)  # left of the tree
     assert abs(bearing[-1] - bearing[0]) >= 0.9 * 2 * math.pi

@@ -26,6 +26,7 @@ from diffwam_exec.errors import (
 )
 from diffwam_exec.sources import (
     MANEUVERS,
+    ORBIT_RADIUS_SETTLE_S,
     SOURCE_STAGES,
     Condition,
     Imperfections,
@@ -210,6 +211,31 @@ def test_orbit_keeps_an_off_centre_elevated_target_fixed_in_the_image():
     rel = horizontal(p - target)
     swept = math.atan2(rel[0, 0] * rel[-1, 1] - rel[0, 1] * rel[-1, 0], rel[0] @ rel[-1])
     np.testing.assert_allclose(swept, 0.3 * HORIZON_S, atol=1e-9)
+
+
+@pytest.mark.parametrize("current_m, wanted_m", [(5.0, 3.0), (2.0, 3.0)], ids=["outside", "inside"])
+def test_orbit_given_a_radius_reaches_it_from_where_the_camera_is_and_keeps_it(current_m, wanted_m):
+    # The camera is off the stage's circle: the orbit starts at the capture pose, reaches the
+    # radius smoothly over ORBIT_RADIUS_SETTLE_S, then circles at it with the speed along the
+    # circle; the camera faces the target throughout.
+    target = np.array([0.0, 0.0, current_m])
+    delta = np.linspace(0.0, HORIZON_S, 2001)
+    poses = poses_of("orbit", delta, direction="left", target_c=tuple(target), radius_m=wanted_m, speed_m_s=1.0)
+    p = positions(poses)
+    radius = np.linalg.norm(horizontal(p - target), axis=1)
+    np.testing.assert_allclose(p[0], 0.0, atol=1e-12)
+    settled = delta >= ORBIT_RADIUS_SETTLE_S
+    np.testing.assert_allclose(radius[settled], wanted_m, atol=1e-9)
+    assert np.all(np.diff(radius) * np.sign(wanted_m - current_m) >= -1e-12)  # monotone, no overshoot
+    step = np.diff(radius) / np.diff(delta)
+    assert abs(step[0]) < 1e-3 and abs(step[-1]) < 1e-9  # leaves and joins the circle tangentially
+    to_target = (target - p) / np.linalg.norm(target - p, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.einsum("ni,ni->n", optical_axes(poses), to_target), 1.0, atol=1e-9)
+    # Speed along the circle (radius x bearing rate) is 1 m/s, numerically differentiated.
+    rel = horizontal(p - target)
+    bearing = np.unwrap(np.arctan2(rel[:, 1], rel[:, 0]))
+    tangential = radius[1:-1] * np.abs(np.gradient(bearing, delta)[1:-1])
+    np.testing.assert_allclose(tangential, 1.0, atol=2e-3)
 
 
 @pytest.mark.parametrize("direction", ["left", "right"])
@@ -603,7 +629,7 @@ def test_both_sources_are_proposal_sources(tmp_path):
         ("lateral", {}, InvalidArgumentError),
         ("lateral", {"direction": "up"}, InvalidArgumentError),
         ("orbit", {"direction": "left"}, InvalidArgumentError),
-        ("orbit", {"direction": "left", "radius_m": 3.0, "target_c": (0.0, 0.0, 3.0)}, InvalidArgumentError),
+        ("orbit", {"direction": "left", "radius_m": -3.0, "target_c": (0.0, 0.0, 3.0)}, InvalidArgumentError),
         ("orbit", {"direction": "left", "target_c": (0.0, 2.0, 0.0)}, InvalidArgumentError),
         ("orbit", {"direction": "left", "target_c": (0.0, 0.0)}, InvalidArgumentError),
         ("orbit", {"direction": "left", "target_c": (0.0, np.inf, 3.0)}, NonFiniteError),
