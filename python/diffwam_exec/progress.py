@@ -20,8 +20,9 @@ at capture (0.3-0.5 m on PX4 SIH, whose estimate strays from its setpoints), kno
 error of the model's, so the proposal is translated by it before the comparison: what is compared
 is the motion from a common start. Without it, that tracking error alone used up the position
 tolerance at sample 0 and nothing was covered: the connections tried began at the proposal's
-start, up to 1.4 m behind the vehicle (seen on PX4 SIH's orbit, where only a p+v-only join was left). The connection itself still joins the proposal where it
-lies (the handoff's transition absorbs the offset).
+start, up to 1.4 m behind the vehicle (seen on PX4 SIH's orbit, where only a p+v-only join was
+left). The connection itself still joins the proposal where it lies (the handoff's transition
+absorbs the offset).
 
 Alignment: proposal sample k (progress P_k) is compared with the executed path at the same
 progress P_k (linear interpolation over progress). Sample k matches when

@@ -536,16 +536,24 @@ def _s_shape(p: _Params, delta_s: np.ndarray, _target_c: np.ndarray | None) -> n
     return _poses(positions, np.arctan2(dx_du, dz_du))
 
 
+PASS_WIDTH_M = 0.5
+"""A pass keeps its line if that goes by the object between ``clearance_m`` and this much further
+(the mission manager's band is ``clearance_m`` +- 1 m: half of it is left for a model's error);
+from a line further off it comes in to that."""
+
+
 def _pass_object(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.ndarray:
     """Fly forward past the object at ``target_c`` on ``side`` and continue.
 
     Convention: "pass on the left" means the vehicle goes by the object's left, so the object is
     on the vehicle's right (camera +x) while alongside, as in overtaking on the left. The path
-    moves sideways only if needed, to a lateral offset of ``clearance_m`` from the object, holds
-    it while within ``clearance_m`` of the object along z, then returns to the original line over
-    the same length: the horizontal distance to the object never drops below ``clearance_m``
-    when the object is at least 2 ``clearance_m`` ahead. The object's height is ignored (the
-    pass is level).
+    moves sideways only if needed: out to a lateral offset of ``clearance_m`` from the object, or
+    in to ``clearance_m`` + ``PASS_WIDTH_M`` from a line further off (the mission manager counts a
+    pass within ``clearance_m`` +- 1 m, and a pass 4 m off never completed the stage). It holds
+    that offset while within ``clearance_m`` of the object along z, then returns to the original
+    line over the same length: the horizontal distance to the object never drops below
+    ``clearance_m`` when the object is at least 2 ``clearance_m`` ahead. The object's height is
+    ignored (the pass is level).
 
     Continuing a pass: a request made once the object is closer than 2 ``clearance_m`` ahead (or
     alongside) comes from a pass that earlier proposals began, so the vehicle is normally clear
@@ -566,7 +574,10 @@ def _pass_object(p: _Params, delta_s: np.ndarray, target_c: np.ndarray) -> np.nd
     if object_z < -clearance:
         offset = 0.0
     else:
-        offset = min(0.0, object_x - clearance) if sign < 0 else max(0.0, object_x + clearance)
+        # The lateral position to be at alongside, from the camera's line (x = 0): no closer
+        # than clearance, no further than PASS_WIDTH_M beyond it.
+        nearest = object_x + sign * clearance
+        offset = float(np.clip(0.0, *sorted((nearest, nearest + sign * PASS_WIDTH_M))))
     z = speed * delta_s
     rejoin_start = object_z + clearance
     x = offset * (_smootherstep(z / ramp_m) - _smootherstep((z - rejoin_start) / ramp_m))

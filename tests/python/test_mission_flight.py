@@ -227,3 +227,18 @@ def test_a_source_silent_for_longer_than_the_hold_leaves_the_vehicle_holding():
     assert len(extended) >= 2  # the 30 s hold was renewed, never run out
     p = flight.log.positions_ned()
     np.testing.assert_allclose(p, np.broadcast_to([0.0, 0.0, -2.0], p.shape), atol=1e-9)
+
+
+@pytest.mark.parametrize("east_m", [4.0, -2.5], ids=["tree-4m-right", "tree-2.5m-left-of-a-left-pass"])
+def test_a_pass_whose_line_is_far_from_the_tree_still_completes_within_the_band(east_m):
+    # Issue 19 item 3: the scripted pass moved sideways only when the line came closer than the
+    # clearance, the mission manager counts a crossing 1.5 +- 1 m off: a tree 4 m to the right of
+    # the line was passed 4 m off, and the stage never completed. Now the pass comes in to it.
+    tree = (8.0, east_m, -2.0)
+    stages = [Stage("pass_object", {"target_w": tree, "target_id": "tree", "side": "left"})]
+    flight, summary, recorder = fly(0, Imperfections(), stages=stages, max_s=40.0)
+    assert summary["mission_completed"], [m for _, m in recorder.on(STAGE)]
+    crossings = [m for _, m in recorder.on(STAGE) if m["event"] == "crossed"]
+    assert crossings and crossings[-1]["counted"] and 0.5 <= crossings[-1]["offset_m"] <= 2.5
+    p = flight.log.positions_ned()
+    assert np.min(np.hypot(p[:, 0] - tree[0], p[:, 1] - tree[1])) >= 1.5 - 0.05

@@ -40,13 +40,14 @@ ALTITUDE_BAND_M = 0.3
 REST_RADIUS_M = 3.0
 TRACKING_P95_MAX_M = 0.5
 # The pass's clearance (the scripted pass keeps 1.5 m from the tree): the reference keeps it to
-# within a few centimetres, and the flown path to within the autopilot's tracking tolerance.
-# PX4 SIH's own estimate strays up to 0.45 m from its setpoints for seconds at a time (its GNSS
-# and mag fusion pull it while the true vehicle follows them: seen in its ulog, estimate against
-# ground truth), so what the vehicle reports can come 0.4 m closer than the reference did.
+# within a few centimetres, and the flown path at least 0.8 m. PX4 SIH's own estimate strays up
+# to 0.5 m from its setpoints for seconds at a time (its GNSS and mag fusion pull it while the true
+# vehicle follows them: seen in its ulog, estimate against ground truth), so what the vehicle
+# reports came 0.1-0.5 m closer than the reference did (1.01-1.41 m in seven PX4 flights; 1.48-1.55
+# on ArduCopter); 0.8 m leaves a margin for that and is still well clear of the manager's 0.5 m.
 PASS_CLEARANCE_M = 1.5
 REFERENCE_CLEARANCE_MIN_M = PASS_CLEARANCE_M - 0.05
-FLOWN_CLEARANCE_MIN_M = PASS_CLEARANCE_M - TRACKING_P95_MAX_M
+FLOWN_CLEARANCE_MIN_M = 0.8
 # Perfect proposals: what is measured here is the executor on a real autopilot (frames, clock,
 # estimate, tilt, tracking, landing, failsafes). How the flight copes with a model's errors is
 # the flight-quality benchmark's (tools/bench/bench_flight_quality.py), which will move these

@@ -27,6 +27,7 @@ from diffwam_exec.errors import (
 from diffwam_exec.sources import (
     MANEUVERS,
     ORBIT_RADIUS_SETTLE_S,
+    PASS_WIDTH_M,
     SOURCE_STAGES,
     Condition,
     Imperfections,
@@ -282,8 +283,22 @@ def test_pass_keeps_clearance_with_the_object_on_the_other_side(side, object_sid
 
 
 def test_pass_moves_sideways_only_when_needed():
-    p = positions(poses_of("pass_object", side="right", target_c=(-3.0, 0.0, 3.0), clearance_m=1.0))
+    # 1.3 m right of the object, passing it on the right with 1 m clearance: within the width.
+    p = positions(poses_of("pass_object", side="right", target_c=(-1.3, 0.0, 3.0), clearance_m=1.0))
     np.testing.assert_allclose(p[:, 0], 0.0, atol=1e-15)
+
+
+def test_a_pass_from_a_line_further_off_moves_in_to_the_clearance_and_its_width():
+    # The object is 3 m to the left of a pass on its right with 1 m clearance: the pass comes in
+    # to 1 + PASS_WIDTH_M (the mission manager counts clearance_m +- 1 m; a line 3 m off never
+    # completed the stage), and never closer than the clearance.
+    target = np.array([-3.0, 0.0, 3.0])
+    delta = np.linspace(0.0, HORIZON_S, 2001)
+    p = positions(poses_of("pass_object", delta, side="right", target_c=tuple(target), clearance_m=1.0))
+    alongside = int(np.argmin(np.abs(p[:, 2] - target[2])))
+    assert p[alongside, 0] == pytest.approx(-3.0 + 1.0 + PASS_WIDTH_M, abs=1e-9)
+    assert np.linalg.norm(horizontal(p - target), axis=1).min() >= 1.0 - 1e-9
+    assert np.all(np.diff(p[: alongside + 1, 0]) <= 1e-12)  # straight in, no swing out first
 
 
 def test_a_pass_continued_from_alongside_goes_straight_on_when_clear():
