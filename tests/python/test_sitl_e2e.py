@@ -43,7 +43,7 @@ TRACKING_P95_MAX_M = 0.5
 # within a few centimetres, and the flown path at least 0.8 m. PX4 SIH's own estimate strays up
 # to 0.5 m from its setpoints for seconds at a time (its GNSS and mag fusion pull it while the true
 # vehicle follows them: seen in its ulog, estimate against ground truth), so what the vehicle
-# reports came 0.1-0.5 m closer than the reference did (1.01-1.41 m in seven PX4 flights; 1.48-1.55
+# reports came up to 0.5 m closer than the reference did (1.01-1.81 m in nine PX4 flights; 1.48-1.55
 # on ArduCopter); 0.8 m leaves a margin for that and is still well clear of the manager's 0.5 m.
 PASS_CLEARANCE_M = 1.5
 REFERENCE_CLEARANCE_MIN_M = PASS_CLEARANCE_M - 0.05
