@@ -113,17 +113,16 @@ OUTCOMES = (ACCEPTED, REJECTED, MISSED_HANDOFF, UNFINISHED, SUPERSEDED)
 # World NED, metres; the vehicle starts hovering at HOME heading north. Each cycle re-anchors the
 # vehicle (approach the south mark, the gate and home, all on the line south of home: near home,
 # heading roughly north, 2 m up), passes the tree ahead, runs the stages measured along the
-# heading fixed when they start (forward, lateral, s-shape), orbits the tree, turns (rotate,
+# heading (forward, lateral, s-shape), orbits the tree, turns (rotate,
 # forward turn), lands on the pad and climbs back to 2 m. Sides and directions alternate from
 # cycle to cycle, so the vehicle stays within ~25 m of home however long the mission runs.
 #
 # Order matters (the mission must keep progressing for the soak to cover stage changes):
 # * a pass needs the object ahead: it comes after three approaches along the same line, each of
 #   which turns the heading further towards its target;
-# * a forward/lateral/s-shape stage measures its progress along the heading at the moment it
-#   becomes active; started while the vehicle still turns (after an orbit or a rotation) it may
-#   be measured along a direction the proposals then do not fly, and never complete: they come
-#   after the pass, which keeps the heading;
+# * a forward/lateral/s-shape stage measures its progress along the vehicle's heading as it
+#   flies (it used to fix the heading at activation, and one started mid-turn could never
+#   complete); they come after the pass, which keeps the heading, so that they fly straight legs;
 # * model-like proposals make the altitude random-walk (~0.1-0.3 m per handoff), and this world
 #   has no ground: "ascend to 2 m" then "descend to 2 m" puts the vehicle back between 1.9 and
 #   2.1 m before the orbit and before the landing (a vehicle below the pad's height beside it

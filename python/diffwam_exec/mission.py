@@ -23,9 +23,11 @@ verified stays verified, but motion backwards has to be made good before it coun
   counts nothing.
 * ``rotate_in_place`` / ``forward_turn``: net change of yaw (NED, "right" = yaw increasing, as
   ``sources`` turns right for psi > 0), ``angle_rad`` per repetition, same step limit.
-* ``forward`` / ``s_shape`` / ``lateral``: displacement from the activation position projected on
-  the commanded horizontal direction, fixed at activation (forward: the yaw then; lateral: its
-  ``direction`` side of that yaw); ``distance_m`` per repetition.
+* ``forward`` / ``s_shape`` / ``lateral``: the horizontal motion since activation along the
+  vehicle's heading at each segment (forward: the yaw, the segment's mean; lateral: its
+  ``direction`` side of it), summed; ``distance_m`` per repetition. Not the heading at
+  activation: a stage begun while the vehicle still turns (after an orbit) would be measured
+  along a direction its proposals, which fly where the camera looks, do not fly.
 * ``ascend`` / ``descend``: with ``distance_m``, displacement up (-z) / down (+z) per
   repetition; with ``altitude_m`` (metres above the NED origin, -z), reaching it once.
 * ``pass_object``: the pass axis is the horizontal direction from the activation position to
@@ -299,19 +301,31 @@ class _AngleTracker:
 
 
 class _DistanceTracker:
-    """Displacement from the activation position along a direction fixed at activation."""
+    """Distance along the stage's direction: vertical for ascend/descend (displacement from the
+    activation position); for forward, s_shape and lateral, the motion along the heading the
+    vehicle has *while it moves* (lateral: its ``direction`` side of it), summed segment by
+    segment. "Forward" is where the camera looks, and the proposals fly that way: a stage that
+    becomes active while the vehicle still turns (an orbit's committed plan keeps turning it
+    for a second or two, a rotation ends within its tolerance) would otherwise be measured
+    along a heading nobody flies, and never complete."""
 
     def __init__(self, stage: Stage, config: CompletionConfig, p: np.ndarray, yaw_rad: float) -> None:
         self.tolerance_m = config.distance_tolerance_m
         self.start = p
         self.altitude_m = stage.params.get("altitude_m") if stage.maneuver in ("ascend", "descend") else None
         self.unit_m = stage.params.get("distance_m")
-        if stage.maneuver in ("forward", "s_shape"):
-            self.axis = _heading_ned(yaw_rad)
-        elif stage.maneuver == "lateral":
-            self.axis = _heading_ned(yaw_rad + _sign(stage.params["direction"]) * math.pi / 2.0)
-        else:
-            self.axis = np.array([0.0, 0.0, -1.0 if stage.maneuver == "ascend" else 1.0])
+        self.vertical = stage.maneuver in ("ascend", "descend")
+        self.side_rad = _sign(stage.params["direction"]) * math.pi / 2.0 if stage.maneuver == "lateral" else 0.0
+        self.axis = np.array([0.0, 0.0, -1.0 if stage.maneuver == "ascend" else 1.0])
+        self.previous = p
+        self.previous_yaw_rad = yaw_rad
+        self.travelled_m = 0.0  # along the stage's direction, up to ``previous``
+
+    def _along(self, p: np.ndarray) -> float:
+        """The stage's distance at ``p``, the last segment measured along the last heading."""
+        if self.vertical:
+            return float((p - self.start) @ self.axis)
+        return self.travelled_m + float((p - self.previous) @ _heading_ned(self.previous_yaw_rad + self.side_rad))
 
     def remaining(self, repetitions: int, p: np.ndarray) -> dict[str, float]:
         """What is left of the stage's distance from ``p``, for the next proposal: ``distance_m``
@@ -319,13 +333,17 @@ class _DistanceTracker:
         distance again from where it was captured)."""
         if self.altitude_m is not None or self.unit_m is None:
             return {}
-        return {"distance_m": max(_MIN_REMAINING, repetitions * self.unit_m - float((p - self.start) @ self.axis))}
+        return {"distance_m": max(_MIN_REMAINING, repetitions * self.unit_m - self._along(p))}
 
-    def step(self, p: np.ndarray, _yaw_rad: float) -> int:
+    def step(self, p: np.ndarray, yaw_rad: float) -> int:
         if self.altitude_m is not None:
             # Altitude above the NED origin is -z; the axis sign picks "at least" or "at most".
             return int(-self.axis[2] * (-p[2] - self.altitude_m) >= -self.tolerance_m)
-        return math.floor((float((p - self.start) @ self.axis) + self.tolerance_m) / self.unit_m)
+        if not self.vertical:  # the segment along the heading halfway through it
+            mid_yaw_rad = self.previous_yaw_rad + 0.5 * _wrap(yaw_rad - self.previous_yaw_rad)
+            self.travelled_m += float((p - self.previous) @ _heading_ned(mid_yaw_rad + self.side_rad))
+            self.previous, self.previous_yaw_rad = p, yaw_rad
+        return math.floor((self._along(p) + self.tolerance_m) / self.unit_m)
 
 
 ORBIT_JOIN_RAD = 1.0

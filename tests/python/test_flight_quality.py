@@ -19,7 +19,7 @@ from diffwam_exec.flight_quality import (
 from diffwam_exec.mission import ScriptedStageSource
 from diffwam_exec.mission_flight import MissionFlight
 from diffwam_exec.missions import BUILT_IN_MISSIONS
-from diffwam_exec.recorder import PLAN, MemoryRecorder
+from diffwam_exec.recorder import PLAN, REQUEST, MemoryRecorder
 from diffwam_exec.sources import Imperfections, ScriptedSource
 
 T = np.arange(0.0, 10.0, 0.02)
@@ -157,15 +157,21 @@ def test_a_turn_in_place_holds_where_the_vehicle_comes_to_rest_not_where_it_was(
     """The square's corners with model-like proposals: the forward leg before a corner often ends
     still moving (the proposal's scale error), and the turn in place used to hold at the capture
     pose, behind the vehicle: it flew back up to 0.46 m (seed 2) / 0.21 m (seed 3). It now holds
-    where the committed plan comes to rest (0.14 / 0.06 m: the proposals' own noise)."""
-    flight, summary, _ = fly("square", Imperfections.model_like(), seed)
+    where the committed plan comes to rest: from the first turn plan on, the vehicle goes back
+    0.10 / 0.11 m at most (the proposals' own noise). Before that the leg's last plan flies on,
+    and a model-like one may drift back by itself (seed 3: 0.15 m/s back over 2 s); that is the
+    leg's proposal, not the turn, and not measured here."""
+    flight, summary, recorder = fly("square", Imperfections.model_like(), seed)
     assert summary["mission_completed"]
-    stage_index = np.array(flight.log.stage_indices)
+    stage_index, t = np.array(flight.log.stage_indices), flight.log.times_s()
     p, v = flight.log.positions_ned()[:, :2], flight.log.velocities_ned()[:, :2]
     turns = [k for k, stage in enumerate(flight.stages) if stage.maneuver == "rotate_in_place"]
     assert len(turns) == 4
     for k in turns:
         inside = np.flatnonzero(stage_index == k)
         direction = v[inside[0]] / max(np.linalg.norm(v[inside[0]]), 1e-9)  # moving when the turn began
-        along = (p[inside] - p[inside[0]]) @ direction
+        t_turning = min(m["t_activated_s"] for _, m in recorder.on(REQUEST)
+                        if m["stage_index"] == k and m["outcome"] == "accepted")
+        held = inside[t[inside] >= t_turning]
+        along = (p[held] - p[held[0]]) @ direction
         assert np.max(np.maximum.accumulate(along) - along) <= 0.2, (k, seed)

@@ -231,7 +231,7 @@ def test_pass_after_a_wrong_side_attempt_counts_once_flown_correctly():
 # Distances and turns
 
 
-def test_forward_distance_is_counted_along_the_heading_at_activation():
+def test_forward_distance_is_counted_along_the_heading():
     mission = MissionManager([Stage("forward", {"distance_m": 5.0})])
     east = math.pi / 2
     t = feed(mission, line((0, 0, -2), (3, 0, -2)), yaw_rad=east)  # north is sideways here
@@ -248,6 +248,43 @@ def test_lateral_left_counts_only_movement_to_the_left():
     assert not mission.completed
     feed(mission, line((0, 5, -2), (0, -3, -2)), t0_s=t)
     assert mission.completed
+
+
+@pytest.mark.parametrize("maneuver, params, flown_ned", [
+    ("forward", {"distance_m": 3.0}, (0.0, 3.0, 0.0)),  # east: where the camera looks after the turn
+    ("lateral", {"distance_m": 3.0, "direction": "left"}, (3.0, 0.0, 0.0)),  # north: left of east
+])
+def test_a_stage_begun_mid_turn_is_measured_along_the_heading_it_is_flown_on(maneuver, params, flown_ned):
+    """Issue 19 item 3: a stage that becomes active while the vehicle still turns (an orbit's
+    committed plan turns it on for a second or two) was measured along the yaw at activation
+    (north here) while its proposals fly where the camera looks once the turn is over (east):
+    the stage never completed, and ``remaining`` asked every proposal for the whole distance."""
+    mission = MissionManager([Stage(maneuver, params)])
+    start = np.array([0.0, 0.0, -2.0])
+    t = feed(mission, np.repeat(start[None], 51, axis=0), yaw_rad=np.linspace(0.0, math.pi / 2, 51))
+    assert mission.remaining(start) == {"distance_m": pytest.approx(3.0)}  # turning in place counts nothing
+    half = start + 0.5 * np.array(flown_ned)
+    t = feed(mission, line(start, half), t0_s=t, yaw_rad=math.pi / 2)
+    assert not mission.completed
+    assert mission.remaining(half) == {"distance_m": pytest.approx(1.5)}
+    assert mission.remaining(half + (0.2, 0.2, 0.0))["distance_m"] == pytest.approx(1.3)  # from a capture ahead
+    feed(mission, line(half, start + np.array(flown_ned)), t0_s=t, yaw_rad=math.pi / 2)
+    assert mission.completed
+
+
+def test_sideways_motion_while_turning_towards_a_target_is_no_forward_progress():
+    """The end of an orbit: the vehicle moves along the circle while the camera faces its centre,
+    so none of that motion is forward; the yaw of each segment is its ends' mean (wrapped)."""
+    mission = MissionManager([Stage("forward", {"distance_m": 1.0})])
+    angles = np.linspace(0.0, 1.0, 101)  # an arc of radius 2 m about the origin, facing it
+    p = np.column_stack([2.0 * np.cos(angles), 2.0 * np.sin(angles), np.full_like(angles, -2.0)])
+    feed(mission, p, yaw_rad=np.array([_wrap_to_pi(a + math.pi) for a in angles]))
+    assert not mission.completed
+    assert mission.remaining(p[-1])["distance_m"] == pytest.approx(1.0, abs=1e-3)
+
+
+def _wrap_to_pi(angle_rad: float) -> float:
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def test_ascend_to_an_altitude_and_rotate_by_an_angle():
