@@ -407,7 +407,8 @@ class MavlinkExecutor:
         percentile = (lambda q: 1e3 * float(np.percentile(lateness, q))) if len(lateness) else (lambda q: math.nan)
         return {"tick_lateness_p50_ms": percentile(50), "tick_lateness_p99_ms": percentile(99),
                 "max_setpoint_gap_s": self.stats.max_setpoint_gap_s, "setpoints_sent": self.stats.setpoints_sent,
-                "frames_received": self.frames_received, "frames_dropped": self.frames_dropped}
+                "frames_received": self.frames_received, "frames_dropped": self.frames_dropped,
+                "link_rejected": dict(self.link.rejected)}
 
     # -- pieces of the control tick --------------------------------------------------------------------
 
@@ -640,48 +641,55 @@ class MavlinkExecutor:
     # -- other threads ---------------------------------------------------------------------------------
 
     def _receive_loop(self) -> None:
-        mavlink_time = self.link.time
         while not self._stop.is_set():
             try:
                 received = self.link.receive(0.05)
+                if received is not None:
+                    self._on_message(*received)
             except (OSError, LinkError):
                 continue  # pymavlink reconnects; a loss shows as missing telemetry
-            if received is None:
-                continue
-            message, t_arrival = received
-            kind = message.get_type()
-            if not mavlink_time.synchronised:
-                continue
-            if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":  # from the gimbal, a component of the vehicle
-                if isinstance(self.extrinsic, GimbalCamera) and self.link.from_vehicle(message):
-                    try:
-                        self.extrinsic.add(mavlink_time.to_executor_s(message.time_boot_ms * 1e-3), message.q,
-                                           message.flags)
-                    except CoreError:
-                        self.link.rejected["invalid_gimbal_attitude"] += 1
-                continue
-            if not self.link.from_autopilot(message):
-                continue
-            if kind == "LOCAL_POSITION_NED":
-                cpu_start = time.thread_time()
-                t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
-                p_ned, v_ned = (message.x, message.y, message.z), (message.vx, message.vy, message.vz)
-                self.recorder.write(TELEMETRY, t_s, {"t_autopilot_s": message.time_boot_ms * 1e-3,
-                                                     "t_arrival_s": t_arrival, "p_ned": p_ned, "v_ned": v_ned})
-                if self.estimator.update_position_velocity(t_s, p_ned, v_ned, t_arrival):
-                    self._t_last_position_s = t_arrival
-                    if self.estimator.position_resets != self._position_resets_seen:
-                        self._on_position_reset(t_s)
-                    self._feed_core(t_s)
-                self.stats.estimate_work_s.append(time.thread_time() - cpu_start)
-            elif kind == "ATTITUDE_QUATERNION":
-                t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
-                self.estimator.update_attitude(t_s, (message.q1, message.q2, message.q3, message.q4), t_arrival)
-            elif kind in ("CAMERA_TRIGGER", "CAMERA_IMAGE_CAPTURED") and self.config.camera.frames == MAVLINK:
-                t_capture = mavlink_capture_time(message, mavlink_time.to_executor_s, self._unix_to_executor_s)
-                if t_capture is not None:
-                    self._frames.append(CapturedFrame(t_capture, MAVLINK))
-                    self.frames_received += 1
+            except Exception as error:  # noqa: BLE001 - one bad frame must not end the telemetry
+                # Nothing found by the fuzzing gets here; should anything, the thread lives on
+                # and the flight record says what it was.
+                self.link.rejected["receive_error"] += 1
+                self.recorder.write(LINK, self.clock.now_s(), {"event": "receive_error", "error": repr(error)})
+
+    def _on_message(self, message, t_arrival: float) -> None:
+        """One message the link accepted, arrived at ``t_arrival`` (executor clock)."""
+        mavlink_time = self.link.time
+        kind = message.get_type()
+        if not mavlink_time.synchronised:
+            return
+        if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":  # from the gimbal, a component of the vehicle
+            if isinstance(self.extrinsic, GimbalCamera) and self.link.from_vehicle(message):
+                try:
+                    self.extrinsic.add(mavlink_time.to_executor_s(message.time_boot_ms * 1e-3), message.q,
+                                       message.flags)
+                except CoreError:
+                    self.link.rejected["invalid_gimbal_attitude"] += 1
+            return
+        if not self.link.from_autopilot(message):
+            return
+        if kind == "LOCAL_POSITION_NED":
+            cpu_start = time.thread_time()
+            t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
+            p_ned, v_ned = (message.x, message.y, message.z), (message.vx, message.vy, message.vz)
+            self.recorder.write(TELEMETRY, t_s, {"t_autopilot_s": message.time_boot_ms * 1e-3,
+                                                 "t_arrival_s": t_arrival, "p_ned": p_ned, "v_ned": v_ned})
+            if self.estimator.update_position_velocity(t_s, p_ned, v_ned, t_arrival):
+                self._t_last_position_s = t_arrival
+                if self.estimator.position_resets != self._position_resets_seen:
+                    self._on_position_reset(t_s)
+                self._feed_core(t_s)
+            self.stats.estimate_work_s.append(time.thread_time() - cpu_start)
+        elif kind == "ATTITUDE_QUATERNION":
+            t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
+            self.estimator.update_attitude(t_s, (message.q1, message.q2, message.q3, message.q4), t_arrival)
+        elif kind in ("CAMERA_TRIGGER", "CAMERA_IMAGE_CAPTURED") and self.config.camera.frames == MAVLINK:
+            t_capture = mavlink_capture_time(message, mavlink_time.to_executor_s, self._unix_to_executor_s)
+            if t_capture is not None:
+                self._frames.append(CapturedFrame(t_capture, MAVLINK))
+                self.frames_received += 1
 
     def _on_position_reset(self, t_s: float) -> None:
         """The autopilot's EKF moved its local frame (``StateEstimator``): from this message on
@@ -874,4 +882,7 @@ class MavlinkExecutor:
         shell_rows = [("setpoints sent", str(self.stats.setpoints_sent)),
                       ("tick lateness P50 / P99", f"{s['tick_lateness_p50_ms']:.2f} / {s['tick_lateness_p99_ms']:.2f} ms"),
                       ("longest setpoint gap", f"{1e3 * s['max_setpoint_gap_s']:.1f} ms")]
+        dropped = s.get("link_rejected", {})
+        shell_rows.append(("link messages dropped", ", ".join(f"{n} {why}" for why, n in sorted(dropped.items()))
+                           if dropped else "none"))
         return "summary\n" + summary_table(s, shell_rows)

@@ -368,6 +368,7 @@ class AutopilotLink:
         self.connection = mavutil.mavlink_connection(url, baud=baud, source_system=system_id,
                                                      source_component=component_id, autoreconnect=True)
         udp = isinstance(self.connection, mavutil.mavudp)
+        self._udp = udp
         self.repin_silence_s = float(repin_silence_s)
         self.peer: tuple | None = None  # udpin: the autopilot's address, the only one answered
         self.peer_changes: deque[PeerChange] = deque(maxlen=64)
@@ -637,35 +638,31 @@ class AutopilotLink:
     # -- receiving -----------------------------------------------------------------------------------
 
     def receive(self, timeout_s: float = 0.05):
-        """One message (or None within ``timeout_s``), with its executor arrival time:
-        ``(message, t_arrival_s)``. Heartbeats, ACKs and TIMESYNC answers are handled here
-        and also returned."""
+        """The next accepted message (or None within ``timeout_s``), with its executor arrival
+        time: ``(message, t_arrival_s)``. Heartbeats, ACKs and TIMESYNC answers are handled
+        here and also returned. A rejected message (malformed, wrongly signed or unsigned, from
+        another sender, or with the autopilot's ids from another address than the autopilot's)
+        is counted in ``rejected`` and never returned: the caller cannot tell an impostor that
+        copies the autopilot's ids from the autopilot."""
         # recv_msg, not recv_match: recv_match drops BAD_DATA (malformed, unsigned) silently,
         # and those are counted here.
         deadline = time.monotonic() + timeout_s
         while True:
-            message = self.connection.recv_msg()
-            if message is not None:
-                break
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return None
-            self.connection.select(min(remaining, 0.05))
-        now = self.clock.now_s()
-        kind = message.get_type()
-        if kind == "BAD_DATA":
-            reason = str(getattr(message, "reason", ""))
-            self.rejected["bad_signature_or_unsigned" if "signature" in reason.lower() else "malformed"] += 1
-            return message, now
-        if not self._allowed(message):
-            self.rejected["unexpected_sender"] += 1
-            return message, now
-        if self._pinning and self._sender != self.peer:
-            why = self._why_pin(message, now)
+            message = self._next_udp_message() if self._udp else self.connection.recv_msg()
+            if message is None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return None
+                self.connection.select(min(remaining, 0.05))
+                continue
+            now = self.clock.now_s()
+            why = self._rejection(message, now)
             if not why:
-                self.rejected["unpinned_address"] += 1  # the autopilot's ids from another address
-                return message, now
-            self._pin(now, why)
+                break
+            self.rejected[why] += 1
+            if time.monotonic() >= deadline:
+                return None
+        kind = message.get_type()
         if kind == "HEARTBEAT":
             self._on_heartbeat(message, now)
         elif kind == "EXTENDED_SYS_STATE" and self.from_autopilot(message):
@@ -758,6 +755,50 @@ class AutopilotLink:
             return  # another vehicle on the same link: not ours
         self.mode = decode_mode(kind, message.base_mode, message.custom_mode)
         self.t_last_heartbeat_s = now
+
+    def _next_udp_message(self):
+        """pymavlink's ``mavudp.recv_msg``, with datagram boundaries kept. A UDP datagram carries
+        whole frames, but pymavlink parses a byte stream: the partial frame at the end of a bad
+        datagram (garbage with a frame marker in it, a wrong length, a cut frame) waited for
+        bytes from the next datagram and took the good frames there with it. Frames left from
+        the last datagram are parsed first; what is then left is a partial frame, dropped
+        (``rejected["truncated"]``) before the next datagram is read."""
+        connection = self.connection
+        parser = connection.mav
+        connection.pre_message()
+        message = parser.parse_char(b"")
+        if message is None:
+            if parser.buf_len() > 0:
+                self.rejected["truncated"] += 1
+                parser.buf, parser.buf_index = bytearray(), 0
+                parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+                parser.have_prefix_error = False
+            data = connection.recv()
+            if not data:
+                return None
+            if connection.first_byte:
+                connection.auto_mavlink_version(data)
+            message = parser.parse_char(data)
+        if message is not None:
+            connection.post_message(message)
+        return message
+
+    def _rejection(self, message, now: float) -> str:
+        """Why ``message`` is dropped (a ``rejected`` key), or "" if it is accepted; an
+        accepted autopilot heartbeat from a new udpin address may pin that address."""
+        if message.get_type() == "BAD_DATA":
+            reason = str(getattr(message, "reason", ""))
+            return "bad_signature_or_unsigned" if "signature" in reason.lower() else "malformed"
+        if isinstance(message, mavlink.MAVLink_unknown):  # an id no dialect here knows: its CRC unchecked
+            return "unknown_message"
+        if not self._allowed(message):
+            return "unexpected_sender"
+        if self._pinning and self._sender != self.peer:
+            why = self._why_pin(message, now)
+            if not why:  # nothing counts before the autopilot's first heartbeat pins its address
+                return "before_heartbeat" if self.peer is None else "unpinned_address"
+            self._pin(now, why)
+        return ""
 
     # -- udpin peer pinning --------------------------------------------------------------------------
 

@@ -104,7 +104,10 @@ def test_sigterm_and_ctrl_c_are_exit_130_with_the_summary(tmp_path):
     for signum in (signal.SIGTERM, signal.SIGINT):
         process = subprocess.Popen([sys.executable, "-m", "diffwam_exec.cli", "--sim", "--speedup", str(SPEEDUP),
                                     "--record", str(tmp_path / f"flight-{signum}.mcap")],
-                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   # A suite started in the background (``&``) has SIGINT ignored, and
+                                   # a Python that starts with it ignored never raises KeyboardInterrupt.
+                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         lines = []
         reader = threading.Thread(target=lambda: lines.extend(process.stdout), daemon=True)
         reader.start()

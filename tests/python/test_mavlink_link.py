@@ -574,9 +574,11 @@ class Impostor:
         self.socket.close()
 
 
-def _receiving(link):
+def _receiving(link, returned: list | None = None):
+    """A receive thread; what ``receive`` returns goes to ``returned``."""
     stop = threading.Event()
-    thread = threading.Thread(target=lambda: [link.receive(0.02) for _ in iter(stop.is_set, True)], daemon=True)
+    keep = (lambda _: None) if returned is None else returned.append
+    thread = threading.Thread(target=lambda: [keep(link.receive(0.02)) for _ in iter(stop.is_set, True)], daemon=True)
     thread.start()
     return stop, thread
 
@@ -584,7 +586,8 @@ def _receiving(link):
 def test_udpin_answers_the_autopilot_only_not_an_impostor_that_spoke_first():
     """An impostor sends first (a GCS heartbeat and a spoofed position), and then heartbeats
     with the autopilot's own ids from its own address: it receives 0 bytes, while the autopilot
-    gets the heartbeats and setpoints; its messages are dropped, the pin is said once."""
+    gets the heartbeats and setpoints; its messages are dropped (never returned: a position
+    spoofed with the autopilot's ids would reach the estimate), the pin is said once."""
     port = free_port()
     link = AutopilotLink(f"udpin:127.0.0.1:{port}", MonotonicClock())
     impostor = Impostor(port)
@@ -595,10 +598,12 @@ def test_udpin_answers_the_autopilot_only_not_an_impostor_that_spoke_first():
     stop = thread = None
     try:
         link.wait_heartbeat(5.0)
-        stop, thread = _receiving(link)
+        returned = []
+        stop, thread = _receiving(link, returned)
         _wait_synchronised(link)
         for _ in range(10):
             impostor.heartbeat()  # the autopilot's ids, from another address
+            impostor.send(mavlink.MAVLink_local_position_ned_message(2000, 9.0, 9.0, -9.0, 0, 0, 0))
             link.send_heartbeat()
             link.send_setpoint(1.0, (1, 2, -3), (0, 0, 0), (0, 0, 0), 0.0)
             time.sleep(0.03)
@@ -606,7 +611,9 @@ def test_udpin_answers_the_autopilot_only_not_an_impostor_that_spoke_first():
         time.sleep(0.2)
         assert impostor.received_bytes() == 0
         assert link.peer == ('127.0.0.1', fake.conn.port.getsockname()[1])
-        assert link.rejected["unpinned_address"] >= 10
+        assert link.rejected["unpinned_address"] >= 20
+        positions = [m for m, _ in filter(None, returned) if m.get_type() == "LOCAL_POSITION_NED"]
+        assert positions and all(m.x == 1.0 for m in positions)  # the autopilot's, never the spoof
         assert [(c.previous, c.address, c.why) for c in link.peer_changes] == [(None, link.peer, "first heartbeat")]
     finally:
         if stop is not None:
