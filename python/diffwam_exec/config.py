@@ -128,6 +128,10 @@ class RatesConfig:
     telemetry_hz: float = 50.0
     progress_s: float = 1.0
     warm_up_ms: float = 1.0
+    control_priority: str = "auto"  # the control thread: SCHED_FIFO, else nice, where permitted
+    fifo_priority: int = 10
+    control_nice: int = -10
+    source_nice: int = 0            # the proposal source's process: this much nicer
 
 
 @dataclass(frozen=True)
@@ -190,7 +194,9 @@ _NON_NEGATIVE = {"takeoff_altitude_m", "progress_s", "seed", "warm_up_ms", "land
 _PROBABILITY = {"failure_probability", "timeout_probability"}
 _CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_like", "none"),
             "frames": ("clock", "mavlink", "device"), "mount": ("fixed", "stabilised", "gimbal"),
-            "model": ("auto", "generic", "px4", "ardupilot", "custom")}
+            "model": ("auto", "generic", "px4", "ardupilot", "custom"),
+            "control_priority": ("auto", "fifo", "nice", "off")}
+_INT_RANGES = {"fifo_priority": (1, 99), "control_nice": (-20, 19), "source_nice": (0, 19)}
 
 
 def _is_id_pair(text: str) -> bool:
@@ -207,6 +213,9 @@ def _value(where: str, name: str, value: object, default: object) -> object:
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where}.{name} must be an integer, got {value!r}")
+        low, high = _INT_RANGES.get(name, (-math.inf, math.inf))
+        if not low <= value <= high:
+            raise ConfigError(f"{where}.{name} must be an integer in [{low}, {high}], got {value!r}")
     elif isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"{where}.{name} must be a finite number, got {value!r}")

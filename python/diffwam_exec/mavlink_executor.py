@@ -57,7 +57,7 @@ from diffwam_exec.mavlink_link import (
 )
 from diffwam_exec.mission import MissionManager, RuleBasedRewriter
 from diffwam_exec.missions import describe, describe_crossing, mission_stages, proposal_source
-from diffwam_exec.realtime import realtime_interpreter
+from diffwam_exec.realtime import control_thread_priority, realtime_interpreter, unraised
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
 from diffwam_exec.report import summary_table
 from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
@@ -211,7 +211,8 @@ class MavlinkExecutor:
     def _run(self) -> int:
         link_cfg = self.config.link
         if self.source_factory is not None:  # started first: it boots while the link comes up
-            self._worker = ProcessSourceWorker(self.source_factory, self.clock, self.scheduler_config.request_timeout_s)
+            self._worker = ProcessSourceWorker(self.source_factory, self.clock, self.scheduler_config.request_timeout_s,
+                                               nice_increment=self.config.rates.source_nice)
         try:
             info = self.link.wait_heartbeat(link_cfg.heartbeat_timeout_s)
         except NoHeartbeatError as error:
@@ -282,8 +283,15 @@ class MavlinkExecutor:
         self._say("mission:\n" + "\n".join(describe(stages)))
         worker = self._worker if self._worker is not None else SourceWorker(self.source, self.clock)
         self._start_thread(self._commander, "mavlink-commander")
+        rates = self.config.rates
         try:
-            return self._control_loop(t0_s, worker)
+            # The control loop runs on this thread: raised for the flight, put back after it.
+            with control_thread_priority(rates.control_priority, rates.fifo_priority, rates.control_nice) as priority:
+                self._say(f"control thread: {priority}" + (f"; proposal source process nice +{rates.source_nice}"
+                                                           if self._worker is not None and rates.source_nice else ""))
+                self.recorder.write(LINK, t0_s, {"event": "control_priority", "priority": priority,
+                                                 "source_nice": rates.source_nice if self._worker is not None else 0})
+                return self._control_loop(t0_s, worker)
         finally:
             worker.stop()
 
@@ -825,7 +833,11 @@ class MavlinkExecutor:
         return any(t.name == "mavlink-commander" and t.is_alive() for t in self._threads)
 
     def _start_thread(self, target, name: str) -> None:
-        thread = threading.Thread(target=target, name=name, daemon=True)
+        def run() -> None:
+            unraised()  # started from the raised control thread (re-engaging, landing): not raised
+            target()
+
+        thread = threading.Thread(target=run, name=name, daemon=True)
         thread.start()
         self._threads.append(thread)
 

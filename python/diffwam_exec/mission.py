@@ -330,8 +330,14 @@ class _DistanceTracker:
     def remaining(self, repetitions: int, p: np.ndarray) -> dict[str, float]:
         """What is left of the stage's distance from ``p``, for the next proposal: ``distance_m``
         (so that a leg's proposals brake to a stop at its end instead of each flying the whole
-        distance again from where it was captured)."""
-        if self.altitude_m is not None or self.unit_m is None:
+        distance again from where it was captured). An ascend or descend to ``altitude_m``: the
+        height still to go (without it each proposal climbed or sank for its whole horizon, and a
+        descent 1 m above its altitude asked to go 1.5 m below the ground, refused by the floor
+        at every handoff: found by the real-time soak)."""
+        if self.altitude_m is not None:
+            to_go_m = -self.axis[2] * (self.altitude_m + p[2])  # up for ascend, down for descend
+            return {"distance_m": max(_MIN_REMAINING, float(to_go_m))}
+        if self.unit_m is None:
             return {}
         return {"distance_m": max(_MIN_REMAINING, repetitions * self.unit_m - self._along(p))}
 
@@ -487,8 +493,9 @@ class MissionManager:
 
     def remaining(self, p_ned) -> dict[str, float]:
         """The active stage's parameters that say how much of it is left, seen from ``p_ned``
-        (world NED): ``distance_m`` of a forward, lateral, ascend or descend stage given by
-        distance, ``angle_rad`` of a rotation in place; empty for other stages, or before the
+        (world NED): ``distance_m`` of a forward, lateral, ascend or descend stage (given by
+        distance, or the height still to go to its ``altitude_m``), ``angle_rad`` of a rotation
+        in place, ``radius_m`` of an orbit once known; empty for other stages, or before the
         stage's first sample."""
         stage = self.active_stage
         remaining = getattr(self._tracker, "remaining", None)

@@ -14,11 +14,18 @@ a flight and put back afterwards.
   Measured over the whole pytest suite (``tools/bench/gc_pauses.py``): gen-2 pauses of
   0.39-0.55 s inside the end-to-end flights without the freeze, a longest collection of 4.1 ms
   inside any flight with it (docs/BENCHMARKS.md).
+* Scheduling priority (``control_thread_priority``): the control thread above everything else
+  on the machine where permitted (SCHED_FIFO, else a lower nice value), the proposal source's
+  process below it (a higher nice value), so that a model or another job sharing the cores
+  delays the setpoints as little as the kernel allows. Linux only; elsewhere, or where the
+  process may not raise itself (not root, no CAP_SYS_NICE, no RLIMIT_RTPRIO), it is said and
+  the thread runs as it was.
 """
 
 from __future__ import annotations
 
 import gc
+import os
 import sys
 import threading
 from contextlib import contextmanager
@@ -62,3 +69,73 @@ def realtime_interpreter() -> Iterator[None]:
                     sys.setswitchinterval(switch_interval)
                     if froze:
                         gc.unfreeze()
+
+
+CONTROL_PRIORITIES = ("auto", "fifo", "nice", "off")
+"""``control_thread_priority`` policies: ``auto`` tries SCHED_FIFO, then nice; ``fifo`` and
+``nice`` try only that; ``off`` leaves the thread as it is."""
+
+
+@contextmanager
+def control_thread_priority(policy: str = "auto", fifo_priority: int = 10, nice: int = -10) -> Iterator[str]:
+    """For the ``with`` block, the calling thread (Linux schedules threads, not processes) at
+    real-time priority ``fifo_priority`` (SCHED_FIFO, 1-99) or at nice value ``nice`` (-20-19),
+    as ``policy`` says and as permitted; yields what it got, in words ("SCHED_FIFO priority 10",
+    "nice -10", "normal (...why...)"). Put back at exit: the thread may be a caller's main thread.
+
+    SCHED_FIFO is safe for this thread: it sleeps between ticks and spins at most 0.5 ms before
+    one (the kernel's real-time throttling keeps 5 % of each second for the rest regardless)."""
+    if policy not in CONTROL_PRIORITIES:
+        raise ValueError(f"policy must be one of {CONTROL_PRIORITIES}, got {policy!r}")
+    if policy == "off" or not hasattr(os, "sched_setscheduler"):
+        yield "normal (off)" if policy == "off" else "normal (no thread priorities on this system)"
+        return
+    global _unraised
+    tid = threading.get_native_id()
+    saved_policy, saved_param = os.sched_getscheduler(0), os.sched_getparam(0)
+    saved_nice = os.getpriority(os.PRIO_PROCESS, tid)
+    _unraised = (saved_policy, saved_param, saved_nice)
+    got, refused = "", []
+    if policy in ("auto", "fifo"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
+            got = f"SCHED_FIFO priority {fifo_priority}"
+        except OSError as error:
+            refused.append(f"SCHED_FIFO: {error.strerror or error}")
+    if not got and policy in ("auto", "nice"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+            got = f"nice {nice}"
+        except OSError as error:
+            refused.append(f"nice {nice}: {error.strerror or error}")
+    try:
+        yield got or f"normal (not permitted: {'; '.join(refused)})"
+    finally:
+        _unraised = None
+        try:
+            os.sched_setscheduler(0, saved_policy, saved_param)
+            os.setpriority(os.PRIO_PROCESS, tid, saved_nice)
+        except OSError:  # lowering back is always permitted; nothing else to do if not
+            pass
+
+
+_unraised: tuple | None = None  # (policy, param, nice) of the raised thread before it was raised
+
+
+def unraised() -> None:
+    """At the start of a thread that the raised control thread starts (Linux threads inherit
+    their creator's policy and nice): run as the control thread did before it was raised."""
+    saved = _unraised
+    if saved is not None:
+        try:
+            os.sched_setscheduler(0, saved[0], saved[1])
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), saved[2])
+        except OSError:
+            pass
+
+
+def lower_this_process(nice_increment: int) -> None:
+    """This process ``nice_increment`` (>= 0) nicer: the proposal source's child, below the
+    control thread (a higher nice value is always permitted)."""
+    if nice_increment > 0 and hasattr(os, "nice"):
+        os.nice(nice_increment)

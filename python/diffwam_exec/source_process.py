@@ -32,6 +32,7 @@ import numpy as np
 from diffwam_exec.clock import Clock
 from diffwam_exec.executor import ProposalRequest, ask_source
 from diffwam_exec.proposal import Proposal
+from diffwam_exec.realtime import lower_this_process
 from diffwam_exec.sources import STATUS_FAILED, Condition, ProposalResult, ProposalSource
 
 
@@ -56,8 +57,10 @@ def _decode_result(encoded: tuple) -> ProposalResult:
                           error)
 
 
-def _serve(make_source: Callable[[], ProposalSource], connection) -> None:
-    """The child: build the source, answer requests until told to stop (None) or the pipe closes."""
+def _serve(make_source: Callable[[], ProposalSource], connection, nice_increment: int = 0) -> None:
+    """The child: build the source, answer requests until told to stop (None) or the pipe closes;
+    ``nice_increment`` nicer than the executor (below its control thread)."""
+    lower_this_process(nice_increment)
     source = make_source()
     connection.send(READY)
     while True:
@@ -151,8 +154,10 @@ class SourceWorker:
 class ProcessSourceWorker:
     """See the module docstring."""
 
-    def __init__(self, make_source: Callable[[], ProposalSource], clock: Clock, timeout_s: float = 5.0) -> None:
+    def __init__(self, make_source: Callable[[], ProposalSource], clock: Clock, timeout_s: float = 5.0,
+                 nice_increment: int = 0) -> None:
         self.make_source = make_source
+        self.nice_increment = int(nice_increment)
         self.clock = clock
         self.timeout_s = timeout_s
         self.restarts = 0
@@ -195,7 +200,7 @@ class ProcessSourceWorker:
         """Start a child and wait until it has built its source (requests would otherwise time out
         while it imports); ``RuntimeError`` if it dies or takes longer than ``BOOT_TIMEOUT_S``."""
         self._parent, child_end = self._context.Pipe()
-        self._child = self._context.Process(target=_serve, args=(self.make_source, child_end), name="proposal-source",
+        self._child = self._context.Process(target=_serve, args=(self.make_source, child_end, self.nice_increment), name="proposal-source",
                                             daemon=True)
         self._child.start()
         child_end.close()

@@ -193,6 +193,9 @@ def test_the_command_line_flies_the_mission_on_the_built_in_vehicle(autopilot, t
     assert "mission complete" in result.stdout and "mission completed        yes" in result.stdout
     assert "stage 1/2 land" in result.stdout  # live progress
     assert "waiting fraction" in result.stdout
+    # The control thread raised where permitted, said either way.
+    assert re.search(r"control thread: (SCHED_FIFO priority 10|nice -10|normal \(not permitted: .*\))\n",
+                     result.stdout), result.stdout
     # --sim flies the generic tracking model, whatever persona the built-in vehicle has.
     assert "tracking model: omega 2/2/3 rad/s, zeta 0.8/0.8/0.9, acceleration lag 0.1/0.1/0.05 s, delay 0 s" \
         in result.stdout

@@ -287,6 +287,23 @@ def _wrap_to_pi(angle_rad: float) -> float:
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
 
 
+@pytest.mark.parametrize("maneuver, start_up_m, to_go_m", [("descend", 3.0, 1.0), ("ascend", 1.5, 0.5),
+                                                            ("descend", 1.9, 0.01)])
+def test_an_altitude_stage_asks_for_the_height_still_to_go(maneuver, start_up_m, to_go_m):
+    """Found by the real-time soak: a descend to 2 m began 0.3-1 m above it asked every proposal
+    for its whole horizon down (2.5 m), below the ground; the executor's floor refused each plan
+    and the vehicle hovered on its fallback for ~37 s, 7 times in 30 min."""
+    mission = MissionManager([Stage(maneuver, {"altitude_m": 2.0})])
+    start = np.array([0.0, 0.0, -start_up_m])
+    mission.update(0.0, start, 0.0)
+    assert mission.remaining(start) == {"distance_m": pytest.approx(to_go_m)}
+    T_w_c = np.eye(4)
+    T_w_c[:3, 3] = start
+    condition = RuleBasedRewriter().rewrite(None, mission, [], T_w_c)
+    assert condition.params["distance_m"] == pytest.approx(to_go_m)
+    assert scripted_condition(condition).params["distance_m"] == pytest.approx(to_go_m)
+
+
 def test_ascend_to_an_altitude_and_rotate_by_an_angle():
     mission = MissionManager([
         Stage("ascend", {"altitude_m": 10.0}),

@@ -5,7 +5,10 @@ collector's reach during it (a full collection of a large heap stalls every thre
 from __future__ import annotations
 
 import gc
+import os
+import subprocess
 import sys
+import threading
 import weakref
 
 import pytest
@@ -14,7 +17,7 @@ from diffwam_exec.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, LinkConfig
 from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT, MavlinkExecutor
 from diffwam_exec.mavlink_link import NoHeartbeatError
-from diffwam_exec.realtime import GIL_SWITCH_INTERVAL_S, realtime_interpreter
+from diffwam_exec.realtime import GIL_SWITCH_INTERVAL_S, control_thread_priority, lower_this_process, realtime_interpreter
 
 
 class Node:
@@ -119,3 +122,89 @@ def test_overlapping_flights_keep_the_settings_until_the_last_one_ends():
     assert gc.get_freeze_count() > 0 and sys.getswitchinterval() == pytest.approx(GIL_SWITCH_INTERVAL_S)
     second.__exit__(None, None, None)
     assert gc.get_freeze_count() == 0 and sys.getswitchinterval() == before
+
+
+# -- scheduling priority of the control thread -----------------------------------------------------
+
+
+def _thread_scheduling() -> tuple[int, int, int]:
+    """(policy, real-time priority, nice) of the calling thread."""
+    return (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority,
+            os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+
+
+def _permitted(policy: int, priority: int) -> bool:
+    """Whether this process may set ``policy`` (a child tries, so this thread is untouched)."""
+    code = f"import os; os.sched_setscheduler(0, {policy}, os.sched_param({priority}))"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+
+
+def test_the_control_thread_is_raised_inside_and_put_back_after():
+    before = _thread_scheduling()
+    with control_thread_priority("auto", 12, -7) as got:
+        inside = _thread_scheduling()
+    assert _thread_scheduling() == before
+    if _permitted(os.SCHED_FIFO, 12):
+        assert got == "SCHED_FIFO priority 12" and inside[:2] == (os.SCHED_FIFO, 12)
+    elif got.startswith("nice"):
+        assert got == "nice -7" and inside[2] == -7
+    else:
+        assert got.startswith("normal (not permitted: SCHED_FIFO") and inside == before
+    with control_thread_priority("nice", 12, -7) as got:
+        inside = _thread_scheduling()
+    assert _thread_scheduling() == before
+    assert (got, inside[2]) == ("nice -7", -7) or got.startswith("normal (not permitted: nice -7")
+    with control_thread_priority("off") as got:
+        assert got == "normal (off)" and _thread_scheduling() == before
+
+
+def test_not_permitted_is_said_and_the_thread_runs_as_it_was(monkeypatch):
+    def refuse(*_args):
+        raise PermissionError(1, "Operation not permitted")
+
+    before = _thread_scheduling()
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(os, "setpriority", refuse)
+    with control_thread_priority("auto") as got:
+        assert _thread_scheduling() == before
+    assert got == ("normal (not permitted: SCHED_FIFO: Operation not permitted; "
+                   "nice -10: Operation not permitted)")
+    with control_thread_priority("fifo") as got:
+        pass
+    assert got == "normal (not permitted: SCHED_FIFO: Operation not permitted)"
+    with pytest.raises(ValueError, match="policy"):
+        with control_thread_priority("realtime"):
+            pass
+
+
+def test_threads_the_raised_thread_starts_run_unraised():
+    """Linux threads inherit their creator's policy and nice: the executor's threads started from
+    the control loop (re-engaging, landing) call ``unraised`` first."""
+    from diffwam_exec.realtime import unraised
+
+    before = _thread_scheduling()
+    seen = {}
+
+    def child(name: str, reset: bool) -> None:
+        if reset:
+            unraised()
+        seen[name] = _thread_scheduling()
+
+    with control_thread_priority("auto", 12, -7) as got:
+        for name, reset in (("inheriting", False), ("unraised", True)):
+            thread = threading.Thread(target=child, args=(name, reset))
+            thread.start()
+            thread.join()
+    assert seen["unraised"] == before
+    if not got.startswith("normal"):
+        assert seen["inheriting"] != before  # what unraised is there for
+
+
+def test_a_child_lowers_itself_by_the_increment():
+    code = ("import os; from diffwam_exec.realtime import lower_this_process; "
+            "before = os.getpriority(os.PRIO_PROCESS, 0); lower_this_process(7); "
+            "print(os.getpriority(os.PRIO_PROCESS, 0) - before)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ))
+    assert done.returncode == 0, done.stderr
+    assert int(done.stdout) == min(7, 19 - os.getpriority(os.PRIO_PROCESS, 0))
+    lower_this_process(0)  # no change, in this process

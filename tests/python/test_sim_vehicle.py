@@ -499,12 +499,19 @@ def test_follows_a_moving_setpoint(sim, autopilot, with_acceleration):
     wait_clock(clock, t0 + 4.0)
     state = vehicle.state()
     ref = reference(state.t_s - vehicle.config.latency_s)
+    # On a busy machine the stream's thread sends late, each setpoint still for its own time:
+    # the vehicle then follows a reference that much behind. Measured, from the setpoints'
+    # arrival against the time their position stands for (x = speed (t - t0)), over the last second.
+    log = vehicle.setpoint_log()
+    late_s = max([0.0] + [t_arrival - (t0 + sp.position[0] / speed) for t_arrival, sp in log
+                          if t_arrival >= state.t_s - 1.0])
+    slack_m = math.hypot(speed, 0.3) * late_s
     assert state.mode == SETPOINT_MODE[autopilot]
-    assert math.dist(state.position, ref["p"]) < 0.15
+    assert math.dist(state.position, ref["p"]) < 0.15 + slack_m, f"setpoints up to {late_s * 1e3:.0f} ms late"
     assert math.dist(state.velocity, ref["v"]) < 0.1
     assert state.yaw == pytest.approx(yaw, abs=0.02)
-    last_setpoint = vehicle.setpoint_log()[-1][1]
-    assert math.dist(state.position, last_setpoint.position) < 0.15
+    last_setpoint = log[-1][1]
+    assert math.dist(state.position, last_setpoint.position) < 0.15 + slack_m
     # Telemetry reports the same state, with small noise.
     gcs.drain()
     lpn = gcs.recv("LOCAL_POSITION_NED")

@@ -74,3 +74,17 @@ def test_a_crash_hang_and_death_are_failed_requests_and_the_child_is_restarted(w
     assert results[5].status == STATUS_FAILED and "died" in results[5].error
     assert results[6].status == STATUS_OK
     assert w.restarts == restarts + 2
+
+
+def test_the_child_runs_below_the_executor_and_so_does_its_restart():
+    """``nice_increment``: the source's process is that much nicer than the executor (the control
+    thread above it, a model below it); a restarted child is too."""
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    w = ProcessSourceWorker(Behaving, MonotonicClock(speedup=4.0), timeout_s=4.0, nice_increment=6)
+    try:
+        assert os.getpriority(os.PRIO_PROCESS, w._child.pid) == min(19, base + 6)
+        w.submit(0.0, request(1, "die"))
+        assert wait_for(w, 1)[1].status == STATUS_FAILED and w.restarts == 1
+        assert os.getpriority(os.PRIO_PROCESS, w._child.pid) == min(19, base + 6)
+    finally:
+        w.stop()
