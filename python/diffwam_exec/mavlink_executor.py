@@ -311,7 +311,10 @@ class MavlinkExecutor:
 
     def _control_loop(self, t0_s: float, worker: SourceWorker | ProcessSourceWorker) -> int:
         period = 1.0 / self.config.rates.setpoint_hz
-        t_next = self.clock.now_s()
+        # The first tick at the start plan's start: t0_s is the first pose's time, the autopilot's
+        # stamp mapped to this clock, and can lie a millisecond ahead of now (a tick before the
+        # plan began crashed one ArduCopter SITL start: "no committed reference at 2.6796 s").
+        t_next = max(self.clock.now_s(), t0_s)
         t_last_sent = None
         t_heartbeat = t_progress = -math.inf
         t_completed = None
