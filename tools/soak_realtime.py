@@ -428,7 +428,7 @@ def report(executor, recorder, record_path: str, faults: list[Fault], samples: S
     }
     checks = {
         "the flight ran its duration": exit_code == 1 and result["flown_s"] >= duration_s - 2.0,
-        "every fault survived": all(f.survived for f in faults) and len(faults) >= min(len(FAULTS), 1),
+        "every fault survived": bool(faults) and all(f.survived for f in faults),
         "no tick without a validated reference": stats.ticks_skipped == 0 and stats.setpoints_sent >= 0.995 * ticks,
         f"longest setpoint gap < {COM_OF_LOSS_T_S / 2 * 1e3:.0f} ms": result["longest_setpoint_gap_ms"]
         < COM_OF_LOSS_T_S / 2 * 1e3,

@@ -284,13 +284,14 @@ class MavlinkExecutor:
         worker = self._worker if self._worker is not None else SourceWorker(self.source, self.clock)
         self._start_thread(self._commander, "mavlink-commander")
         rates = self.config.rates
+        source_nice = rates.source_nice if self._worker is not None else 0  # only a source process is lowered
         try:
             # The control loop runs on this thread: raised for the flight, put back after it.
             with control_thread_priority(rates.control_priority, rates.fifo_priority, rates.control_nice) as priority:
-                self._say(f"control thread: {priority}" + (f"; proposal source process nice +{rates.source_nice}"
-                                                           if self._worker is not None and rates.source_nice else ""))
+                self._say(f"control thread: {priority}"
+                          + (f"; proposal source process nice +{source_nice}" if source_nice else ""))
                 self.recorder.write(LINK, t0_s, {"event": "control_priority", "priority": priority,
-                                                 "source_nice": rates.source_nice if self._worker is not None else 0})
+                                                 "source_nice": source_nice})
                 return self._control_loop(t0_s, worker)
         finally:
             worker.stop()

@@ -15,9 +15,9 @@ a flight and put back afterwards.
   0.39-0.55 s inside the end-to-end flights without the freeze, a longest collection of 4.1 ms
   inside any flight with it (docs/BENCHMARKS.md).
 * Scheduling priority (``control_thread_priority``): the control thread above everything else
-  on the machine where permitted (SCHED_FIFO, else a lower nice value), the proposal source's
-  process below it (a higher nice value), so that a model or another job sharing the cores
-  delays the setpoints as little as the kernel allows. Linux only; elsewhere, or where the
+  on the machine where permitted (SCHED_FIFO, else a lower nice value), so that a model or
+  another job sharing the cores delays the setpoints as little as the kernel allows; the
+  proposal source's process can be lowered too (``lower_this_process``, ``[rates] source_nice``). Linux only; elsewhere, or where the
   process may not raise itself (not root, no CAP_SYS_NICE, no RLIMIT_RTPRIO), it is said and
   the thread runs as it was.
 """
@@ -92,9 +92,7 @@ def control_thread_priority(policy: str = "auto", fifo_priority: int = 10, nice:
         return
     global _unraised
     tid = threading.get_native_id()
-    saved_policy, saved_param = os.sched_getscheduler(0), os.sched_getparam(0)
-    saved_nice = os.getpriority(os.PRIO_PROCESS, tid)
-    _unraised = (saved_policy, saved_param, saved_nice)
+    saved = _unraised = (os.sched_getscheduler(0), os.sched_getparam(0), os.getpriority(os.PRIO_PROCESS, tid))
     got, refused = "", []
     if policy in ("auto", "fifo"):
         try:
@@ -112,14 +110,21 @@ def control_thread_priority(policy: str = "auto", fifo_priority: int = 10, nice:
         yield got or f"normal (not permitted: {'; '.join(refused)})"
     finally:
         _unraised = None
-        try:
-            os.sched_setscheduler(0, saved_policy, saved_param)
-            os.setpriority(os.PRIO_PROCESS, tid, saved_nice)
-        except OSError:  # lowering back is always permitted; nothing else to do if not
-            pass
+        _schedule_calling_thread(saved)
 
 
 _unraised: tuple | None = None  # (policy, param, nice) of the raised thread before it was raised
+
+
+def _schedule_calling_thread(scheduling: tuple) -> None:
+    """The calling thread at ``scheduling`` = (policy, param, nice); lowering is always
+    permitted, so there is nothing to do if it fails."""
+    policy, param, nice = scheduling
+    try:
+        os.sched_setscheduler(0, policy, param)
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except OSError:
+        pass
 
 
 def unraised() -> None:
@@ -127,11 +132,7 @@ def unraised() -> None:
     their creator's policy and nice): run as the control thread did before it was raised."""
     saved = _unraised
     if saved is not None:
-        try:
-            os.sched_setscheduler(0, saved[0], saved[1])
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), saved[2])
-        except OSError:
-            pass
+        _schedule_calling_thread(saved)
 
 
 def lower_this_process(nice_increment: int) -> None:
