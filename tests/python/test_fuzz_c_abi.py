@@ -1372,22 +1372,36 @@ def test_fuzz_core_wrappers_raise_typed_errors(a, b, alpha):
 # ---- Leaks --------------------------------------------------------------------------------------
 
 
-def _leak_report(leak_check) -> str:
-    """What LeakSanitizer's check writes to fd 2, caught in a file."""
+def _leak_report(leak_check) -> tuple[bool, str]:
+    """(whether LeakSanitizer completed its check, what it wrote to fd 2).
+
+    The check runs in a forked child: should LeakSanitizer die (it stops every thread with
+    ptrace-like tracing, which a sandbox can refuse, and then exits the whole process), the child
+    dies, not this run, and its message is kept in a file instead of vanishing with the redirected
+    fd 2 (a CI run once ended mid-file with exit 1 and no report). The child has only this thread;
+    the file starts no threads of its own, so nothing the core allocated is referenced only from
+    another thread's stack."""
     import sys
     import tempfile
 
     with tempfile.TemporaryFile() as report:
+        sys.stdout.flush()
         sys.stderr.flush()
-        saved = os.dup(2)
-        os.dup2(report.fileno(), 2)
-        try:
-            leak_check()
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
+        child = os.fork()
+        if child == 0:  # the child: check, then leave without running any Python clean-up
+            try:
+                os.dup2(report.fileno(), 2)
+                leaks = leak_check()
+                os._exit(100 + (1 if leaks else 0))
+            finally:
+                os._exit(99)
+        _, status = os.waitpid(child, 0)
         report.seek(0)
-        return report.read().decode("utf-8", "replace")
+        text = report.read().decode("utf-8", "replace")
+    completed = os.WIFEXITED(status) and os.WEXITSTATUS(status) in (100, 101)
+    if not completed:
+        text += f"\n(the checking child ended with wait status {status:#x})"
+    return completed, text
 
 
 def test_zz_after_the_targets(request):
@@ -1412,7 +1426,11 @@ def test_zz_after_the_targets(request):
     except AttributeError:
         pytest.skip("not running under LeakSanitizer")
     leak_check.restype = c_int
-    report = _leak_report(leak_check)
+    completed, report = _leak_report(leak_check)
+    if not completed:
+        # The sanitizer could not run its check here (a sandbox refusing its thread tracing, most
+        # often); ctest's run of the sanitized core still checks the C++ side for leaks at exit.
+        pytest.skip("LeakSanitizer could not complete its check:\n" + report[-4000:])
     blocks = re.split(r"\n(?=(?:Direct|Indirect) leak of )", report)
     ours = [block for block in blocks if re.search(r"leak of .*allocated from", block)
             and re.search(r"\bdwm_\w+|diffwam::|libdiffwam_core", block)]
