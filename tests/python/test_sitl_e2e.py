@@ -26,7 +26,7 @@ import pytest
 
 from diffwam_exec.handoff import TRACKING_ERROR
 from diffwam_exec.identification import tracking_error_m
-from diffwam_exec.recorder import REQUEST, SETPOINT
+from diffwam_exec.recorder import CONFIG, REQUEST, SETPOINT
 from diffwam_exec.report import summarize
 from diffwam_exec.scheduler import REJECTED
 from sitl_harness import Autopilot, Listener, fly, horizontal_speed, reversals, sitl_missing_reason
@@ -160,12 +160,14 @@ def vehicle(request):
     vehicle.close()
 
 
-def _targets(output: str) -> dict[str, np.ndarray]:
-    """The mission's targets as the executor laid them out (its "mission:" lines)."""
+def _targets(record) -> dict[str, np.ndarray]:
+    """The mission's targets as the executor laid them out, exactly: the record's configuration
+    (its "mission:" lines round to 0.1 m, up to 0.07 m off horizontally, which once failed the
+    reference's 1.45 m clearance bound at a measured 1.434 m with the reference at 1.5 m)."""
     found = {}
-    for index, maneuver, x, y, z in re.findall(r"^\s+(\d+): (\w+) at NED \(([-\d.]+), ([-\d.]+), ([-\d.]+)\)",
-                                               output, re.MULTILINE):
-        found.setdefault(maneuver, np.array([float(x), float(y), float(z)]))
+    for stage in record.on(CONFIG)[0][1]["stages"]:
+        if "target_w" in stage["params"]:
+            found.setdefault(stage["maneuver"], np.asarray(stage["params"]["target_w"], dtype=float))
     return found
 
 
@@ -262,7 +264,8 @@ def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_
     if vehicle.kind == "ardupilot":
         assert "take-off skipped" in run.output  # restarted in the air
     assert "MAV_CMD_NAV_LAND accepted" in run.output
-    targets = _targets(run.output)
+    record = run.record()
+    targets = _targets(record)
     tree, pad = targets["pass_object"], targets["land"]
     stages = run.stage_boot_times()
     t_start = run.start_boot_time()
@@ -283,7 +286,6 @@ def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_
     # The orbit: once round the tree.
     orbit = (t >= stages[0]) & (t <= stages[1])
     bearing = np.unwrap(np.arctan2(p[orbit, 1] - tree[1], p[orbit, 0] - tree[0]))
-    record = run.record()
     reference_p = np.array([m["p_ned"] for _, m in record.on(SETPOINT)])
     reference_to_tree = np.hypot(reference_p[:, 0] - tree[0], reference_p[:, 1] - tree[1])
     _report(vehicle, "demo", closest_m=float(to_tree.min()), reference_closest_m=float(reference_to_tree.min()),
