@@ -38,6 +38,7 @@ import subprocess
 import sys
 import threading
 import time
+from array import array
 from dataclasses import dataclass, field, replace
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -49,6 +50,7 @@ from soak import mission_cycle  # noqa: E402  (the endless mission's cycles)
 
 from diffwam_exec.clock import MonotonicClock  # noqa: E402
 from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig, TrackingConfig  # noqa: E402
+from diffwam_exec.distribution import Distribution  # noqa: E402
 from diffwam_exec.flight_record import McapRecorder, read_record  # noqa: E402
 from diffwam_exec.mavlink_executor import MavlinkExecutor  # noqa: E402
 from diffwam_exec.mavlink_link import AutopilotLink  # noqa: E402
@@ -137,6 +139,26 @@ class Samples:
     rss_mb: list[float] = field(default_factory=list)
     fds: list[int] = field(default_factory=list)
     fd_maps: list[dict[int, str]] = field(default_factory=list)
+
+
+class LatenessWindows(Distribution):
+    """The executor's tick-lateness distribution, and for the figure the largest lateness of each
+    ``ticks_per_window`` ticks (1800 numbers in 30 minutes at 1 s, not the 90,000 ticks: an array
+    of every tick would itself be growth the RSS check sees)."""
+
+    def __init__(self, ticks_per_window: int) -> None:
+        super().__init__()
+        self.ticks_per_window = ticks_per_window
+        self.window_max_s = array("d")
+        self._in_window = 0
+
+    def append(self, value: float) -> None:
+        super().append(value)
+        if self._in_window == 0:
+            self.window_max_s.append(value)
+        else:
+            self.window_max_s[-1] = max(self.window_max_s[-1], value)
+        self._in_window = (self._in_window + 1) % self.ticks_per_window
 
 
 def rss_mb() -> float:
@@ -271,6 +293,8 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
     log = open(os.path.join(out_dir, "executor.log"), "w")
     executor = MavlinkExecutor(link, config, clock, recorder, stages=endless_stages(duration_s),
                                max_duration_s=duration_s, out=log, source_factory=partial(proposal_source, config))
+    ticks_per_second = max(1, round(config.rates.setpoint_hz))
+    executor.stats.tick_lateness_s = LatenessWindows(ticks_per_second)
     stop = threading.Event()
     faults: list[Fault] = []
     samples = Samples()
@@ -385,7 +409,6 @@ def _fallback_time_s(record, t_end_s: float) -> float:
 def report(executor, recorder, record_path: str, faults: list[Fault], samples: Samples, duration_s: float,
            exit_code, out_dir: str, t0_clock_s: float = 0.0) -> dict:
     stats = executor.stats
-    lateness_ms = 1e3 * np.asarray(stats.tick_lateness_s)
     record = read_record(record_path)
     summary = executor.summary or {}
     t_end = summary.get("t_end_s", math.nan)
@@ -407,8 +430,7 @@ def report(executor, recorder, record_path: str, faults: list[Fault], samples: S
         "setpoints_sent": stats.setpoints_sent,
         "ticks_skipped": stats.ticks_skipped,
         "longest_setpoint_gap_ms": 1e3 * stats.max_setpoint_gap_s,
-        "tick_lateness_ms": {q: float(np.percentile(lateness_ms, float(q))) if lateness_ms.size else math.nan
-                             for q in ("50", "99", "99.9")},
+        "tick_lateness_ms": {q: 1e3 * stats.tick_lateness_s.percentile(float(q)) for q in ("50", "99", "99.9")},
         "fallback_s": _fallback_time_s(record, t_end),
         "requests": summary.get("requests"),
         "outcomes": summary.get("outcomes"),
@@ -442,7 +464,8 @@ def report(executor, recorder, record_path: str, faults: list[Fault], samples: S
     with open(os.path.join(out_dir, "report.json"), "w") as out:
         json.dump(result, out, indent=2, default=float)
     t_first_tick = summary.get("t_start_s", t0_clock_s) - t0_clock_s  # s since the soak began
-    figure(samples, lateness_ms, t_first_tick, 1.0 / executor.config.rates.setpoint_hz, faults,
+    lateness = stats.tick_lateness_s
+    figure(samples, 1e3 * np.asarray(lateness.window_max_s), t_first_tick, lateness.ticks_per_window / executor.config.rates.setpoint_hz, faults,
            os.path.join(out_dir, "soak_realtime.png"))
     with open(os.path.join(out_dir, "report.md"), "w") as out:
         out.write(markdown(result))
@@ -475,17 +498,19 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(samples: Samples, lateness_ms: np.ndarray, t_first_tick_s: float, tick_s: float, faults: list[Fault],
-           path: str) -> None:
+def figure(samples: Samples, window_max_ms: np.ndarray, t_first_tick_s: float, window_s: float,
+           faults: list[Fault], path: str) -> None:
+    """The lateness as each window's largest (ticks are none skipped, so window i starts
+    i * window_s after the first tick), RSS and descriptors over time, faults shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), dpi=100, sharex=True)
-    t_lateness = t_first_tick_s + np.arange(lateness_ms.size) * tick_s  # one per tick, none skipped
-    axes[0].plot(t_lateness, lateness_ms, lw=0.5)
-    axes[0].set_ylabel("tick lateness (ms)")
+    t_window = t_first_tick_s + np.arange(window_max_ms.size) * window_s
+    axes[0].step(t_window, window_max_ms, where="post", lw=0.7)
+    axes[0].set_ylabel(f"tick lateness (ms),\nlargest per {window_s:g} s")
     axes[1].plot(samples.t_s, samples.rss_mb)
     axes[1].set_ylabel("RSS (MB)")
     axes[2].plot(samples.t_s, samples.fds)

@@ -27,7 +27,6 @@ import math
 import sys
 import threading
 import time
-from array import array
 from collections import deque
 from dataclasses import dataclass, field, replace
 
@@ -35,6 +34,7 @@ import numpy as np
 
 from diffwam_exec.clock import Clock
 from diffwam_exec.config import ExecutorConfig, setpoint_lead_s, tracking_model
+from diffwam_exec.distribution import Distribution
 from diffwam_exec.errors import CoreError
 from diffwam_exec.executor import MissionExecutor
 from diffwam_exec.frames import (CLOCK, DEVICE, MAVLINK, CapturedFrame, ClockFrames, DeviceFrames, FrameWatchdog,
@@ -101,16 +101,23 @@ class FlightStats:
     message (filter, pose history, mission progress, on the receive thread); the longest gap
     between setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
 
-    # Compact float64 arrays: 8 bytes a tick (1.4 MB an hour at 50 Hz), not Python lists.
-    tick_lateness_s: array = field(default_factory=lambda: array("d"))
-    tick_work_s: array = field(default_factory=lambda: array("d"))       # CPU time of the control thread
-    tick_wall_s: array = field(default_factory=lambda: array("d"))       # wall time, GIL waits included
-    decide_work_s: array = field(default_factory=lambda: array("d"))     # CPU time of each tick's decision
-    warm_up_work_s: array = field(default_factory=lambda: array("d"))    # CPU time of each warm-up
-    estimate_work_s: array = field(default_factory=lambda: array("d"))   # CPU time per position message
+    # Distributions in bounded memory (percentiles within 1 %): a 30-minute flight's arrays of
+    # every value grew 4.3 MB. keep_samples: every value as well, for a benchmark's pairing.
+    keep_samples: bool = False
+    tick_lateness_s: Distribution = field(init=False)
+    tick_work_s: Distribution = field(init=False)       # CPU time of the control thread
+    tick_wall_s: Distribution = field(init=False)       # wall time, GIL waits included
+    decide_work_s: Distribution = field(init=False)     # CPU time of each tick's decision
+    warm_up_work_s: Distribution = field(init=False)    # CPU time of each warm-up
+    estimate_work_s: Distribution = field(init=False)   # CPU time per position message
     max_setpoint_gap_s: float = 0.0
     setpoints_sent: int = 0
     ticks_skipped: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("tick_lateness_s", "tick_work_s", "tick_wall_s", "decide_work_s", "warm_up_work_s",
+                     "estimate_work_s"):
+            setattr(self, name, Distribution(self.keep_samples))
 
 
 class MavlinkExecutor:
@@ -416,8 +423,7 @@ class MavlinkExecutor:
     def _shell_stats(self) -> dict:
         """The shell's own figures for the summary."""
         lateness = self.stats.tick_lateness_s
-        percentile = (lambda q: 1e3 * float(np.percentile(lateness, q))) if len(lateness) else (lambda q: math.nan)
-        return {"tick_lateness_p50_ms": percentile(50), "tick_lateness_p99_ms": percentile(99),
+        return {"tick_lateness_p50_ms": 1e3 * lateness.percentile(50), "tick_lateness_p99_ms": 1e3 * lateness.percentile(99),
                 "max_setpoint_gap_s": self.stats.max_setpoint_gap_s, "setpoints_sent": self.stats.setpoints_sent,
                 "frames_received": self.frames_received, "frames_dropped": self.frames_dropped,
                 "link_rejected": dict(self.link.rejected)}

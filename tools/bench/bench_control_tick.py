@@ -48,7 +48,7 @@ import numpy as np
 from _report import write_section  # this folder's helper
 from diffwam_exec.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, RatesConfig
-from diffwam_exec.mavlink_executor import MavlinkExecutor
+from diffwam_exec.mavlink_executor import FlightStats, MavlinkExecutor
 from diffwam_exec.mavlink_link import AutopilotLink
 from diffwam_exec.mission import ScriptedStageSource, Stage
 from diffwam_exec.sources import ScriptedSource
@@ -146,18 +146,19 @@ def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_
     config = ExecutorConfig(rates=RatesConfig(setpoint_hz=rate_hz, progress_s=0.0, warm_up_ms=warm_up_ms))
     executor = MavlinkExecutor(link, config, clock, source=source, stages=stages, max_duration_s=duration_s,
                                out=open(os.devnull, "w"), source_factory=source_factory)
+    executor.stats = FlightStats(keep_samples=True)  # every tick's values, to pair them with the cuts
     try:
         executor.run()
     finally:
         link.close()
         vehicle.terminate()
         vehicle.wait(5.0)
-    late = np.array(executor.stats.tick_lateness_s[50:]) * 1e3
-    work = np.array(executor.stats.tick_work_s[50:]) * 1e6
-    wall = np.array(executor.stats.tick_wall_s[50:]) * 1e6
-    estimate = np.array(executor.stats.estimate_work_s[50:]) * 1e6
-    warm_up = np.array(executor.stats.warm_up_work_s[50:]) * 1e6
-    decide = np.array(executor.stats.decide_work_s[50:]) * 1e6
+    late = np.array(executor.stats.tick_lateness_s.samples[50:]) * 1e3
+    work = np.array(executor.stats.tick_work_s.samples[50:]) * 1e6
+    wall = np.array(executor.stats.tick_wall_s.samples[50:]) * 1e6
+    estimate = np.array(executor.stats.estimate_work_s.samples[50:]) * 1e6
+    warm_up = np.array(executor.stats.warm_up_work_s.samples[50:]) * 1e6
+    decide = np.array(executor.stats.decide_work_s.samples[50:]) * 1e6
     return {"ticks": late.size, "work_p50_us": np.percentile(work, 50), "work_p99_us": np.percentile(work, 99),
             "wall_p50_us": np.percentile(wall, 50), "wall_p99_us": np.percentile(wall, 99),
             "warm_up_p50_us": np.percentile(warm_up, 50) if warm_up.size else 0.0,
