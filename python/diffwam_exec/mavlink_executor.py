@@ -343,10 +343,12 @@ class MavlinkExecutor:
                 self.clock.sleep_until(t_next)
             now = self.clock.now_s()
             cpu_start = time.thread_time()
-            self.stats.tick_lateness_s.append(now - t_next)
             sample = self.link.send_reference_setpoint(t_sample, reference)
-            self.stats.tick_work_s.append(time.thread_time() - cpu_start)
-            self.stats.tick_wall_s.append(self.clock.now_s() - now)
+            work_s, wall_s = time.thread_time() - cpu_start, self.clock.now_s() - now
+            # Recorded after the send: a sketch's append (about a microsecond) is not the setpoint's.
+            self.stats.tick_lateness_s.append(now - t_next)
+            self.stats.tick_work_s.append(work_s)
+            self.stats.tick_wall_s.append(wall_s)
             if t_last_sent is not None:
                 self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, now - t_last_sent)
             t_last_sent = now

@@ -287,7 +287,7 @@ class _AngleTracker:
                 if self.centre is not None and self.circle_radius_m is None:
                     self._swept_rad += abs(change)
                     self._swept_distance_m_rad += abs(change) * math.hypot(p[0] - self.centre[0], p[1] - self.centre[1])
-                    if self.net_rad >= ORBIT_JOIN_RAD and self._swept_rad > 0.0:
+                    if self.net_rad >= ORBIT_JOIN_RAD:  # then _swept_rad >= net_rad > 0
                         self.circle_radius_m = self._swept_distance_m_rad / self._swept_rad
         self.previous = angle
         return math.floor((self.net_rad + self.config.angle_tolerance_rad) / self.unit_rad)
