@@ -217,6 +217,11 @@ def autopilot_kind(autopilot_field: int) -> str | None:
     return None
 
 
+UNFITTED_DRIFT_BOUND = 0.1
+"""How fast an autopilot clock may drift from ours before its rate is fitted (s/s): a lockstep
+SITL on a busy machine runs at 0.87-0.94x real time (issue 21)."""
+
+
 class TimeMapping:
     """Autopilot boot time (s) -> executor clock (s), with the autopilot clock's rate:
 
@@ -227,10 +232,11 @@ class TimeMapping:
 
     From TIMESYNC round trips, each sample's offset is (t_send + t_receive) / 2 - t_autopilot,
     exact when the two legs take equally long. Only samples whose round trip is close to the
-    shortest in the window count (the least queueing); with at least ``min_fit_span_s`` of
-    them, offset and skew are a least-squares line through them, else the offset is the newest
-    sample's among the latest ``recent`` whose round trip is near their shortest (an older one
-    would carry the drift since). Without TIMESYNC answers, it falls back to the telemetry fit: arrival - stamp,
+    shortest in the window count (the least queueing), or the shorter half of them where few
+    are (a loaded machine's scheduling delays); with at least ``min_fit_span_s`` of
+    them, offset and skew are a least-squares line through them, else the offset is that of the
+    latest ``recent`` samples whose error bound (half the round trip, plus the drift since) is
+    least. Without TIMESYNC answers, it falls back to the telemetry fit: arrival - stamp,
     whose lower envelope (the minimum of each second) is the offset plus the shortest one-way
     delay (so the estimate errs late by that delay, a fraction of a ms on loopback or a wired
     link), fitted the same way. The mapping in use is one tuple, replaced whole by the adds (the
@@ -264,9 +270,13 @@ class TimeMapping:
         if round_trip >= 0.0 and math.isfinite(t_autopilot_s):
             self._timesync.append((t_autopilot_s, round_trip, 0.5 * (t_send_s + t_receive_s) - t_autopilot_s))
             samples = [s for s in self._timesync if s[0] >= t_autopilot_s - self.fit_window_s]
-            shortest = min(s[1] for s in samples)
-            good = [(t, offset) for t, rtt, offset in samples if rtt <= 1.5 * shortest + 1e-3]
-            self._map = self._fit(good, self._newest_good(list(self._timesync)[-self.recent:], 1)[::2])
+            # Near the shortest, or at worst the shorter half: on a loaded machine one lucky
+            # 0.2 ms round trip among 2-20 ms ones left too few samples to fit the rate, and the
+            # unfitted offset of a slow clock drifted until every position was stale.
+            round_trips = [s[1] for s in samples]
+            limit = max(1.5 * min(round_trips) + 1e-3, float(np.median(round_trips)))
+            good = [(t, offset) for t, rtt, offset in samples if rtt <= limit]
+            self._map = self._fit(good, self._least_uncertain(list(self._timesync)[-self.recent:])[::2])
 
     def add_arrival(self, t_arrival_s: float, t_autopilot_s: float) -> None:
         if not math.isfinite(t_autopilot_s):
@@ -285,11 +295,14 @@ class TimeMapping:
                                                                        key=lambda s: s[1]))
 
     @staticmethod
-    def _newest_good(samples: list, quality: int) -> tuple:
-        """The newest of ``samples`` whose ``quality`` field (a round trip) is near the least:
-        before the rate is known, an older sample carries the drift since it was taken."""
-        least = min(sample[quality] for sample in samples)
-        return [sample for sample in samples if sample[quality] <= 1.5 * least + 1e-3][-1]
+    def _least_uncertain(samples: list) -> tuple:
+        """Of TIMESYNC ``samples`` (t_ap, round trip, offset), the one whose offset is surest now,
+        before the rate is known: its error is at most half its round trip, plus the drift since
+        it was taken, up to ``UNFITTED_DRIFT_BOUND`` of its age. (The newest of those near the
+        shortest round trip took a 0.7 ms one 2 s old over a 20 ms one just in, on a loaded
+        machine, and a 10 % slow clock's positions all came out stale.)"""
+        newest = samples[-1][0]
+        return min(reversed(samples), key=lambda s: 0.5 * s[1] + UNFITTED_DRIFT_BOUND * (newest - s[0]))
 
     def _fit(self, samples: list[tuple[float, float]], fallback: tuple[float, float]) -> tuple[float, float, float]:
         """(t_ref, offset at t_ref, skew): the least-squares line offset(t) through ``samples``

@@ -429,6 +429,35 @@ def test_time_mapping_follows_an_autopilot_clock_that_runs_slow_from_timesync_an
     assert telemetry.to_executor_s(11.0) == pytest.approx(1.1 * 11.0 + 5.0 + 1e-3, abs=2e-3)
 
 
+def test_time_mapping_fits_a_slow_clock_when_one_round_trip_is_far_shorter_than_the_rest():
+    """On a loaded machine (tools/run-tests --under-load) one lucky round trip of 0.2 ms among
+    queued ones of 3-20 ms: the shorter half still counts, so the rate is fitted once the samples
+    span min_fit_span_s, as on an idle machine, not only when more lucky ones come."""
+    rng = np.random.default_rng(5)
+    mapping = TimeMapping()
+    for k in range(6):  # 5 s of one TIMESYNC a second
+        t_ap = 10.0 + k
+        round_trip = 0.2e-3 if k == 0 else rng.uniform(3e-3, 20e-3)
+        up = rng.uniform(0.0, round_trip)
+        t_send = 1.1 * t_ap + 5.0 - up
+        mapping.add_timesync(t_send, t_send + round_trip, t_ap)
+    assert mapping.skew == pytest.approx(0.1, abs=0.01)
+    # Each offset errs by at most half its round trip: 10 ms here, where no skew would be 0.5 s off.
+    assert mapping.to_executor_s(15.0) == pytest.approx(1.1 * 15.0 + 5.0, abs=0.012)
+
+
+def test_time_mapping_before_the_fit_takes_a_new_slow_round_trip_over_an_old_quick_one():
+    """A 10 % slow clock, t_exec = 1.1 t_ap + 5, before 3 s of samples: a 0.7 ms round trip 2 s
+    old carries 0.2 s of drift, a 20 ms one just in at most 10 ms of error; the mapping takes the
+    new one (taking the old one made every position stale on a loaded machine)."""
+    mapping = TimeMapping()
+    for t_ap, round_trip in ((0.09, 0.7e-3), (1.28, 8e-3), (2.2, 20e-3)):
+        t_send = 1.1 * t_ap + 5.0 - 0.5 * round_trip
+        mapping.add_timesync(t_send, t_send + round_trip, t_ap)
+    assert mapping.skew == 0.0  # 2.1 s of samples: too short to fit the rate
+    assert mapping.to_executor_s(2.2) == pytest.approx(1.1 * 2.2 + 5.0, abs=0.011)
+
+
 def test_time_mapping_without_enough_span_has_no_skew_and_takes_the_latest_samples():
     mapping = TimeMapping()
     mapping.add_timesync(20.0, 20.002, 15.0)
