@@ -9,7 +9,11 @@ A checkpoint is a ``torch.save`` dict of plain values and tensors only, so it lo
   ``LossConfig``), both as dicts
 * ``model``: the state dict (frozen parameters included: they define the head too)
 * ``optimizer``, ``scheduler``, ``step`` (completed updates), ``torch_rng``: what resuming needs;
-  absent from a model-only checkpoint (``save_model``)
+  absent from a model-only checkpoint
+* ``blocks`` (pose heads trained by ``train``): per block (``config.BLOCKS``), where its weights
+  started (``initial``: the seeded initialisation, a weights file or a checkpoint, with its
+  sha256; a checkpoint's own record of the block as ``earlier``) and whether this run
+  ``trained`` it (``block_provenance``)
 
 ``load_model`` rebuilds the model from the checkpoint alone, for evaluation or the plug-in.
 ``initialise_from`` is S2's start: the weights of an S1 checkpoint, whose head may retain other
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +54,9 @@ def _tuples(value: Any) -> Any:
 def config_from_dict(cls: type, values: dict[str, Any]) -> Any:
     """Rebuild a frozen config dataclass; lists back to tuples, nested dataclasses rebuilt."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    if cls is PoseHeadConfig and "freeze_front_end" in values:  # checkpoints written before frozen_blocks
+        values = dict(values)
+        values["frozen_blocks"] = PoseHeadConfig().frozen_blocks if values.pop("freeze_front_end") else ()
     unknown = sorted(set(values) - set(fields))
     if unknown:
         raise CheckpointError(f"{cls.__name__}: unknown fields {unknown}")
@@ -84,7 +92,7 @@ def unwrap(model: nn.Module) -> nn.Module:
 
 def save_checkpoint(path: str | os.PathLike, *, kind: str, model: nn.Module, model_config: PoseHeadConfig,
                     train_config: Any | None = None, optimizer: torch.optim.Optimizer | None = None,
-                    scheduler: Any | None = None, step: int | None = None) -> Path:
+                    scheduler: Any | None = None, step: int | None = None, blocks: dict | None = None) -> Path:
     """Write atomically (temporary file, then rename), so an interrupted save leaves the old file."""
     payload: dict[str, Any] = {
         "format": FORMAT_NAME,
@@ -93,6 +101,8 @@ def save_checkpoint(path: str | os.PathLike, *, kind: str, model: nn.Module, mod
         "model_config": config_to_dict(model_config),
         "model": unwrap(model).state_dict(),
     }
+    if blocks is not None:
+        payload["blocks"] = blocks
     if train_config is not None:
         payload["train_config"] = config_to_dict(train_config)
     if optimizer is not None:
@@ -140,6 +150,41 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
     if payload["model_kind"] == "mean":
         model.fitted = True  # type: ignore[attr-defined]
     return model.to(device).eval(), payload["model_kind"], config
+
+
+def block_provenance(config: PoseHeadConfig, seed: int, init_from: str | os.PathLike | None = None,
+                     loads: Sequence[Any] = ()) -> dict[str, dict[str, Any]]:
+    """Per block: where its weights started and whether training changes it (see the module
+    doc). ``loads``: the ``weights.BlockLoad`` results, in the order they were applied."""
+    from diffwam_exec.posehead.config import BLOCKS
+    from diffwam_exec.posehead.weights import file_sha256
+
+    record: dict[str, dict[str, Any]] = {
+        block: {"initial": {"kind": "seed", "seed": int(seed)}, "trained": block not in config.frozen_blocks}
+        for block in BLOCKS}
+    if init_from is not None:
+        earlier = read_checkpoint(init_from).get("blocks", {})
+        digest = file_sha256(init_from)
+        for block in BLOCKS:
+            record[block]["initial"] = {"kind": "checkpoint", "path": str(init_from), "sha256": digest}
+            if block in earlier:
+                record[block]["earlier"] = earlier[block]
+    for load in loads:
+        for block in load.blocks:
+            record[block].pop("earlier", None)
+            record[block]["initial"] = {"kind": "weights", "path": load.path, "sha256": load.sha256,
+                                        "left_unchanged": [n for n in load.left_unchanged if n.startswith(block + ".")]}
+    return record
+
+
+def frozen_at_seed(record: dict[str, dict[str, Any]]) -> list[str]:
+    """The blocks that stay at their seeded initial weights (frozen and never loaded)."""
+    def seeded(entry: dict[str, Any]) -> bool:
+        initial = entry["initial"]
+        if initial["kind"] == "checkpoint":
+            return "earlier" in entry and seeded(entry["earlier"]) and not entry["earlier"].get("trained", True)
+        return initial["kind"] == "seed"
+    return [block for block, entry in record.items() if not entry["trained"] and seeded(entry)]
 
 
 def initialise_from(model: nn.Module, config: PoseHeadConfig, path: str | os.PathLike) -> list[str]:

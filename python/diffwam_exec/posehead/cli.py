@@ -4,6 +4,7 @@
     python -m diffwam_exec.posehead.cli train --records DIR --out RUN [--variant flash ...]
     torchrun --nproc-per-node N -m diffwam_exec.posehead.cli train ...      (data-parallel)
     python -m diffwam_exec.posehead.cli evaluate --records DIR --checkpoint NAME=RUN/final.pt ...
+    python -m diffwam_exec.posehead.cli export-blocks --checkpoint RUN/final.pt --out blocks.safetensors
 
 ``main(argv)`` returns the exit status; bad arguments or input print one line and give 2.
 The paper's ablation axes are options: ``--taps`` (DiT blocks, e.g. 3,5,7 / 23,25,27 / 33,35,37 /
@@ -34,6 +35,18 @@ def _ints(text: str) -> tuple[int, ...]:
     if not values:
         raise argparse.ArgumentTypeError("expected at least one integer")
     return values
+
+
+def _blocks(text: str) -> tuple[str, ...]:
+    from diffwam_exec.posehead.config import BLOCKS
+
+    if text.strip() == "none":
+        return ()
+    names = tuple(x.strip() for x in text.split(",") if x.strip())
+    unknown = [n for n in names if n not in BLOCKS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"expected blocks among {','.join(BLOCKS)} (or 'none'), got {text!r}")
+    return names
 
 
 def _pair(text: str) -> tuple[int, int]:
@@ -119,6 +132,17 @@ def _parser() -> argparse.ArgumentParser:
                        help="the head, the MLP readout, or the mean-trajectory baseline (fitted)")
     train.add_argument("--stage", choices=("S1", "S2"), default="S1")
     train.add_argument("--init", help="S2: the S1 checkpoint to start from")
+    train.add_argument("--load-blocks", action="append", default=[], metavar="FILE",
+                       help="a safetensors file of prepared blocks (e.g. front_end, factorized), loaded after "
+                            "the initialisation; repeatable (docs/POSEHEAD.md, 'Loading prepared blocks')")
+    train.add_argument("--blocks-names", choices=("module", "provider"),
+                       help="the naming of --load-blocks files (default: each file's metadata)")
+    train.add_argument("--allow-partial-load", action="store_true",
+                       help="let a --load-blocks file cover part of a block (the rest keeps its initial values)")
+    train.add_argument("--freeze", type=_blocks, metavar="BLOCKS",
+                       help="the blocks held fixed, comma-separated, or 'none' (default: front_end,factorized)")
+    train.add_argument("--unfreeze", type=_blocks, metavar="BLOCKS",
+                       help="train these blocks too, e.g. front_end,factorized for an S1 without prepared weights")
     train.add_argument("--resume", help="a checkpoint of this run to continue, or 'auto' (OUT/last.pt if any)")
     train.add_argument("--steps", type=int, default=20_000)
     train.add_argument("--batch-size", type=int, default=32, help="global batch")
@@ -144,6 +168,14 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--no-progress", action="store_true")
     _add_head_options(train)
     train.set_defaults(run=_train)
+
+    export = commands.add_parser("export-blocks", help="write blocks of a checkpoint to a safetensors file")
+    export.add_argument("--checkpoint", required=True, type=Path)
+    export.add_argument("--out", required=True, type=Path)
+    export.add_argument("--blocks", type=_blocks, help="comma-separated (default: all)")
+    export.add_argument("--names", choices=("module", "provider"), default="module",
+                        help="the tensors' names: ours, or the feature provider's (front_end, factorized)")
+    export.set_defaults(run=_export_blocks)
 
     evaluate = commands.add_parser("evaluate", help="tables (and figures) on held-out records")
     evaluate.add_argument("--records", required=True, type=Path)
@@ -185,6 +217,15 @@ def _train(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     head = _head_from(args)
+    if args.freeze is not None or args.unfreeze is not None:
+        from dataclasses import replace
+
+        if args.freeze is not None and args.unfreeze is not None:
+            from diffwam_exec.errors import InvalidArgumentError
+
+            raise InvalidArgumentError("give --freeze or --unfreeze, not both")
+        frozen = args.freeze if args.freeze is not None else tuple(b for b in head.frozen_blocks if b not in args.unfreeze)
+        head = replace(head, frozen_blocks=frozen)
     if args.model == "mean":
         path = fit_mean_baseline(args.records, head, args.out / "final.pt", args.held_out_fraction, args.train_records,
                                  args.seed)
@@ -197,6 +238,7 @@ def _train(args: argparse.Namespace) -> int:
         warmup_steps=args.warmup, min_lr_ratio=args.min_lr_ratio, weight_decay=args.weight_decay,
         grad_clip_norm=args.clip, precision=args.precision, device=args.device, seed=args.seed,
         held_out_fraction=args.held_out_fraction, train_records=args.train_records, loss=loss, init_from=args.init,
+        load_blocks=tuple(args.load_blocks), load_blocks_names=args.blocks_names, allow_partial_load=args.allow_partial_load,
         checkpoint_every=args.checkpoint_every, eval_every=args.eval_every, log_every=args.log_every,
         num_workers=args.workers, progress=not args.no_progress)
     resume = args.resume
@@ -206,6 +248,19 @@ def _train(args: argparse.Namespace) -> int:
     if result.held_out is not None:
         summary = {k: v for k, v in result.held_out.items() if k != "by_family"}
         print(f"{result.steps} steps; held out: {json.dumps(summary)}; checkpoint {result.final_checkpoint}")
+    return 0
+
+
+def _export_blocks(args: argparse.Namespace) -> int:
+    from diffwam_exec.errors import InvalidArgumentError
+    from diffwam_exec.posehead.checkpoints import load_model
+    from diffwam_exec.posehead.weights import file_sha256, save_blocks
+
+    model, kind, _ = load_model(args.checkpoint)
+    if kind != "posehead":
+        raise InvalidArgumentError(f"{args.checkpoint}: a {kind} checkpoint has no blocks")
+    path = save_blocks(model, args.out, args.blocks, args.names)
+    print(f"wrote {path} (sha256 {file_sha256(path)})")
     return 0
 
 

@@ -15,6 +15,12 @@ GEOMETRY_CHANNELS = 8
 """signed-log XYZ (3), unit normal (3), log depth (1), validity (1): see ``geometry.py``."""
 
 
+BLOCKS = ("front_end", "state_fusion", "factorized", "grid_motion", "memory_pool", "geometry_encoder",
+          "decoder", "heads")
+"""The pose head's blocks (its top-level modules, in data-flow order): the units that weights are
+saved, loaded and frozen by."""
+
+
 @dataclass(frozen=True)
 class PoseHeadConfig:
     """Architecture sizes. Defaults: full-size DiffWAM at the native 15x26 backbone grid."""
@@ -42,8 +48,10 @@ class PoseHeadConfig:
     coordinate_clip: float = 20.0
     scene_scale_bounds_m: tuple[float, float] = (0.1, 100.0)
     gate_init: float = 0.1
-    freeze_front_end: bool = True
-    """Hold the layer norms/projections, fusion logits and factorized blocks fixed (paper: frozen)."""
+    frozen_blocks: tuple[str, ...] = ("front_end", "factorized")
+    """Blocks (``BLOCKS``) held fixed in training: by default the per-tap norms/projections, fusion
+    logits and factorized blocks, which the paper freezes because they come from the prepared
+    video-feature interface (load them with ``weights.load_blocks``); () trains every block."""
 
     def __post_init__(self) -> None:
         positive = {
@@ -80,6 +88,9 @@ class PoseHeadConfig:
         for name, hw in (("feature_grid_hw", self.feature_grid_hw), ("geometry_grid_hw", self.geometry_grid_hw)):
             if len(hw) != 2 or min(hw) < 1:
                 raise InvalidArgumentError(f"{name} must be (H, W) with H, W >= 1, got {hw}")
+        unknown = [name for name in self.frozen_blocks if name not in BLOCKS]
+        if unknown or len(set(self.frozen_blocks)) != len(self.frozen_blocks):
+            raise InvalidArgumentError(f"frozen_blocks must be distinct names of {BLOCKS}, got {self.frozen_blocks}")
         if not self.temporal_lags or min(self.temporal_lags) < 1:
             raise InvalidArgumentError(f"temporal_lags must be positive slot offsets, got {self.temporal_lags}")
         low, high = self.scene_scale_bounds_m

@@ -33,7 +33,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from diffwam_exec.posehead.config import PoseHeadConfig
+from diffwam_exec.posehead.config import BLOCKS, PoseHeadConfig
 from diffwam_exec.posehead.geometry import GeometryEncoder, scene_scale
 from diffwam_exec.posehead.grid_motion import GridMotion, MemoryPool
 from diffwam_exec.posehead.inputs import PoseHeadInputs, PoseHeadOutput
@@ -198,9 +198,8 @@ class PoseHead(nn.Module):
         self.heads = PoseHeads(self.config)
         delta = torch.linspace(0.0, self.config.horizon_s, self.config.n_poses, dtype=torch.float64)
         self.register_buffer("time_offsets_s", delta, persistent=False)
-        if self.config.freeze_front_end:
-            for module in (self.front_end, self.factorized):
-                module.requires_grad_(False)
+        for name in self.config.frozen_blocks:
+            getattr(self, name).requires_grad_(False)
 
     def forward(self, inputs: PoseHeadInputs) -> PoseHeadOutput:
         inputs.validate(self.config)
@@ -227,16 +226,7 @@ class PoseHead(nn.Module):
         )
 
 
-COMPONENTS = (
-    "front_end",
-    "state_fusion",
-    "factorized",
-    "grid_motion",
-    "memory_pool",
-    "geometry_encoder",
-    "decoder",
-    "heads",
-)
+COMPONENTS = BLOCKS
 
 
 def parameter_count_by_component(model: PoseHead) -> dict[str, dict[str, int]]:

@@ -4,7 +4,10 @@ S1 (navigation-aware pretraining) trains from a seeded initialisation on corpus 
 (geometry-guided predictive distillation) starts from the S1 checkpoint (``init_from``) on
 same-rollout records of the deployed variant. Only the records and the initialisation differ.
 
-* AdamW on the trainable parameters (the frozen front end and factorized blocks stay fixed),
+* The blocks of ``load_blocks`` (safetensors, ``weights.load_blocks``) are loaded after the
+  initialisation; the checkpoint records each block's origin and whether it was trained
+  (``checkpoints.block_provenance``), and a warning names frozen blocks left at their seed.
+* AdamW on the trainable parameters (the frozen blocks, ``PoseHeadConfig.frozen_blocks``, stay fixed),
   gradient clipping to ``grad_clip_norm`` (global L2 norm), learning rate: linear warm-up over
   ``warmup_steps`` to ``peak_lr`` (paper: 1e-4), then a half cosine to ``min_lr_ratio * peak_lr``
   at ``steps`` (``learning_rate_factor``).
@@ -41,8 +44,10 @@ from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.posehead.checkpoints import (
     MODEL_KINDS,
     CheckpointError,
+    block_provenance,
     build_model,
     config_from_dict,
+    frozen_at_seed,
     initialise_from,
     model_config_of,
     read_checkpoint,
@@ -53,6 +58,7 @@ from diffwam_exec.posehead.dataset import Batch, RecordBatches
 from diffwam_exec.posehead.distributed import DistributedContext, from_environment, shutdown
 from diffwam_exec.posehead.losses import pose_loss
 from diffwam_exec.posehead.records import RecordStore, make_split
+from diffwam_exec.posehead.weights import load_blocks
 
 PRECISIONS = ("auto", "bf16", "fp32")
 STAGES = ("S1", "S2")
@@ -81,6 +87,13 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     init_from: str | None = None
     """S2: the S1 checkpoint to start from."""
+    load_blocks: tuple[str, ...] = ()
+    """Safetensors files of prepared blocks (``weights.load_blocks``), loaded in this order after
+    the initialisation (and ``init_from``): the frozen front end and factorized blocks."""
+    load_blocks_names: str | None = None
+    """"module" or "provider" naming of those files (default: each file's own metadata)."""
+    allow_partial_load: bool = False
+    """Let a file cover only part of a block (the rest keeps its initial values)."""
     checkpoint_every: int = 1_000
     eval_every: int = 0
     """0: evaluate on the held-out records only at the end."""
@@ -109,6 +122,8 @@ class TrainConfig:
             raise InvalidArgumentError(f"min_lr_ratio must be in [0, 1], got {self.min_lr_ratio}")
         if not self.grad_clip_norm > 0:
             raise InvalidArgumentError(f"grad_clip_norm must be > 0, got {self.grad_clip_norm}")
+        if self.load_blocks and self.model_kind != "posehead":
+            raise InvalidArgumentError("load_blocks: only the pose head has blocks to load")
         if self.stage == "S2" and self.init_from is None:
             raise InvalidArgumentError("stage S2 starts from an S1 checkpoint: set init_from")
 
@@ -206,6 +221,18 @@ def train(
         model = build_model(config.model_kind, model_config)
         if payload is None and config.init_from is not None:
             initialise_from(model, model_config, config.init_from)
+        blocks = None
+        if config.model_kind == "posehead":
+            if payload is not None and "blocks" in payload:
+                blocks = payload["blocks"]
+            else:
+                loads = [load_blocks(model, path, names=config.load_blocks_names, allow_partial=config.allow_partial_load)
+                         for path in config.load_blocks]
+                blocks = block_provenance(model_config, config.seed, config.init_from, loads)
+            seeded = frozen_at_seed(blocks)
+            if seeded and context.is_main:
+                print(f"warning: the blocks {seeded} are frozen at their seeded initial weights: load prepared "
+                      f"weights (--load-blocks) or train them (--unfreeze {','.join(seeded)})", file=sys.stderr)
         model.to(device)
         trainable = [p for p in model.parameters() if p.requires_grad]
         optimizer = torch.optim.AdamW(trainable, lr=config.peak_lr, betas=config.betas, weight_decay=config.weight_decay)
@@ -231,13 +258,15 @@ def train(
             (out / "config.json").write_text(json.dumps({
                 "model_kind": config.model_kind, "model_config": _jsonable(model_config),
                 "train_config": _jsonable(config), "records": [str(p) for p in store.paths],
-                "train_records": len(split.train), "held_out_records": len(split.held_out)}, indent=2))
+                "train_records": len(split.train), "held_out_records": len(split.held_out), "blocks": blocks},
+                indent=2))
         log = _MetricsLog(out / "metrics.jsonl" if context.is_main else None)
         progress = _progress_bar(config, start_step, context)
 
         def save(step: int, name: str) -> Path:
             return save_checkpoint(out / name, kind=config.model_kind, model=model, model_config=model_config,
-                                   train_config=config, optimizer=optimizer, scheduler=scheduler, step=step)
+                                   train_config=config, optimizer=optimizer, scheduler=scheduler, step=step,
+                                   blocks=blocks)
 
         def held_out_summary(step: int, limit: int | None) -> dict[str, Any]:
             indices = split.held_out if limit is None else split.held_out[:limit]

@@ -133,7 +133,7 @@ def test_front_end_and_factorized_blocks_are_frozen_by_default() -> None:
             assert parameter.grad is None, name
     assert model.decoder.pose_queries.grad is not None and model.decoder.pose_queries.grad.abs().sum() > 0
     assert model.grid_motion.temporal_gate.grad.abs().sum() > 0
-    unfrozen = PoseHead(replace(FLASH, freeze_front_end=False))
+    unfrozen = PoseHead(replace(FLASH, frozen_blocks=()))
     assert all(p.requires_grad for p in unfrozen.parameters())
 
 
