@@ -10,6 +10,8 @@ A checkpoint is a ``torch.save`` dict of plain values and tensors only, so it lo
 * ``model``: the state dict (frozen parameters included: they define the head too)
 * ``optimizer``, ``scheduler``, ``step`` (completed updates), ``torch_rng``: what resuming needs;
   absent from a model-only checkpoint
+* ``split``: the scene split it was trained with (``records.Split.record``: fractions, salt and
+  each partition's scene ids), so that ``evaluate`` tests on scenes it never saw
 * ``blocks`` (pose heads trained by ``train``): per block (``config.BLOCKS``), where its weights
   started (``initial``: the seeded initialisation, a weights file or a checkpoint, with its
   sha256; a checkpoint's own record of the block as ``earlier``) and whether this run
@@ -92,7 +94,8 @@ def unwrap(model: nn.Module) -> nn.Module:
 
 def save_checkpoint(path: str | os.PathLike, *, kind: str, model: nn.Module, model_config: PoseHeadConfig,
                     train_config: Any | None = None, optimizer: torch.optim.Optimizer | None = None,
-                    scheduler: Any | None = None, step: int | None = None, blocks: dict | None = None) -> Path:
+                    scheduler: Any | None = None, step: int | None = None, blocks: dict | None = None,
+                    split: dict | None = None) -> Path:
     """Write atomically (temporary file, then rename), so an interrupted save leaves the old file."""
     payload: dict[str, Any] = {
         "format": FORMAT_NAME,
@@ -103,6 +106,8 @@ def save_checkpoint(path: str | os.PathLike, *, kind: str, model: nn.Module, mod
     }
     if blocks is not None:
         payload["blocks"] = blocks
+    if split is not None:
+        payload["split"] = split
     if train_config is not None:
         payload["train_config"] = config_to_dict(train_config)
     if optimizer is not None:

@@ -122,6 +122,8 @@ def _parser() -> argparse.ArgumentParser:
     generate.add_argument("--seed", type=int, default=0, help="the synthetic backbone's seed")
     generate.add_argument("--noise-std", type=float)
     generate.add_argument("--distractors", type=int)
+    generate.add_argument("--validation-fraction", type=float, default=0.1, help="scenes for model selection")
+    generate.add_argument("--test-fraction", type=float, default=0.2, help="scenes for evaluate only")
     _add_head_options(generate)
     generate.set_defaults(run=_generate)
 
@@ -154,7 +156,10 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto")
     train.add_argument("--device", default="auto")
     train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--held-out-fraction", type=float, default=0.2)
+    train.add_argument("--validation-fraction", type=float,
+                       help="scenes for model selection (default: the records' split.json, else 0.1)")
+    train.add_argument("--test-fraction", type=float,
+                       help="scenes never trained or selected on (default: the records' split.json, else 0.2)")
     train.add_argument("--train-records", type=int, help="nested training-set size (tab:scaling)")
     train.add_argument("--rotation-weight", type=float, default=0.03, help="lambda_R")
     train.add_argument("--rho", choices=("huber", "l2", "l1"), default="huber")
@@ -180,8 +185,8 @@ def _parser() -> argparse.ArgumentParser:
     evaluate = commands.add_parser("evaluate", help="tables (and figures) on held-out records")
     evaluate.add_argument("--records", required=True, type=Path)
     evaluate.add_argument("--checkpoint", action="append", type=_named, default=[], metavar="[NAME=]PATH")
-    evaluate.add_argument("--split", choices=("held_out", "train", "all"), default="held_out")
-    evaluate.add_argument("--held-out-fraction", type=float, default=0.2)
+    evaluate.add_argument("--split", choices=("test", "validation", "train", "all"), default="test",
+                          help="which scenes, by the split each checkpoint was trained with (default: test)")
     evaluate.add_argument("--by-family", action="store_true", help="also a per-family table for each model")
     evaluate.add_argument("--markdown", action="store_true")
     evaluate.add_argument("--figures", type=Path, help="folder for trajectories.png (and curves.png)")
@@ -196,15 +201,17 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from diffwam_exec.posehead.records import write_shards
+    from diffwam_exec.posehead.records import RecordStore, SplitSpec, write_shards, write_split_manifest
     from diffwam_exec.posehead.synthetic_records import SyntheticRecordConfig, SyntheticRecordGenerator
 
     head = _head_from(args)
     overrides = {k: v for k, v in (("noise_std", args.noise_std), ("distractors", args.distractors)) if v is not None}
     generator = SyntheticRecordGenerator(SyntheticRecordConfig.for_head(head, seed=args.seed, **overrides))
+    spec = SplitSpec(args.validation_fraction, args.test_fraction)  # checked before anything is written
     paths = write_shards(args.out, generator.records(args.scenes, args.records_per_scene, args.first_scene),
                          args.records_per_shard, args.feature_dtype)
-    print(f"wrote {args.scenes * args.records_per_scene} records in {len(paths)} shards to {args.out}")
+    manifest = write_split_manifest(RecordStore(args.out), spec)
+    print(f"wrote {args.scenes * args.records_per_scene} records in {len(paths)} shards to {args.out}; split: {manifest}")
     return 0
 
 
@@ -227,8 +234,10 @@ def _train(args: argparse.Namespace) -> int:
         frozen = args.freeze if args.freeze is not None else tuple(b for b in head.frozen_blocks if b not in args.unfreeze)
         head = replace(head, frozen_blocks=frozen)
     if args.model == "mean":
-        path = fit_mean_baseline(args.records, head, args.out / "final.pt", args.held_out_fraction, args.train_records,
-                                 args.seed)
+        from diffwam_exec.posehead.records import RecordStore, split_spec_for
+
+        spec = split_spec_for(RecordStore(args.records), args.validation_fraction, args.test_fraction)
+        path = fit_mean_baseline(args.records, head, args.out / "final.pt", spec, args.train_records, args.seed)
         print(f"mean trajectory fitted: {path}")
         return 0
     loss = LossConfig(rotation_weight=args.rotation_weight, huber_delta=args.huber_delta, rho=args.rho,
@@ -237,7 +246,8 @@ def _train(args: argparse.Namespace) -> int:
         stage=args.stage, model_kind=args.model, steps=args.steps, batch_size=args.batch_size, peak_lr=args.lr,
         warmup_steps=args.warmup, min_lr_ratio=args.min_lr_ratio, weight_decay=args.weight_decay,
         grad_clip_norm=args.clip, precision=args.precision, device=args.device, seed=args.seed,
-        held_out_fraction=args.held_out_fraction, train_records=args.train_records, loss=loss, init_from=args.init,
+        validation_fraction=args.validation_fraction, test_fraction=args.test_fraction,
+        train_records=args.train_records, loss=loss, init_from=args.init,
         load_blocks=tuple(args.load_blocks), load_blocks_names=args.blocks_names, allow_partial_load=args.allow_partial_load,
         checkpoint_every=args.checkpoint_every, eval_every=args.eval_every, log_every=args.log_every,
         num_workers=args.workers, progress=not args.no_progress)
@@ -245,9 +255,9 @@ def _train(args: argparse.Namespace) -> int:
     if resume == "auto":
         resume = latest_checkpoint(args.out)
     result = train(args.records, args.out, head, config, resume=resume)
-    if result.held_out is not None:
-        summary = {k: v for k, v in result.held_out.items() if k != "by_family"}
-        print(f"{result.steps} steps; held out: {json.dumps(summary)}; checkpoint {result.final_checkpoint}")
+    if result.validation is not None:
+        summary = {k: v for k, v in result.validation.items() if k != "by_family"}
+        print(f"{result.steps} steps; validation: {json.dumps(summary)}; checkpoint {result.final_checkpoint}")
     return 0
 
 
@@ -266,22 +276,26 @@ def _export_blocks(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from diffwam_exec.errors import InvalidArgumentError
-    from diffwam_exec.posehead.checkpoints import load_model
+    from diffwam_exec.posehead.checkpoints import load_model, read_checkpoint
     from diffwam_exec.posehead.evaluate import evaluate_model, format_by_family, format_comparison
     from diffwam_exec.posehead.figures import pick_samples, training_curves, trajectory_views
-    from diffwam_exec.posehead.records import RecordStore, make_split
+    from diffwam_exec.posehead.records import RecordStore, split_from_checkpoint
 
     if not args.checkpoint:
         raise InvalidArgumentError("evaluate needs at least one --checkpoint")
     store = RecordStore(args.records)
     results = {}
+    evaluated: list[int] | None = None
     for name, path in args.checkpoint:
-        model, _, config = load_model(path, args.device)
         if args.split == "all":
             indices = list(range(len(store)))
-        else:
-            split = make_split(store, args.held_out_fraction)
-            indices = split.held_out if args.split == "held_out" else split.train
+        else:  # each checkpoint's own split: never a scene it trained on, whatever the records' manifest says
+            indices = getattr(split_from_checkpoint(store, read_checkpoint(path), str(path)), args.split)
+        if evaluated is not None and indices != evaluated:
+            raise InvalidArgumentError(f"{path}: was trained with another split than {args.checkpoint[0][1]}: "
+                                       "their test sets differ, so their scores would not compare")
+        evaluated = indices
+        model, _, config = load_model(path, args.device)
         results[name] = evaluate_model(model, store, indices, config, device=args.device, precision=args.precision,
                                        batch_size=args.batch_size)
     episodes = len(next(iter(results.values())).predictions)

@@ -48,7 +48,7 @@ def training_curves(runs: Mapping[str, str | os.PathLike], out: str | os.PathLik
         raise EmptyError("training_curves: no runs")
     plt = _pyplot()
     logs = {label: read_metrics(path) for label, path in runs.items()}
-    has_eval = any(e.get("split") == "held_out" for entries in logs.values() for e in entries)
+    has_eval = any(e.get("split") in ("validation", "held_out") for entries in logs.values() for e in entries)
     figure, axes = plt.subplots(1, 4 if has_eval else 2, figsize=(16 if has_eval else 9, 3.6), squeeze=False)
     axes = axes[0]
     for label, entries in logs.items():
@@ -56,15 +56,15 @@ def training_curves(runs: Mapping[str, str | os.PathLike], out: str | os.PathLik
         steps = [e["step"] for e in train]
         axes[0].plot(steps, [e["loss"] for e in train], label=label, lw=1)
         axes[1].plot(steps, [e["lr"] for e in train], label=label, lw=1)
-        held = [e for e in entries if e.get("split") == "held_out"]
+        held = [e for e in entries if e.get("split") in ("validation", "held_out")]
         if has_eval and held:
             axes[2].plot([e["step"] for e in held], [e["rmse_m"] for e in held], "o-", label=label, ms=3)
             axes[3].plot([e["step"] for e in held], [e["roe_deg"] for e in held], "o-", label=label, ms=3)
     axes[0].set(yscale="log", xlabel="update", ylabel="training loss", title="loss")
     axes[1].set(xlabel="update", ylabel="learning rate", title="schedule")
     if has_eval:
-        axes[2].set(xlabel="update", ylabel="held-out RMSE (m)", title="held-out RMSE")
-        axes[3].set(xlabel="update", ylabel="held-out RoE (deg)", title="held-out RoE")
+        axes[2].set(xlabel="update", ylabel="validation RMSE (m)", title="validation RMSE")
+        axes[3].set(xlabel="update", ylabel="validation RoE (deg)", title="validation RoE")
     for axis in axes:
         axis.grid(alpha=0.3)
         axis.legend(fontsize=7)

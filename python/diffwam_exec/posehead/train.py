@@ -13,7 +13,9 @@ same-rollout records of the deployed variant. Only the records and the initialis
   at ``steps`` (``learning_rate_factor``).
 * BF16 autocast around the forward pass where the device supports it (``precision="auto"``: CUDA
   with bf16; "bf16" forces it, also on the CPU; "fp32" never); the loss is computed in float32.
-* Data: the scene-split training records (``records.make_split``), optionally a nested subset of
+* Data: the scene-split training records (``records.make_split``: train / validation / test by
+  scene, from the records' ``split.json`` when they have one; the checkpoint stores the split),
+  optionally a nested subset of
   ``train_records`` (tab:scaling), streamed by ``dataset.RecordBatches`` in a seeded order.
 * Checkpoints every ``checkpoint_every`` updates and at the end (``checkpoint-NNNNNNN.pt``,
   ``last.pt``, ``final.pt``): model + configs + optimizer + scheduler + step. ``resume`` continues a
@@ -22,7 +24,8 @@ same-rollout records of the deployed variant. Only the records and the initialis
   batch of ``batch_size``; DistributedDataParallel averages the gradients; rank 0 writes
   checkpoints, ``metrics.jsonl`` and the progress bar (tqdm).
 * ``metrics.jsonl``: one JSON line per logged step (loss terms, learning rate, gradient norm,
-  seconds) and per held-out evaluation (``evaluate.summaries``, every ``eval_every`` updates).
+  seconds) and per validation evaluation (``evaluate.summaries``, every ``eval_every`` updates).
+  The test scenes are never read here.
 """
 
 from __future__ import annotations
@@ -57,7 +60,7 @@ from diffwam_exec.posehead.config import LossConfig, PoseHeadConfig
 from diffwam_exec.posehead.dataset import Batch, RecordBatches
 from diffwam_exec.posehead.distributed import DistributedContext, from_environment, shutdown
 from diffwam_exec.posehead.losses import pose_loss
-from diffwam_exec.posehead.records import RecordStore, make_split
+from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split, split_spec_for
 from diffwam_exec.posehead.weights import load_blocks
 
 PRECISIONS = ("auto", "bf16", "fp32")
@@ -81,7 +84,11 @@ class TrainConfig:
     device: str = "auto"
     seed: int = 0
     """Seeds the initialisation and the data order."""
-    held_out_fraction: float = 0.2
+    validation_fraction: float | None = None
+    """Scenes for model selection (None: the records' split manifest, else 0.1)."""
+    test_fraction: float | None = None
+    """Scenes never used in training or selection (None: the manifest, else 0.2); ``evaluate``
+    reads the split from the checkpoint."""
     train_records: int | None = None
     """Size of the nested training subset (tab:scaling); None: all training records."""
     loss: LossConfig = field(default_factory=LossConfig)
@@ -96,9 +103,9 @@ class TrainConfig:
     """Let a file cover only part of a block (the rest keeps its initial values)."""
     checkpoint_every: int = 1_000
     eval_every: int = 0
-    """0: evaluate on the held-out records only at the end."""
+    """0: evaluate on the validation records only at the end."""
     eval_records: int | None = 256
-    """Held-out records used by the periodic evaluations (None: all); the final one uses all."""
+    """Validation records used by the periodic evaluations (None: all); the final one uses all."""
     log_every: int = 10
     num_workers: int = 0
     progress: bool = True
@@ -149,6 +156,9 @@ def autocast_context(device: torch.device, precision: str):
 
 
 def train_config_from_dict(values: dict[str, Any]) -> TrainConfig:
+    if "held_out_fraction" in values:  # written before the three-way split: its held-out scenes are the test scenes
+        values = dict(values)
+        values["test_fraction"] = values.pop("held_out_fraction")
     return config_from_dict(TrainConfig, values)
 
 
@@ -158,8 +168,8 @@ class TrainResult:
     steps: int
     losses: list[float]
     """Per-update training loss of this process's run (rank 0: averaged over the ranks)."""
-    held_out: dict[str, Any] | None
-    """The final held-out evaluation (rank 0 only)."""
+    validation: dict[str, Any] | None
+    """The final evaluation on the validation scenes (rank 0 only)."""
     model: nn.Module
     """The trained model (unwrapped from DistributedDataParallel)."""
 
@@ -216,7 +226,11 @@ def train(
             raise InvalidArgumentError(f"batch_size {config.batch_size} is not divisible by {context.world_size} ranks")
         device = context.device(config.device)
 
-        split = make_split(store, config.held_out_fraction, config.train_records, seed=config.seed)
+        if payload is not None and "split" in payload:
+            spec = SplitSpec.from_json(payload["split"])
+        else:
+            spec = split_spec_for(store, config.validation_fraction, config.test_fraction)
+        split = make_split(store, spec, config.train_records, seed=config.seed)
         torch.manual_seed(config.seed)
         model = build_model(config.model_kind, model_config)
         if payload is None and config.init_from is not None:
@@ -258,7 +272,8 @@ def train(
             (out / "config.json").write_text(json.dumps({
                 "model_kind": config.model_kind, "model_config": _jsonable(model_config),
                 "train_config": _jsonable(config), "records": [str(p) for p in store.paths],
-                "train_records": len(split.train), "held_out_records": len(split.held_out), "blocks": blocks},
+                "train_records": len(split.train), "validation_records": len(split.validation),
+                "test_records": len(split.test), "split": split.record(), "blocks": blocks},
                 indent=2))
         log = _MetricsLog(out / "metrics.jsonl" if context.is_main else None)
         progress = _progress_bar(config, start_step, context)
@@ -266,14 +281,14 @@ def train(
         def save(step: int, name: str) -> Path:
             return save_checkpoint(out / name, kind=config.model_kind, model=model, model_config=model_config,
                                    train_config=config, optimizer=optimizer, scheduler=scheduler, step=step,
-                                   blocks=blocks)
+                                   blocks=blocks, split=split.record())
 
-        def held_out_summary(step: int, limit: int | None) -> dict[str, Any]:
-            indices = split.held_out if limit is None else split.held_out[:limit]
+        def validation_summary(step: int, limit: int | None) -> dict[str, Any]:
+            indices = split.validation if limit is None else split.validation[:limit]
             was_training = model.training
             summary = evaluate_model(model, store, indices, model_config, device=device, precision=config.precision)
             model.train(was_training)
-            entry = {"step": step, "split": "held_out", "records": len(indices), **summary.as_json()}
+            entry = {"step": step, "split": "validation", "records": len(indices), **summary.as_json()}
             log.write(entry)
             return entry
 
@@ -307,7 +322,7 @@ def train(
                 progress.update(1)
                 progress.set_postfix(loss=f"{losses[-1]:.4g}", lr=f"{learning_rate:.2e}")
             if config.eval_every and step % config.eval_every == 0 and step < config.steps and context.is_main:
-                held_out_summary(step, config.eval_records)
+                validation_summary(step, config.eval_records)
             if context.is_main and config.checkpoint_every and step % config.checkpoint_every == 0:
                 save(step, _checkpoint_name(step))
                 save(step, "last.pt")
@@ -315,13 +330,13 @@ def train(
         if progress is not None:
             progress.close()
         final = out / "final.pt"
-        held_out = None
+        validation = None
         if context.is_main:
             save(step, "last.pt")
             final = save(step, "final.pt")
-            held_out = held_out_summary(step, None)
+            validation = validation_summary(step, None)
         context.barrier()
-        return TrainResult(final, step, losses, held_out, model)
+        return TrainResult(final, step, losses, validation, model)
     finally:
         if own_context:
             shutdown(context)
@@ -343,7 +358,7 @@ def _jsonable(config: Any) -> Any:
 
 
 def fit_mean_baseline(records: str | os.PathLike | RecordStore, model_config: PoseHeadConfig, out_path: str | os.PathLike,
-                      held_out_fraction: float = 0.2, train_records: int | None = None, seed: int = 0,
+                      spec: SplitSpec | None = None, train_records: int | None = None, seed: int = 0,
                       scale: str = "scene") -> Path:
     """Fit ``MeanTrajectory`` on the training split and save it as a model-only checkpoint."""
     from diffwam_exec.posehead.baselines import MeanTrajectory
@@ -351,14 +366,14 @@ def fit_mean_baseline(records: str | os.PathLike | RecordStore, model_config: Po
     from diffwam_exec.posehead.geometry import scene_scale
 
     store = records if isinstance(records, RecordStore) else RecordStore(records)
-    split = make_split(store, held_out_fraction, train_records, seed)
+    split = make_split(store, split_spec_for(store) if spec is None else spec, train_records, seed)
     rotations, positions, scales = [], [], []
     for batch in evaluation_batches(store, split.train, model_config, batch_size=64):
         rotations.append(batch.teacher_rotations)
         positions.append(batch.teacher_positions_m)
         scales.append(scene_scale(batch.inputs.geometry, model_config.scene_scale_bounds_m))
     model = MeanTrajectory(model_config, scale=scale).fit(torch.cat(rotations), torch.cat(positions), torch.cat(scales))  # type: ignore[arg-type]
-    return save_checkpoint(out_path, kind="mean", model=model, model_config=model_config)
+    return save_checkpoint(out_path, kind="mean", model=model, model_config=model_config, split=split.record())
 
 
 __all__ = ["MODEL_KINDS", "TrainConfig", "TrainResult", "fit_mean_baseline", "latest_checkpoint",

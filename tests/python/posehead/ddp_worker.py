@@ -14,7 +14,7 @@ def main(records: str, out: str) -> None:
     torch.set_num_threads(1)
     context = from_environment("cpu")
     config = TrainConfig(steps=24, batch_size=8, peak_lr=5e-3, warmup_steps=1, checkpoint_every=0, log_every=1,
-                         held_out_fraction=0.25, progress=False, device="cpu", precision="fp32")
+                         validation_fraction=0.15, test_fraction=0.1, progress=False, device="cpu", precision="fp32")
     result = train(records, Path(out) / "run", PoseHeadConfig.flash().reduced(), config, context=context)
     torch.save({"losses": result.losses, "rank": context.rank, "world_size": context.world_size,
                 "state": result.model.state_dict()}, Path(out) / f"rank{context.rank}.pt")

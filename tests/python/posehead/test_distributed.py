@@ -12,14 +12,14 @@ from diffwam_exec.posehead.config import PoseHeadConfig
 from diffwam_exec.posehead.dataset import evaluation_batches
 from diffwam_exec.posehead.losses import pose_loss
 from diffwam_exec.posehead.model import PoseHead
-from diffwam_exec.posehead.records import RecordStore, make_split
+from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split
 from diffwam_exec.posehead.train import TrainConfig, train
 
 WORKER = Path(__file__).with_name("ddp_worker.py")
 
 
 def training_loss(model: PoseHead, store: RecordStore, config: PoseHeadConfig) -> float:
-    split = make_split(store, 0.25)
+    split = make_split(store, SplitSpec(0.15, 0.1))
     total = 0.0
     with torch.no_grad():
         for batch in evaluation_batches(store, split.train, config, batch_size=16):
@@ -52,7 +52,7 @@ def test_two_gloo_ranks_match_each_other_and_a_single_process(flash_records, tmp
     assert training_loss(trained, store, config_head) < 0.9 * training_loss(initial, store, config_head)
     # One process, global batch 8, same seed and data order: the same updates up to rounding.
     config = TrainConfig(steps=24, batch_size=8, peak_lr=5e-3, warmup_steps=1, checkpoint_every=0, log_every=1,
-                         held_out_fraction=0.25, progress=False, device="cpu", precision="fp32")
+                         validation_fraction=0.15, test_fraction=0.1, progress=False, device="cpu", precision="fp32")
     single = train(records, tmp_path / "single", PoseHeadConfig.flash().reduced(), config)
     assert abs(single.losses[0] - losses[0]) < 1e-6
     # Adam divides by the root of tiny second moments (the zero-initialised heads), which turns

@@ -14,7 +14,13 @@ from diffwam_exec.posehead.records import (
     RecordMetadata,
     RecordStore,
     ShardWriter,
+    PARTITIONS,
+    SplitSpec,
     make_split,
+    read_split_manifest,
+    scene_fraction,
+    split_spec_for,
+    write_split_manifest,
     nested_subset,
     scene_split,
     write_shards,
@@ -70,17 +76,47 @@ def test_tensors_select_states_and_taps_by_number_in_the_order_asked(records, st
         store.tensors(5, dit_blocks=(3, 5, 7))
 
 
+SPEC = SplitSpec(validation_fraction=0.2, test_fraction=0.3)
+
+
 def test_scene_split_keeps_scenes_whole_and_depends_only_on_the_scene_id(store, records, tmp_path) -> None:
-    split = scene_split(store, held_out_fraction=0.4)
-    train_scenes = {store.metadata(i).scene_id for i in split["train"]}
-    held_scenes = {store.metadata(i).scene_id for i in split["held_out"]}
-    assert train_scenes and held_scenes and not train_scenes & held_scenes
-    assert sorted(split["train"] + split["held_out"]) == list(range(len(store)))
+    split = scene_split(store, SPEC)
+    scenes = {side: {store.metadata(i).scene_id for i in split[side]} for side in PARTITIONS}
+    assert all(scenes.values())
+    assert not (scenes["train"] & scenes["validation"] or scenes["train"] & scenes["test"]
+                or scenes["validation"] & scenes["test"])
+    assert sorted(split["train"] + split["validation"] + split["test"]) == list(range(len(store)))
+    for side in PARTITIONS:  # the rule itself, from the scene id's hash
+        for scene in scenes[side]:
+            fraction = scene_fraction(scene)
+            expected = "test" if fraction < 0.3 else "validation" if fraction < 0.5 else "train"
+            assert side == expected, scene
     # The same scenes, written in another order and other shards, fall on the same sides.
     write_shards(tmp_path, reversed(records), records_per_shard=5)
     other = RecordStore(tmp_path)
-    other_split = scene_split(other, held_out_fraction=0.4)
-    assert {other.metadata(i).scene_id for i in other_split["held_out"]} == held_scenes
+    other_split = scene_split(other, SPEC)
+    for side in PARTITIONS:
+        assert {other.metadata(i).scene_id for i in other_split[side]} == scenes[side]
+
+
+def test_the_split_manifest_is_the_records_one_split(records, tmp_path) -> None:
+    write_shards(tmp_path, records, records_per_shard=7)  # its own copy: the manifest goes beside the shards
+    store = RecordStore(tmp_path)
+    assert read_split_manifest(store) is None
+    assert split_spec_for(store) == SplitSpec() and split_spec_for(store, 0.2, 0.3) == SPEC
+    path = write_split_manifest(store, SPEC)
+    assert path == store.paths[0].parent / "split.json"
+    manifest = json.loads(path.read_text())
+    assert manifest["scenes"] == make_split(store, SPEC).scenes and manifest["test_fraction"] == 0.3
+    assert read_split_manifest(store) == SPEC and split_spec_for(store) == SPEC
+    assert split_spec_for(store, test_fraction=0.3) == SPEC
+    with pytest.raises(InvalidArgumentError, match=r"split has test_fraction 0.3, not 0.2"):
+        split_spec_for(store, test_fraction=0.2)
+    with pytest.raises(InvalidArgumentError, match="already split"):
+        write_split_manifest(store, SplitSpec())
+    for bad in (dict(validation_fraction=0.0), dict(test_fraction=1.0), dict(validation_fraction=0.5, test_fraction=0.5)):
+        with pytest.raises(InvalidArgumentError):
+            SplitSpec(**bad)
 
 
 def test_nested_training_subsets(store) -> None:
@@ -90,8 +126,8 @@ def test_nested_training_subsets(store) -> None:
     assert sorted(nested_subset(indices, None, seed=3)) == indices
     with pytest.raises(OutOfRangeError):
         nested_subset(indices, 41)
-    split = make_split(store, 0.4, train_records=3)
-    assert len(split.train) == 3 and set(split.train) <= set(scene_split(store, 0.4)["train"])
+    split = make_split(store, SPEC, train_records=3)
+    assert len(split.train) == 3 and set(split.train) <= set(scene_split(store, SPEC)["train"])
 
 
 def head(**overrides) -> PoseHeadConfig:

@@ -11,11 +11,11 @@ from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.posehead.checkpoints import CheckpointError, initialise_from, load_model, read_checkpoint
 from diffwam_exec.posehead.config import LossConfig, PoseHeadConfig
 from diffwam_exec.posehead.dataset import evaluation_batches
-from diffwam_exec.posehead.records import RecordStore, make_split
+from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split
 from diffwam_exec.posehead.train import TrainConfig, autocast_context, learning_rate_factor, train
 
 FAST = TrainConfig(steps=6, batch_size=4, peak_lr=1e-3, warmup_steps=2, checkpoint_every=3, log_every=1,
-                   held_out_fraction=0.25, progress=False, device="cpu", precision="fp32")
+                   validation_fraction=0.15, test_fraction=0.1, progress=False, device="cpu", precision="fp32")
 
 
 def test_learning_rate_is_a_linear_warm_up_then_a_half_cosine() -> None:
@@ -74,9 +74,10 @@ def test_checkpoint_holds_the_configs_and_rebuilds_the_model(flash_records, tmp_
     # The logged learning rate is the one the update used: peak * warm-up/cosine factor.
     expected = [1e-3 * learning_rate_factor(s, replace(FAST, steps=3)) for s in range(3)]
     assert [e["lr"] for e in train_entries] == pytest.approx(expected)
-    held = [e for e in log if e["split"] == "held_out"]
-    split = make_split(store, FAST.held_out_fraction)
-    assert len(held) == 1 and held[0]["episodes"] == len(split.held_out)
+    held = [e for e in log if e["split"] == "validation"]
+    split = make_split(store, SplitSpec(FAST.validation_fraction, FAST.test_fraction))
+    assert len(held) == 1 and held[0]["episodes"] == len(split.validation)
+    assert payload["split"] == split.record() and set(payload["split"]["scenes"]["test"]).isdisjoint(payload["split"]["scenes"]["train"])
 
 
 def test_s2_starts_from_the_s1_weights_matching_states_by_schedule_index(flash_records, tmp_path) -> None:
@@ -110,7 +111,7 @@ def test_bf16_autocast_where_asked(flash_records, tmp_path) -> None:
     records, config = flash_records
     result = train(records, tmp_path, config, replace(FAST, steps=2, precision="bf16"))
     assert all(math.isfinite(x) for x in result.losses)
-    assert result.held_out is not None and result.held_out["valid"] == result.held_out["episodes"]
+    assert result.validation is not None and result.validation["valid"] == result.validation["episodes"]
 
 
 def test_bad_training_configs_are_rejected(flash_records, tmp_path) -> None:

@@ -136,7 +136,7 @@ def test_freezing_is_per_block_and_old_checkpoints_keep_their_meaning() -> None:
 
 
 FAST = TrainConfig(steps=3, batch_size=4, peak_lr=1e-3, warmup_steps=1, checkpoint_every=0, log_every=1,
-                   held_out_fraction=0.25, progress=False, device="cpu", precision="fp32")
+                   validation_fraction=0.15, test_fraction=0.1, progress=False, device="cpu", precision="fp32")
 
 
 def test_training_on_loaded_blocks_keeps_them_and_records_where_they_came_from(flash_records, tmp_path, capsys) -> None:
