@@ -66,7 +66,8 @@ def config_from_dict(cls: type, values: dict[str, Any]) -> Any:
     for name, value in values.items():
         default = getattr(cls, name, None) if not isinstance(fields[name].default, dataclasses._MISSING_TYPE) else None
         if isinstance(value, dict) and name == "loss":
-            kwargs[name] = config_from_dict(LossConfig, value)
+            # geodesic_margin: the linear continuation near pi that the exact formula replaced
+            kwargs[name] = config_from_dict(LossConfig, {k: v for k, v in value.items() if k != "geodesic_margin"})
         elif isinstance(value, list) or isinstance(default, tuple):
             kwargs[name] = _tuples(value) if value is not None else None
         else:

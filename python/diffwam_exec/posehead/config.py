@@ -166,8 +166,6 @@ class LossConfig:
     """lambda_R (paper's selected recipe)."""
     huber_delta: float = 0.1
     """In units of the scene scale s0 (metres when not depth-normalised): quadratic below, linear above."""
-    geodesic_margin: float = 1e-6
-    """Margin on sin^2(theta/2) below 1 where the squared geodesic continues linearly (near pi)."""
     rho: str = "huber"
     """Position penalty: "huber" (delta = ``huber_delta``), "l2" (r^2 / 2) or "l1" (|r|)."""
     depth_normalised: bool = True
@@ -180,8 +178,6 @@ class LossConfig:
             raise InvalidArgumentError(f"huber_delta must be > 0, got {self.huber_delta}")
         if self.rho not in ROBUST_PENALTIES:
             raise InvalidArgumentError(f"rho must be one of {ROBUST_PENALTIES}, got {self.rho!r}")
-        if not 0 < self.geodesic_margin < 0.5:
-            raise InvalidArgumentError(f"geodesic_margin must be in (0, 0.5), got {self.geodesic_margin}")
 
 
 @dataclass(frozen=True)

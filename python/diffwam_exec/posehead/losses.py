@@ -68,5 +68,5 @@ def pose_loss(
     if config.depth_normalised:
         residual = residual / scene_scale_m.detach()[:, None, None]
     position = robust_penalty(residual, config).mean()
-    rotation = squared_geodesic(rotations[:, 1:], target_rotations[:, 1:], config.geodesic_margin).mean()
+    rotation = squared_geodesic(rotations[:, 1:], target_rotations[:, 1:]).mean()
     return PoseLoss(total=position + config.rotation_weight * rotation, position=position, rotation=rotation)

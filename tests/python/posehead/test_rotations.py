@@ -58,7 +58,7 @@ def test_gram_schmidt_gradcheck() -> None:
 def test_squared_geodesic_matches_the_paper_arccos_formula() -> None:
     a = random_rotations(300, 3)
     # Angles spread over (0, pi): rotate a by known axis-angles.
-    angles = np.linspace(1e-3, math.pi - 3e-3, 300)  # below the linear band near pi
+    angles = np.linspace(1e-3, math.pi - 1e-6, 300)  # both formulas: up to pi/2 and beyond
     axes = np.random.default_rng(4).normal(size=(300, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     b = a @ Rotation.from_rotvec(axes * angles[:, None]).as_matrix()
@@ -86,19 +86,43 @@ def test_gradient_finite_at_exactly_zero_error(dtype: torch.dtype) -> None:
     assert raw.grad.abs().max().item() < 1e-3  # the minimum: (near) zero gradient
 
 
+def rotation_about_z(angle: torch.Tensor) -> torch.Tensor:
+    c, s_ = torch.cos(angle), torch.sin(angle)
+    zero, one = torch.zeros_like(angle), torch.ones_like(angle)
+    return torch.stack((torch.stack((c, -s_, zero)), torch.stack((s_, c, zero)), torch.stack((zero, zero, one))))
+
+
+@pytest.mark.parametrize("dtype, rel", [(torch.float64, 1e-6), (torch.float32, 2e-2)])
+def test_the_slope_along_a_geodesic_is_2_theta_up_to_pi(dtype: torch.dtype, rel: float) -> None:
+    """d(theta^2)/dtheta = 2 theta: the analytic slope, also within 1e-4 of pi, where any function
+    of |R1 - R2|_F alone has a slope falling to 0 (the former linear continuation had 0.31 at
+    pi - 1e-4 against 2 pi)."""
+    axis = torch.tensor([0.3, -0.5, 0.8], dtype=torch.float64)
+    start = torch.from_numpy(Rotation.from_rotvec(axis.numpy() * 0.7).as_matrix()).to(dtype)
+    gaps = [1.5, 1.0, 1e-1, 1e-2, 1e-3, 1e-4] + ([1e-5, 1e-6] if dtype == torch.float64 else [])
+    for theta in [0.3, math.pi / 2, *(math.pi - gap for gap in gaps)]:
+        angle = torch.tensor(theta, dtype=dtype, requires_grad=True)
+        value = squared_geodesic(start, start @ rotation_about_z(angle))
+        value.backward()
+        assert value.item() == pytest.approx(theta**2, rel=rel * 1e-3 if dtype == torch.float64 else 1e-5), theta
+        assert angle.grad.item() == pytest.approx(2.0 * theta, rel=rel), theta
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_gradient_finite_and_nonzero_near_pi(dtype: torch.dtype) -> None:
-    angle = math.pi - 1e-7
-    target = torch.from_numpy(Rotation.from_rotvec([0.0, 0.0, angle]).as_matrix()).to(dtype)
+def test_at_exactly_pi_the_value_is_pi_squared_and_the_gradient_finite(dtype: torch.dtype) -> None:
+    target = torch.diag(torch.tensor([-1.0, -1.0, 1.0], dtype=dtype))  # pi about z
     raw = torch.tensor([[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]], dtype=dtype, requires_grad=True)
     loss = squared_geodesic(rotation_6d_to_matrix(raw), target[None]).sum()
     loss.backward()
-    # Linear continuation inside the band theta > pi - 2 sqrt(margin): a slight underestimate.
-    band_start = (math.pi - 2e-3) ** 2
-    assert band_start <= loss.item() <= angle**2
-    assert loss.item() == pytest.approx(angle**2, rel=1e-3)
-    assert torch.isfinite(raw.grad).all()
-    assert raw.grad.abs().max().item() > 0
+    assert loss.item() == pytest.approx(math.pi**2, rel=1e-6)
+    assert torch.isfinite(raw.grad).all()  # the kink's subgradient (0), not a NaN
+
+
+def test_gradient_matches_finite_differences_near_pi() -> None:
+    near_pi = torch.from_numpy(Rotation.from_rotvec([[0.0, 0.0, math.pi - 0.01], [2.0, 1.0, -2.0]]).as_matrix())
+    raw = torch.tensor([[1.0, 0.0, 0.0, 0.0, 1.0, 0.0], [0.2, 0.9, -0.1, -0.8, 0.3, 0.4]], dtype=torch.float64,
+                       requires_grad=True)
+    assert torch.autograd.gradcheck(lambda r: squared_geodesic(rotation_6d_to_matrix(r), near_pi), (raw,))
 
 
 def test_gradient_matches_finite_differences_mid_range() -> None:

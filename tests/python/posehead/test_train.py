@@ -58,7 +58,7 @@ def test_checkpoint_holds_the_configs_and_rebuilds_the_model(flash_records, tmp_
     result = train(records, tmp_path, config, replace(FAST, steps=3, loss=loss))
     payload = read_checkpoint(result.final_checkpoint)
     assert tuple(payload["model_config"]["dit_blocks"]) == (15, 25, 35) and tuple(payload["model_config"]["schedule_indices"]) == (0,)
-    assert payload["train_config"]["loss"] == {"rotation_weight": 0.1, "huber_delta": 0.1, "geodesic_margin": 1e-6,
+    assert payload["train_config"]["loss"] == {"rotation_weight": 0.1, "huber_delta": 0.1,
                                                "rho": "l1", "depth_normalised": False}
     assert payload["step"] == 3
     model, kind, rebuilt = load_model(result.final_checkpoint)
