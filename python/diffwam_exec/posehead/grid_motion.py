@@ -70,10 +70,10 @@ class GridMotion(nn.Module):
         on_anchor_grid = on_anchor_grid.flatten(2).transpose(1, 2)
         anchor_keys = self.anchor_norm(anchor)
         anchor_values = torch.cat((anchor_keys, self.anchor_geometry_norm(on_anchor_grid)), dim=-1)
-        keys = anchor_keys.unsqueeze(1).expand(batch, slots, cells, d).flatten(0, 1)
-        values = anchor_values.unsqueeze(1).expand(batch, slots, cells, 2 * d).flatten(0, 1)
-        queries = self.anchor_query_norm(grid).flatten(0, 1)
-        return self.anchor_attention(queries, keys, values).view(batch, slots, cells, d)
+        # Every slot's cells attend to the same anchor cells: one attention with all slots' queries
+        # in a row, so kappa and nu project the anchor once, not once per slot.
+        queries = self.anchor_query_norm(grid).flatten(1, 2)
+        return self.anchor_attention(queries, anchor_keys, anchor_values).view(batch, slots, cells, d)
 
     def forward(self, grid: torch.Tensor, anchor: torch.Tensor, geometry_tokens: torch.Tensor, geometry_hw: tuple[int, int]) -> torch.Tensor:
         """F~ (B, T_v, N, d) (eq:grid_motion_fusion)."""

@@ -31,7 +31,20 @@ class Attention(nn.Module):
     def forward(self, query: torch.Tensor, key: torch.Tensor, value: torch.Tensor | None = None) -> torch.Tensor:
         """query (N, Lq, d), key (N, Lk, key_dim), value (N, Lk, value_dim) -> (N, Lq, d)."""
         value = key if value is None else value
-        q, k, v = self._split(self.q_proj(query)), self._split(self.k_proj(key)), self._split(self.v_proj(value))
+        return self.attend(self._split(self.q_proj(query)), self._split(self.k_proj(key)), self._split(self.v_proj(value)))
+
+    def shared_query(self, query: torch.Tensor, key: torch.Tensor) -> torch.Tensor:
+        """One learned query (Lq, d) for every row of key (N, Lk, key_dim) -> (N, Lq, d): the query
+        is projected once, not N times. With a single key the softmax is 1 and the result is
+        out_proj(v_proj(key)), computed as such."""
+        if key.shape[1] == 1:
+            return self.out_proj(self.v_proj(key)).expand(-1, query.shape[0], -1)
+        q = self._split(self.q_proj(query)[None]).expand(key.shape[0], -1, -1, -1)
+        return self.attend(q, self._split(self.k_proj(key)), self._split(self.v_proj(key)))
+
+    def attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Projected heads (N, h, L, d/h) -> (N, Lq, d): SDPA (flash / memory-efficient kernels
+        where the device and dtype have them), then the output projection."""
         attended = F.scaled_dot_product_attention(q, k, v)
         batch, _, length, _ = attended.shape
         return self.out_proj(attended.transpose(1, 2).reshape(batch, length, -1))

@@ -56,12 +56,15 @@ class FrontEnd(nn.Module):
 
     def forward(self, hidden: torch.Tensor) -> torch.Tensor:
         weights = torch.softmax(self.fusion_logits, dim=0)
-        # One tap at a time: the normalised copy of a native (C = 5376) tensor is the peak memory.
-        fused = sum(
-            weights[tap] * projection(norm(hidden[:, :, tap]))
-            for tap, (norm, projection) in enumerate(zip(self.norms, self.projections))
-        )
-        return fused.flatten(3, 4)
+        batch, states = hidden.shape[:2]
+        # One (request, state) and one tap at a time: each tap's (T, H, W, C) block is then
+        # contiguous (hidden[:, :, tap] is not, with several states, and LayerNorm would copy it
+        # first), and the normalised copy of one native (C = 5376) block is the peak memory.
+        fused = torch.stack([
+            sum(weights[tap] * projection(norm(row[tap])) for tap, (norm, projection) in enumerate(zip(self.norms, self.projections)))
+            for row in hidden.flatten(0, 1)
+        ])
+        return fused.unflatten(0, (batch, states)).flatten(3, 4)
 
 
 class StateFusion(nn.Module):
@@ -89,8 +92,8 @@ class StateFusion(nn.Module):
             + noise[:, :, :, None, :]
         )
         per_cell = self.norm(tokens).permute(0, 2, 3, 1, 4).reshape(batch * slots * cells, n_states, d)
-        query = self.frame_query.expand(per_cell.shape[0], 1, d)
-        return self.attention(query, per_cell).view(batch, slots, cells, d)
+        # The frame query is one learned vector: projected once (Flash's single state: no attention at all).
+        return self.attention.shared_query(self.frame_query, per_cell).reshape(batch, slots, cells, d)
 
 
 class FactorizedBlock(nn.Module):
@@ -200,6 +203,12 @@ class PoseHead(nn.Module):
         self.register_buffer("time_offsets_s", delta, persistent=False)
         for name in self.config.frozen_blocks:
             getattr(self, name).requires_grad_(False)
+        if self.config.n_states == 1:
+            # One state: the fusion's softmax is 1 whatever the query and key, so the frame query
+            # and the q/k projections have no effect (and no gradient): not trained.
+            for parameter in (self.state_fusion.frame_query, *self.state_fusion.attention.q_proj.parameters(),
+                              *self.state_fusion.attention.k_proj.parameters()):
+                parameter.requires_grad_(False)
 
     def forward(self, inputs: PoseHeadInputs) -> PoseHeadOutput:
         inputs.validate(self.config)

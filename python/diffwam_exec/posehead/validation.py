@@ -38,6 +38,11 @@ def check_shape(name: str, value: torch.Tensor | np.ndarray, expected: Sequence[
 def check_finite(name: str, value: torch.Tensor | np.ndarray) -> None:
     """Raise NonFiniteError if ``value`` holds a NaN or an infinity."""
     if isinstance(value, torch.Tensor):
+        # Two reductions and no copy (a 1-4 GB feature tensor): NaN propagates through both, an
+        # infinity makes one of them infinite. Only a failure pays for the index.
+        if value.numel() == 0 or not value.is_floating_point() or (
+                bool(torch.isfinite(value.amax())) and bool(torch.isfinite(value.amin()))):
+            return
         bad = ~torch.isfinite(value)
         if bool(bad.any()):
             index = tuple(int(i) for i in torch.nonzero(bad)[0])

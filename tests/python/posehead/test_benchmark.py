@@ -49,12 +49,18 @@ def test_percentiles_are_numpys_linear_ones() -> None:
 
 def test_bench_scripts_run_on_a_reduced_head(monkeypatch, capsys) -> None:
     monkeypatch.syspath_prepend(str(BENCH))
-    monkeypatch.setattr(sys, "argv", ["bench_posehead.py", "--size", "reduced", "--requests", "2", "--passes", "1"])
+    in_git = (BENCH.parents[1] / ".git").exists()  # the baseline is a commit of this checkout
+    monkeypatch.setattr(sys, "argv", ["bench_posehead.py", "--size", "reduced", "--requests", "2", "--passes", "1",
+                                      *(["--baseline", "HEAD"] if in_git else [])])
     with pytest.raises(SystemExit) as done:
         runpy.run_path(str(BENCH / "bench_posehead.py"), run_name="__main__")
     assert done.value.code == 0
     out = capsys.readouterr().out
-    assert "| DiffWAM-Flash | 84,732 |" in out and "| DiffWAM | 84,828 |" in out
+    assert "| DiffWAM-Flash | this tree | 84,732 |" in out and "| DiffWAM | this tree | 84,828 |" in out
+    if in_git:
+        assert "| DiffWAM-Flash | before (HEAD) | 84,732 |" in out and "DiffWAM, this tree against before (HEAD): P50" in out
+        agreement = [float(line.split("agree to ")[1].split(" m")[0]) for line in out.splitlines() if "agree to" in line]
+        assert len(agreement) == 2 and max(agreement) < 1e-5  # the commit and this tree answer alike
     gpu = runpy.run_path(str(BENCH / "posehead_gpu.py"))
     assert gpu["main"](["--device", "cpu", "--size", "reduced", "--dtype", "bf16", "--variants", "flash",
                         "--requests", "2", "--passes", "1", "--warmup", "1"]) == 0

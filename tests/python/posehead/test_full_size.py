@@ -48,6 +48,9 @@ def test_full_size_parameter_counts(flash_model: PoseHead) -> None:
         assert total == sum(p.numel() for p in model.parameters())  # the components cover the model
         assert abs(total - 72e6) / 72e6 < 0.05  # the paper's "about 72M"
         frozen = counts["front_end"]["total"] + counts["factorized"]["total"]
+        if model.config.n_states == 1:  # Flash: the fusion's frame query and q/k projections have no effect
+            d = model.config.d_model
+            frozen += d + 2 * (d * d + d)
         assert sum(v["trainable"] for v in counts.values()) == total - frozen
 
 

@@ -11,6 +11,7 @@ from diffwam_exec.posehead.config import PoseHeadConfig
 from diffwam_exec.posehead.geometry import scene_scale
 from diffwam_exec.posehead.grid_motion import GridMotion
 from diffwam_exec.posehead.inputs import PoseHeadInputs
+from diffwam_exec.posehead.layers import sinusoidal_embedding
 from diffwam_exec.posehead.model import PoseHead, StateFusion, parameter_count_by_component
 from diffwam_exec.posehead.synthetic import SyntheticTask
 
@@ -126,15 +127,19 @@ def test_front_end_and_factorized_blocks_are_frozen_by_default() -> None:
         model.heads.position.weight.normal_(std=0.1)
     out = model(inputs)
     (out.positions_m - positions).pow(2).mean().backward()
+    # Flash's one state: the fusion's softmax is 1, so its frame query and q/k projections are inert.
+    inert = ("state_fusion.frame_query", "state_fusion.attention.q_proj.", "state_fusion.attention.k_proj.")
     for name, parameter in model.named_parameters():
-        frozen = name.startswith(("front_end.", "factorized."))
+        frozen = name.startswith(("front_end.", "factorized.", *inert))
         assert parameter.requires_grad is not frozen, name
         if frozen:
             assert parameter.grad is None, name
     assert model.decoder.pose_queries.grad is not None and model.decoder.pose_queries.grad.abs().sum() > 0
     assert model.grid_motion.temporal_gate.grad.abs().sum() > 0
     unfrozen = PoseHead(replace(FLASH, frozen_blocks=()))
-    assert all(p.requires_grad for p in unfrozen.parameters())
+    assert all(p.requires_grad is (not n.startswith(inert)) for n, p in unfrozen.named_parameters())
+    four_states = PoseHead(replace(PoseHeadConfig.diffwam().reduced(), frozen_blocks=()))
+    assert all(p.requires_grad for p in four_states.parameters())
 
 
 def test_bad_inputs_are_rejected_with_the_expected_shape() -> None:
@@ -187,3 +192,79 @@ def test_translations_scale_with_s0_as_eq_metric_head_says() -> None:
     out = PoseHead(FLASH)(sample(FLASH))
     expected_s0 = scene_scale(sample(FLASH).geometry, FLASH.scene_scale_bounds_m)
     torch.testing.assert_close(out.scene_scale_m, expected_s0)
+
+
+# The faster forward (each shortcut) against the straightforward formula it replaces, same weights.
+
+def _double(module):
+    torch.manual_seed(3)
+    module = module.double()
+    with torch.no_grad():
+        for parameter in module.parameters():
+            parameter.add_(0.05 * torch.randn_like(parameter))  # away from the default init's symmetries
+    return module
+
+
+def test_front_end_per_state_blocks_equal_the_strided_tap_slices() -> None:
+    from diffwam_exec.posehead.model import FrontEnd
+
+    config = PoseHeadConfig.diffwam().reduced()
+    front_end = _double(FrontEnd(config))
+    h, w = config.feature_grid_hw
+    hidden = torch.randn(2, config.n_states, config.n_taps, 5, h, w, config.backbone_channels, dtype=torch.float64)
+    weights = torch.softmax(front_end.fusion_logits, dim=0)
+    expected = sum(weights[tap] * front_end.projections[tap](front_end.norms[tap](hidden[:, :, tap]))
+                   for tap in range(config.n_taps)).flatten(3, 4)
+    torch.testing.assert_close(front_end(hidden), expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("variant", ["flash", "diffwam"])
+def test_state_fusion_with_its_query_projected_once_equals_the_per_cell_attention(variant: str) -> None:
+    from diffwam_exec.posehead.model import StateFusion
+
+    config = (PoseHeadConfig.flash() if variant == "flash" else PoseHeadConfig.diffwam()).reduced()
+    fusion = _double(StateFusion(config))
+    states = torch.randn(2, config.n_states, 4, config.feature_cells, config.d_model, dtype=torch.float64)
+    noise = torch.rand(2, config.n_states, 4, dtype=torch.float64)
+    got = fusion(states, noise)
+    # The formula: the frame query expanded to every cell and attended over the S states.
+    embedding = sinusoidal_embedding(1000.0 * noise, fusion.noise_dim)
+    tokens = (states + fusion.state_embedding[None, :, None, None, :] + fusion.cell_embedding[None, None, None]
+              + fusion.noise_mlp(embedding.double())[:, :, :, None, :])
+    per_cell = fusion.norm(tokens).permute(0, 2, 3, 1, 4).reshape(-1, config.n_states, config.d_model)
+    expected = fusion.attention(fusion.frame_query.expand(per_cell.shape[0], 1, -1), per_cell).view(got.shape)
+    torch.testing.assert_close(got, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_anchor_association_with_the_anchor_projected_once_equals_the_per_slot_attention() -> None:
+    config = PoseHeadConfig.flash().reduced()
+    motion = _double(GridMotion(config))
+    batch, slots, cells, d = 2, config.video_slots, config.feature_cells, config.d_model
+    grid = torch.randn(batch, slots, cells, d, dtype=torch.float64)
+    anchor = torch.randn(batch, cells, d, dtype=torch.float64)
+    geometry = torch.randn(batch, config.geometry_cells, d, dtype=torch.float64)
+    got = motion.anchor_message(grid, anchor, geometry, config.geometry_grid_hw)
+    # The formula: kappa and nu applied to the anchor repeated for every slot.
+    geometry_map = geometry.transpose(1, 2).reshape(batch, d, *config.geometry_grid_hw)
+    on_grid = torch.nn.functional.interpolate(geometry_map, size=config.feature_grid_hw, mode="bilinear",
+                                              align_corners=False).flatten(2).transpose(1, 2)
+    keys = motion.anchor_norm(anchor)
+    values = torch.cat((keys, motion.anchor_geometry_norm(on_grid)), dim=-1)
+    expected = motion.anchor_attention(motion.anchor_query_norm(grid).flatten(0, 1),
+                                       keys.unsqueeze(1).expand(batch, slots, cells, d).flatten(0, 1),
+                                       values.unsqueeze(1).expand(batch, slots, cells, 2 * d).flatten(0, 1))
+    torch.testing.assert_close(got, expected.view(batch, slots, cells, d), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
+def test_the_finiteness_check_without_copies_still_finds_and_names_the_value(bad: float) -> None:
+    from diffwam_exec.posehead.validation import check_finite
+
+    for dtype in (torch.float32, torch.float16, torch.bfloat16):
+        value = torch.randn(3, 4, 5).to(dtype)
+        check_finite("features", value)
+        value[2, 1, 3] = bad
+        with pytest.raises(NonFiniteError, match=r"features: NaN or Inf at index \(2, 1, 3\)"):
+            check_finite("features", value)
+    check_finite("empty", torch.zeros(0))
+    check_finite("integers", torch.arange(4))

@@ -125,7 +125,7 @@ def test_unexpected_and_misshaped_tensors_are_named_and_nothing_is_loaded(tmp_pa
 
 
 def test_freezing_is_per_block_and_old_checkpoints_keep_their_meaning() -> None:
-    model = PoseHead(replace(FLASH, frozen_blocks=("decoder",)))
+    model = PoseHead(replace(PoseHeadConfig.diffwam().reduced(), frozen_blocks=("decoder",)))
     assert all(p.requires_grad is (not n.startswith("decoder.")) for n, p in model.named_parameters())
     with pytest.raises(InvalidArgumentError, match="frozen_blocks"):
         replace(FLASH, frozen_blocks=("backbone",))
