@@ -4,7 +4,7 @@
     diffwam-exec --sim [--autopilot px4|ardupilot] [--transport udp|tcp] [--speedup X] [...]
     diffwam-exec --lifting-demo [--capture-time S] [--latency S]
     diffwam-exec report RECORD [--out DIR]                 figures and summary of a flight record
-    diffwam-exec posehead {generate,train,evaluate,export-blocks} ...   (see docs/POSEHEAD.md)
+    diffwam-exec posehead {generate,train,evaluate,export-blocks,reproduce} ...   (see docs/POSEHEAD.md)
 
 Exit codes are ``mavlink_executor.EXIT_*`` (0 mission complete, 1 incomplete, 2 usage or
 configuration error, 3 no heartbeat, 4 no estimate, 5 estimate lost, 6 mode or arming refused,
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="diffwam-exec",
         description="Real-time trajectory executor of DiffWAM / FastDreamer: flies a mission with proposals from "
                     "a (scripted or learned) proposal source, streaming setpoints to a PX4 or ArduPilot autopilot.",
-        epilog="The pose head's tools: diffwam-exec posehead {generate,train,evaluate,export-blocks} --help. Exit codes: 0 mission complete, 1 stopped before completion, 2 usage/config error, 3 no autopilot "
+        epilog="The pose head's tools: diffwam-exec posehead {generate,train,evaluate,export-blocks,reproduce} --help. Exit codes: 0 mission complete, 1 stopped before completion, 2 usage/config error, 3 no autopilot "
                "heartbeat, 4 no position estimate, 5 estimate lost (stream stopped), 6 mode switch or arming "
                "refused, 130 interrupted. The TOML configuration's keys are listed in the README.",
     )
@@ -230,7 +230,7 @@ def _run_sim(args, config) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["posehead"]:  # the pose head's own tools: generate, train, evaluate, export-blocks
+    if argv[:1] == ["posehead"]:  # the pose head's own tools: generate, train, evaluate, export-blocks, reproduce
         from diffwam_exec.posehead.cli import main as posehead_main
 
         return posehead_main(argv[1:])

@@ -5,6 +5,7 @@
     torchrun --nproc-per-node N -m diffwam_exec.posehead.cli train ...      (data-parallel)
     python -m diffwam_exec.posehead.cli evaluate --records DIR --checkpoint NAME=RUN/final.pt ...
     python -m diffwam_exec.posehead.cli export-blocks --checkpoint RUN/final.pt --out blocks.safetensors
+    python -m diffwam_exec.posehead.cli reproduce --out DIR [--write-docs]   (5 seeds, intervals, a control)
 
 ``main(argv)`` returns the exit status; bad arguments or input print one line and give 2.
 The paper's ablation axes are options: ``--taps`` (DiT blocks, e.g. 3,5,7 / 23,25,27 / 33,35,37 /
@@ -182,6 +183,21 @@ def _parser() -> argparse.ArgumentParser:
                         help="the tensors' names: ours, or the feature provider's (front_end, factorized)")
     export.set_defaults(run=_export_blocks)
 
+    again = commands.add_parser("reproduce", help="the head against its baselines: seeds, 95 % intervals, a control task")
+    again.add_argument("--out", required=True, type=Path, help="records, runs and results.json (a rerun continues)")
+    again.add_argument("--seeds", type=_ints, help="default 0,1,2,3,4")
+    again.add_argument("--scenes", type=int)
+    again.add_argument("--records-per-scene", type=int)
+    again.add_argument("--steps", type=int)
+    again.add_argument("--batch-size", type=int)
+    again.add_argument("--lr", type=float, help="peak learning rate (default: the paper's 1e-4)")
+    again.add_argument("--ablation-lr", help="head and MLP also at this rate (default 1e-3; 'none': no ablation)")
+    again.add_argument("--workers", type=int, help="training processes at once, one thread each (default 2)")
+    again.add_argument("--device", help="default cpu (cuda with --full)")
+    again.add_argument("--full", action="store_true", help="the paper's schedule on 400 scenes, for a GPU")
+    again.add_argument("--write-docs", action="store_true", help="the table into docs/POSEHEAD.md, the figure into docs/figures")
+    again.set_defaults(run=_reproduce)
+
     evaluate = commands.add_parser("evaluate", help="tables (and figures) on held-out records")
     evaluate.add_argument("--records", required=True, type=Path)
     evaluate.add_argument("--checkpoint", action="append", type=_named, default=[], metavar="[NAME=]PATH")
@@ -271,6 +287,27 @@ def _export_blocks(args: argparse.Namespace) -> int:
         raise InvalidArgumentError(f"{args.checkpoint}: a {kind} checkpoint has no blocks")
     path = save_blocks(model, args.out, args.blocks, args.names)
     print(f"wrote {path} (sha256 {file_sha256(path)})")
+    return 0
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    import time
+
+    from diffwam_exec.posehead.reproduce import ReproduceConfig, reproduce, table, write_docs
+
+    overrides = {name: value for name, value in (
+        ("seeds", args.seeds), ("scenes", args.scenes), ("records_per_scene", args.records_per_scene),
+        ("steps", args.steps), ("batch_size", args.batch_size), ("peak_lr", args.lr), ("workers", args.workers), ("device", args.device)) if value is not None}
+    if args.ablation_lr is not None:
+        overrides["ablation_lr"] = None if args.ablation_lr == "none" else float(args.ablation_lr)
+    config = ReproduceConfig.full(**overrides) if args.full else ReproduceConfig(**overrides)
+    started = time.perf_counter()
+    rows = reproduce(config, args.out, log=lambda line: print(line, flush=True))
+    seconds = time.perf_counter() - started
+    print(f"\n{table(rows)}\n\n{len(rows)} runs in {seconds / 60:.1f} min; results: {args.out / 'results.json'}")
+    if args.write_docs:
+        command = "diffwam-exec posehead reproduce --out RUN" + (" --full" if args.full else "") + " --write-docs"
+        print("wrote " + ", ".join(str(p) for p in write_docs(rows, config, seconds, command)))
     return 0
 
 

@@ -253,7 +253,11 @@ def train(
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: learning_rate_factor(step, config))
         if payload is not None:
             model.load_state_dict(payload["model"])
-            optimizer.load_state_dict(payload["optimizer"])
+            try:
+                optimizer.load_state_dict(payload["optimizer"])
+            except ValueError as error:  # e.g. a Flash run from before its inert fusion parameters were frozen
+                raise CheckpointError(f"{resume}: its optimizer state does not fit this version's trainable parameters "
+                                      f"({error}); start a new run from it with --init instead") from None
             scheduler.load_state_dict(payload["scheduler"])
             torch.set_rng_state(payload["torch_rng"])
         wrapped: nn.Module = model
