@@ -10,7 +10,8 @@ from __future__ import annotations
 import argparse
 
 from diffwam_exec.posehead.config import PoseHeadConfig
-from diffwam_exec.posehead.model import COMPONENTS, PoseHead, parameter_count_by_component
+from diffwam_exec.posehead.config import BLOCKS
+from diffwam_exec.posehead.model import PoseHead, parameter_count_by_component
 
 
 def count_table(configs: dict[str, PoseHeadConfig]) -> dict[str, dict[str, dict[str, int]]]:
@@ -23,7 +24,7 @@ def format_table(table: dict[str, dict[str, dict[str, int]]], markdown: bool = F
     header = ["component"] + [f"{v} total" for v in variants] + [f"{v} trainable" for v in variants]
     rows = [
         [name] + [f"{table[v][name]['total']:,}" for v in variants] + [f"{table[v][name]['trainable']:,}" for v in variants]
-        for name in COMPONENTS
+        for name in BLOCKS
     ]
     rows.append(
         ["all"]

@@ -149,7 +149,11 @@ def model_config_of(payload: dict[str, Any]) -> PoseHeadConfig:
 
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, str, PoseHeadConfig]:
     """(model in eval mode, kind, config) rebuilt from the checkpoint alone."""
-    payload = read_checkpoint(path)
+    return model_from_payload(read_checkpoint(path), device)
+
+
+def model_from_payload(payload: dict[str, Any], device: str | torch.device = "cpu") -> tuple[nn.Module, str, PoseHeadConfig]:
+    """``load_model`` for a checkpoint already read (``read_checkpoint``)."""
     config = model_config_of(payload)
     model = build_model(payload["model_kind"], config)
     model.load_state_dict(payload["model"])

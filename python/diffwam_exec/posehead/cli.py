@@ -313,10 +313,9 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from diffwam_exec.errors import InvalidArgumentError
-    from diffwam_exec.posehead.checkpoints import load_model, read_checkpoint
-    from diffwam_exec.posehead.evaluate import evaluate_model, format_by_family, format_comparison
+    from diffwam_exec.posehead.evaluate import evaluate_checkpoint, format_by_family, format_comparison
     from diffwam_exec.posehead.figures import pick_samples, training_curves, trajectory_views
-    from diffwam_exec.posehead.records import RecordStore, split_from_checkpoint
+    from diffwam_exec.posehead.records import RecordStore
 
     if not args.checkpoint:
         raise InvalidArgumentError("evaluate needs at least one --checkpoint")
@@ -324,17 +323,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     results = {}
     evaluated: list[int] | None = None
     for name, path in args.checkpoint:
-        if args.split == "all":
-            indices = list(range(len(store)))
-        else:  # each checkpoint's own split: never a scene it trained on, whatever the records' manifest says
-            indices = getattr(split_from_checkpoint(store, read_checkpoint(path), str(path)), args.split)
+        # Each checkpoint's own split: never a scene it trained on, whatever the records' manifest says.
+        indices, results[name] = evaluate_checkpoint(path, store, args.split, device=args.device,
+                                                     precision=args.precision, batch_size=args.batch_size)
         if evaluated is not None and indices != evaluated:
             raise InvalidArgumentError(f"{path}: was trained with another split than {args.checkpoint[0][1]}: "
                                        "their test sets differ, so their scores would not compare")
         evaluated = indices
-        model, _, config = load_model(path, args.device)
-        results[name] = evaluate_model(model, store, indices, config, device=args.device, precision=args.precision,
-                                       batch_size=args.batch_size)
     episodes = len(next(iter(results.values())).predictions)
     print(f"{args.split} records: {episodes} (split by scene id)\n")
     print(format_comparison(results, markdown=args.markdown))

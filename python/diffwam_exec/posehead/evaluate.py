@@ -14,6 +14,7 @@ the per-family table adds the episode and valid-prediction counts.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -21,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from diffwam_exec.errors import EmptyError
+from diffwam_exec.errors import EmptyError, InvalidArgumentError
 from diffwam_exec.posehead.config import PoseHeadConfig
 from diffwam_exec.posehead.dataset import Batch, evaluation_batches
 from diffwam_exec.posehead.inputs import PoseHeadOutput
@@ -87,6 +88,27 @@ def score(predictions: Sequence[Prediction]) -> EvaluationResult:
     episodes = [Episode(p.metadata.family, p.metadata.environment, p.reference_positions_m, p.reference_rotations,
                         p.positions_m, p.rotations) for p in predictions]
     return EvaluationResult(evaluate(episodes), list(predictions))
+
+
+def evaluate_checkpoint(path: str | os.PathLike, store: RecordStore, partition: str = "test", *,
+                        device: torch.device | str = "cpu", precision: str = "fp32",
+                        batch_size: int = 32) -> tuple[list[int], EvaluationResult]:
+    """(record indices, result) of the checkpoint at ``path`` on ``partition`` of ``store``: "test",
+    "validation" or "train" by the split the checkpoint was trained with
+    (``records.split_from_checkpoint``, which refuses scenes it trained on), or "all"."""
+    from diffwam_exec.posehead.checkpoints import model_from_payload, read_checkpoint
+    from diffwam_exec.posehead.records import split_from_checkpoint
+
+    payload = read_checkpoint(path)
+    if partition == "all":
+        indices = list(range(len(store)))
+    elif partition in ("test", "validation", "train"):
+        indices = getattr(split_from_checkpoint(store, payload, str(path)), partition)
+    else:
+        raise InvalidArgumentError(f"partition must be test, validation, train or all, got {partition!r}")
+    model, _, config = model_from_payload(payload, device)
+    return indices, evaluate_model(model, store, indices, config, device=device, precision=precision,
+                                   batch_size=batch_size)
 
 
 def evaluate_model(model: nn.Module, store: RecordStore, indices: Sequence[int], config: PoseHeadConfig, *,

@@ -235,13 +235,10 @@ class PoseHead(nn.Module):
         )
 
 
-COMPONENTS = BLOCKS
-
-
 def parameter_count_by_component(model: PoseHead) -> dict[str, dict[str, int]]:
-    """{component: {"total": n, "trainable": n}} for the components above, in data-flow order."""
+    """{block: {"total": n, "trainable": n}} for the blocks (``config.BLOCKS``), in data-flow order."""
     counts: dict[str, dict[str, int]] = {}
-    for name in COMPONENTS:
+    for name in BLOCKS:
         parameters = list(getattr(model, name).parameters())
         counts[name] = {
             "total": sum(p.numel() for p in parameters),

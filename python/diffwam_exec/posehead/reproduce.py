@@ -135,16 +135,12 @@ def _generate(directory: Path, distractors: int, config: ReproduceConfig) -> Pat
 
 
 def _scores(checkpoint: Path, records: Path, device: str) -> dict:
-    from diffwam_exec.posehead.checkpoints import load_model, read_checkpoint
-    from diffwam_exec.posehead.evaluate import evaluate_model
-    from diffwam_exec.posehead.records import RecordStore, split_from_checkpoint
+    from diffwam_exec.posehead.evaluate import evaluate_checkpoint
+    from diffwam_exec.posehead.records import RecordStore
 
-    store = RecordStore(records)
-    split = split_from_checkpoint(store, read_checkpoint(checkpoint), str(checkpoint))
-    model, _, head = load_model(checkpoint, device)
-    result = evaluate_model(model, store, split.test, head, device=device)
+    _, result = evaluate_checkpoint(checkpoint, RecordStore(records), "test", device=device)
     row = {k: v for k, v in result.as_json().items() if k != "by_family"}
-    return {**row, "test_scenes": len(split.scenes["test"])}
+    return {**row, "test_scenes": len({p.metadata.scene_id for p in result.predictions})}
 
 
 def _run(run: Run, records: str, out: str, config: ReproduceConfig) -> dict:

@@ -104,7 +104,9 @@ def _naming(names: str) -> str:
 
 
 def _head(model: nn.Module) -> nn.Module:
-    inner = model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+    from diffwam_exec.posehead.checkpoints import unwrap
+
+    inner = unwrap(model)
     if not all(hasattr(inner, block) for block in BLOCKS):
         raise InvalidArgumentError(f"{type(inner).__name__} is not a pose head (it lacks the blocks {list(BLOCKS)})")
     return inner
