@@ -11,7 +11,8 @@ the executor clock's ``now_s``):
 * ``on_frame``: an image captured at ``t_capture_s``: if the scheduler admits a request, the
   rewriter turns the active stage into a condition in the capture camera frame and a
   ``ProposalRequest`` comes back for the shell to hand to the source;
-* ``on_result``: a ``ProposalResult`` for a request: the scheduler plans its handoff;
+* ``on_result``: a ``ProposalResult`` for a request: the scheduler plans its handoff (or, off
+  a shell's control thread: ``begin_result``, the job's ``run()``, ``finish_result``);
 * ``on_tick``: a control tick: the scheduler activates, times out, falls back; the setpoint is
   the committed reference sampled at ``now_s``.
 
@@ -21,7 +22,7 @@ Every decision goes through the recorder (``recorder.Recorder``).
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -36,12 +37,13 @@ from diffwam_exec.mission import (
     PassCrossing,
     PromptRewriter,
     RuleBasedRewriter,
+    DESCENDS_ONLY,
     TURNS_IN_PLACE,
     StageCompletion,
     held_in_place,
 )
 from diffwam_exec.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
-from diffwam_exec.scheduler import FallbackEntered, Scheduler, SchedulerConfig
+from diffwam_exec.scheduler import FallbackEntered, PlanningJob, Scheduler, SchedulerConfig
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource
 from diffwam_exec.state_estimation import StateEstimate
 from diffwam_exec.trajectory import ReferenceSample, TrackingModel, sample_reference
@@ -212,10 +214,20 @@ class MissionExecutor:
         return requests
 
     def on_result(self, now_s: float, request_id: int, result: ProposalResult) -> None:
-        """The source's answer to ``request_id``, ready at ``now_s``. The latency model learns
-        the source's stage timings plus, as communication, whatever of now_s - u_n the source's
-        own latency does not account for (queueing, transport); the executor's input, output,
-        planner and validation stages are not measured here and count 0."""
+        """The source's answer to ``request_id``, ready at ``now_s``, planned at once (the
+        deterministic flights). A shell with a control thread plans off it instead:
+        ``begin_result``, ``PlanningJob.run()``, ``finish_result``."""
+        job = self.begin_result(now_s, request_id, result)
+        if job is not None:
+            self.finish_result(now_s, job, job.run())
+
+    def begin_result(self, now_s: float, request_id: int, result: ProposalResult) -> PlanningJob | None:
+        """The source's answer to ``request_id``, ready at ``now_s``, recorded; returns the
+        scheduler's ``PlanningJob`` for it (None when it ends without planning). The latency
+        model learns the source's stage timings plus, as communication, whatever of now_s - u_n
+        the source's own latency does not account for (queueing, transport), and the planner
+        stage that ``finish_result`` is given; the input, output and validation stages are not
+        measured here and count 0."""
         if not isinstance(result, ProposalResult):
             raise InvalidArgumentError(f"result must be a ProposalResult, got {type(result).__name__}")
         message = {"request_id": request_id, "status": result.status, "t_capture_s": result.t_capture_s,
@@ -236,8 +248,14 @@ class MissionExecutor:
             timings.update(result.stage_timings_s)
             timings[COMMUNICATION] = max(0.0, now_s - record.t_launch_s - result.latency_s)
         ok = result.status == STATUS_OK
-        self._scheduler.on_result(now_s, request_id, result.proposal if ok else None, timings,
-                                  "" if ok else f"{result.status}: {result.error}")
+        return self._scheduler.begin_result(now_s, request_id, result.proposal if ok else None, timings,
+                                            "" if ok else f"{result.status}: {result.error}")
+
+    def finish_result(self, now_s: float, job: PlanningJob, outcome, planning_s: float = 0.0) -> PlanningJob | None:
+        """``job``'s outcome (``job.run()``), done at ``now_s`` after ``planning_s`` of planning;
+        a new job to run and finish when it was done too late for its t_h: see
+        ``Scheduler.finish_result``."""
+        return self._scheduler.finish_result(now_s, job, outcome, planning_s)
 
     def on_estimate_lost(self, now_s: float, reason: str) -> FallbackEntered | None:
         """The estimate (or the link) is lost: enter the fallback now and launch nothing until
@@ -295,10 +313,13 @@ class MissionExecutor:
     def _lift(self, proposal, t_capture_s: float):
         """Lifted at the capture pose, with the camera's extrinsic at that pose (a stabilised
         camera's B_T_C follows the body's tilt); held in place where the stage turns in place
-        (``mission.held_in_place``)."""
+        (``mission.held_in_place``); marked ``descends_only`` where the stage only descends
+        (``mission.DESCENDS_ONLY``: the planner keeps it below where the vehicle stops descending)."""
         T_w_b = Pose(self.history.at(t_capture_s))
         lifted = lift_proposal(proposal, self.extrinsic.at(T_w_b, t_capture_s), T_w_b, t_capture_s)
         stage = self.mission.active_stage
+        if stage is not None and stage.maneuver in DESCENDS_ONLY:
+            return replace(lifted, descends_only=True)
         if stage is None or stage.maneuver not in TURNS_IN_PLACE:
             return lifted
         return held_in_place(stage, lifted, self._rest_point_w(self._latest_estimate().t_s))

@@ -2,8 +2,10 @@
 reference, or a machine-readable rejection (paper sec:handoff).
 
     plan id check -> Phi at t_h (eq:prospective_state) -> proposal within limits (retimed if not)
+    -> (ours) consensus with the previous proposal, its stop never nearer than the committed one's
     -> progress-aware covered prefix -> candidate (connection index, duration) pairs, each
-    duration at least ruckig's time-optimal bound -> transition QP per candidate (core)
+    duration at least ruckig's time-optimal bound (ours: also the proposal delayed) -> transition
+    QP per candidate (core)
     -> reversal checks per candidate (``turns_back``: refused behind the vehicle or flying
     backwards, sharp turns ranked last) -> best feasible -> transition + retained proposal
     -> acceptance checks on the assembly.
@@ -23,11 +25,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from diffwam_exec import core
+from diffwam_exec.consensus import ConsensusConfig, consensus_with, stop_not_pulled_back
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import CoreError, InvalidArgumentError
 from diffwam_exec.fallback import MotionState, minimum_duration
 from diffwam_exec.flight_quality import REVERSAL_ANGLE_RAD, REVERSAL_WINDOW_S, reversal_episodes
-from diffwam_exec.lifting import LiftedProposal
+from diffwam_exec.lifting import LiftedProposal, above_floor, below_ceiling
 from diffwam_exec.limits import MotionLimits
 from diffwam_exec.progress import ProgressConfig, covered_prefix
 from diffwam_exec.state_estimation import StateEstimate
@@ -81,6 +84,7 @@ class HandoffConfig:
     continuous_acceleration: bool = True
     connection_offsets: tuple[int, ...] = (1, 4, 9, 15, 22)  # connection samples tried after the covered prefix
     duration_factors: tuple[float, ...] = (1.3,)  # times ruckig's lower bound, besides the nominal
+    delay_offsets_s: tuple[float, ...] = ()  # ours: also this much longer than the nominal (the proposal delayed); off: see README
     min_duration_s: float = 0.2
     qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
     timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing
@@ -91,6 +95,7 @@ class HandoffConfig:
     estimate_age_tolerance_s: float = 0.1    # how far the estimate may predate the committed plan
     continuity_tolerance: float = 1e-9       # m, m/s, m/s^2 at t_h and at the connection
     floor_down_m: float = math.inf           # NED down no plan may go below (the ground less a clearance)
+    floor_raise_m: float = 0.5               # a landing's proposal at most this far below the floor is raised above it
     limit_slack: float = 1e-6                # relative
     allow_prefix_skip: bool = True           # the task context allows skipping a covered prefix
     max_velocity_ratio: float = 3.0          # a proposal faster than this x the velocity limits is refused, not slowed
@@ -101,6 +106,11 @@ class HandoffConfig:
     reversal_retreat_m: float = 1.5          # ours: a plan turning back less far than this, where the committed one does not, is refused
     reversal_horizon_s: float = 2.5          # ... looked for over this long from t_h (what the next handoffs leave flown)
     reversal_keep_s: float = 3.0             # ... and only while the committed plan lasts this long after t_h (no fallback for it)
+    reversal_end_speed_m_s: float = 0.5      # ... or while it ends slower than this (a fallback from it is a gentle stop)
+    consensus: ConsensusConfig = field(default_factory=ConsensusConfig)  # ours: keep part of the previous path
+    disagreement_threshold_m: float = 0.25   # ours: a proposal further off the previous one than this...
+    disagreement_connection_offsets: tuple[int, ...] = (28, 34)  # ... is also joined this far on
+    stop_pullback_m: float = 1.5             # ours: a stop this much nearer than the committed one is moved up to it (0: off)
 
 
 @dataclass(frozen=True)
@@ -124,6 +134,9 @@ class HandoffPlan:
     candidates_tried: int = 0
     transition_info: dict | None = None
     residuals: dict = field(default_factory=dict)
+    retained_proposal: Reference | None = None  # the whole proposal (covered prefix included) as shifted and retimed for this plan: the next one's consensus
+    disagreement_m: float | None = None      # its cross-path offset to the previous proposal (None: no previous one; consensus.Consensus)
+    stop_moved_m: float = 0.0                # how far its stop was moved up to the committed plan's (consensus.stop_not_pulled_back)
 
 
 def _within_limits(reference: Reference, limits: MotionLimits, slack: float,
@@ -283,10 +296,16 @@ def needless_reversal(committed: Reference, new_reference: Reference, t_h: float
     disagreeing by a few decimetres about where to stop (a corner, a pad): the committed plan
     already stops about there, and flying it is smoother than chasing the stop backwards. A
     target really behind (a longer retreat) is flown back to, and so is any when the committed
-    plan has less than ``reversal_keep_s`` left after t_h: a reversal is better than a fallback.
+    plan has less than ``reversal_keep_s`` left after t_h and ends faster than
+    ``reversal_end_speed_m_s``: a reversal is better than a fallback that brakes. (A committed
+    plan that ends slower, as one that stops at a leg's end or over a pad does, is kept to its
+    end: a fallback from it is hardly a motion.) A committed plan that turns back itself excuses
+    the new one only if it does so as soon (its reversal starts before the new one's ends); one
+    that turns back later may still be spared by the next handoff.
     (Stopping the new plan where it would turn back, with a time-optimal brake, was tried
     instead: its jerk doubled the flights' integral of |j|^2.)"""
-    if committed.expiry_s - t_h < config.reversal_keep_s:
+    slow_at_end = float(np.linalg.norm(committed.evaluate(committed.expiry_s)[3:5])) < config.reversal_end_speed_m_s
+    if committed.expiry_s - t_h < config.reversal_keep_s and not slow_at_end:
         return ""  # refusing would leave too little of the committed plan for the next request: a fallback
     step = 0.05
     t_from = max(committed.start_s, t_h - REVERSAL_WINDOW_S)
@@ -301,11 +320,12 @@ def needless_reversal(committed: Reference, new_reference: Reference, t_h: float
                                                        REVERSAL_ANGLE_RAD) if episode[1] >= t_h]
     if not turned:
         return ""
-    old_times = np.append(np.arange(t_from, min(committed.expiry_s, t_to), step), min(committed.expiry_s, t_to))
-    if reversal_episodes(old_times, committed.evaluate_many(old_times)[:, 3:6], REVERSAL_WINDOW_S,
-                         config.reversal_speed_m_s, REVERSAL_ANGLE_RAD):
-        return ""  # the committed plan turns back as well: the new one is no worse
     t_start, t_end = turned[0]
+    old_times = np.append(np.arange(t_from, min(committed.expiry_s, t_to), step), min(committed.expiry_s, t_to))
+    if any(old_start <= t_end for old_start, _ in reversal_episodes(
+            old_times, committed.evaluate_many(old_times)[:, 3:6], REVERSAL_WINDOW_S, config.reversal_speed_m_s,
+            REVERSAL_ANGLE_RAD)):
+        return ""  # the committed plan turns back as well, as soon: the new one is no worse
     v_start = velocities[int(np.searchsorted(times, t_start)), 0:2]
     along = (new[:, 0:2] - new[0, 0:2]) @ (v_start / np.linalg.norm(v_start))
     retreat = float(np.max(np.maximum.accumulate(along) - along))
@@ -370,14 +390,47 @@ def ensembled(lifted: LiftedProposal, committed: Reference) -> LiftedProposal:
     return replace(lifted, T_w_bk=T_w_bk, yaw_ned_rad=yaw)
 
 
+@dataclass(frozen=True)
+class _Slowed:
+    """A proposal as a reference within the limits: ``reference`` (None when it is more than
+    ``max_velocity_ratio`` too fast), the ``speed_factor`` it was retimed by (<= 1), the
+    ``times_s`` its samples are flown at, and its ``velocity_ratio`` to the limits before."""
+
+    reference: Reference | None
+    speed_factor: float
+    times_s: np.ndarray
+    velocity_ratio: float
+
+
+def _slowed_to_limits(lifted: LiftedProposal, config: HandoffConfig) -> _Slowed:
+    """The proposal as a reference, slowed down (path unchanged) if it asks for more than the limits."""
+    proposal = reference_from_lifted_proposal(lifted)
+    peaks, _, _ = proposal.extrema()
+    velocity_ratio = float(np.max(peaks[0] / config.limits.velocity))
+    if velocity_ratio > config.max_velocity_ratio:
+        return _Slowed(None, 0.0, lifted.times_s, velocity_ratio)
+    # Inside the QP's own margin: the transition must meet the proposal's velocity and acceleration
+    # at the connection within bounds qp_limit_margin tighter than the limits.
+    speed_factor = _within_limits_factor(peaks, config.limits, 1.0 - config.qp_limit_margin)
+    times_s = lifted.times_s
+    if speed_factor < 1.0:
+        speed_factor *= 1.0 - 1e-9  # the peaks are exact: only rounding to keep inside
+        proposal = proposal.retimed(speed_factor)
+        times_s = lifted.t_capture_s + (lifted.times_s - lifted.t_capture_s) / speed_factor
+    return _Slowed(proposal, speed_factor, times_s, velocity_ratio)
+
+
 def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_id: int, lifted: LiftedProposal,
                  t_handoff_s: float, estimate: StateEstimate, model: TrackingModel,
-                 config: HandoffConfig = HandoffConfig(), earlier_plans: Sequence[Reference] = ()) -> HandoffPlan:
+                 config: HandoffConfig = HandoffConfig(), earlier_plans: Sequence[Reference] = (),
+                 previous_proposal: Reference | None = None) -> HandoffPlan:
     """Plans the handoff at ``t_handoff_s`` from ``committed`` to ``lifted`` (see the module doc).
 
     ``earlier_plans``: the plans committed before ``committed`` (any order), which the vehicle
     flew between the capture time and ``committed``'s start when the capture predates it: the
-    executed motion since capture is read from the plan in force at each time."""
+    executed motion since capture is read from the plan in force at each time.
+    ``previous_proposal``: the committed plan's ``retained_proposal`` when a proposal of the same
+    mission stage made it; ours then keeps part of its path (``consensus``). None: no consensus."""
     t_h = float(t_handoff_s)
     if config.policy not in HANDOFF_POLICIES:
         raise InvalidArgumentError(f"HandoffConfig.policy must be one of {sorted(HANDOFF_POLICIES)}, got {config.policy!r}")
@@ -400,22 +453,50 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
 
     if config.policy == "ensemble":
         lifted = ensembled(lifted, committed)
-    # The proposal as a reference, slowed down (path unchanged) if it asks for more than the limits.
-    proposal = reference_from_lifted_proposal(lifted)
-    peaks, _, _ = proposal.extrema()
-    velocity_ratio = float(np.max(peaks[0] / config.limits.velocity))
-    if velocity_ratio > config.max_velocity_ratio:
+
+    # A stage that only descends: never above where the vehicle, descending at t_h on the committed
+    # plan, stops going down (braking at half the limit), nor below the lowest the committed plan
+    # goes or the floor: no climbing back to where it was. Nor into the floor's clearance.
+    ceiling_down_m = None
+
+    def in_descent_band(proposal: LiftedProposal) -> LiftedProposal:
+        proposal = below_ceiling(proposal, ceiling_down_m)
+        if float(np.max(proposal.p_w_bk[:, 2])) > config.floor_down_m + config.floor_raise_m:
+            return proposal  # far into the ground: not a depth error but a bad proposal (refused)
+        return above_floor(proposal, config.floor_down_m) if math.isfinite(config.floor_down_m) else proposal
+
+    if lifted.descends_only:
+        at_h = committed.evaluate(t_h)
+        lowest = float(np.max(committed.evaluate_many(np.linspace(t_h, committed.expiry_s, 50))[:, 2]))
+        ceiling_down_m = min(float(at_h[2] + max(at_h[5], 0.0) ** 2 / config.limits.acceleration[2]),
+                             lowest, config.floor_down_m)
+        lifted = in_descent_band(lifted)
+    slowed = _slowed_to_limits(lifted, config)
+    disagreement = None
+    if ours and previous_proposal is not None and slowed.reference is not None:
+        # Compared where it will be flown (slowed to the limits), then slowed again as corrected.
+        agreed = consensus_with(lifted, slowed.times_s, previous_proposal, config.consensus)
+        disagreement = agreed.disagreement_m
+        if agreed.applied:
+            corrected = agreed.lifted
+            if ceiling_down_m is not None:  # the previous path may lie above the ceiling
+                corrected = in_descent_band(corrected)
+            slowed_corrected = _slowed_to_limits(corrected, config)
+            if slowed_corrected.reference is not None:  # else the proposal as it came
+                lifted, slowed = corrected, slowed_corrected
+    stop_moved_m = 0.0
+    if (ours and previous_proposal is not None and slowed.reference is not None and config.stop_pullback_m > 0.0
+            and not lifted.descends_only):
+        kept = stop_not_pulled_back(lifted, committed, t_h, config.reversal_speed_m_s, config.stop_pullback_m)
+        if kept.moved_m > 0.0:
+            slowed_stretched = _slowed_to_limits(kept.lifted, config)
+            if slowed_stretched.reference is not None:
+                lifted, slowed, stop_moved_m = kept.lifted, slowed_stretched, kept.moved_m
+    if slowed.reference is None:
         # Far outside the limits: not a motion the model meant at a slower pace, but a bad proposal.
-        return reject(LIMITS, f"the proposal is {velocity_ratio:.1f}x as fast as the velocity limits "
+        return reject(LIMITS, f"the proposal is {slowed.velocity_ratio:.1f}x as fast as the velocity limits "
                       f"(refused beyond {config.max_velocity_ratio:g}x)", predicted_state=predicted)
-    # Inside the QP's own margin: the transition must meet the proposal's velocity and acceleration
-    # at the connection within bounds qp_limit_margin tighter than the limits.
-    speed_factor = _within_limits_factor(peaks, config.limits, 1.0 - config.qp_limit_margin)
-    proposal_times = lifted.times_s
-    if speed_factor < 1.0:
-        speed_factor *= 1.0 - 1e-9  # the peaks are exact: only rounding to keep inside
-        proposal = proposal.retimed(speed_factor)
-        proposal_times = lifted.t_capture_s + (lifted.times_s - lifted.t_capture_s) / speed_factor
+    proposal, speed_factor, proposal_times = slowed.reference, slowed.speed_factor, slowed.times_s
 
     # Progress: what of the proposal the motion since the capture time has already covered.
     executed_t, executed = _executed_motion(committed, earlier_plans, lifted.t_capture_s, t_h)
@@ -435,7 +516,11 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     # vehicle has passed without the alignment seeing it (turns_back refuses those behind).
     motion = MotionAtHandoff.of(committed, t_h)
     ahead = first_sample_ahead(motion, lifted.p_w_bk, alignment, covered, config) if ours else covered
-    candidates = sorted({base + offset for base in {covered, ahead} for offset in config.connection_offsets
+    # A proposal that disagrees with the previous one is also joined further on, with its own
+    # timing: the transition spreads the correction over longer (its jerk grows as d^2 / T^5).
+    disagrees = disagreement is not None and disagreement > config.disagreement_threshold_m
+    offsets = config.connection_offsets + (config.disagreement_connection_offsets if disagrees else ())
+    candidates = sorted({base + offset for base in {covered, ahead} for offset in offsets
                          if base + offset <= last})
     if not candidates:
         return reject(NO_CONNECTION, f"the executed motion covers the proposal up to sample {covered}",
@@ -458,12 +543,14 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
         except CoreError as error:
             last_failure = f"sample {k}: no time-optimal profile ({error})"
             continue
-        # Durations: the one that keeps the proposal's own timing (no shift), and multiples of the
+        # Durations: the one that keeps the proposal's own timing (no shift), multiples of the
         # physical lower bound longer than it (a shorter transition than the nominal one only
-        # moves the proposal earlier); never below the bound.
+        # moves the proposal earlier), and (ours) the nominal one plus delays: a vehicle behind
+        # the proposal's timing need not surge to catch up; never below the bound.
         nominal = t_connection - t_h
         durations = sorted({max(config.min_duration_s, t_min, d) for d in
-                            [nominal, *(factor * t_min for factor in config.duration_factors if factor * t_min > nominal)]})
+                            [nominal, *(factor * t_min for factor in config.duration_factors if factor * t_min > nominal),
+                             *(nominal + delay for delay in (config.delay_offsets_s if ours else ()))]})
         for duration in durations:
             shift = t_h + duration - t_connection
             shifted = proposal.shifted(shift)
@@ -497,7 +584,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
 
     _, k, duration, t_min, shift, shifted, transition, info = best
     known = dict(predicted_state=predicted, covered_index=covered, connection_index=k, transition_duration_s=duration,
-                 minimum_duration_s=t_min, timing_shift_s=shift, proposal_speed_factor=speed_factor,
+                 retained_proposal=shifted, disagreement_m=disagreement, stop_moved_m=stop_moved_m, minimum_duration_s=t_min, timing_shift_s=shift, proposal_speed_factor=speed_factor,
                  acceleration_continuous=info["acceleration_continuous"], candidates_tried=tried, transition_info=info)
     t_connection = t_h + duration
     retained = shifted.sliced(t_connection, shifted.expiry_s)

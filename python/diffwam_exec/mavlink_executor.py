@@ -5,12 +5,17 @@ Threads, each with one job:
 * receive (``_receive_loop``): telemetry into the state estimator (filterpy), poses and
   estimates into the core, camera trigger times into the frame queue, heartbeats, ACKs;
 * control (the caller's thread, ``run``): at ``rates.setpoint_hz`` on the clock: send the
-  setpoint (sampled and framed in one core call), then (after the send, so planning never delays
-  a setpoint) hand results and frames to the core, watch telemetry and the autopilot's mode,
-  print progress, and take the scheduler's actions for the next tick (``_decide``). It wakes
+  setpoint (sampled and framed in one core call), then hand frames to the core (which may launch
+  a request), watch telemetry and the autopilot's mode, print progress, and take the scheduler's
+  actions for the next tick (``_decide``). It wakes
   ``rates.warm_up_ms`` before each tick, makes the tick's frame (and on UDP links warms the
   send path with it: ``mavlink_link.SendPathWarmer``) and spins until the tick, which only sends
   that frame, so the tick finds its code and data in the CPU caches;
+* planner (``_plan_loop``): plans each result's handoff (``MissionExecutor.begin_result``, the
+  job's ``run()`` outside the lock, ``finish_result``). Planning takes 5-20 ms of CPU, more on a
+  loaded machine: on the control thread it made ticks late and, past two periods, skipped them.
+  It runs just below the control thread's priority (``realtime.raise_calling_thread``), so that
+  no other job on the machine preempts it while it holds the GIL the control thread waits for;
 * proposal source (``source_process``: its own process by default, else ``SourceWorker``
   threads): runs the source's blocking ``request`` off the control thread and delivers each
   result no earlier than launch + its reported latency (so a scripted source's simulated latency
@@ -57,7 +62,7 @@ from diffwam_exec.mavlink_link import (
 )
 from diffwam_exec.mission import MissionManager, RuleBasedRewriter
 from diffwam_exec.missions import describe, describe_crossing, mission_stages, proposal_source
-from diffwam_exec.realtime import control_thread_priority, realtime_interpreter, unraised
+from diffwam_exec.realtime import control_thread_priority, raise_calling_thread, realtime_interpreter, unraised
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
 from diffwam_exec.report import summary_table
 from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
@@ -89,6 +94,7 @@ EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsa
 
 RETRY_FIRST_S = 0.5         # a command refused "for now" is asked again after this, then twice as long
 RETRY_MAX_S = 4.0           # ... up to this (s, clock time)
+PLANNING_PRIOR_WALL_S = 0.03  # a handoff's planning before any is measured (wall s; 5-20 ms CPU measured)
 
 
 @dataclass
@@ -98,8 +104,10 @@ class FlightStats:
     wall time (which includes waiting for the GIL); the CPU time of each tick's decision (the
     scheduler's actions, taken after the previous tick) and of each warm-up (the tick's sample
     and frame made ahead, and the warm send); the estimate update's CPU time per position
-    message (filter, pose history, mission progress, on the receive thread); the longest gap
-    between setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
+    message (filter, pose history, mission progress, on the receive thread); the CPU time of
+    each result's handoff planning (on the planner thread) and of each tick's work after its
+    send (frames, checks, the next tick's decision: no planning); the longest gap between
+    setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
 
     # Distributions in bounded memory (percentiles within 1 %): a 30-minute flight's arrays of
     # every value grew 4.3 MB. keep_samples: every value as well, for a benchmark's pairing.
@@ -110,13 +118,15 @@ class FlightStats:
     decide_work_s: Distribution = field(init=False)     # CPU time of each tick's decision
     warm_up_work_s: Distribution = field(init=False)    # CPU time of each warm-up
     estimate_work_s: Distribution = field(init=False)   # CPU time per position message
+    planning_work_s: Distribution = field(init=False)   # CPU time per result planned
+    after_send_work_s: Distribution = field(init=False)  # CPU time of each tick's work after its send
     max_setpoint_gap_s: float = 0.0
     setpoints_sent: int = 0
     ticks_skipped: int = 0
 
     def __post_init__(self) -> None:
         for name in ("tick_lateness_s", "tick_work_s", "tick_wall_s", "decide_work_s", "warm_up_work_s",
-                     "estimate_work_s"):
+                     "estimate_work_s", "planning_work_s", "after_send_work_s"):
             setattr(self, name, Distribution(self.keep_samples))
 
 
@@ -172,6 +182,9 @@ class MavlinkExecutor:
         self._frames: deque[CapturedFrame] = deque(maxlen=64)  # oldest first, capture times on the executor clock
         self._t_last_position_s: float | None = None
         self._fatal: tuple[int, str] | None = None
+        self._planner_stop = threading.Event()            # set when the flight ends (before the summary)
+        self._planner_error: BaseException | None = None  # raised on the control thread, as before
+        self.planner_priority = ""
         self._threads: list[threading.Thread] = []
         self._ever_engaged = False
         self._skew_reported = 0.0
@@ -287,9 +300,12 @@ class MavlinkExecutor:
                                         recorder=self.recorder,
                                         rewriter=RuleBasedRewriter(self.config.link.land_handover_height_m))
             self.core.engaged = False
+            # Until its own are measured, results are expected to take this long to plan.
+            self.core.scheduler.planning_prior_s = PLANNING_PRIOR_WALL_S * getattr(self.clock, "speedup", 1.0)
         self._say("mission:\n" + "\n".join(describe(stages)))
         worker = self._worker if self._worker is not None else SourceWorker(self.source, self.clock)
         self._start_thread(self._commander, "mavlink-commander")
+        self._start_thread(lambda: self._plan_loop(worker), "mavlink-planner")
         rates = self.config.rates
         source_nice = rates.source_nice if self._worker is not None else 0  # only a source process is lowered
         try:
@@ -353,6 +369,7 @@ class MavlinkExecutor:
                 self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, now - t_last_sent)
             t_last_sent = now
             self.stats.setpoints_sent += 1
+            after_send_cpu_s = time.thread_time()
             # Logged at the time it is the reference for (the tick's), not the wake-up's.
             self.recorder.write(SETPOINT, t_sample, {"p_ned": sample[0:3].copy(), "v_ned": sample[3:6].copy(),
                                                 "a_ned": sample[6:9].copy(), "yaw_rad": float(sample[12])})
@@ -364,9 +381,11 @@ class MavlinkExecutor:
                 self._watch_clock_skew(now)
             self._collect_frames()
             self._watch_peer()
-            self._deliver(now, worker)
+            self._launch_frames(now, worker)
             self._watch_frames(now)
             lost_since = self._watch_telemetry(now, lost_since)
+            if self._planner_error is not None:
+                raise self._planner_error
             if self._fatal is not None:
                 self._say(f"error: {self._fatal[1]}")
                 return self._finish(now, complete=False, code=self._fatal[0])
@@ -399,6 +418,7 @@ class MavlinkExecutor:
                 self.stats.ticks_skipped += skipped
                 t_next += skipped * period
             reference, t_sample = self._decide(t_next)
+            self.stats.after_send_work_s.append(time.thread_time() - after_send_cpu_s)
         # The scheduler has already acted for t_next: finish no earlier.
         self._say("stopped: setpoint stream stopped, the autopilot's own failsafe takes over")
         return self._finish(max(self.clock.now_s(), t_next), complete=False, code=EXIT_INTERRUPTED)
@@ -406,6 +426,7 @@ class MavlinkExecutor:
     def _finish(self, now: float, complete: bool, code: int | None = None) -> int:
         """Summary (recorded and printed), landing where the mission ends in one; returns
         ``code``, by default EXIT_OK or EXIT_INCOMPLETE."""
+        self._stop_planner()
         with self._lock:
             self.summary = self.core.finish(now, self._shell_stats())
         if self.config.rates.progress_s > 0:  # refusals since the last progress line, none lost
@@ -445,10 +466,44 @@ class MavlinkExecutor:
         self.stats.decide_work_s.append(time.thread_time() - cpu_start)
         return reference, t_sample
 
-    def _deliver(self, now: float, worker: SourceWorker | ProcessSourceWorker) -> None:
-        for request_id, result in worker.take_ready():
+    def _plan_loop(self, worker: SourceWorker | ProcessSourceWorker) -> None:
+        """The planner thread: each result as it becomes ready, until the flight ends."""
+        rates = self.config.rates
+        self.planner_priority = raise_calling_thread(rates.control_priority, max(1, rates.fifo_priority - 1),
+                                                     rates.control_nice)
+        self.recorder.write(LINK, self.clock.now_s(), {"event": "planner_priority", "priority": self.planner_priority})
+        try:
+            while not (self._planner_stop.is_set() or self._stop.is_set()):
+                for request_id, result in worker.wait_ready(0.05):
+                    self._plan_result(request_id, result)
+        except BaseException as error:  # noqa: BLE001 - a defect: the control thread raises it
+            self._planner_error = error
+
+    def _plan_result(self, request_id: int, result) -> None:
+        """One result: checked and recorded under the lock, planned outside it (the control
+        thread samples and sends meanwhile), then made pending (or its outcome recorded) under
+        the lock. The planning time is the latency's planner stage."""
+        with self._lock:
+            job = self.core.begin_result(self.clock.now_s(), request_id, result)
+        while job is not None:  # planned once more when done too late for its t_h
+            t_start, cpu_start = self.clock.now_s(), time.thread_time()
+            outcome = job.run()
+            self.stats.planning_work_s.append(time.thread_time() - cpu_start)
             with self._lock:
-                self.core.on_result(now, request_id, result)
+                now = self.clock.now_s()
+                job = self.core.finish_result(now, job, outcome, planning_s=now - t_start)
+
+    def _stop_planner(self) -> None:
+        """No result is planned after this: the one being planned is finished first (or, if it
+        hangs, recorded as unfinished by the summary)."""
+        self._planner_stop.set()
+        for thread in self._threads:
+            if thread.name == "mavlink-planner" and thread is not threading.current_thread():
+                thread.join(timeout=2.0)
+
+    def _launch_frames(self, now: float, worker: SourceWorker | ProcessSourceWorker) -> None:
+        """Frames whose capture time the pose history covers go to the core; the requests it
+        launches go to the source."""
         history_end = None
         while self._frames:
             frame = self._frames[0]

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -88,6 +89,10 @@ class CompletionConfig:
     cannot be unwrapped unambiguously and counts nothing: feed samples densely.
     ``orbit_min_radius_m`` (0.5): below it the bearing about the target is meaningless.
     ``orbit_radius_tolerance_m`` (1.0): the orbit band about a stage's ``radius_m``.
+    ``orbit_entry_lookahead_s`` (1.2): until the vehicle has joined a circle, an orbit without
+    ``radius_m`` is asked for the distance the vehicle will have this long after the stage's first
+    request, moving on at its radial speed then: about when that request's plan starts flying
+    (DiffWAM-Flash latency and margin; ``ORBIT_JOIN_RAD``).
     ``distance_tolerance_m`` (0.1): how far short of ``distance_m`` / ``altitude_m`` still counts.
     ``approach_tolerance_m`` (0.5): beyond the standoff that still counts as arrived.
     ``clearance_tolerance_m`` (1.0): half-width of the lateral band about ``clearance_m`` in a pass.
@@ -98,6 +103,7 @@ class CompletionConfig:
     max_angle_step_rad: float = math.pi / 2.0
     orbit_min_radius_m: float = 0.5
     orbit_radius_tolerance_m: float = 1.0
+    orbit_entry_lookahead_s: float = 1.2
     distance_tolerance_m: float = 0.1
     approach_tolerance_m: float = 0.5
     clearance_tolerance_m: float = 1.0
@@ -254,6 +260,7 @@ class _AngleTracker:
             # taking its own capture distance made them disagree by up to 1 m on PX4 SIH, and the
             # speed swing 0.4-1.7 m/s to meet each one's timing.
             self.circle_radius_m = self.radius_m
+            self.entry_radius_m: float | None = None  # until joined: the distance ahead of the stage's first request
             self._swept_rad = 0.0  # bearing swept so far (rad), and the distance integrated over it
             self._swept_distance_m_rad = 0.0
             # "left" is clockwise from above: the bearing atan2(east, north) increases.
@@ -292,11 +299,24 @@ class _AngleTracker:
         self.previous = angle
         return math.floor((self.net_rad + self.config.angle_tolerance_rad) / self.unit_rad)
 
-    def remaining(self, repetitions: int, _p: np.ndarray) -> dict[str, float]:
+    def remaining(self, repetitions: int, p: np.ndarray, v: np.ndarray) -> dict[str, float]:
         """What is left of a rotation in place, for the next proposal: ``angle_rad``; for an
-        orbit, the circle to keep: ``radius_m``."""
+        orbit, the circle to keep: ``radius_m`` (the stage's, else the one joined, else the
+        distance ahead of the stage's first request, which the first call fixes: ``ORBIT_JOIN_RAD``)."""
         if self.centre is not None:
-            return {} if self.circle_radius_m is None else {"radius_m": float(self.circle_radius_m)}
+            if self.circle_radius_m is not None:
+                return {"radius_m": float(self.circle_radius_m)}
+            if self.entry_radius_m is None:
+                # The distance then, moving on radially at the velocity's radial part (moving
+                # along a circle keeps its radius).
+                offset = p[:2] - self.centre[:2]
+                distance = math.hypot(offset[0], offset[1])
+                if distance < self.config.orbit_min_radius_m:
+                    return {}  # at the target: no circle to keep yet
+                radial_m_s = float(offset @ v[:2]) / distance
+                self.entry_radius_m = max(self.config.orbit_min_radius_m,
+                                          distance + self.config.orbit_entry_lookahead_s * radial_m_s)
+            return {"radius_m": float(self.entry_radius_m)}
         return {"angle_rad": max(_MIN_REMAINING, repetitions * self.unit_rad - self.net_rad)}
 
 
@@ -327,7 +347,7 @@ class _DistanceTracker:
             return float((p - self.start) @ self.axis)
         return self.travelled_m + float((p - self.previous) @ _heading_ned(self.previous_yaw_rad + self.side_rad))
 
-    def remaining(self, repetitions: int, p: np.ndarray) -> dict[str, float]:
+    def remaining(self, repetitions: int, p: np.ndarray, _v: np.ndarray) -> dict[str, float]:
         """What is left of the stage's distance from ``p``, for the next proposal: ``distance_m``
         (so that a leg's proposals brake to a stop at its end instead of each flying the whole
         distance again from where it was captured). An ascend or descend to ``altitude_m``: the
@@ -352,12 +372,18 @@ class _DistanceTracker:
         return math.floor((self._along(p) + self.tolerance_m) / self.unit_m)
 
 
+VELOCITY_WINDOW_S = 0.3
+"""``MissionManager.velocity_ned`` averages the executed samples' motion over this long."""
+
 ORBIT_JOIN_RAD = 1.0
 """An orbit stage without ``radius_m`` keeps, once the vehicle has swept this much bearing about
-the target (57 degrees), the mean distance over that arc: the circle it joined, whereas the
-distance at any one moment of the entry is not (on the demo it joins from a pass moving away
-from the tree: 1.8 m at the stage's start, 2.9 m a second later, 2.0 m two seconds after that).
-Until then each proposal circles at its own capture distance."""
+the target (57 degrees), the mean distance over that arc: the circle it joined. Until then every
+proposal is asked to keep the distance the vehicle will have when the stage's first plan starts
+flying (``CompletionConfig.orbit_entry_lookahead_s`` ahead of its first request, at its radial
+speed then). Each proposal taking its own capture distance instead (on the demo it joins from a pass
+moving away from the tree: 1.8 m at the stage's start, 2.9 m a second later) made the first two
+disagree by 0.9 m: a turn of 117 degrees at 1.8 m/s to meet the first, then a slowdown to
+0.35 m/s to meet the second."""
 
 _MIN_REMAINING = 0.01
 """The least distance (m) or angle (rad) a proposal is asked for (the maneuvers want > 0)."""
@@ -454,6 +480,7 @@ class MissionManager:
         self._repetitions_done = 0
         self._tracker: _AngleTracker | _DistanceTracker | _PassTracker | _ReachTracker | None = None
         self._t_last_s: float | None = None
+        self._recent: deque[tuple[float, np.ndarray]] = deque()  # (t, p) of the last VELOCITY_WINDOW_S
         self._history: list[StageCompletion] = []
         self.start_ned: np.ndarray | None = None  # the first sample's position: the cruise altitude is its
 
@@ -501,7 +528,15 @@ class MissionManager:
         remaining = getattr(self._tracker, "remaining", None)
         if stage is None or remaining is None:
             return {}
-        return remaining(stage.repetitions, np.asarray(p_ned, dtype=np.float64))
+        return remaining(stage.repetitions, np.asarray(p_ned, dtype=np.float64), self.velocity_ned())
+
+    def velocity_ned(self) -> np.ndarray:
+        """The executed samples' mean velocity (3,) over the last ``VELOCITY_WINDOW_S`` (m/s: the
+        shortest span of the latest samples that covers it; zero before two samples)."""
+        if len(self._recent) < 2 or self._recent[-1][0] <= self._recent[0][0]:
+            return np.zeros(3)
+        (t0, p0), (t1, p1) = self._recent[0], self._recent[-1]
+        return (p1 - p0) / (t1 - t0)
 
     def update(self, t_s: float, p_ned, yaw_rad: float) -> tuple[StageCompletion, ...]:
         """Feed one executed sample: time ``t_s`` (s, strictly increasing), position ``p_ned``
@@ -517,6 +552,9 @@ class MissionManager:
         if self._t_last_s is not None and t_s <= self._t_last_s:
             raise NotIncreasingError(f"sample time {t_s} s is not after the previous {self._t_last_s} s")
         self._t_last_s = t_s
+        self._recent.append((t_s, p))
+        while len(self._recent) > 2 and self._recent[-1][0] - self._recent[1][0] >= VELOCITY_WINDOW_S:
+            self._recent.popleft()  # the oldest is not needed to span the window
         if self.start_ned is None:
             self.start_ned = p
         stage = self.active_stage
@@ -661,6 +699,13 @@ class ScriptedStageSource:
     def request(self, image: object, t_capture_s: float, condition: Condition) -> ProposalResult:
         return self.source.request(image, t_capture_s, scripted_condition(condition))
 
+
+DESCENDS_ONLY = frozenset({"land"})
+"""Maneuvers that only ever go down: the vehicle descends during the model's latency, and a
+proposal made at the capture altitude (a landing's level move towards a pad it sees a little
+elsewhere) would take it back up, by up to 0.85 m from under 1 m above the ground with model-like
+proposals. Their proposals are lifted with ``LiftedProposal.descends_only``, and the handoff
+planner keeps them below where the vehicle stops descending after t_h (``lifting.below_ceiling``)."""
 
 TURNS_IN_PLACE = frozenset({"rotate_in_place"})
 """Maneuvers whose meaning holds the position: any translation in their proposals is the model's

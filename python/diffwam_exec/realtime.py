@@ -17,7 +17,8 @@ a flight and put back afterwards.
 * Scheduling priority (``control_thread_priority``): the control thread above everything else
   on the machine where permitted (SCHED_FIFO, else a lower nice value), so that a model or
   another job sharing the cores delays the setpoints as little as the kernel allows; the
-  proposal source's process can be lowered too (``lower_this_process``, ``[rates] source_nice``). Linux only; elsewhere, or where the
+  planner thread just below it (``raise_calling_thread``: a thread preempted while it holds the
+  GIL holds the control thread up with it); the proposal source's process can be lowered too (``lower_this_process``, ``[rates] source_nice``). Linux only; elsewhere, or where the
   process may not raise itself (not root, no CAP_SYS_NICE, no RLIMIT_RTPRIO), it is said and
   the thread runs as it was.
 """
@@ -91,8 +92,25 @@ def control_thread_priority(policy: str = "auto", fifo_priority: int = 10, nice:
         yield "normal (off)" if policy == "off" else "normal (no thread priorities on this system)"
         return
     global _unraised
-    tid = threading.get_native_id()
-    saved = _unraised = (os.sched_getscheduler(0), os.sched_getparam(0), os.getpriority(os.PRIO_PROCESS, tid))
+    saved = _unraised = (os.sched_getscheduler(0), os.sched_getparam(0),
+                         os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+    try:
+        yield raise_calling_thread(policy, fifo_priority, nice)
+    finally:
+        _unraised = None
+        _schedule_calling_thread(saved)
+
+
+def raise_calling_thread(policy: str = "auto", fifo_priority: int = 10, nice: int = -10) -> str:
+    """The calling thread raised as ``control_thread_priority`` raises it, for good (a thread
+    that ends with the flight: the planner, ``mavlink_executor``); returns what it got, in words.
+    A thread that holds the GIL the control thread waits for must not be preempted by the rest
+    of the machine meanwhile, so the planner runs just below the control thread, not at normal
+    priority."""
+    if policy not in CONTROL_PRIORITIES:
+        raise ValueError(f"policy must be one of {CONTROL_PRIORITIES}, got {policy!r}")
+    if policy == "off" or not hasattr(os, "sched_setscheduler"):
+        return "normal (off)" if policy == "off" else "normal (no thread priorities on this system)"
     got, refused = "", []
     if policy in ("auto", "fifo"):
         try:
@@ -102,15 +120,11 @@ def control_thread_priority(policy: str = "auto", fifo_priority: int = 10, nice:
             refused.append(f"SCHED_FIFO: {error.strerror or error}")
     if not got and policy in ("auto", "nice"):
         try:
-            os.setpriority(os.PRIO_PROCESS, tid, nice)
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
             got = f"nice {nice}"
         except OSError as error:
             refused.append(f"nice {nice}: {error.strerror or error}")
-    try:
-        yield got or f"normal (not permitted: {'; '.join(refused)})"
-    finally:
-        _unraised = None
-        _schedule_calling_thread(saved)
+    return got or f"normal (not permitted: {'; '.join(refused)})"
 
 
 _unraised: tuple | None = None  # (policy, param, nice) of the raised thread before it was raised

@@ -206,7 +206,7 @@ def timeline(record: FlightRecord, path: str) -> None:
     plt = _pyplot()
     requests = [m for _, m in record.on(REQUEST)]
     t_start, t_end = flight_span(record)
-    height = max(3.0, 0.22 * len(requests) + 1.5)
+    height = max(5.0, 0.22 * len(requests) + 1.5)  # room for the legend even in a short flight
     fig, ax = plt.subplots(figsize=(11, min(height, 30.0)), dpi=100)
     for a, b in fallback_intervals(record, t_end):
         ax.axvspan(a - t_start, b - t_start, color="tab:red", alpha=0.12, lw=0)

@@ -8,6 +8,17 @@ image captured at t_n: maybe launch a request), ``on_result`` (a proposal ready 
 ``on_tick`` (a control tick: activate at t_h, time requests out, enter the fallback at e - R).
 Each returns the actions to carry out; every request ends in exactly one recorded outcome.
 
+``on_result`` plans at once. A shell that must not plan on its control thread (planning takes
+5-20 ms of CPU, a 50 Hz tick is 20 ms) splits it: ``begin_result`` (under its lock) checks the
+result and returns a ``PlanningJob``, a pure call on snapshots that ``run()`` anywhere, and
+``finish_result`` (under the lock again) makes the plan pending, or records why not: a plan
+committed or a stage changed meanwhile supersedes it, as at activation, and a plan finished
+more than ``replan_margin_s`` after its t_h is planned once more for a later t_h (a new job;
+``missed_handoff`` if that does not fit before e - R or it is late again). The measured planning
+time is the latency's planner stage (so later t_h leave room for it), and a result that would be
+planned after its t_h is rescheduled as a late one is (``expected_planning_s``). No request is
+launched while one is being planned.
+
 Per request, with the committed plan expiring at e_n:
     admit at launch u_n iff L^ + M + R <= B = e_n - u_n       (eq:budget)
     choose t_h = u_n + L^ + M, within [u_n + L^ + M, e_n - R], before planning
@@ -30,7 +41,7 @@ from diffwam_exec.core import Reference
 from diffwam_exec.errors import CoreError
 from diffwam_exec.fallback import MotionState, brake_and_hold, reserve_s
 from diffwam_exec.handoff import HandoffConfig, HandoffPlan, plan_handoff, tracking_mismatch
-from diffwam_exec.latency import LatencyModel, admit, uncovered_time_s
+from diffwam_exec.latency import PLANNER, LatencyModel, admit, uncovered_time_s
 from diffwam_exec.lifting import LiftedProposal
 from diffwam_exec.recorder import FALLBACK, PLAN, REQUEST, NullRecorder, Recorder
 from diffwam_exec.state_estimation import StateEstimate
@@ -47,6 +58,10 @@ SUPERSEDED = "superseded"        # the plan it was planned against is no longer 
 STATE_MISMATCH = "state_mismatch_at_activation"
 # The proposal could not be lifted or planned at all (bad poses, capture outside the pose history).
 PLANNING_ERROR = "planning_error"
+# Planning times (off the control thread) that the next one is expected from: the last this many.
+PLANNING_WINDOW = 8
+# A plan done too late for its t_h is planned again for a later one at most this often.
+MAX_REPLANS = 1
 
 
 @dataclass(frozen=True)
@@ -131,6 +146,33 @@ class _Pending:
     plan: HandoffPlan
 
 
+@dataclass(frozen=True)
+class PlanningJob:
+    """A result's handoff planning, taken out of the scheduler (``Scheduler.begin_result``): the
+    planner and its inputs, every one a snapshot that nothing changes afterwards (the committed
+    plan and the earlier ones, the lifted proposal, the estimate, the retained proposal), so
+    ``run()`` is pure and may run on any thread. ``stage_timings_s``: the source's timings, the
+    latency model's once the planner stage is known (``finish_result``). ``lifted``: the
+    result's lifted proposal (also among ``args``), kept by name for a re-plan."""
+
+    record: RequestRecord
+    planner: Callable[..., HandoffPlan]
+    args: tuple
+    kwargs: dict
+    stage_timings_s: dict | None
+    planned_s: float = 0.0     # planning time already spent on this result (a re-plan's first)
+    replans: int = 0           # how often it was planned again for a later t_h
+    lifted: LiftedProposal | None = None
+
+    def run(self) -> HandoffPlan | Exception:
+        """The plan, or the error that made planning impossible (a bad proposal: a rejection,
+        never a crash; anything else is raised)."""
+        try:
+            return self.planner(*self.args, **self.kwargs)
+        except (CoreError, ValueError) as error:
+            return error
+
+
 PLAN_SAMPLE_STEP_S = 0.1
 """Spacing of the dense sample of a committed plan in its ``PLAN`` record (s)."""
 
@@ -142,7 +184,8 @@ def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None
     sampled every ``PLAN_SAMPLE_STEP_S`` (and at its expiry): times (s), NED p (m), v (m/s),
     a (m/s^2) and yaw (rad). A hold of 30 s is 300 samples; the record stays small. A handoff's
     plan also carries its transition: duration (s, from t_h = start_s), the proposal samples it
-    skipped as covered and connected to, and its timing shift."""
+    skipped as covered and connected to, its timing shift, and how far the proposal's stop was
+    moved up to the committed plan's (m)."""
     times = plan.start_s + PLAN_SAMPLE_STEP_S * np.arange(int((plan.expiry_s - plan.start_s) / PLAN_SAMPLE_STEP_S) + 1)
     times = np.append(times[times < plan.expiry_s], plan.expiry_s)
     samples = plan.evaluate_many(times)
@@ -152,6 +195,7 @@ def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None
     if handoff is not None:
         message.update(transition_duration_s=handoff.transition_duration_s, covered_index=handoff.covered_index,
                        connection_index=handoff.connection_index, timing_shift_s=handoff.timing_shift_s,
+                       stop_moved_m=handoff.stop_moved_m,
                        acceleration_continuous=handoff.acceleration_continuous)
     return message
 
@@ -181,12 +225,21 @@ class Scheduler:
         self.recorder.write(PLAN, initial_plan.start_s, plan_message(0, initial_plan, "initial", None,
                                                                      self._committed_reserve_s))
         self.stage_index = 0
+        # The committed plan's proposal and its stage, when a handoff of a proposal made it (the
+        # consensus of the next one, consensus.py): none after the initial plan or a fallback.
+        self._committed_stage: int | None = None
+        self._retained_proposal: Reference | None = None
         self.mission_complete = False  # no more proposals are wanted: the last plan's end is held
         self.in_fallback = False
         self.records: list[RequestRecord] = []
         self.fallback_intervals: list[list[float]] = []  # [start, end] while in the fallback
         self._open: dict[int, RequestRecord] = {}         # launched, no result yet
         self._pending: _Pending | None = None             # planned, waiting for t_h
+        self._planning: PlanningJob | None = None         # begun, not finished (begin_result)
+        # How long planning takes where it is not done at once (finish_result's planning_s):
+        # the last few, and what to expect before any (the shell's prior, s of clock time).
+        self._planning_times_s: deque[float] = deque(maxlen=PLANNING_WINDOW)
+        self.planning_prior_s = 0.0
 
     # -- the reserve and the deadline ---------------------------------------------------------
 
@@ -208,6 +261,7 @@ class Scheduler:
         calculation, done here once rather than on every tick)."""
         self._earlier_plans.append(self.committed)
         self.committed = plan
+        self._committed_stage, self._retained_proposal = None, None  # a handoff sets them after
         self.committed_plan_id += 1
         self._committed_reserve_s = self.reserve_for(plan)
         self.recorder.write(PLAN, now_s, plan_message(self.committed_plan_id, plan, why, request_id,
@@ -218,7 +272,8 @@ class Scheduler:
     def on_frame(self, now_s: float, t_capture_s: float) -> list[Launch]:
         """An image captured at ``t_capture_s`` is available at ``now_s``: launch a request if
         one may be in flight and the budget admits it (never once the mission is complete)."""
-        if self.mission_complete or len(self._open) >= self.config.max_in_flight or self._pending is not None:
+        if (self.mission_complete or len(self._open) >= self.config.max_in_flight or self._pending is not None
+                or self._planning is not None):
             return []
         if self.config.policy == "stop_and_wait" and not self.in_fallback:
             return []
@@ -242,39 +297,132 @@ class Scheduler:
 
     def on_result(self, now_s: float, request_id: int, proposal, stage_timings_s=None, failed: str = "") -> list:
         """The result of ``request_id`` is ready at ``now_s`` (r_n): ``proposal`` (a Proposal) or
-        ``failed`` (why not). Plans the handoff; activation waits for t_h."""
+        ``failed`` (why not). Plans the handoff now; activation waits for t_h."""
+        job = self.begin_result(now_s, request_id, proposal, stage_timings_s, failed)
+        if job is not None:
+            self.finish_result(now_s, job, job.run())  # at once: never too late for its t_h
+        return []
+
+    def begin_result(self, now_s: float, request_id: int, proposal, stage_timings_s=None,
+                     failed: str = "") -> PlanningJob | None:
+        """``on_result`` up to planning: the result's outcome when it has one without planning
+        (failed, superseded, missed, not liftable), else the ``PlanningJob`` to ``run()`` and
+        hand to ``finish_result``. Until then the request is being planned: it counts as in
+        flight and ``finish`` records it unfinished."""
         record = self._open.pop(request_id, None)
         if record is None:
-            return []  # timed out already, or unknown: its outcome is recorded
+            return None  # timed out already, or unknown: its outcome is recorded
         record.t_ready_s = now_s
         record.preparation_s = now_s - record.t_launch_s
         record.uncovered_s = uncovered_time_s(record.preparation_s, record.budget_s)
+        closed = self._closed_before_planning(now_s, record, proposal, failed)
+        if closed is None:
+            record.delta_s = record.t_handoff_s - record.t_capture_s
+            try:
+                lifted = self._lift(proposal, record.t_capture_s)
+            except (CoreError, ValueError) as error:  # a bad proposal or lift is a rejection, never a crash
+                closed = REJECTED, f"{PLANNING_ERROR}: {type(error).__name__}: {error}"
+            else:
+                return self._planning_job(record, lifted, None if stage_timings_s is None else dict(stage_timings_s))
         if stage_timings_s is not None:
             self.latency.record(stage_timings_s)
+        self._close(now_s, record, *closed)
+        return None
+
+    def _planning_job(self, record: RequestRecord, lifted: LiftedProposal, stage_timings_s: dict | None,
+                      planned_s: float = 0.0, replans: int = 0) -> PlanningJob:
+        """The job that plans ``record``'s handoff at its t_h against what is committed now; it
+        becomes the one being planned."""
+        previous = self._retained_proposal if self._committed_stage == record.stage_index else None
+        self._planning = PlanningJob(record, self._planner,
+                                     (self.committed, self.committed_plan_id, record.planned_against_plan_id, lifted,
+                                      record.t_handoff_s, self._estimate(), self.model, self.config.handoff,
+                                      tuple(self._earlier_plans)),
+                                     {"previous_proposal": previous}, stage_timings_s, planned_s, replans, lifted)
+        return self._planning
+
+    def _closed_before_planning(self, now_s: float, record: RequestRecord, proposal, failed: str):
+        """(outcome, reason) of a result that ends without planning, else None; a late result
+        gets its new t_h here."""
         if failed or proposal is None:
-            return self._close(now_s, record, UNFINISHED, failed or "no proposal")
+            return UNFINISHED, failed or "no proposal"
         if record.planned_against_plan_id != self.committed_plan_id:
-            return self._close(now_s, record, SUPERSEDED, f"plan {self.committed_plan_id} committed since launch")
+            return SUPERSEDED, f"plan {self.committed_plan_id} committed since launch"
         if record.stage_index != self.stage_index:
-            return self._close(now_s, record, SUPERSEDED, f"mission stage {self.stage_index} active since launch")
-        if now_s > record.t_handoff_s:  # late: realign and revalidate, or give up
-            t_h = now_s + self.config.replan_margin_s
-            if t_h > self.fallback_deadline_s():
-                return self._close(now_s, record, MISSED_HANDOFF, f"ready at {now_s:.3f} s, after e - R")
+            return SUPERSEDED, f"mission stage {self.stage_index} active since launch"
+        # Late, or too late to be planned by t_h: realign and revalidate, or give up.
+        if now_s + self.expected_planning_s() > record.t_handoff_s:
+            t_h = self._rescheduled_t_h(now_s)
+            if t_h is None:
+                return MISSED_HANDOFF, f"ready at {now_s:.3f} s, after e - R"
             record.t_handoff_s = t_h
             record.rescheduled = True
-        record.delta_s = record.t_handoff_s - record.t_capture_s
-        try:
-            plan = self._planner(self.committed, self.committed_plan_id, record.planned_against_plan_id,
-                                 self._lift(proposal, record.t_capture_s), record.t_handoff_s, self._estimate(),
-                                 self.model, self.config.handoff, tuple(self._earlier_plans))
-        except (CoreError, ValueError) as error:  # a bad proposal or lift is a rejection, never a crash
-            return self._close(now_s, record, REJECTED, f"{PLANNING_ERROR}: {type(error).__name__}: {error}")
-        if not plan.accepted:
+        return None
+
+    def _rescheduled_t_h(self, now_s: float) -> float | None:
+        """The t_h of a result planned from ``now_s`` that misses its own t_h: when its planning
+        is expected to be done, plus the re-plan margin; None when that is after e - R."""
+        t_h = now_s + self.expected_planning_s() + self.config.replan_margin_s
+        return t_h if t_h <= self.fallback_deadline_s() else None
+
+    def expected_planning_s(self) -> float:
+        """How long the next result's planning is expected to take (s): the longest of the last
+        ``PLANNING_WINDOW`` measured, else ``planning_prior_s``; 0 where results are planned at
+        once. A result that would be planned after its t_h gets a later one."""
+        return max(self._planning_times_s) if self._planning_times_s else self.planning_prior_s
+
+    def finish_result(self, now_s: float, job: PlanningJob, outcome: HandoffPlan | Exception,
+                      planning_s: float = 0.0) -> PlanningJob | None:
+        """``job``'s plan (``outcome``, from ``job.run()``), done at ``now_s`` after ``planning_s``
+        (0 when planned at once): pending for its t_h, or the request's outcome; or, when it was
+        done too late for its t_h, a new job that plans it once more for a later t_h (run it and
+        finish that too). The planning time is the latency's planner stage. Ignored when the job
+        is not the one being planned (the flight finished meanwhile and recorded it)."""
+        if job is not self._planning:
+            return None
+        self._planning = None
+        record = job.record
+        if planning_s > 0.0:
+            self._planning_times_s.append(float(planning_s))
+        planned_s = job.planned_s + max(0.0, float(planning_s))
+        if isinstance(outcome, Exception):
+            return self._finished(now_s, job, planned_s, REJECTED,
+                                  f"{PLANNING_ERROR}: {type(outcome).__name__}: {outcome}")
+        if not outcome.accepted:
             # The reason code first (what summaries count), then what broke it.
-            return self._close(now_s, record, REJECTED, f"{plan.reason}: {plan.detail}" if plan.detail else plan.reason)
-        self._pending = _Pending(record, plan)
-        return []
+            return self._finished(now_s, job, planned_s, REJECTED,
+                                  f"{outcome.reason}: {outcome.detail}" if outcome.detail else outcome.reason)
+        # While it was planned (off the control thread), the world may have moved on.
+        if record.planned_against_plan_id != self.committed_plan_id:
+            return self._finished(now_s, job, planned_s, SUPERSEDED,
+                                  f"plan {self.committed_plan_id} committed while planning")
+        if record.stage_index != self.stage_index:
+            return self._finished(now_s, job, planned_s, SUPERSEDED,
+                                  f"mission stage {self.stage_index} active while planning")
+        # Activation at the next tick rechecks the state there: a plan done a little after its t_h
+        # (the margin of a late result's new t_h) is still good; a later one is planned once more,
+        # as a late result is, for when that planning is expected to be done.
+        if now_s > record.t_handoff_s + self.config.replan_margin_s:
+            late = f"planned by {now_s:.3f} s, after t_h {record.t_handoff_s:.3f} s"
+            t_h = self._rescheduled_t_h(now_s) if job.replans < MAX_REPLANS else None
+            if t_h is None:
+                return self._finished(now_s, job, planned_s, MISSED_HANDOFF, late)
+            record.t_handoff_s, record.rescheduled = t_h, True
+            record.delta_s = t_h - record.t_capture_s
+            return self._planning_job(record, job.lifted, job.stage_timings_s, planned_s, job.replans + 1)
+        self._finished(now_s, job, planned_s)
+        self._pending = _Pending(record, outcome)
+        return None
+
+    def _finished(self, now_s: float, job: PlanningJob, planned_s: float, outcome: str | None = None,
+                  reason: str | None = None) -> None:
+        """A result's planning is over: its timings (with the planner stage) to the latency model,
+        and its outcome if it has one now."""
+        if job.stage_timings_s is not None:
+            self.latency.record({**job.stage_timings_s, PLANNER: planned_s})
+        if outcome is not None:
+            self._close(now_s, job.record, outcome, reason)
+        return None
 
     def on_tick(self, now_s: float) -> list:
         """A control tick: activate a pending plan at t_h, time out open requests, and enter the
@@ -295,6 +443,7 @@ class Scheduler:
             else:
                 self._leave_fallback(now_s)
                 self._commit(now_s, pending.plan.reference, "handoff", pending.record.request_id, pending.plan)
+                self._committed_stage, self._retained_proposal = pending.record.stage_index, pending.plan.retained_proposal
                 pending.record.t_activated_s = now_s
                 actions += self._close(now_s, pending.record, ACCEPTED, None)
                 actions.append(Activated(self.committed_plan_id, self.committed, now_s, pending.record.request_id))
@@ -361,6 +510,9 @@ class Scheduler:
         if self._pending is not None:
             self._close(now_s, self._pending.record, UNFINISHED, "flight ended before t_h")
             self._pending = None
+        if self._planning is not None:
+            self._close(now_s, self._planning.record, UNFINISHED, "flight ended while planning")
+            self._planning = None
         self._leave_fallback(now_s)
 
     # -- internals --------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from diffwam_exec.geometry import CameraExtrinsic, Pose
 from diffwam_exec.latency import BACKBONE, STAGES, LatencyModel
 from diffwam_exec.lifting import lift_proposal
 from diffwam_exec.proposal import Proposal
-from diffwam_exec.scheduler import Activated, FallbackEntered, HeldAtEnd, Scheduler, SchedulerConfig
+from diffwam_exec.scheduler import Activated, FallbackEntered, HeldAtEnd, PlanningJob, Scheduler, SchedulerConfig
 from diffwam_exec.state_estimation import StateEstimate
 from diffwam_exec.trajectory import TrackingModel
 
@@ -39,11 +39,14 @@ def forward_proposal(speed_m_s: float) -> Proposal:
 
 class SimulatedFlight:
     """``latencies_s`` is cycled over the requests; requests whose index is in ``failures``
-    fail. Stage timings report the whole latency as backbone time."""
+    fail. Stage timings report the whole latency as backbone time. ``planning_s``: each result
+    is planned off the control thread and takes this long (``begin_result`` when it arrives,
+    ``finish_result`` at the first tick that much later; ticks go on in between); 0 plans at
+    once (``on_result``)."""
 
     def __init__(self, latencies_s: Sequence[float], failures=(), horizon_s: float = 6.0, speed_m_s: float = 3.0,
                  tick_s: float = 0.02, frame_s: float = 0.1, config: SchedulerConfig | None = None,
-                 latency: LatencyModel | None = None, hang=(), estimate_error=None) -> None:
+                 latency: LatencyModel | None = None, hang=(), estimate_error=None, planning_s: float = 0.0) -> None:
         """``hang``: request indices whose result never comes; ``estimate_error(t_s)``: (9,) added
         to the state estimate (p, v, a), to make the vehicle disagree with its plan."""
         self.speed_m_s = speed_m_s
@@ -54,12 +57,14 @@ class SimulatedFlight:
         self.failures = set(failures)
         self.hang = set(hang)
         self.estimate_error = estimate_error
-        self.latency = latency or LatencyModel()
+        self.latency = LatencyModel() if latency is None else latency  # an empty model is falsy (len 0)
         self.scheduler = Scheduler(self.plans[0][1], self.latency, TrackingModel.second_order(), self._lift,
                                    self._estimate, config or SchedulerConfig(tick_period_s=tick_s))
         self.now_s = 0.0
         self.events: list = []
         self._arrivals: list[tuple[float, int]] = []
+        self.planning_s = float(planning_s)
+        self._planning: list[tuple[float, PlanningJob, object]] = []  # (done at, job, its outcome)
 
     def plan_at(self, t_s: float) -> Reference:
         return [plan for start, plan in self.plans if start <= t_s][-1]
@@ -85,14 +90,23 @@ class SimulatedFlight:
         frame_every = round(self.frame_s / self.tick_s)
         for step in range(int(round(duration_s / self.tick_s))):
             self.now_s = step * self.tick_s
+            for done in [p for p in self._planning if p[0] <= self.now_s + 1e-12]:
+                self._planning.remove(done)
+                again = self.scheduler.finish_result(self.now_s, done[1], done[2], self.planning_s)
+                if again is not None:  # done too late for its t_h: planned once more
+                    self._planning.append((self.now_s + self.planning_s, again, again.run()))
             for arrival in [a for a in self._arrivals if a[0] <= self.now_s + 1e-12]:
                 self._arrivals.remove(arrival)
                 request_id = arrival[1]
                 timings = dict.fromkeys(STAGES, 0.0)
                 timings[BACKBONE] = self.latencies_s[request_id % len(self.latencies_s)]
                 failed = request_id in self.failures
-                self.scheduler.on_result(self.now_s, request_id, None if failed else forward_proposal(self.speed_m_s),
-                                         timings, "source crashed" if failed else "")
+                arguments = (self.now_s, request_id, None if failed else forward_proposal(self.speed_m_s), timings,
+                             "source crashed" if failed else "")
+                if self.planning_s <= 0.0:
+                    self.scheduler.on_result(*arguments)
+                elif (job := self.scheduler.begin_result(*arguments)) is not None:
+                    self._planning.append((self.now_s + self.planning_s, job, job.run()))
             if step % frame_every == 0:
                 for launch in self.scheduler.on_frame(self.now_s, max(0.0, self.now_s - 0.01)):
                     if launch.request_id in self.hang:

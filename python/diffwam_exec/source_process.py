@@ -1,9 +1,9 @@
 """Running the proposal source off the control loop: on threads (``SourceWorker``) or in a
 process of its own (``ProcessSourceWorker``, what the command line uses).
 
-Both give each result to the control loop (``take_ready``) no earlier than launch + the latency
-the result reports, so a scripted source's simulated latency is real on the clock and a real
-one's is what it took.
+Both give each result to the shell (``take_ready``, or ``wait_ready`` to block until one is)
+no earlier than launch + the latency the result reports, so a scripted source's simulated
+latency is real on the clock and a real one's is what it took.
 
 Why a process: the executor's control loop is a Python thread. A source that computes in Python holds
 the GIL between the interpreter's switch points, and even at a 0.5 ms switch interval it makes
@@ -11,7 +11,7 @@ setpoints late by milliseconds (docs/BENCHMARKS.md, "Control tick over MAVLink")
 process it cannot. A process can also be killed: a source that hangs is restarted, where a hung
 thread can only be abandoned.
 
-``ProcessSourceWorker`` has ``SourceWorker``'s interface (``submit``, ``take_ready``,
+``ProcessSourceWorker`` has ``SourceWorker``'s interface (``submit``, ``take_ready``, ``wait_ready``,
 ``running``, ``stop``). The source is built in the child by ``make_source`` (a picklable
 callable, e.g. ``functools.partial(missions.proposal_source, config)``), requests go one at a
 time in launch order over a pipe, and each answer comes back no earlier than launch + its
@@ -77,27 +77,38 @@ def _serve(make_source: Callable[[], ProposalSource], connection, nice_increment
 
 
 class ReadyResults:
-    """Results waiting for the control loop, thread-safe: ``add_when_due`` holds a result back
-    until launch + its latency on ``clock`` (or until ``stop`` is set)."""
+    """Results waiting for the shell, thread-safe: ``add_when_due`` holds a result back until
+    launch + its latency on ``clock`` (or until ``stop`` is set); ``take`` returns what is
+    ready, ``wait`` the same once something is (or after a timeout)."""
 
     def __init__(self, clock: Clock, stop: threading.Event) -> None:
         self.clock = clock
         self._stop = stop
-        self._lock = threading.Lock()
+        self._ready = threading.Condition(threading.Lock())
         self._results: deque[tuple[int, ProposalResult]] = deque()
 
     def add(self, request_id: int, result: ProposalResult) -> None:
-        with self._lock:
+        with self._ready:
             self._results.append((request_id, result))
+            self._ready.notify_all()
 
     def add_when_due(self, t_launch_s: float, request_id: int, result: ProposalResult) -> None:
         deliver_at = t_launch_s + result.latency_s
-        while not self._stop.is_set() and self.clock.now_s() < deliver_at:
-            self._stop.wait(0.002)
+        speedup = float(getattr(self.clock, "speedup", 1.0))
+        # Asleep until due (in wall seconds at the clock's speed), not polling: this thread
+        # takes the GIL each time it wakes, and every wake can delay the control thread.
+        while not self._stop.is_set() and (remaining_s := deliver_at - self.clock.now_s()) > 0.0:
+            self._stop.wait(min(remaining_s / speedup, 0.05) + 1e-4)
         self.add(request_id, result)
 
     def take(self) -> list[tuple[int, ProposalResult]]:
-        with self._lock:
+        """The results ready now, in the order they became ready (maybe [])."""
+        return self.wait(0.0)
+
+    def wait(self, timeout_s: float) -> list[tuple[int, ProposalResult]]:
+        """``take`` once a result is ready, or after ``timeout_s`` wall seconds (then maybe [])."""
+        with self._ready:
+            self._ready.wait_for(lambda: self._results, timeout_s)
             ready = list(self._results)
             self._results.clear()
         return ready
@@ -133,6 +144,10 @@ class SourceWorker:
 
     def take_ready(self) -> list[tuple[int, ProposalResult]]:
         return self._ready.take()
+
+    def wait_ready(self, timeout_s: float) -> list[tuple[int, ProposalResult]]:
+        """``take_ready`` once a result is ready, or after ``timeout_s`` wall seconds."""
+        return self._ready.wait(timeout_s)
 
     @property
     def running(self) -> int:
@@ -176,6 +191,10 @@ class ProcessSourceWorker:
 
     def take_ready(self) -> list[tuple[int, ProposalResult]]:
         return self._ready.take()
+
+    def wait_ready(self, timeout_s: float) -> list[tuple[int, ProposalResult]]:
+        """``take_ready`` once a result is ready, or after ``timeout_s`` wall seconds."""
+        return self._ready.wait(timeout_s)
 
     @property
     def running(self) -> int:

@@ -104,14 +104,22 @@ def fly(mission: str, imperfections: Imperfections, seed: int):
     return flight, summary, recorder
 
 
-@pytest.mark.parametrize("mission", sorted(BUILT_IN_MISSIONS))
-def test_perfect_proposals_fly_every_mission_without_a_reversal_or_a_near_stop(mission):
+@pytest.mark.parametrize("mission, jerk_energy, duration_s", [
+    # Seed 0. Before the orbit was asked for one circle from its first request (each proposal at
+    # its own capture distance) and before a landing never climbed: demo 55.6 m^2/s^5 and 41.1 s,
+    # pass-and-land 15.7 and 24.4 s; now 35.1 and 41.1 s, 13.6 and 22.5 s. The square: 47.2, 62.1 s.
+    ("demo", 40.0, 43.0),
+    ("pass-and-land", 15.0, 23.5),
+    ("square", 50.0, 64.0),
+])
+def test_perfect_proposals_fly_every_mission_without_a_reversal_or_a_near_stop(mission, jerk_energy, duration_s):
     # Before: the demo's orbit started by turning back (a knot: 2 reversals, 1 near-stop).
     flight, summary, _ = fly(mission, Imperfections(), 0)
     quality = flight.quality()
     assert summary["mission_completed"]
     assert (len(quality.reversals), len(quality.near_stops)) == (0, 0), (quality.reversals, quality.near_stops)
     assert summary["waiting_fraction"] == 0.0
+    assert quality.jerk_energy <= jerk_energy and quality.duration_s <= duration_s
 
 
 def test_the_square_with_perfect_proposals_is_square():
@@ -130,14 +138,20 @@ def test_polyline_deviation_is_the_distance_to_the_nearest_segment():
 
 
 @pytest.mark.parametrize("mission, reversals, near_stops, jerk_energy", [
+    # Seeds 0 and 2. Before the consensus between consecutive proposals (consensus.py), the
+    # landing's ceiling and the orbit's entry circle: demo 1 / 0 reversals, 1 / 0 near-stops,
+    # 170 / 112; pass-and-land 0 / 0, 0 / 0, 86 / 34; square 2 / 0, 0 / 0, 241 / 139. Now 0 / 0,
+    # 0 / 0, 59 / 57; 0 / 0, 0 / 0, 18 / 17; 1 / 0, 0 / 0, 90 / 47 (over seeds 0-9: reversals
+    # 10 -> 2, 4 -> 2, 9 -> 4, docs/BENCHMARKS.md).
     # Before the needless-reversal refusal and the turn in place held where the vehicle comes to
-    # rest (seeds 0 and 2): demo 4 / 0 reversals, 234 / 125; pass-and-land 2 / 0, 127 / 59;
-    # square 3 / 6 reversals, 0 / 3 near-stops, 287 / 224. Now 1 / 0, 143 / 125; 0 / 0, 86 / 34;
-    # 2 / 0, 0 / 0, 242 / 139. Before the progress projection: demo 13-19 reversals, 7-13
-    # near-stops, 1000-1200; pass-and-land 7-9, 0-4, 330-540.
-    ("demo", 1, 1, 200.0),
-    ("pass-and-land", 0, 0, 100.0),
-    ("square", 2, 0, 250.0),
+    # rest: demo 4 / 0 reversals, 234 / 125; pass-and-land 2 / 0, 127 / 59; square 3 / 6
+    # reversals, 0 / 3 near-stops, 287 / 224. Before the progress projection: demo 13-19
+    # reversals, 7-13 near-stops, 1000-1200; pass-and-land 7-9, 0-4, 330-540.
+    # Before a stop was moved up to the committed plan's and the refusal kept plans that end at
+    # rest: square seed 0 1 reversal (at a leg's end), 90; now 0, 77.
+    ("demo", 0, 0, 80.0),
+    ("pass-and-land", 0, 0, 30.0),
+    ("square", 0, 0, 100.0),
 ])
 @pytest.mark.parametrize("seed", [0, 2])
 def test_model_like_proposals_fly_without_turning_back_at_handoffs(mission, reversals, near_stops, jerk_energy, seed):
@@ -150,6 +164,19 @@ def test_model_like_proposals_fly_without_turning_back_at_handoffs(mission, reve
     # Every accepted handoff keeps the acceptance checks: continuity at t_h within 1e-9.
     handoffs = [m for _, m in recorder.on(PLAN) if m["why"] == "handoff"]
     assert len(handoffs) >= 10
+
+
+@pytest.mark.parametrize("mission, seed", [("square", 1), ("square", 4), ("square", 9), ("pass-and-land", 7)])
+def test_model_like_legs_and_landings_end_without_turning_back(mission, seed):
+    # Each of these turned back once where a leg or the landing ends, because the next proposal
+    # put the stop a few decimetres behind where the vehicle was already braking to (square
+    # seeds 1, 4, 9 at 5.8, 48.6 and 50.4 s; pass-and-land seed 7 over the pad at 18.4 s, its
+    # integral of |j|^2 34 against 15 now). Over seeds 0-9 of model-like proposals: square
+    # reversals in 4 flights -> 0, pass-and-land 2 -> 1 (docs/BENCHMARKS.md).
+    flight, summary, _ = fly(mission, Imperfections.model_like(), seed)
+    quality = flight.quality()
+    assert summary["mission_completed"] and summary["waiting_fraction"] == 0.0
+    assert quality.reversals == (), quality.reversals
 
 
 @pytest.mark.parametrize("seed", [2, 3])

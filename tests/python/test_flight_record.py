@@ -160,6 +160,9 @@ def test_the_executor_killed_mid_flight_leaves_a_readable_record(tmp_path):
     assert summary["requests"] == len(record.on(REQUEST))
     figures = make_figures(record, str(tmp_path / "figures"))
     assert all(os.path.getsize(f) > 10_000 for f in figures)
+    for figure in figures:  # a flight of a few requests still gets figures of a readable size
+        width, height = png_size(figure)
+        assert width >= 800 and height >= 500, (figure, width, height)
 
 
 def test_recorder_checks_channels_and_converts_numpy(tmp_path):

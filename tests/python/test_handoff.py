@@ -434,8 +434,9 @@ def test_a_plan_that_chases_a_stop_point_a_little_behind_is_refused_not_one_far_
     """The committed plan brakes to rest; the new one turns back to a stop point a few decimetres
     behind, as a model disagreeing about a corner or a pad does: refused as a needless reversal
     (the committed plan already stops about there). A stop point 2 m behind is flown back to, a
-    committed plan that turns back as well makes the new one no worse, and one about to run out
-    is not kept at the price of a fallback."""
+    committed plan that turns back as well (as soon) makes the new one no worse, and one about to
+    run out while still moving is not kept at the price of a fallback."""
+    from diffwam_exec.flight_quality import reversal_episodes
     from diffwam_exec.handoff import needless_reversal
 
     t = np.linspace(0.0, 10.0, 1001)
@@ -455,17 +456,27 @@ def test_a_plan_that_chases_a_stop_point_a_little_behind_is_refused_not_one_far_
     assert needless_reversal(a_little, a_little, 3.5, config) == ""        # the committed plan turns back too
     assert needless_reversal(committed, committed, 3.5, config) == ""      # no reversal at all
     assert needless_reversal(committed, a_little, 3.5, HandoffConfig(reversal_retreat_m=0.3)) == ""
-    # The committed plan ends 1.5 s after t_h: refusing would leave no time for the next request.
-    assert needless_reversal(committed.sliced(0.0, 5.0), a_little, 3.5, config) == ""
+    # The committed plan ends 1.5 s after t_h, still at 0.8 m/s: refusing would leave no time for
+    # the next request, and the fallback would brake from 0.8 m/s.
+    ending_fast = braking_then(t, lambda t: 0.0 * t, t_brake=4.5, t_stop=7.0).sliced(0.0, 5.0)
+    assert needless_reversal(ending_fast, a_little, 3.5, config) == ""
+    # Ending as soon at rest (as the plan of a leg's or a landing's end does), a fallback from it
+    # is no motion at all: refused still.
+    assert needless_reversal(committed.sliced(0.0, 5.0), a_little, 3.5, config) != ""
+    # A committed plan that turns back too, but later than the new one, does not excuse it: the
+    # next handoff may yet avoid that one.
+    turns_later = velocity_path(t, np.column_stack([np.interp(t, [0.0, 3.0, 5.4, 5.8, 6.0, 10.0],
+                                                              [1.0, 1.0, 0.0, -0.5, 0.0, 0.0]), 0 * t]))
+    (new_start, new_end), = [e for e in reversal_episodes(t[t >= 2.5], a_little.evaluate_many(t[t >= 2.5])[:, 3:6])]
+    (old_start, _), = reversal_episodes(t[t >= 2.5], turns_later.evaluate_many(t[t >= 2.5])[:, 3:6])
+    assert new_end < old_start < 3.5 + config.reversal_horizon_s  # the premise
+    assert needless_reversal(turns_later, a_little, 3.5, config) != ""
 
 
-def test_the_planner_refuses_the_needless_reversal_and_the_peers_policies_fly_it():
-    """A whole handoff: the vehicle brakes from 1 m/s to rest; the proposal (captured at 2 s)
-    stops 0.3 m behind where the vehicle is at t_h, a model's disagreement about the stop. Ours
-    refuses it with its reason; replace-at-arrival takes it and turns back."""
-    from diffwam_exec.flight_quality import reversal_episodes
-    from diffwam_exec.handoff import REVERSAL
-
+def braking_to_a_stop_a_little_behind():
+    """The vehicle brakes from 1 m/s to rest by 5 s; the proposal, captured at 2 s, stops 0.3 m
+    behind where the vehicle is at t_h = 3.4 s: (committed, lifted, estimate, t_h, the proposal's
+    stop north, m)."""
     t = np.linspace(0.0, 10.0, 1001)
     committed = braking_then(t, lambda t: 0.0 * t, t_brake=3.0, t_stop=5.0)
     t_capture, t_h = 2.0, 3.4
@@ -479,8 +490,19 @@ def test_the_planner_refuses_the_needless_reversal_and_the_peers_policies_fly_it
     T_w_b = np.eye(4)
     T_w_b[:3, 3] = start[:3]
     lifted = lift_proposal(Proposal(poses), CameraExtrinsic(), Pose(T_w_b), t_capture)
-    assert np.allclose(lifted.p_w_bk[-1, :2], [start[0] + stop_m, 0.0], atol=1e-6)  # north, along the flight
     estimate = StateEstimate(t_h - 0.05, committed.evaluate(t_h - 0.05)[:9], np.eye(9) * 1e-4)
+    return committed, lifted, estimate, t_h, float(start[0] + stop_m)
+
+
+def test_the_planner_refuses_the_needless_reversal_and_the_peers_policies_fly_it():
+    """A whole handoff: the vehicle brakes from 1 m/s to rest; the proposal (captured at 2 s)
+    stops 0.3 m behind where the vehicle is at t_h, a model's disagreement about the stop. Ours
+    refuses it with its reason; replace-at-arrival takes it and turns back."""
+    from diffwam_exec.flight_quality import reversal_episodes
+    from diffwam_exec.handoff import REVERSAL
+
+    committed, lifted, estimate, t_h, stop_north_m = braking_to_a_stop_a_little_behind()
+    assert np.allclose(lifted.p_w_bk[-1, :2], [stop_north_m, 0.0], atol=1e-6)  # north, along the flight
     model = TrackingModel.second_order()
     ours = plan_handoff(committed, 3, 3, lifted, t_h, estimate, model, HandoffConfig())
     assert not ours.accepted and ours.reason == REVERSAL and "where the committed plan does not" in ours.detail
@@ -490,3 +512,57 @@ def test_the_planner_refuses_the_needless_reversal_and_the_peers_policies_fly_it
     flown = np.concatenate([committed.evaluate_many(times[times < t_h]),
                             replace.reference.evaluate_many(times[times >= t_h])])
     assert reversal_episodes(times, flown[:, 3:6])  # what ours refused: it turns back
+
+
+def test_a_stop_a_little_behind_within_a_stage_is_flown_to_the_committed_stop_without_turning_back():
+    """The handoff of the test above, within one mission stage (the committed plan's proposal is
+    the previous one): the proposal's stop, 0.3 m behind the vehicle at t_h, is moved up to where
+    the committed plan stops, and the plan is accepted. It brakes to rest there, never turning
+    back. Before: refused as a needless reversal at best, or flown back to (the corners of the
+    square and the landings with model-like proposals)."""
+    from diffwam_exec.flight_quality import reversal_episodes
+
+    committed, lifted, estimate, t_h, stop_north_m = braking_to_a_stop_a_little_behind()
+    plan = plan_handoff(committed, 3, 3, lifted, t_h, estimate, TrackingModel.second_order(), HandoffConfig(),
+                        previous_proposal=committed)
+    assert plan.accepted, plan.detail
+    committed_stop = committed.evaluate(committed.expiry_s)[0]
+    assert plan.stop_moved_m == pytest.approx(committed_stop - stop_north_m, abs=0.02)
+    times = np.arange(t_h - 1.0, plan.reference.expiry_s, 0.02)
+    flown = np.concatenate([committed.evaluate_many(times[times < t_h]), plan.reference.evaluate_many(times[times >= t_h])])
+    assert reversal_episodes(times, flown[:, 3:6]) == []
+    assert np.all(flown[:, 3] >= -0.05)  # never back south beyond a creep
+    assert flown[-1, 0] == pytest.approx(committed_stop, abs=0.05)
+    # Without the rule the same handoff is refused as a needless reversal.
+    off = plan_handoff(committed, 3, 3, lifted, t_h, estimate, TrackingModel.second_order(),
+                       HandoffConfig(stop_pullback_m=0.0), previous_proposal=committed)
+    assert not off.accepted and off.reason == "reversal"
+
+
+def test_a_vehicle_behind_the_proposals_timing_delays_the_proposal_instead_of_surging_to_catch_up():
+    """The vehicle flew on north at 1 m/s for 1.2 s after the capture, while the proposal (1 m/s
+    too) turned right on a 2 m radius from the capture pose, as an orbit's first proposal does
+    when the pass hands over. Keeping the proposal's timing makes the transition catch up: 1.55
+    m/s, 55 % over the proposal's speed (the demo's orbit entry surged to 2 m/s). Transitions that
+    may also delay the proposal (``delay_offsets_s``, off by default: README) take their time
+    instead: slower, and a quarter of the integral of |j|^2."""
+    committed = straight_committed(1.0)
+    T_w_b = np.eye(4)
+    T_w_b[:3, 3] = committed.evaluate(2.0)[:3]
+    lifted = lift_proposal(Proposal(arc_proposal(1.0, 0.5)), CameraExtrinsic(), Pose(T_w_b), 2.0)
+    t_h = 3.2
+    estimate = StateEstimate(t_h - 0.05, committed.evaluate(t_h - 0.05)[:9], np.eye(9) * 1e-4)
+    flown = {}
+    for name, delays in (("keeping its timing", ()), ("delayed", (0.4, 0.8, 1.2))):
+        plan = plan_handoff(committed, 1, 1, lifted, t_h, estimate, TrackingModel.second_order(),
+                            HandoffConfig(delay_offsets_s=delays))
+        assert plan.accepted, plan.detail
+        assert max(max(v) for v in plan.residuals.values()) <= 1e-9  # continuity at t_h and the connection
+        t = np.arange(t_h, plan.reference.expiry_s, 0.01)
+        samples = plan.reference.evaluate_many(t)
+        flown[name] = (plan.timing_shift_s, float(np.max(np.linalg.norm(samples[:, 3:5], axis=1))),
+                       float(np.sum(samples[:, 9:12] ** 2) * 0.01))
+    shift, peak, jerk = flown["keeping its timing"]
+    assert shift == 0.0 and peak > 1.4  # the premise: it surges
+    shift, peak_delayed, jerk_delayed = flown["delayed"]
+    assert shift > 0.3 and peak_delayed < 1.3 and jerk_delayed < 0.5 * jerk, flown

@@ -10,6 +10,7 @@ import re
 import subprocess
 import sys
 import threading
+import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -284,8 +285,13 @@ def test_an_ekf_reset_of_the_local_frame_changes_nothing_the_vehicle_flies():
     resets = [m for _, m in flight.recorder.on(LINK) if m["event"] == "position_reset"]
     assert len(resets) == 1 and np.allclose(resets[0]["delta_p_ned"], delta, atol=0.05)
     assert not [m for _, m in flight.recorder.on(FALLBACK) if m["event"] == "entered"], flight.output()
-    estimates = np.array([m["s"][:3] for _, m in flight.recorder.on(ESTIMATE)])
-    assert np.max(np.linalg.norm(np.diff(estimates, axis=0), axis=1)) < 0.1  # no jump in our frame
+    # No jump in our frame: each step between estimates is the motion its velocity explains (the
+    # estimates around the reset are up to 0.08 s apart, 0.09 m at 1.2 m/s: a bound on the step
+    # itself failed where the vehicle flew faster there).
+    t_s = np.array([t for t, _ in flight.recorder.on(ESTIMATE)])
+    s = np.array([m["s"][:6] for _, m in flight.recorder.on(ESTIMATE)])
+    explained = 0.5 * (s[1:, 3:6] + s[:-1, 3:6]) * np.diff(t_s)[:, None]
+    assert np.max(np.linalg.norm(np.diff(s[:, :3], axis=0) - explained, axis=1)) < 0.05  # 0.008 measured
     setpoints = np.array([m["p_ned"] for _, m in flight.recorder.on(SETPOINT)])
     assert np.max(np.linalg.norm(np.diff(setpoints, axis=0), axis=1)) < 0.1
     # Tracking after the reset is as good as before: the offset reached the vehicle.
@@ -311,7 +317,42 @@ def test_a_vehicle_that_tilts_as_it_accelerates_still_flies_level():
     assert z.size > 100 and np.max(np.abs(z + 2.0)) < 0.3
     tilts = [m["T_w_c"] for _, m in flight.recorder.on(LAUNCH)]
     down_c = [abs(np.asarray(T)[2, 1]) for T in tilts]  # the camera's y axis against world down
-    assert min(down_c) < math.cos(math.radians(3.0))  # the captures really were tilted
+    # The captures really were tilted: 2.8 degrees at most in this flight since the consensus
+    # between proposals smoothed it (3-4 before), 5 m of horizon 0.25 m off level if not undone.
+    assert min(down_c) < math.cos(math.radians(2.0))
+
+
+def test_planning_runs_off_the_control_thread_and_slow_planning_skips_no_tick(monkeypatch):
+    """Every handoff's planning made to take 2.5 tick periods of CPU in Python, holding the GIL
+    but for its switch interval (a loaded machine's 5-20 ms, and more): planned on the control
+    thread, as before, every one of them would skip a tick. On the planner thread the stream goes
+    on, none of it is the control thread's work, and the mission flies."""
+    from diffwam_exec.scheduler import PlanningJob
+
+    threads, run = [], PlanningJob.run
+    burn_s = 2.5 * (1.0 / RatesConfig().setpoint_hz) / SPEEDUP  # wall seconds: the clock runs SPEEDUP x
+
+    def slow_run(job):
+        threads.append(threading.current_thread().name)
+        end = time.thread_time() + burn_s  # CPU time: a preempted burn still burns burn_s
+        while time.thread_time() < end:
+            pass
+        return run(job)
+
+    monkeypatch.setattr(PlanningJob, "run", slow_run)
+    flight = Flight("px4", config())
+    code = flight.run()
+    assert code == EXIT_OK, flight.output()
+    handoffs = [m for _, m in flight.recorder.on(PLAN) if m["why"] == "handoff"]
+    assert len(threads) >= 10 and len(handoffs) >= 8
+    assert set(threads) == {"mavlink-planner"}
+    stats = flight.executor.stats
+    assert len(stats.planning_work_s) == len(threads) and stats.planning_work_s.min >= burn_s
+    # CPU time, which a busy machine does not lengthen the way it delays ticks: no tick's work
+    # after its send held a planning (on the control thread each one would be >= burn_s).
+    assert len(stats.after_send_work_s) > 500 and stats.after_send_work_s.max < burn_s, stats.after_send_work_s.max
+    priority = [m["priority"] for _, m in flight.recorder.on(LINK) if m["event"] == "planner_priority"]
+    assert len(priority) == 1
 
 
 def test_a_mode_switch_refused_for_now_is_asked_again_until_the_autopilot_accepts():

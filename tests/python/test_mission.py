@@ -364,8 +364,9 @@ def test_rewriter_keeps_target_side_and_remaining_repetitions():
 
 def test_an_orbit_keeps_the_circle_the_vehicle_joined_and_the_scripted_orbit_is_asked_for_it():
     # Joining from 2 m out: the distance grows to 3 m over the first 0.8 rad of bearing, then
-    # stays. Until 1 rad is swept each proposal circles at its own capture distance (no
-    # radius_m); from then on every one is asked for the mean distance over that first radian.
+    # stays. Until 1 rad is swept every proposal is asked for the distance 1.2 s ahead of the
+    # stage's first request (at the velocity then); from then on for the mean distance over that
+    # first radian.
     mission = MissionManager([orbit_stage(1, "left")])
     bearing = math.pi + np.linspace(0.0, 2.0, 201)  # "left" = clockwise from above: bearing grows
     distance = np.minimum(2.0 + (bearing - math.pi) / 0.8, 3.0)
@@ -375,7 +376,19 @@ def test_an_orbit_keeps_the_circle_the_vehicle_joined_and_the_scripted_orbit_is_
     T = np.eye(4)
     T[:3, :3] = R_W_C_NORTH
     feed(mission, points[:90])  # 0.89 rad swept
-    assert "radius_m" not in rewriter.rewrite(None, mission, [], T).params
+    T[:3, 3] = points[89]
+    # The velocity over the last 0.3 s of samples (0.1 s apart), by hand.
+    velocity = (points[89] - points[86]) / 0.3
+    np.testing.assert_allclose(mission.velocity_ned(), velocity, atol=1e-12)
+    offset = points[89, :2] - np.array(TREE_W[:2])
+    radial = float(offset @ velocity[:2]) / np.linalg.norm(offset)
+    entry = float(np.linalg.norm(offset)) + 1.2 * radial  # moving on at the radial speed for 1.2 s
+    assert rewriter.rewrite(None, mission, [], T).params["radius_m"] == pytest.approx(entry, abs=1e-12)
+    # On the 3 m circle by then, moving along it: the circle it is on (a straight line along the
+    # tangent would have asked for a wider one).
+    assert entry == pytest.approx(3.0, abs=0.01)
+    T[:3, 3] = points[80]  # a later request elsewhere: the same circle, until joined
+    assert rewriter.rewrite(None, mission, [], T).params["radius_m"] == pytest.approx(entry, abs=1e-12)
     feed(mission, points[90:], t0_s=9.0)
     joined = bearing <= math.pi + 1.0 + 1e-9
     steps = np.diff(bearing[joined])

@@ -208,3 +208,38 @@ def test_a_child_lowers_itself_by_the_increment():
     assert done.returncode == 0, done.stderr
     assert int(done.stdout) == min(7, 19 - os.getpriority(os.PRIO_PROCESS, 0))
     lower_this_process(0)  # no change, in this process
+
+
+def test_a_thread_raised_for_good_stays_raised_and_leaves_the_control_threads_bookkeeping_alone():
+    """The planner thread raises itself with ``raise_calling_thread`` (no block to leave: it ends
+    with the flight) while the control thread is raised: the threads the control thread starts
+    afterwards must still be put back to where it was before it was raised."""
+    from diffwam_exec.realtime import raise_calling_thread, unraised
+
+    before = _thread_scheduling()
+    seen = {}
+
+    def planner() -> None:
+        unraised()
+        seen["got"] = raise_calling_thread("auto", 11, -6)
+        seen["planner"] = _thread_scheduling()
+
+    def started_later() -> None:
+        unraised()
+        seen["later"] = _thread_scheduling()
+
+    with control_thread_priority("auto", 12, -7):
+        for target in (planner, started_later):
+            thread = threading.Thread(target=target)
+            thread.start()
+            thread.join()
+    assert seen["later"] == before and _thread_scheduling() == before
+    if _permitted(os.SCHED_FIFO, 11):
+        assert seen["got"] == "SCHED_FIFO priority 11" and seen["planner"][:2] == (os.SCHED_FIFO, 11)
+    elif seen["got"].startswith("nice"):
+        assert seen["got"] == "nice -6" and seen["planner"][2] == -6
+    else:
+        assert seen["got"].startswith("normal (not permitted") and seen["planner"] == before
+    assert raise_calling_thread("off") == "normal (off)"
+    with pytest.raises(ValueError, match="policy"):
+        raise_calling_thread("realtime")

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, SUPERSEDED, UNFINISHED, Activated, FallbackEntered
-from diffwam_exec.sim_flight import SimulatedFlight
+from diffwam_exec.sim_flight import SimulatedFlight, forward_proposal
 
 TICK = 0.02
 
@@ -192,3 +192,187 @@ def test_a_proposal_that_cannot_be_lifted_is_rejected_and_the_flight_goes_on():
     assert first.outcome == REJECTED and first.reason.startswith(PLANNING_ERROR)
     assert "OutOfRangeError" in first.reason
     assert ACCEPTED in [r.outcome for r in flight.scheduler.records[1:]]
+
+
+# -- planning off the control thread (begin_result, the job's run(), finish_result) ------------------
+
+def _launched(flight: SimulatedFlight, now_s: float = 0.0) -> int:
+    """A request launched at ``now_s`` on ``flight``'s scheduler (nothing flown yet)."""
+    launches = flight.scheduler.on_frame(now_s, now_s)
+    assert launches
+    return launches[0].request_id
+
+
+def _timings(latency_s: float) -> dict:
+    from diffwam_exec.latency import BACKBONE, STAGES
+
+    return {**dict.fromkeys(STAGES, 0.0), BACKBONE: latency_s}
+
+
+def test_a_result_planned_in_three_steps_activates_exactly_like_one_planned_at_once():
+    at_once, split = SimulatedFlight([1.0]), SimulatedFlight([1.0])
+    for flight in (at_once, split):
+        request_id = _launched(flight)
+        record = flight.scheduler.records[request_id]
+        if flight is at_once:
+            flight.scheduler.on_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+        else:
+            job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+            assert job is not None and job.record is record and record.outcome is None
+            flight.scheduler.finish_result(1.0, job, job.run())
+        (activated,) = [a for a in flight.scheduler.on_tick(record.t_handoff_s) if isinstance(a, Activated)]
+        assert record.outcome == ACCEPTED
+    a, b = at_once.scheduler.committed, split.scheduler.committed
+    t = np.linspace(a.start_s, a.expiry_s, 50)
+    assert b.start_s == a.start_s and b.expiry_s == a.expiry_s
+    np.testing.assert_array_equal(b.evaluate_many(t), a.evaluate_many(t))
+
+
+def test_nothing_is_launched_while_a_result_is_being_planned():
+    flight = SimulatedFlight([1.0])
+    request_id = _launched(flight)
+    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    assert flight.scheduler.on_frame(1.01, 1.0) == []  # one in flight: the one being planned
+    flight.scheduler.finish_result(1.02, job, job.run())
+    record = flight.scheduler.records[request_id]
+    flight.scheduler.on_tick(record.t_handoff_s)
+    assert record.outcome == ACCEPTED and flight.scheduler.on_frame(record.t_handoff_s, record.t_handoff_s)
+
+
+def test_a_fallback_entered_while_planning_supersedes_the_result():
+    flight = SimulatedFlight([1.0])
+    request_id = _launched(flight)
+    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    entered = flight.scheduler.enter_fallback(1.01, "telemetry lost")
+    assert entered is not None
+    flight.scheduler.finish_result(1.03, job, job.run(), planning_s=0.03)
+    record = flight.scheduler.records[request_id]
+    assert record.outcome == SUPERSEDED and record.reason == f"plan {entered.plan_id} committed while planning"
+    assert not [a for a in flight.scheduler.on_tick(record.t_handoff_s) if isinstance(a, Activated)]
+    assert flight.scheduler.committed_plan_id == entered.plan_id
+
+
+def test_a_stage_change_while_planning_supersedes_the_result():
+    flight = SimulatedFlight([1.0])
+    request_id = _launched(flight)
+    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    flight.scheduler.on_stage_change(1.01, stage_index=1)
+    flight.scheduler.finish_result(1.02, job, job.run())
+    record = flight.scheduler.records[request_id]
+    assert record.outcome == SUPERSEDED and record.reason == "mission stage 1 active while planning"
+
+
+def test_a_plan_done_within_the_replan_margin_after_t_h_activates_and_a_later_one_is_planned_again():
+    from diffwam_exec.scheduler import MISSED_HANDOFF, SchedulerConfig
+
+    margin = SchedulerConfig().replan_margin_s
+    on_time, late, late_twice = SimulatedFlight([1.0]), SimulatedFlight([1.0]), SimulatedFlight([1.0])
+    jobs = {}
+    for flight in (on_time, late, late_twice):
+        request_id = _launched(flight)
+        record = flight.scheduler.records[request_id]
+        t_h = record.t_handoff_s
+        job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+        over_s = margin - 0.5 * TICK if flight is on_time else margin + 0.5 * TICK
+        jobs[id(flight)] = (t_h, flight.scheduler.finish_result(t_h + over_s, job, job.run(), planning_s=t_h + over_s - 1.0))
+    # Done within the margin: pending, activated at the next tick (the state rechecked there).
+    t_h, again = jobs[id(on_time)]
+    assert again is None
+    on_time.scheduler.on_tick(t_h + margin - 0.5 * TICK)
+    assert on_time.scheduler.records[0].outcome == ACCEPTED
+    assert on_time.scheduler.records[0].t_activated_s == t_h + margin - 0.5 * TICK
+    # Later: planned again for when that planning is expected to be done (the longest measured).
+    for flight in (late, late_twice):
+        t_h, again = jobs[id(flight)]
+        record = flight.scheduler.records[0]
+        planning_s = t_h + margin + 0.5 * TICK - 1.0
+        assert again is not None and again.record is record and again.replans == 1 and record.outcome is None
+        assert flight.scheduler.expected_planning_s() == planning_s
+        assert record.rescheduled and record.t_handoff_s == t_h + margin + 0.5 * TICK + planning_s + margin
+        assert again.args[4] == record.t_handoff_s and flight.scheduler.on_frame(t_h + 0.1, t_h + 0.1) == []
+    new_t_h = late.scheduler.records[0].t_handoff_s
+    assert late.scheduler.finish_result(new_t_h - TICK, jobs[id(late)][1], jobs[id(late)][1].run(), 0.01) is None
+    late.scheduler.on_tick(new_t_h)
+    assert late.scheduler.records[0].outcome == ACCEPTED and late.scheduler.records[0].t_activated_s == new_t_h
+    # Late again: it missed its handoff (planned again once at most).
+    record, again = late_twice.scheduler.records[0], jobs[id(late_twice)][1]
+    done_s = record.t_handoff_s + margin + TICK
+    assert late_twice.scheduler.finish_result(done_s, again, again.run(), 0.2) is None
+    assert record.outcome == MISSED_HANDOFF
+    assert record.reason == f"planned by {done_s:.3f} s, after t_h {record.t_handoff_s:.3f} s"
+    assert late_twice.scheduler.committed_plan_id == 0  # nothing activated
+
+
+def test_the_flight_ending_while_planning_records_the_result_unfinished_and_ignores_the_late_plan():
+    flight = SimulatedFlight([1.0])
+    request_id = _launched(flight)
+    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    flight.scheduler.finish(1.01)
+    record = flight.scheduler.records[request_id]
+    assert record.outcome == UNFINISHED and record.reason == "flight ended while planning"
+    flight.scheduler.finish_result(1.02, job, job.run())  # closing twice would assert
+    assert record.outcome == UNFINISHED and flight.scheduler._pending is None
+
+
+def test_a_plan_that_raises_is_a_rejection_and_a_defect_is_raised():
+    from diffwam_exec.errors import InvalidArgumentError
+    from diffwam_exec.scheduler import PLANNING_ERROR, REJECTED, PlanningJob
+
+    def bad_proposal(*_args, **_kwargs):
+        raise InvalidArgumentError("poses are not rotations")
+
+    def defect(*_args, **_kwargs):
+        raise KeyError("bug")
+
+    flight = SimulatedFlight([1.0])
+    request_id = _launched(flight)
+    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    failing = PlanningJob(job.record, bad_proposal, job.args, job.kwargs, job.stage_timings_s)
+    outcome = failing.run()
+    assert isinstance(outcome, InvalidArgumentError)
+    flight.scheduler.finish_result(1.01, failing, outcome)  # not the job begun: ignored
+    assert job.record.outcome is None
+    flight.scheduler.finish_result(1.01, job, outcome)
+    assert job.record.outcome == REJECTED and job.record.reason.startswith(f"{PLANNING_ERROR}: InvalidArgumentError")
+    try:
+        PlanningJob(job.record, defect, job.args, job.kwargs, None).run()
+    except KeyError:
+        pass
+    else:
+        raise AssertionError("a defect in the planner must not pass as a rejection")
+
+
+def test_the_planning_time_is_learned_as_the_planner_stage():
+    from diffwam_exec.latency import LatencyModel
+
+    planned_at_once, planned_slowly = LatencyModel(min_samples=3), LatencyModel(min_samples=3)
+    SimulatedFlight([1.0], latency=planned_at_once).run(12.0)
+    SimulatedFlight([1.0], latency=planned_slowly, planning_s=0.06).run(12.0)
+    assert len(planned_at_once) >= 5 and len(planned_slowly) >= 5
+    L_fast, L_slow = planned_at_once.estimate().L_hat_s, planned_slowly.estimate().L_hat_s
+    assert abs((L_slow - L_fast) - 0.06) < 1e-9, (L_fast, L_slow)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(0.2, 8.0), min_size=1, max_size=8), st.sets(st.integers(0, 20), max_size=5),
+       st.integers(1, 6))
+def test_invariants_hold_when_every_result_is_planned_over_several_ticks(latencies, failures, planning_ticks):
+    planning_s = planning_ticks * TICK
+    flight = SimulatedFlight(latencies, failures, planning_s=planning_s)
+    flight.run(20.0)  # asserts at every tick that a valid reference is committed
+    records = flight.scheduler.records
+    assert all(r.outcome is not None for r in records)
+    activated = {e.request_id: e for e in flight.events if isinstance(e, Activated)}
+    for r in records:
+        if r.outcome == ACCEPTED:
+            margin = flight.scheduler.config.replan_margin_s
+            assert r.t_ready_s + planning_s - 1e-9 <= r.t_activated_s <= r.t_handoff_s + margin + TICK + 1e-9
+            assert activated[r.request_id].plan_id == r.planned_against_plan_id + 1
+        else:
+            assert r.request_id not in activated
+    # One request at a time: none launched while the one before is open, planned or pending.
+    for before, after in zip(records, records[1:]):
+        if before.outcome == ACCEPTED:
+            assert after.t_launch_s >= before.t_activated_s
+        elif before.t_ready_s is not None and before.outcome != UNFINISHED:
+            assert after.t_launch_s >= before.t_ready_s

@@ -57,6 +57,12 @@ TARGETS = {"none": (0, 0, 1.0, 1.0), "mild": (0, 0, 1.5, 1.1), "model_like": (0,
 """The issue's targets per imperfection: reversals, near-stops, jerk energy and mission time
 (both against the perfect-proposal flight)."""
 
+PACE_EXPONENT = 5
+"""The same path flown k times slower (t -> k t) has its jerk divided by k^3 and lasts k times
+longer, so its integral of |j|^2 dt is divided by k^5: a flight's jerk ratio times its time
+ratio to the fifth is its jerk at the perfect flight's pace (a slower policy is not smoother
+for that alone)."""
+
 
 @dataclass
 class Flight:
@@ -114,9 +120,10 @@ def table(flights: list[Flight], missions: list[str]) -> str:
     for f in flights:
         groups[(f.mission, f.imperfection, f.policy)].append(f)
     lines = ["| mission | proposals | policy | completed | reversals max (mean) | near-stops max (mean) | "
-             "∫‖j‖² vs perfect, median (max) | time vs perfect, median (max) | path vs perfect, median | "
-             "orbit radius σ, median (m) | waiting, max | p+v-only joins |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "∫‖j‖², median (m²/s⁵) | ∫‖j‖² vs perfect, median (max) | ∫‖j‖² at the perfect pace, median | "
+             "time vs perfect, median (max) | "
+             "path vs perfect, median | orbit radius σ, median (m) | waiting, max | p+v-only joins |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for mission in missions:
         for imperfection in IMPERFECTIONS:
             for policy in HANDOFF_POLICIES:
@@ -127,12 +134,15 @@ def table(flights: list[Flight], missions: list[str]) -> str:
                 stops = [f.quality["near_stops"] for f in group]
                 jerk = [f.quality["jerk_energy"] / perfect[(f.mission, f.seed)].quality["jerk_energy"] for f in group]
                 duration = [f.quality["duration_s"] / perfect[(f.mission, f.seed)].quality["duration_s"] for f in group]
+                at_pace = [j * d**PACE_EXPONENT for j, d in zip(jerk, duration)]
                 path = [f.quality["path_length_m"] / perfect[(f.mission, f.seed)].quality["path_length_m"] for f in group]
                 orbit = [f.quality["orbit_radius_std_m"] for f in group if f.quality["orbit_radius_std_m"] is not None]
                 lines.append(
                     f"| {mission} | {imperfection} | {POLICY_NAMES[policy]} | {sum(f.completed for f in group)}/{len(group)} "
                     f"| {max(reversals)} ({np.mean(reversals):.1f}) | {max(stops)} ({np.mean(stops):.1f}) "
-                    f"| {np.median(jerk):.2f}x ({max(jerk):.2f}x) | {np.median(duration):.2f}x ({max(duration):.2f}x) "
+                    f"| {np.median([f.quality['jerk_energy'] for f in group]):.1f} "
+                    f"| {np.median(jerk):.2f}x ({max(jerk):.2f}x) | {np.median(at_pace):.2f}x "
+                    f"| {np.median(duration):.2f}x ({max(duration):.2f}x) "
                     f"| {np.median(path):.2f}x | {f'{np.median(orbit):.3f}' if orbit else '-'} "
                     f"| {100 * max(f.waiting_fraction for f in group):.1f} % "
                     f"| {sum(f.pv_joins for f in group)} of {sum(f.handoffs for f in group)} |")
@@ -238,7 +248,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{platform.machine()}, Python {platform.python_version()}). Metrics from the setpoints "
             "(`diffwam_exec.flight_quality`); ratios against our own perfect-proposal flight of the same mission "
             "and seed. Policies on the same proposals: ours (`progress`), replace at arrival (FUEL, EGO-Planner), "
-            "drop the time-elapsed prefix (RTC, LeRobot), ACT-style temporal ensembling.\n\n"
+            "drop the time-elapsed prefix (RTC, LeRobot), ACT-style temporal ensembling. "
+            "\"∫‖j‖² at the perfect pace\" is the ratio times the time ratio to the fifth: the same path "
+            "flown k times slower has k^-5 of the integral of |j|^2, so a policy that flies slower is not "
+            "smoother for that alone.\n\n"
             + table(flights, missions) + "\n\n### Geometry with perfect proposals (ours)\n\n" + geometry(flights))
     body += ("\n\n### The issue's targets (ours)\n\nPer seed: reversals 0 (`none`, `mild`, `model_like`), "
              "near-stops 0 / 0 / ≤ 1, ∫‖j‖² ≤ 1x / 1.5x / 2x and mission time ≤ 1x / 1.1x / 1.2x of the "
