@@ -15,8 +15,11 @@ in turn:
   address for 5 s (it must receive 0 bytes, and the spoof never reaches the estimate);
 * ``cpu_load``: one busy process per core for 30 s.
 
-Sampled every 5 s: RSS and open file descriptors of this process. At the end it reports the
-longest setpoint gap, tick lateness P50/P99/P99.9, time in fallback, each fault and how it was
+Sampled every 5 s: RSS and open file descriptors of this process. Beside the flight, a
+scheduling probe per CPU at the control thread's priority (``tools/scheduling_probe.py``) records
+the machine's own stalls: a tick skipped in a gap that the machine stalled through as long is the
+machine's (a shared virtual machine's host takes its CPUs back for 15-100 ms at a time), one
+skipped otherwise fails the soak. At the end it reports the longest setpoint gap, tick lateness P50/P99/P99.9, time in fallback, each fault and how it was
 survived, and reads the flight record back (every event written must be there), and writes
 ``report.json``, ``report.md`` and ``soak_realtime.png`` into ``--out``. Exit 0 when every check
 holds, 1 otherwise.
@@ -46,13 +49,14 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from scheduling_probe import SchedulingProbes, explain_gaps, steal_s  # noqa: E402
 from soak import mission_cycle  # noqa: E402  (the endless mission's cycles)
 
 from diffwam_exec.clock import MonotonicClock  # noqa: E402
 from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig, TrackingConfig  # noqa: E402
 from diffwam_exec.distribution import Distribution  # noqa: E402
 from diffwam_exec.flight_record import McapRecorder, read_record  # noqa: E402
-from diffwam_exec.mavlink_executor import MavlinkExecutor  # noqa: E402
+from diffwam_exec.mavlink_executor import LONG_GAPS_KEPT, MavlinkExecutor  # noqa: E402
 from diffwam_exec.mavlink_link import AutopilotLink  # noqa: E402
 from diffwam_exec.recorder import FALLBACK, TELEMETRY  # noqa: E402
 
@@ -275,6 +279,11 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
     os.makedirs(out_dir, exist_ok=True)
     rng = np.random.default_rng(seed)
     clock = MonotonicClock(1.0)
+    config = soak_config()
+    rates = config.rates
+    # Beside the flight from before it starts: the machine's own stalls, to tell them from ours.
+    probes = SchedulingProbes(rates.control_priority, rates.fifo_priority, rates.control_nice).__enter__()
+    steal_before_s = steal_s()
     port = free_port()
     relay = FaultRelay(port)
     vehicle = subprocess.Popen(
@@ -282,7 +291,6 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
          "--autopilot", "px4", "--speedup", "1", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2",
          "--start-airborne", "--start-armed", "--start-mode", "posctl"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    config = soak_config()
     link = AutopilotLink(f"udpin:127.0.0.1:{port}", clock, repin_silence_s=config.link.telemetry_abort_s)
     record_path = os.path.join(out_dir, "soak_realtime.mcap")
     recorder = McapRecorder(record_path, {"tool": "soak_realtime", "duration_s": str(duration_s)})
@@ -391,8 +399,10 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
         except subprocess.TimeoutExpired:
             vehicle.kill()
         log.close()
+        probes.__exit__(None, None, None)
+    machine = Machine(probes.result, steal_s() - steal_before_s, clock.epoch_s)
     return report(executor, recorder, record_path, faults, samples, duration_s, code[0] if code else None, out_dir,
-                  t0_clock)
+                  t0_clock, machine)
 
 
 def _fallback_time_s(record, t_end_s: float) -> float:
@@ -406,8 +416,18 @@ def _fallback_time_s(record, t_end_s: float) -> float:
     return total + (t_end_s - entered if entered is not None else 0.0)
 
 
+@dataclass
+class Machine:
+    """What the machine did beside the flight: the scheduling probes' result, the CPU time its
+    host took (steal, s), and the monotonic time of the clock's zero."""
+
+    probes: object  # scheduling_probe.ProbeResult
+    steal_s: float
+    epoch_s: float
+
+
 def report(executor, recorder, record_path: str, faults: list[Fault], samples: Samples, duration_s: float,
-           exit_code, out_dir: str, t0_clock_s: float = 0.0) -> dict:
+           exit_code, out_dir: str, t0_clock_s: float, machine: Machine) -> dict:
     stats = executor.stats
     record = read_record(record_path)
     summary = executor.summary or {}
@@ -423,6 +443,14 @@ def report(executor, recorder, record_path: str, faults: list[Fault], samples: S
     span_min = (samples.t_s[-1] - samples.t_s[base]) / 60.0 if samples.t_s else 0.0
     allowed_growth = RSS_GROWTH_LIMIT_MB * max(span_min / 30.0, 1.0)
     base_fds, last_fds = (samples.fd_maps[base], samples.fd_maps[-1]) if samples.fd_maps else ({}, {})
+    # A gap over two periods is a tick skipped or nearly (a skip is counted when the loop is a
+    # whole period behind after its work). Each such gap is set beside the probes' stalls: one the machine stalled through as long is its own,
+    # not the executor's (scheduling_probe; the clock runs at 1x, so monotonic = epoch + t).
+    period_s = 1.0 / executor.config.rates.setpoint_hz
+    probes = machine.probes
+    skips = explain_gaps([(machine.epoch_s + t_s, gap_s) for t_s, gap_s in stats.long_setpoint_gaps
+                          if gap_s > 2.0 * period_s], probes.stalls, period_s)
+    longest_stall_s = max((d for stalls in probes.stalls for _, d in stalls), default=0.0)
     result = {
         "duration_s": duration_s,
         "flown_s": t_end - summary.get("t_start_s", math.nan),
@@ -447,11 +475,17 @@ def report(executor, recorder, record_path: str, faults: list[Fault], samples: S
         "record_events_read": len(record.events),
         "spoofed_positions_in_record": spoofed,
         "link_rejected": dict(executor.link.rejected),
+        "machine": {"probe_priorities": probes.priorities, "longest_stall_ms": 1e3 * longest_stall_s,
+                    "stalls_over_10_ms": sum(1 for stalls in probes.stalls for _, d in stalls if d > 0.01),
+                    "steal_s": machine.steal_s},
+        "skips": [{**gap, "t_sent_s": gap["t_sent_s"] - machine.epoch_s - t0_clock_s} for gap in skips],
     }
     checks = {
         "the flight ran its duration": exit_code == 1 and result["flown_s"] >= duration_s - 2.0,
         "every fault survived": bool(faults) and all(f.survived for f in faults),
-        "no tick without a validated reference": stats.ticks_skipped == 0 and stats.setpoints_sent >= 0.995 * ticks,
+        "a setpoint from a validated reference for 99.5 % of ticks": stats.setpoints_sent >= 0.995 * ticks,
+        "no setpoint gap over two periods but in the machine's own stall": all(gap["explained"] for gap in skips)
+        and len(skips) < LONG_GAPS_KEPT,
         f"longest setpoint gap < {COM_OF_LOSS_T_S / 2 * 1e3:.0f} ms": result["longest_setpoint_gap_ms"]
         < COM_OF_LOSS_T_S / 2 * 1e3,
         f"RSS growth <= {allowed_growth:.1f} MB": rss_growth <= allowed_growth,
@@ -461,12 +495,16 @@ def report(executor, recorder, record_path: str, faults: list[Fault], samples: S
     }
     result["checks"] = checks
     result["passed"] = all(checks.values())
+    with open(os.path.join(out_dir, "scheduling_probe.json"), "w") as out:  # each stall, for a closer look
+        json.dump({"epoch_s": machine.epoch_s, "t0_clock_s": t0_clock_s, "cpus": probes.cpus,
+                   "priorities": probes.priorities, "stalls": probes.stalls, "dropped": probes.dropped}, out)
     with open(os.path.join(out_dir, "report.json"), "w") as out:
         json.dump(result, out, indent=2, default=float)
     t_first_tick = summary.get("t_start_s", t0_clock_s) - t0_clock_s  # s since the soak began
     lateness = stats.tick_lateness_s
+    stalls = [(start - machine.epoch_s - t0_clock_s, duration) for cpu in probes.stalls for start, duration in cpu]
     figure(samples, 1e3 * np.asarray(lateness.window_max_s), t_first_tick, lateness.ticks_per_window / executor.config.rates.setpoint_hz, faults,
-           os.path.join(out_dir, "soak_realtime.png"))
+           os.path.join(out_dir, "soak_realtime.png"), stalls)
     with open(os.path.join(out_dir, "report.md"), "w") as out:
         out.write(markdown(result))
     return result
@@ -487,21 +525,34 @@ def markdown(result: dict) -> str:
                                       f"{result['rss_mb']['growth_from_s']:.0f} s on (min {result['fds']['min']}, "
                                       f"max {result['fds']['max']})"),
             ("flight record", f"{result['record_events_read']} of {result['record_events_written']} events read back"),
-            ("link messages dropped", ", ".join(f"{n} {why}" for why, n in sorted(result["link_rejected"].items())))]
+            ("link messages dropped", ", ".join(f"{n} {why}" for why, n in sorted(result["link_rejected"].items()))),
+            ("the machine's own stalls", f"longest {result['machine']['longest_stall_ms']:.1f} ms, "
+                                         f"{result['machine']['stalls_over_10_ms']} over 10 ms (probes: "
+                                         f"{', '.join(sorted(set(result['machine']['probe_priorities'])))}); "
+                                         f"steal {result['machine']['steal_s']:.1f} s"),
+            ("setpoint gaps over two periods", f"{len(result['skips'])} ({result['ticks_skipped']} ticks skipped), "
+                                               f"{sum(1 for g in result['skips'] if not g['explained'])} "
+                                               "not in a stall of the machine")]
     lines = ["| measure | value |", "|---|---|", *(f"| {a} | {b} |" for a, b in rows), "",
              "| fault | at | lasted | detail | survived |", "|---|---:|---:|---|---|"]
     for f in result["faults"]:
         lines.append(f"| {f['kind']} | {f['t_start_s']:.0f} s | {f['t_end_s'] - f['t_start_s']:.1f} s | {f['detail']} | "
                      f"{'yes' if f['survived'] else 'NO'}: {f['how']} |")
+    if result["skips"]:
+        lines += ["", "| gap ended at | gap | the machine stalled | the machine's |", "|---:|---:|---:|---|"]
+        lines += [f"| {g['t_sent_s']:.2f} s | {1e3 * g['gap_s']:.1f} ms | {1e3 * g['stall_s']:.1f} ms | "
+                  f"{'yes' if g['explained'] else 'NO'} |" for g in result["skips"]]
     lines += ["", "| check | |", "|---|---|", *(f"| {name} | {'ok' if ok else 'FAILED'} |"
                                               for name, ok in result["checks"].items())]
     return "\n".join(lines) + "\n"
 
 
 def figure(samples: Samples, window_max_ms: np.ndarray, t_first_tick_s: float, window_s: float,
-           faults: list[Fault], path: str) -> None:
-    """The lateness as each window's largest (ticks are none skipped, so window i starts
-    i * window_s after the first tick), RSS and descriptors over time, faults shaded."""
+           faults: list[Fault], path: str, stalls: list[tuple[float, float]] = ()) -> None:
+    """The lateness as each window's largest (window i starts about i * window_s after the
+    first tick: a skipped tick shifts the rest by a period) beside the machine's own longest
+    stall of each second (``stalls``: start since the soak began, duration, in s), RSS and
+    descriptors over time, faults shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -509,8 +560,15 @@ def figure(samples: Samples, window_max_ms: np.ndarray, t_first_tick_s: float, w
 
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), dpi=100, sharex=True)
     t_window = t_first_tick_s + np.arange(window_max_ms.size) * window_s
-    axes[0].step(t_window, window_max_ms, where="post", lw=0.7)
-    axes[0].set_ylabel(f"tick lateness (ms),\nlargest per {window_s:g} s")
+    axes[0].step(t_window, window_max_ms, where="post", lw=0.7, label="tick lateness")
+    if len(stalls):
+        start = np.array([t for t, _ in stalls])
+        second = np.floor(start).astype(int)
+        worst_ms = np.zeros(max(int(second.max()), 0) + 1)
+        np.maximum.at(worst_ms, np.clip(second, 0, None), 1e3 * np.array([d for _, d in stalls]))
+        axes[0].step(np.arange(worst_ms.size), worst_ms, where="post", lw=0.7, color="0.5",
+                     label="the machine's own stall (probe)")
+    axes[0].set_ylabel(f"lateness, stall (ms),\nlargest per {window_s:g} s")
     axes[1].plot(samples.t_s, samples.rss_mb)
     axes[1].set_ylabel("RSS (MB)")
     axes[2].plot(samples.t_s, samples.fds)
@@ -521,7 +579,8 @@ def figure(samples: Samples, window_max_ms: np.ndarray, t_first_tick_s: float, w
         for f in faults:
             ax.axvspan(f.t_start_s, max(f.t_end_s, f.t_start_s + 1.0), color=colours[f.kind], alpha=0.25, lw=0)
     handles = [plt.Rectangle((0, 0), 1, 1, color=c, alpha=0.25) for c in colours.values()]
-    axes[0].legend(handles, list(colours), loc="upper right", fontsize=8, ncol=5)
+    lines, names = axes[0].get_legend_handles_labels()
+    axes[0].legend(lines + handles, names + list(colours), loc="upper right", fontsize=8, ncol=4)
     fig.suptitle("real-time soak: tick lateness, memory and descriptors, faults shaded")
     fig.tight_layout()
     fig.savefig(path)

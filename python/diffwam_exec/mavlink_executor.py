@@ -94,6 +94,7 @@ EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsa
 
 RETRY_FIRST_S = 0.5         # a command refused "for now" is asked again after this, then twice as long
 RETRY_MAX_S = 4.0           # ... up to this (s, clock time)
+LONG_GAPS_KEPT = 1000        # FlightStats.long_setpoint_gaps, the latest kept
 PLANNING_PRIOR_WALL_S = 0.03  # a handoff's planning before any is measured (wall s; 5-20 ms CPU measured)
 
 
@@ -107,7 +108,7 @@ class FlightStats:
     message (filter, pose history, mission progress, on the receive thread); the CPU time of
     each result's handoff planning (on the planner thread) and of each tick's work after its
     send (frames, checks, the next tick's decision: no planning); the longest gap between
-    setpoints sent (s), setpoints sent, ticks skipped after an overrun."""
+    setpoints sent (s), setpoints sent, ticks skipped after an overrun, and when the long gaps were."""
 
     # Distributions in bounded memory (percentiles within 1 %): a 30-minute flight's arrays of
     # every value grew 4.3 MB. keep_samples: every value as well, for a benchmark's pairing.
@@ -121,6 +122,9 @@ class FlightStats:
     planning_work_s: Distribution = field(init=False)   # CPU time per result planned
     after_send_work_s: Distribution = field(init=False)  # CPU time of each tick's work after its send
     max_setpoint_gap_s: float = 0.0
+    # (clock time sent, gap s) of each setpoint sent more than 1.5 periods after the last, the
+    # latest LONG_GAPS_KEPT: when they were, to set beside what else the machine did then.
+    long_setpoint_gaps: deque = field(default_factory=lambda: deque(maxlen=LONG_GAPS_KEPT))
     setpoints_sent: int = 0
     ticks_skipped: int = 0
 
@@ -366,7 +370,10 @@ class MavlinkExecutor:
             self.stats.tick_work_s.append(work_s)
             self.stats.tick_wall_s.append(wall_s)
             if t_last_sent is not None:
-                self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, now - t_last_sent)
+                gap_s = now - t_last_sent
+                self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, gap_s)
+                if gap_s > 1.5 * period:
+                    self.stats.long_setpoint_gaps.append((now, gap_s))
             t_last_sent = now
             self.stats.setpoints_sent += 1
             after_send_cpu_s = time.thread_time()

@@ -355,6 +355,31 @@ def test_planning_runs_off_the_control_thread_and_slow_planning_skips_no_tick(mo
     assert len(priority) == 1
 
 
+def test_a_long_setpoint_gap_is_recorded_with_its_time(monkeypatch):
+    """The control thread held up once for 0.12 s (wall) after a send: the stats keep that gap
+    and when its late setpoint went, as they keep every gap over 1.5 periods (the real-time soak
+    sets each beside the machine's own stalls)."""
+    stall_wall_s, ticks = 0.12, []
+    watch = MavlinkExecutor._watch_frames
+
+    def watch_and_stall_once(executor, now):
+        ticks.append(now)
+        if len(ticks) == 150:
+            time.sleep(stall_wall_s)
+        return watch(executor, now)
+
+    monkeypatch.setattr(MavlinkExecutor, "_watch_frames", watch_and_stall_once)
+    flight = Flight("px4", config(), max_duration_s=12.0)
+    flight.run()
+    stats, period = flight.executor.stats, 1.0 / RatesConfig().setpoint_hz
+    gaps = list(stats.long_setpoint_gaps)
+    assert gaps and all(gap > 1.5 * period for _, gap in gaps)
+    assert max(gap for _, gap in gaps) == stats.max_setpoint_gap_s
+    t_stall = ticks[149]  # clock time of the send before the stall
+    stalled = [(t, gap) for t, gap in gaps if t - gap == pytest.approx(t_stall, abs=1e-9)]
+    assert len(stalled) == 1 and stalled[0][1] >= stall_wall_s * SPEEDUP, (t_stall, gaps)
+
+
 def test_a_mode_switch_refused_for_now_is_asked_again_until_the_autopilot_accepts():
     """The vehicle's EKF settles for 6 s after boot (``--ekf-settling``): PX4 answers the switch to
     OFFBOARD TEMPORARILY_REJECTED meanwhile. The executor says so once, asks again with backoff,
