@@ -23,9 +23,15 @@ ground, is kept in part:
   Over a compared stretch shorter than ``min_span_s`` its mean instead; extrapolated past the
   stretch, shortened where it would move a sample further than the largest offset measured
   (the only place it bends).
-* With w = 0.5 each new proposal moves the path half as far as it disagrees: an exponential
-  average of the proposals' offsets over the last few (the variance of the step between plans
-  falls from 2 sigma^2 to sigma^2 / 3), without a time lag along the path.
+* With w = 0.7 each new proposal moves the path 30 % as far as it disagrees: an exponential
+  average of the proposals' offsets over the last few (for independent errors of variance
+  sigma^2, the step between plans has variance (1 - w)^2 2 / (1 + w) sigma^2: sigma^2 / 9.4,
+  against 2 sigma^2 uncorrected and sigma^2 / 3 at w = 0.5), without a time lag along the
+  path. The price: a real shift of the model's estimate (under ``max_disagreement_m``) is
+  followed w / (1 - w) = 2.3 proposals late on average, about 2.8 s at DiffWAM-Flash's
+  cadence. In the flight-quality benchmark 0.7 against 0.5 (with the delays) took the demo's
+  model-like median of the integral of |j|^2 from 22.8 to 19.1 and its near-stops to the
+  target in every flight (docs/BENCHMARKS.md).
 * Only within one mission stage (a new stage is a new intention) and only while the two disagree
   by less than ``max_disagreement_m``: a larger disagreement is a change of mind, not corrected.
   ``weight`` 0 turns the correction and the measurement off.
@@ -57,7 +63,7 @@ within +- ``window_s``: 39 x 600 at this step)."""
 class ConsensusConfig:
     """How much of the previous proposal's path a new one keeps (SI units); ``weight`` 0 turns it off."""
 
-    weight: float = 0.5               # w: share of the cross-path offset to the previous proposal kept
+    weight: float = 0.7               # w: share of the cross-path offset to the previous proposal kept
     max_disagreement_m: float = 1.5   # a larger offset anywhere is a change of mind: no correction
     window_s: float = 3.0             # a sample is compared with the previous path within this of its time
     step_s: float = 0.05              # the previous path is sampled this finely (at least MIN_STEP_S)
@@ -200,3 +206,49 @@ def stop_not_pulled_back(lifted: LiftedProposal, committed: Reference, t_h: floa
     shift = np.zeros((len(lifted), 3))
     shift[:, 0:2] = moved_m * fraction[:, None] * u[None, :]
     return StopKept(translated(lifted, shift), moved_m)
+
+
+APPROACH_S = 1.0
+"""``no_retreat_after_rest`` takes the direction of approach from this long before the stop (s)."""
+
+
+def no_retreat_after_rest(lifted: LiftedProposal, min_speed_m_s: float, max_retreat_m: float) -> StopKept:
+    """``lifted`` held from creeping back where it comes to rest: after the first sample at
+    which its horizontal speed falls below ``min_speed_m_s`` (having been at least that), no
+    sample lies behind that stop along the direction it approached it from,
+
+        p'_k = p_k - min(0, (p_k - p_stop) . u) u     for every k after the stop,
+
+    with u the horizontal direction from ``APPROACH_S`` before the stop to the stop. Only when
+    the proposal would go back by less than ``max_retreat_m``: further is a motion the model
+    means (a leg flown back), not the drift of its error.
+
+    A model's proposal that ends a leg does not come to rest exactly: its error (smooth in time,
+    growing to the horizon) moves it on after the stop, and half the time back. Flown, that is a
+    reversal at 0.2-0.3 m/s at a square's corner (one of ten model-like flights). Across the
+    approach, and onwards along it, nothing changes; times and yaws do not. ``moved_m``: the
+    largest distance a sample was moved (0: unchanged)."""
+    unchanged = StopKept(lifted, 0.0)
+    t, p = lifted.times_s, lifted.p_w_bk
+    if len(lifted) < 3:
+        return unchanged
+    speed = np.linalg.norm(np.diff(p[:, 0:2], axis=0), axis=1) / np.diff(t)  # over each step
+    moving = np.nonzero(speed >= min_speed_m_s)[0]
+    if moving.size == 0:
+        return unchanged
+    slow = np.nonzero(speed[moving[0]:] < min_speed_m_s)[0]
+    if slow.size == 0:
+        return unchanged  # it never comes to rest
+    stop = int(moving[0] + slow[0])  # the sample that begins the first slow step
+    before = int(np.searchsorted(t, t[stop] - APPROACH_S))
+    approach = p[stop, 0:2] - p[min(before, stop), 0:2]
+    if float(np.linalg.norm(approach)) < 1e-6:
+        return unchanged
+    u = approach / np.linalg.norm(approach)
+    along = (p[stop + 1:, 0:2] - p[stop, 0:2]) @ u
+    retreat_m = float(-np.min(along))
+    if not (0.0 < retreat_m < max_retreat_m):
+        return unchanged
+    shift = np.zeros((len(lifted), 3))
+    shift[stop + 1:, 0:2] = -np.minimum(along, 0.0)[:, None] * u[None, :]
+    return StopKept(translated(lifted, shift), retreat_m)

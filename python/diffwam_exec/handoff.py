@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from diffwam_exec import core
-from diffwam_exec.consensus import ConsensusConfig, consensus_with, stop_not_pulled_back
+from diffwam_exec.consensus import ConsensusConfig, consensus_with, no_retreat_after_rest, stop_not_pulled_back
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import CoreError, InvalidArgumentError
 from diffwam_exec.fallback import MotionState, minimum_duration
@@ -84,7 +84,7 @@ class HandoffConfig:
     continuous_acceleration: bool = True
     connection_offsets: tuple[int, ...] = (1, 4, 9, 15, 22)  # connection samples tried after the covered prefix
     duration_factors: tuple[float, ...] = (1.3,)  # times ruckig's lower bound, besides the nominal
-    delay_offsets_s: tuple[float, ...] = ()  # ours: also this much longer than the nominal (the proposal delayed); off: see README
+    delay_offsets_s: tuple[float, ...] = (0.4, 0.8, 1.2)  # ours: also this much longer than the nominal (the proposal delayed)
     min_duration_s: float = 0.2
     qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
     timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing
@@ -111,6 +111,7 @@ class HandoffConfig:
     disagreement_threshold_m: float = 0.25   # ours: a proposal further off the previous one than this...
     disagreement_connection_offsets: tuple[int, ...] = (28, 34)  # ... is also joined this far on
     stop_pullback_m: float = 1.5             # ours: a stop this much nearer than the committed one is moved up to it (0: off)
+    rest_retreat_m: float = 1.5              # ours: a proposal creeping back less than this after it comes to rest is held at its stop (0: off)
 
 
 @dataclass(frozen=True)
@@ -137,6 +138,7 @@ class HandoffPlan:
     retained_proposal: Reference | None = None  # the whole proposal (covered prefix included) as shifted and retimed for this plan: the next one's consensus
     disagreement_m: float | None = None      # its cross-path offset to the previous proposal (None: no previous one; consensus.Consensus)
     stop_moved_m: float = 0.0                # how far its stop was moved up to the committed plan's (consensus.stop_not_pulled_back)
+    retreat_cut_m: float = 0.0               # how far it would have crept back after coming to rest (consensus.no_retreat_after_rest)
 
 
 def _within_limits(reference: Reference, limits: MotionLimits, slack: float,
@@ -492,6 +494,13 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
             slowed_stretched = _slowed_to_limits(kept.lifted, config)
             if slowed_stretched.reference is not None:
                 lifted, slowed, stop_moved_m = kept.lifted, slowed_stretched, kept.moved_m
+    retreat_cut_m = 0.0
+    if ours and slowed.reference is not None and config.rest_retreat_m > 0.0:
+        held = no_retreat_after_rest(lifted, config.reversal_speed_m_s, config.rest_retreat_m)
+        if held.moved_m > 0.0:
+            slowed_held = _slowed_to_limits(held.lifted, config)
+            if slowed_held.reference is not None:
+                lifted, slowed, retreat_cut_m = held.lifted, slowed_held, held.moved_m
     if slowed.reference is None:
         # Far outside the limits: not a motion the model meant at a slower pace, but a bad proposal.
         return reject(LIMITS, f"the proposal is {slowed.velocity_ratio:.1f}x as fast as the velocity limits "
@@ -584,7 +593,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
 
     _, k, duration, t_min, shift, shifted, transition, info = best
     known = dict(predicted_state=predicted, covered_index=covered, connection_index=k, transition_duration_s=duration,
-                 retained_proposal=shifted, disagreement_m=disagreement, stop_moved_m=stop_moved_m, minimum_duration_s=t_min, timing_shift_s=shift, proposal_speed_factor=speed_factor,
+                 retained_proposal=shifted, disagreement_m=disagreement, stop_moved_m=stop_moved_m, retreat_cut_m=retreat_cut_m, minimum_duration_s=t_min, timing_shift_s=shift, proposal_speed_factor=speed_factor,
                  acceleration_continuous=info["acceleration_continuous"], candidates_tried=tried, transition_info=info)
     t_connection = t_h + duration
     retained = shifted.sliced(t_connection, shifted.expiry_s)

@@ -195,7 +195,7 @@ def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None
     if handoff is not None:
         message.update(transition_duration_s=handoff.transition_duration_s, covered_index=handoff.covered_index,
                        connection_index=handoff.connection_index, timing_shift_s=handoff.timing_shift_s,
-                       stop_moved_m=handoff.stop_moved_m,
+                       stop_moved_m=handoff.stop_moved_m, retreat_cut_m=handoff.retreat_cut_m,
                        acceleration_continuous=handoff.acceleration_continuous)
     return message
 

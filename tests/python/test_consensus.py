@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from diffwam_exec.consensus import ConsensusConfig, closest_on_polyline, consensus_with, stop_not_pulled_back
+from diffwam_exec.consensus import (ConsensusConfig, closest_on_polyline, consensus_with, no_retreat_after_rest,
+                                    stop_not_pulled_back)
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.lifting import LiftedProposal
@@ -172,7 +173,8 @@ def test_the_scheduler_passes_the_previous_proposal_on_only_within_a_stage():
 @pytest.mark.parametrize("mission", ["pass-and-land", "square"])
 def test_model_like_flights_are_smoother_with_the_consensus_than_without(mission):
     """Same proposals (same seeds, same cadence), with and without the consensus: the integral
-    of |j|^2 falls by more than a third (measured 2.1-5.3x less on seeds 0-9, bench_flight_quality)."""
+    of |j|^2 falls by more than a quarter (seeds 0-9: 1.5-4.6x less on the square, 1.8-3.6x on
+    pass-and-land; 2.1-5.3x before transitions could delay the proposal, which smooth both)."""
     from diffwam_exec.handoff import HandoffConfig
     from diffwam_exec.scheduler import SchedulerConfig
 
@@ -185,7 +187,7 @@ def test_model_like_flights_are_smoother_with_the_consensus_than_without(mission
                                mission_id=mission)
         assert flight.run(150.0)["mission_completed"]
         energies[name] = flight.quality().jerk_energy
-    assert energies["with"] < 0.67 * energies["without"], energies
+    assert energies["with"] < 0.75 * energies["without"], energies
 
 
 # --- a stop is never pulled back behind the committed one -------------------------------------
@@ -247,3 +249,62 @@ def test_a_stop_further_on_far_behind_or_while_hovering_is_left_alone():
     cruising = reference_along(0.0, 10.0, north())
     lifted = stopping_at(3.6)
     assert stop_not_pulled_back(lifted, cruising, 2.0, 0.2, 1.5).lifted is lifted
+
+
+# --- no creeping back after coming to rest ----------------------------------------------------
+
+def stop_then_drift(back_m: float, east_m: float = 0.2):
+    """North at 1 m/s, braking (cubic ease) to rest 2 m on at 3 s, then drifting ``back_m``
+    south and ``east_m`` east by the horizon's end, at most about 0.3 m/s, as a model's growing
+    error moves a stopped leg."""
+    def path(t):
+        u = np.clip(t / 4.0, 0.0, 1.0)
+        north_m = 2.0 * (2.0 * u - u**2)
+        drift = np.clip((t - 4.0) / 1.0, 0.0, 1.0)  # the last second
+        return np.column_stack([north_m - back_m * drift, east_m * drift, np.full_like(t, -2.0)])
+    return lifted_along(0.0, path)
+
+
+def test_a_proposal_creeping_back_after_its_stop_is_held_there_across_unchanged():
+    lifted = stop_then_drift(0.3)
+    held = no_retreat_after_rest(lifted, 0.2, 1.5)
+    p, p0 = held.lifted.p_w_bk, lifted.p_w_bk
+    speed = np.linalg.norm(np.diff(p0[:, :2], axis=0), axis=1) / np.diff(lifted.times_s)
+    stop = int(np.nonzero(speed < 0.2)[0][0])  # the first slow step begins here (moving before it)
+    assert held.moved_m == pytest.approx(0.3 + (p0[stop, 0] - 2.0), abs=1e-9)
+    np.testing.assert_array_equal(p[:stop + 1], p0[:stop + 1])   # up to the stop, as it was
+    assert np.all(p[stop + 1:, 0] >= p0[stop, 0] - 1e-12)      # never behind the stop along north
+    np.testing.assert_array_equal(p[:, 1:], p0[:, 1:])          # east drift, height: unchanged
+    np.testing.assert_array_equal(held.lifted.times_s, lifted.times_s)
+    np.testing.assert_array_equal(held.lifted.yaw_ned_rad, lifted.yaw_ned_rad)
+
+
+def test_a_long_way_back_one_never_at_rest_or_one_going_on_are_left_alone():
+    for lifted in (stop_then_drift(1.8),                                    # 1.8 m back: meant
+                   lifted_along(0.0, north()),                              # never comes to rest
+                   stop_then_drift(-0.3),                                   # moves on forward after it
+                   lifted_along(0.0, lambda t: np.column_stack([0.02 * t, 0 * t, -2.0 + 0 * t]))):  # hovering
+        held = no_retreat_after_rest(lifted, 0.2, 1.5)
+        assert held.moved_m == 0.0 and held.lifted is lifted
+
+
+def test_a_square_leg_whose_model_like_proposals_crept_back_turns_no_more():
+    """Square, model-like proposals, seed 8: two leg proposals ended the fourth leg by drifting
+    0.3-0.4 m back at 0.25-0.3 m/s, and the flight reversed at the corner (36.9 s). Held at
+    their stops, the flight does not turn back."""
+    from diffwam_exec.handoff import HandoffConfig
+    from diffwam_exec.recorder import PLAN
+    from diffwam_exec.scheduler import SchedulerConfig
+
+    results = {}
+    for name, handoff in (("held", HandoffConfig()), ("not held", HandoffConfig(rest_retreat_m=0.0))):
+        stages = BUILT_IN_MISSIONS["square"](START, 0.0, 0.0)
+        recorder = MemoryRecorder()
+        flight = MissionFlight(stages, ScriptedStageSource(ScriptedSource(8, None, Imperfections.model_like())),
+                               start_ned=START, tick_s=0.02, config=SchedulerConfig(tick_period_s=0.02, handoff=handoff),
+                               recorder=recorder, mission_id="square")
+        assert flight.run(150.0)["mission_completed"]
+        held = [m["retreat_cut_m"] for _, m in recorder.on(PLAN) if m["why"] == "handoff" and m["retreat_cut_m"] > 0]
+        results[name] = (len(flight.quality().reversals), held)
+    assert results["not held"][0] >= 1 and not results["not held"][1], results  # the premise
+    assert results["held"][0] == 0 and results["held"][1], results

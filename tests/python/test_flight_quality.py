@@ -107,10 +107,12 @@ def fly(mission: str, imperfections: Imperfections, seed: int):
 @pytest.mark.parametrize("mission, jerk_energy, duration_s", [
     # Seed 0. Before the orbit was asked for one circle from its first request (each proposal at
     # its own capture distance) and before a landing never climbed: demo 55.6 m^2/s^5 and 41.1 s,
-    # pass-and-land 15.7 and 24.4 s; now 35.1 and 41.1 s, 13.6 and 22.5 s. The square: 47.2, 62.1 s.
-    ("demo", 40.0, 43.0),
-    ("pass-and-land", 15.0, 23.5),
-    ("square", 50.0, 64.0),
+    # pass-and-land 15.7 and 24.4 s; then 35.1 and 41.1 s, 13.6 and 22.5 s, the square 47.2 and
+    # 62.1 s. Since transitions may delay the proposal (delay_offsets_s): demo 13.4 and 43.1 s,
+    # pass-and-land 7.9 and 22.2 s, the square 23.0 and 60.3 s.
+    ("demo", 16.0, 44.5),
+    ("pass-and-land", 9.5, 23.5),
+    ("square", 27.0, 62.0),
 ])
 def test_perfect_proposals_fly_every_mission_without_a_reversal_or_a_near_stop(mission, jerk_energy, duration_s):
     # Before: the demo's orbit started by turning back (a knot: 2 reversals, 1 near-stop).

@@ -544,8 +544,8 @@ def test_a_vehicle_behind_the_proposals_timing_delays_the_proposal_instead_of_su
     too) turned right on a 2 m radius from the capture pose, as an orbit's first proposal does
     when the pass hands over. Keeping the proposal's timing makes the transition catch up: 1.55
     m/s, 55 % over the proposal's speed (the demo's orbit entry surged to 2 m/s). Transitions that
-    may also delay the proposal (``delay_offsets_s``, off by default: README) take their time
-    instead: slower, and a quarter of the integral of |j|^2."""
+    may also delay the proposal (``delay_offsets_s``, the default) take their time instead:
+    slower, and a third of the integral of |j|^2."""
     committed = straight_committed(1.0)
     T_w_b = np.eye(4)
     T_w_b[:3, 3] = committed.evaluate(2.0)[:3]
@@ -565,4 +565,4 @@ def test_a_vehicle_behind_the_proposals_timing_delays_the_proposal_instead_of_su
     shift, peak, jerk = flown["keeping its timing"]
     assert shift == 0.0 and peak > 1.4  # the premise: it surges
     shift, peak_delayed, jerk_delayed = flown["delayed"]
-    assert shift > 0.3 and peak_delayed < 1.3 and jerk_delayed < 0.5 * jerk, flown
+    assert shift > 0.3 and peak_delayed < peak - 0.2 and jerk_delayed < 0.4 * jerk, flown
