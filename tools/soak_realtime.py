@@ -59,6 +59,7 @@ from diffwam_exec.flight_record import McapRecorder, read_record  # noqa: E402
 from diffwam_exec.mavlink_executor import LONG_GAPS_KEPT, MavlinkExecutor  # noqa: E402
 from diffwam_exec.mavlink_link import AutopilotLink  # noqa: E402
 from diffwam_exec.recorder import FALLBACK, TELEMETRY  # noqa: E402
+from diffwam_exec.realtime import raise_calling_thread  # noqa: E402
 
 FAULTS = ("link_cut", "source_kill", "garbage", "impostor", "cpu_load")
 FAULT_SPAN_S = {"link_cut": 20.0, "source_kill": 35.0, "garbage": 10.0, "impostor": 10.0, "cpu_load": 40.0}
@@ -101,6 +102,10 @@ class FaultRelay:
             thread.start()
 
     def _forward(self, up: bool) -> None:
+        # The relay is the network: in the executor's process only for the test's sake, it must
+        # not hold the GIL the control thread waits for while the CPU-load fault preempts it.
+        rates = RatesConfig()
+        raise_calling_thread(rates.control_priority, max(1, rates.fifo_priority - 2), rates.control_nice)
         source = self.vehicle_side if up else self.executor_side
         while not self._stop.is_set():
             try:

@@ -192,10 +192,14 @@ def stop_not_pulled_back(lifted: LiftedProposal, committed: Reference, t_h: floa
     p = lifted.p_w_bk
     if speed < min_speed_m_s or float(np.linalg.norm(end[3:5])) >= min_speed_m_s or len(lifted) < 2:
         return unchanged
-    end_step_s = float(lifted.times_s[-1] - lifted.times_s[-2])
-    if float(np.linalg.norm(p[-1, 0:2] - p[-2, 0:2])) >= min_speed_m_s * end_step_s:
-        return unchanged  # the proposal does not come to rest
     u = at_h[3:5] / speed
+    # It comes to rest: at its end along the motion (a model's error may still move it across),
+    # or somewhere on the way, though its error then moves it on slowly (one such stopped a
+    # square's last leg 0.8 m behind the committed stop and turned the vehicle back 0.3 m).
+    end_step_s = float(lifted.times_s[-1] - lifted.times_s[-2])
+    if (abs(float((p[-1, 0:2] - p[-2, 0:2]) @ u)) >= min_speed_m_s * end_step_s
+            and _first_stop(lifted, min_speed_m_s) is None):
+        return unchanged  # the proposal does not come to rest
     if float((end[0:2] - at_h[0:2]) @ u) <= 0.0:
         return unchanged  # the committed stop is not ahead of the vehicle
     moved_m = float((end[0:2] - p[-1, 0:2]) @ u)
@@ -209,7 +213,21 @@ def stop_not_pulled_back(lifted: LiftedProposal, committed: Reference, t_h: floa
 
 
 APPROACH_S = 1.0
-"""``no_retreat_after_rest`` takes the direction of approach from this long before the stop (s)."""
+"""``no_retreat_after_rest`` takes the direction of approach from up to this long before the stop (s)."""
+
+
+def _first_stop(lifted: LiftedProposal, min_speed_m_s: float) -> int | None:
+    """The sample that begins the first step slower than ``min_speed_m_s`` (horizontal) after
+    one at least that fast; None if there is none."""
+    if len(lifted) < 3:
+        return None
+    p = lifted.p_w_bk[:, 0:2]
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(lifted.times_s)  # over each step
+    moving = np.nonzero(speed >= min_speed_m_s)[0]
+    if moving.size == 0:
+        return None
+    slow = np.nonzero(speed[moving[0]:] < min_speed_m_s)[0]
+    return None if slow.size == 0 else int(moving[0] + slow[0])
 
 
 def no_retreat_after_rest(lifted: LiftedProposal, min_speed_m_s: float, max_retreat_m: float) -> StopKept:
@@ -230,18 +248,11 @@ def no_retreat_after_rest(lifted: LiftedProposal, min_speed_m_s: float, max_retr
     largest distance a sample was moved (0: unchanged)."""
     unchanged = StopKept(lifted, 0.0)
     t, p = lifted.times_s, lifted.p_w_bk
-    if len(lifted) < 3:
-        return unchanged
-    speed = np.linalg.norm(np.diff(p[:, 0:2], axis=0), axis=1) / np.diff(t)  # over each step
-    moving = np.nonzero(speed >= min_speed_m_s)[0]
-    if moving.size == 0:
-        return unchanged
-    slow = np.nonzero(speed[moving[0]:] < min_speed_m_s)[0]
-    if slow.size == 0:
+    stop = _first_stop(lifted, min_speed_m_s)
+    if stop is None:
         return unchanged  # it never comes to rest
-    stop = int(moving[0] + slow[0])  # the sample that begins the first slow step
-    before = int(np.searchsorted(t, t[stop] - APPROACH_S))
-    approach = p[stop, 0:2] - p[min(before, stop), 0:2]
+    before = min(int(np.searchsorted(t, t[stop] - APPROACH_S)), stop)  # up to APPROACH_S before
+    approach = p[stop, 0:2] - p[before, 0:2]
     if float(np.linalg.norm(approach)) < 1e-6:
         return unchanged
     u = approach / np.linalg.norm(approach)

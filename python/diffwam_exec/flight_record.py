@@ -91,6 +91,12 @@ class McapRecorder:
         self._thread = threading.Thread(target=self._drain, name="flight-record", daemon=True)
         self._thread.start()
 
+    @property
+    def writer_native_id(self) -> int | None:
+        """The writer thread's kernel id (``threading.Thread.native_id``): a real-time caller
+        raises it above a busy machine (``realtime.raise_thread``)."""
+        return self._thread.native_id
+
     def write(self, channel: str, t_s: float, message: Mapping[str, object]) -> None:
         if channel not in self._channels:
             raise InvalidArgumentError(f"unknown record channel {channel!r}; known: {CHANNELS}")

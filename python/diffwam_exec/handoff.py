@@ -486,6 +486,15 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
             slowed_corrected = _slowed_to_limits(corrected, config)
             if slowed_corrected.reference is not None:  # else the proposal as it came
                 lifted, slowed = corrected, slowed_corrected
+    # Held at its stop first: a proposal that stops short and creeps back then comes to rest
+    # there, and the stop below can move up to the committed plan's.
+    retreat_cut_m = 0.0
+    if ours and slowed.reference is not None and config.rest_retreat_m > 0.0:
+        held = no_retreat_after_rest(lifted, config.reversal_speed_m_s, config.rest_retreat_m)
+        if held.moved_m > 0.0:
+            slowed_held = _slowed_to_limits(held.lifted, config)
+            if slowed_held.reference is not None:
+                lifted, slowed, retreat_cut_m = held.lifted, slowed_held, held.moved_m
     stop_moved_m = 0.0
     if (ours and previous_proposal is not None and slowed.reference is not None and config.stop_pullback_m > 0.0
             and not lifted.descends_only):
@@ -494,13 +503,6 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
             slowed_stretched = _slowed_to_limits(kept.lifted, config)
             if slowed_stretched.reference is not None:
                 lifted, slowed, stop_moved_m = kept.lifted, slowed_stretched, kept.moved_m
-    retreat_cut_m = 0.0
-    if ours and slowed.reference is not None and config.rest_retreat_m > 0.0:
-        held = no_retreat_after_rest(lifted, config.reversal_speed_m_s, config.rest_retreat_m)
-        if held.moved_m > 0.0:
-            slowed_held = _slowed_to_limits(held.lifted, config)
-            if slowed_held.reference is not None:
-                lifted, slowed, retreat_cut_m = held.lifted, slowed_held, held.moved_m
     if slowed.reference is None:
         # Far outside the limits: not a motion the model meant at a slower pace, but a bad proposal.
         return reject(LIMITS, f"the proposal is {slowed.velocity_ratio:.1f}x as fast as the velocity limits "
@@ -527,7 +529,17 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     ahead = first_sample_ahead(motion, lifted.p_w_bk, alignment, covered, config) if ours else covered
     # A proposal that disagrees with the previous one is also joined further on, with its own
     # timing: the transition spreads the correction over longer (its jerk grows as d^2 / T^5).
-    disagrees = disagreement is not None and disagreement > config.disagreement_threshold_m
+    # So is a stage's first proposal (nothing to agree with) of which the flown motion covers
+    # nothing while the vehicle moves: the orbit's first, joined no further than sample 22,
+    # surged to 1.7 m/s at the orbit's entry (two of ten model-like demo flights over 2x the
+    # perfect flight's integral of |j|^2). Not from rest, nor into a hold (a turn in place): a
+    # far join only starts late there, or bends the hold (0.22 m back at a square's corner).
+    p_bk = lifted.p_w_bk[:, 0:2]
+    mean_speed = float(np.sum(np.linalg.norm(np.diff(p_bk, axis=0), axis=1))) / max(
+        float(lifted.times_s[-1] - lifted.times_s[0]), 1e-9)
+    first_unaligned = (ours and disagreement is None and covered == 0
+                       and min(motion.speed_m_s, mean_speed) >= config.reversal_speed_m_s)
+    disagrees = first_unaligned or (disagreement is not None and disagreement > config.disagreement_threshold_m)
     offsets = config.connection_offsets + (config.disagreement_connection_offsets if disagrees else ())
     candidates = sorted({base + offset for base in {covered, ahead} for offset in offsets
                          if base + offset <= last})

@@ -3,7 +3,9 @@
 Threads, each with one job:
 
 * receive (``_receive_loop``): telemetry into the state estimator (filterpy), poses and
-  estimates into the core, camera trigger times into the frame queue, heartbeats, ACKs;
+  estimates into the core, camera trigger times into the frame queue, heartbeats, ACKs; two
+  below the control thread's priority (it holds the lock and the GIL the control thread waits
+  for), and the flight record's writer three below;
 * control (the caller's thread, ``run``): at ``rates.setpoint_hz`` on the clock: send the
   setpoint (sampled and framed in one core call), then hand frames to the core (which may launch
   a request), watch telemetry and the autopilot's mode, print progress, and take the scheduler's
@@ -62,7 +64,8 @@ from diffwam_exec.mavlink_link import (
 )
 from diffwam_exec.mission import MissionManager, RuleBasedRewriter
 from diffwam_exec.missions import describe, describe_crossing, mission_stages, proposal_source
-from diffwam_exec.realtime import control_thread_priority, raise_calling_thread, realtime_interpreter, unraised
+from diffwam_exec.realtime import (control_thread_priority, raise_calling_thread, raise_thread, realtime_interpreter,
+                                   unraised)
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
 from diffwam_exec.report import summary_table
 from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
@@ -479,6 +482,10 @@ class MavlinkExecutor:
         self.planner_priority = raise_calling_thread(rates.control_priority, max(1, rates.fifo_priority - 1),
                                                      rates.control_nice)
         self.recorder.write(LINK, self.clock.now_s(), {"event": "planner_priority", "priority": self.planner_priority})
+        writer = getattr(self.recorder, "writer_native_id", None)
+        if writer is not None:  # the record's writer holds the GIL while it serialises a batch
+            got = raise_thread(writer, rates.control_priority, max(1, rates.fifo_priority - 3), rates.control_nice)
+            self.recorder.write(LINK, self.clock.now_s(), {"event": "recorder_priority", "priority": got})
         try:
             while not (self._planner_stop.is_set() or self._stop.is_set()):
                 for request_id, result in worker.wait_ready(0.05):
@@ -723,6 +730,13 @@ class MavlinkExecutor:
     # -- other threads ---------------------------------------------------------------------------------
 
     def _receive_loop(self) -> None:
+        # Below the planner, above the rest of the machine: it holds the lock and the GIL the
+        # control thread waits for, and preempted meanwhile by a busy process it held the
+        # control thread with it (a 59 ms setpoint gap under the soak's CPU load, 29 ms of it
+        # the machine's own stall).
+        rates = self.config.rates
+        priority = raise_calling_thread(rates.control_priority, max(1, rates.fifo_priority - 2), rates.control_nice)
+        self.recorder.write(LINK, self.clock.now_s(), {"event": "receive_priority", "priority": priority})
         while not self._stop.is_set():
             try:
                 received = self.link.receive(0.05)

@@ -17,8 +17,9 @@ a flight and put back afterwards.
 * Scheduling priority (``control_thread_priority``): the control thread above everything else
   on the machine where permitted (SCHED_FIFO, else a lower nice value), so that a model or
   another job sharing the cores delays the setpoints as little as the kernel allows; the
-  planner thread just below it (``raise_calling_thread``: a thread preempted while it holds the
-  GIL holds the control thread up with it); the proposal source's process can be lowered too (``lower_this_process``, ``[rates] source_nice``). Linux only; elsewhere, or where the
+  planner, the receive thread and the flight record's writer just below it, in that order
+  (``raise_calling_thread``, ``raise_thread``: a thread preempted while it holds the GIL, or a
+  lock, holds the control thread up with it); the proposal source's process can be lowered too (``lower_this_process``, ``[rates] source_nice``). Linux only; elsewhere, or where the
   process may not raise itself (not root, no CAP_SYS_NICE, no RLIMIT_RTPRIO), it is said and
   the thread runs as it was.
 """
@@ -107,6 +108,13 @@ def raise_calling_thread(policy: str = "auto", fifo_priority: int = 10, nice: in
     A thread that holds the GIL the control thread waits for must not be preempted by the rest
     of the machine meanwhile, so the planner runs just below the control thread, not at normal
     priority."""
+    return raise_thread(0, policy, fifo_priority, nice)
+
+
+def raise_thread(native_id: int, policy: str = "auto", fifo_priority: int = 10, nice: int = -10) -> str:
+    """As ``raise_calling_thread``, for the thread of this process whose ``threading``
+    ``native_id`` is given (0: the calling thread): one that another object started, such as a
+    recorder's writer, which holds the GIL while it serialises."""
     if policy not in CONTROL_PRIORITIES:
         raise ValueError(f"policy must be one of {CONTROL_PRIORITIES}, got {policy!r}")
     if policy == "off" or not hasattr(os, "sched_setscheduler"):
@@ -114,13 +122,13 @@ def raise_calling_thread(policy: str = "auto", fifo_priority: int = 10, nice: in
     got, refused = "", []
     if policy in ("auto", "fifo"):
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
+            os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(fifo_priority))
             got = f"SCHED_FIFO priority {fifo_priority}"
         except OSError as error:
             refused.append(f"SCHED_FIFO: {error.strerror or error}")
     if not got and policy in ("auto", "nice"):
         try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+            os.setpriority(os.PRIO_PROCESS, native_id or threading.get_native_id(), nice)
             got = f"nice {nice}"
         except OSError as error:
             refused.append(f"nice {nice}: {error.strerror or error}")

@@ -308,3 +308,17 @@ def test_a_square_leg_whose_model_like_proposals_crept_back_turns_no_more():
         results[name] = (len(flight.quality().reversals), held)
     assert results["not held"][0] >= 1 and not results["not held"][1], results  # the premise
     assert results["held"][0] == 0 and results["held"][1], results
+
+
+def test_a_stop_still_drifting_across_the_motion_is_moved_up_all_the_same():
+    """As the first stop case, but the new proposal's error still moves it east at 0.3 m/s over
+    its last second: at rest along the motion, so its stop is moved up north all the same, and
+    its east drift is kept."""
+    committed = reference_along(0.0, 10.0, braking_north(4.0))
+    start_north = committed.evaluate(1.0)[0]
+    lifted = lifted_along(1.0, lambda t: np.column_stack([
+        start_north + (3.6 - start_north) * np.clip((t - 1.0) / 4.0, 0, 1) * (2 - np.clip((t - 1.0) / 4.0, 0, 1)),
+        0.3 + 0.3 * np.clip(t - 5.0, 0, 1), np.full_like(t, -2.0)]))
+    kept = stop_not_pulled_back(lifted, committed, 2.0, 0.2, 1.5)
+    assert kept.moved_m == pytest.approx(4.0 - 3.6, abs=2e-3)
+    np.testing.assert_array_equal(kept.lifted.p_w_bk[:, 1], lifted.p_w_bk[:, 1])

@@ -181,6 +181,18 @@ def test_model_like_legs_and_landings_end_without_turning_back(mission, seed):
     assert quality.reversals == (), quality.reversals
 
 
+def test_a_model_like_orbit_entry_is_joined_far_enough_on_not_to_surge():
+    """Demo, model-like proposals, seed 5: the orbit's first proposal (a circle about a tree
+    0.5 m off where the pass saw it) covers nothing of the flown pass, and joined at sample 22
+    at most it surged to catch up: the integral of |j|^2 30.2 against the perfect flight's
+    13.3 (2.28x; the target is 2x). Offered the far joins too (28, 34), as a proposal that
+    disagrees is: 18.2, 1.37x."""
+    perfect, _, _ = fly("demo", Imperfections(), 5)
+    flight, summary, _ = fly("demo", Imperfections.model_like(), 5)
+    assert summary["mission_completed"] and summary["waiting_fraction"] == 0.0
+    assert flight.quality().jerk_energy <= 1.8 * perfect.quality().jerk_energy
+
+
 @pytest.mark.parametrize("seed", [2, 3])
 def test_a_turn_in_place_holds_where_the_vehicle_comes_to_rest_not_where_it_was(seed):
     """The square's corners with model-like proposals: the forward leg before a corner often ends

@@ -123,23 +123,24 @@ class Vehicle:
         """``sitl_harness.fly`` on this vehicle, ready in the air first (PX4: taken off from its
         shell; ArduCopter: the executor takes off). A PX4 SIH that breaks down (``SIH_BREAKDOWN``
         in its log, or a take-off from its own shell that never settles) is replaced by a fresh
-        one and the flight flown once more, said in the output: the simulator's failure is not the
-        executor's."""
+        one and the flight flown again, up to three times in all, said in the output: the
+        simulator's failure is not the executor's (a CI run on a virtual machine whose host took
+        44 s of its CPUs in 3 minutes saw two breakdowns in a row)."""
         if self.kind == "px4" and (broke := self.autopilot.breakdown_since(self._log_mark, SIH_BREAKDOWN)):
             self._replace(f"after the last flight ended: {broke}")
-        for attempt in (1, 2):
+        for attempt in (1, 2, 3):
             self._log_mark = len(self.autopilot.log_lines())
             try:
                 if self.kind == "px4":
                     self.px4_take_off_again()
             except AssertionError as error:
-                if attempt == 2:
+                if attempt == 3:
                     raise
                 broke = f"its take-off: {error}"
             else:
                 run = fly(self.url, self.config, *args, listener=self.listener, **kwargs)
                 broke = self.autopilot.breakdown_since(self._log_mark, SIH_BREAKDOWN) if self.kind == "px4" else None
-                if broke is None or attempt == 2:
+                if broke is None or attempt == 3:
                     return run
             self._replace(broke)
 
