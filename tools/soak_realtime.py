@@ -489,8 +489,9 @@ def report(executor, recorder, record_path: str, faults: list[Fault], samples: S
         "the flight ran its duration": exit_code == 1 and result["flown_s"] >= duration_s - 2.0,
         "every fault survived": bool(faults) and all(f.survived for f in faults),
         "a setpoint from a validated reference for 99.5 % of ticks": stats.setpoints_sent >= 0.995 * ticks,
+        # ... and every long gap kept: a full record may have let the earliest go unjudged.
         "no setpoint gap over two periods but in the machine's own stall": all(gap["explained"] for gap in skips)
-        and len(skips) < LONG_GAPS_KEPT,
+        and len(stats.long_setpoint_gaps) < LONG_GAPS_KEPT,
         f"longest setpoint gap < {COM_OF_LOSS_T_S / 2 * 1e3:.0f} ms": result["longest_setpoint_gap_ms"]
         < COM_OF_LOSS_T_S / 2 * 1e3,
         f"RSS growth <= {allowed_growth:.1f} MB": rss_growth <= allowed_growth,
