@@ -31,6 +31,7 @@ holds, 1 otherwise.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -43,6 +44,7 @@ import threading
 import time
 from array import array
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -58,8 +60,9 @@ from diffwam_exec.distribution import Distribution  # noqa: E402
 from diffwam_exec.flight_record import McapRecorder, read_record  # noqa: E402
 from diffwam_exec.mavlink_executor import LONG_GAPS_KEPT, MavlinkExecutor  # noqa: E402
 from diffwam_exec.mavlink_link import AutopilotLink  # noqa: E402
+from diffwam_exec.missions import proposal_source  # noqa: E402
 from diffwam_exec.recorder import FALLBACK, TELEMETRY  # noqa: E402
-from diffwam_exec.realtime import raise_calling_thread  # noqa: E402
+from diffwam_exec.realtime import raise_helper_thread  # noqa: E402
 
 FAULTS = ("link_cut", "source_kill", "garbage", "impostor", "cpu_load")
 FAULT_SPAN_S = {"link_cut": 20.0, "source_kill": 35.0, "garbage": 10.0, "impostor": 10.0, "cpu_load": 40.0}
@@ -81,9 +84,11 @@ def free_port() -> int:
 class FaultRelay:
     """Forwards datagrams between the vehicle (which sends to ``vehicle_port``) and the executor
     (listening on ``executor_address``); ``cut`` drops both directions. ``inject`` sends to the
-    executor from the address it knows as the autopilot's."""
+    executor from the address it knows as the autopilot's. Its threads run just below the
+    executor's control thread (``rates``: the executor's ``RatesConfig``)."""
 
-    def __init__(self, executor_port: int) -> None:
+    def __init__(self, executor_port: int, rates: RatesConfig) -> None:
+        self.rates = rates
         self.cut = threading.Event()
         self.dropped = 0
         self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -104,8 +109,8 @@ class FaultRelay:
     def _forward(self, up: bool) -> None:
         # The relay is the network: in the executor's process only for the test's sake, it must
         # not hold the GIL the control thread waits for while the CPU-load fault preempts it.
-        rates = RatesConfig()
-        raise_calling_thread(rates.control_priority, max(1, rates.fifo_priority - 2), rates.control_nice)
+        rates = self.rates
+        raise_helper_thread("relay", rates.control_priority, rates.fifo_priority, rates.control_nice)
         source = self.vehicle_side if up else self.executor_side
         while not self._stop.is_set():
             try:
@@ -279,44 +284,21 @@ def cpu_load(duration_s: float, stop: threading.Event) -> None:
             hog.wait()
 
 
-def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=print) -> dict:
-    """The soak; returns the report (also written to ``out_dir``)."""
-    os.makedirs(out_dir, exist_ok=True)
-    rng = np.random.default_rng(seed)
-    clock = MonotonicClock(1.0)
-    config = soak_config()
-    rates = config.rates
-    # Beside the flight from before it starts: the machine's own stalls, to tell them from ours.
-    probes = SchedulingProbes(rates.control_priority, rates.fifo_priority, rates.control_nice).__enter__()
-    steal_before_s = steal_s()
-    port = free_port()
-    relay = FaultRelay(port)
-    vehicle = subprocess.Popen(
-        [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"udpout:127.0.0.1:{relay.vehicle_port}",
-         "--autopilot", "px4", "--speedup", "1", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2",
-         "--start-airborne", "--start-armed", "--start-mode", "posctl"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    link = AutopilotLink(f"udpin:127.0.0.1:{port}", clock, repin_silence_s=config.link.telemetry_abort_s)
-    record_path = os.path.join(out_dir, "soak_realtime.mcap")
-    recorder = McapRecorder(record_path, {"tool": "soak_realtime", "duration_s": str(duration_s)})
-    from functools import partial
+def _end_process(process: subprocess.Popen) -> None:
+    process.terminate()
+    try:
+        process.wait(5.0)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
 
-    from diffwam_exec.missions import proposal_source
 
-    log = open(os.path.join(out_dir, "executor.log"), "w")
-    executor = MavlinkExecutor(link, config, clock, recorder, stages=endless_stages(duration_s),
-                               max_duration_s=duration_s, out=log, source_factory=partial(proposal_source, config))
-    ticks_per_second = max(1, round(config.rates.setpoint_hz))
-    executor.stats.tick_lateness_s = LatenessWindows(ticks_per_second)
-    stop = threading.Event()
-    faults: list[Fault] = []
-    samples = Samples()
-    impostor = Impostor(port)
-    code: list[int] = []
-    flight = threading.Thread(target=lambda: code.append(executor.run()), name="soak-flight", daemon=True)
-    t0, t0_clock = time.monotonic(), clock.now_s()
-    flight.start()
-
+def _fly_with_faults(executor, link, relay, impostor, flight: threading.Thread, stop: threading.Event,
+                     faults: list, samples, rng, t0: float, clock, duration_s: float, fault_every_s: float,
+                     say) -> None:
+    """While the flight runs: a resource sample every 5 s and a fault every ``fault_every_s``
+    (appended to ``faults``, each judged on what it must not break), until the flight ends or
+    ``duration_s`` plus 30 s have passed."""
     def elapsed() -> float:
         return time.monotonic() - t0
 
@@ -340,71 +322,107 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
     next_sample = 0.0
     next_fault = fault_every_s
     k = 0
-    try:
-        while flight.is_alive() and elapsed() < duration_s + 30.0:
-            now = elapsed()
-            if now >= next_sample:
-                samples.t_s.append(now)
-                samples.rss_mb.append(rss_mb())
-                fds = open_fds()
-                samples.fds.append(len(fds))
-                samples.fd_maps.append(fds)
-                next_sample += 5.0
-            kind = FAULTS[k % len(FAULTS)]
-            if now >= next_fault and now + FAULT_SPAN_S[kind] < duration_s and executor.core is not None:
-                k += 1
-                fault = Fault(kind, now)
-                faults.append(fault)
-                say(f"[{now:7.1f} s] fault: {kind}")
-                if kind == "link_cut":
-                    cut_s = float(rng.uniform(2.0, 5.0))
-                    relay.cut.set()
-                    time.sleep(cut_s)
-                    relay.cut.clear()
-                    fault.t_end_s, fault.detail = elapsed(), f"{cut_s:.1f} s"
-                    survive(fault, telemetry_fresh, 10.0, "telemetry back")
-                elif kind == "source_kill":
-                    worker = executor._worker
-                    before, accepted_before = worker.restarts, accepted()
-                    os.kill(worker._child.pid, signal.SIGKILL)
-                    fault.t_end_s, fault.detail = elapsed(), f"pid {worker._child.pid}"
-                    survive(fault, lambda: worker.restarts > before and accepted() > accepted_before, 30.0,
-                            "source restarted and a plan accepted")
-                elif kind == "garbage":
-                    dropped_before = sum(link.rejected.values())
-                    garbage_burst(relay, rng)
-                    fault.t_end_s = elapsed()
-                    survive(fault, telemetry_fresh, 5.0, "telemetry flowing")
-                    fault.detail = f"{sum(link.rejected.values()) - dropped_before} messages dropped by the link"
-                elif kind == "impostor":
-                    impostor.speak(5.0, stop)
-                    fault.t_end_s = elapsed()
-                    fault.detail = f"impostor received {impostor.received_bytes} bytes"
-                    fault.survived = impostor.received_bytes == 0
-                    fault.how = "it heard nothing" if fault.survived else "it was answered"
-                else:
-                    cpu_load(30.0, stop)
-                    fault.t_end_s, fault.detail = elapsed(), f"{os.cpu_count()} busy processes for 30 s"
-                    survive(fault, telemetry_fresh, 5.0, "telemetry flowing")
-                say(f"[{elapsed():7.1f} s]   {fault.detail}; survived: {fault.survived} ({fault.how})")
-                next_fault = elapsed() + fault_every_s
-            time.sleep(0.05)
-        flight.join(timeout=60.0)
-    finally:
-        stop.set()
-        executor.stop()
-        flight.join(timeout=10.0)
-        recorder.close()
-        link.close()
-        impostor.close()
-        relay.close()
-        vehicle.terminate()
-        try:
-            vehicle.wait(5.0)
-        except subprocess.TimeoutExpired:
-            vehicle.kill()
-        log.close()
-        probes.__exit__(None, None, None)
+    while flight.is_alive() and elapsed() < duration_s + 30.0:
+        now = elapsed()
+        if now >= next_sample:
+            samples.t_s.append(now)
+            samples.rss_mb.append(rss_mb())
+            fds = open_fds()
+            samples.fds.append(len(fds))
+            samples.fd_maps.append(fds)
+            next_sample += 5.0
+        kind = FAULTS[k % len(FAULTS)]
+        if now >= next_fault and now + FAULT_SPAN_S[kind] < duration_s and executor.core is not None:
+            k += 1
+            fault = Fault(kind, now)
+            faults.append(fault)
+            say(f"[{now:7.1f} s] fault: {kind}")
+            if kind == "link_cut":
+                cut_s = float(rng.uniform(2.0, 5.0))
+                relay.cut.set()
+                time.sleep(cut_s)
+                relay.cut.clear()
+                fault.t_end_s, fault.detail = elapsed(), f"{cut_s:.1f} s"
+                survive(fault, telemetry_fresh, 10.0, "telemetry back")
+            elif kind == "source_kill":
+                worker = executor._worker
+                before, accepted_before = worker.restarts, accepted()
+                os.kill(worker._child.pid, signal.SIGKILL)
+                fault.t_end_s, fault.detail = elapsed(), f"pid {worker._child.pid}"
+                survive(fault, lambda: worker.restarts > before and accepted() > accepted_before, 30.0,
+                        "source restarted and a plan accepted")
+            elif kind == "garbage":
+                dropped_before = sum(link.rejected.values())
+                garbage_burst(relay, rng)
+                fault.t_end_s = elapsed()
+                survive(fault, telemetry_fresh, 5.0, "telemetry flowing")
+                fault.detail = f"{sum(link.rejected.values()) - dropped_before} messages dropped by the link"
+            elif kind == "impostor":
+                impostor.speak(5.0, stop)
+                fault.t_end_s = elapsed()
+                fault.detail = f"impostor received {impostor.received_bytes} bytes"
+                fault.survived = impostor.received_bytes == 0
+                fault.how = "it heard nothing" if fault.survived else "it was answered"
+            else:
+                cpu_load(30.0, stop)
+                fault.t_end_s, fault.detail = elapsed(), f"{os.cpu_count()} busy processes for 30 s"
+                survive(fault, telemetry_fresh, 5.0, "telemetry flowing")
+            say(f"[{elapsed():7.1f} s]   {fault.detail}; survived: {fault.survived} ({fault.how})")
+            next_fault = elapsed() + fault_every_s
+        time.sleep(0.05)
+    flight.join(timeout=60.0)
+
+
+def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=print) -> dict:
+    """The soak; returns the report (also written to ``out_dir``)."""
+    os.makedirs(out_dir, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    clock = MonotonicClock(1.0)
+    config = soak_config()
+    rates = config.rates
+    # Every resource is closed on the way out, in the reverse order of its opening, also when a
+    # later one fails to open (no probe or vehicle process left behind).
+    with contextlib.ExitStack() as resources:
+        # Beside the flight from before it starts: the machine's own stalls, to tell them from ours.
+        probes = resources.enter_context(SchedulingProbes(rates.control_priority, rates.fifo_priority,
+                                                          rates.control_nice))
+        steal_before_s = steal_s()
+        port = free_port()
+        relay = FaultRelay(port, rates)
+        resources.callback(relay.close)
+        vehicle = subprocess.Popen(
+            [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"udpout:127.0.0.1:{relay.vehicle_port}",
+             "--autopilot", "px4", "--speedup", "1", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2",
+             "--start-airborne", "--start-armed", "--start-mode", "posctl"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        resources.callback(_end_process, vehicle)
+        link = resources.enter_context(contextlib.closing(
+            AutopilotLink(f"udpin:127.0.0.1:{port}", clock, repin_silence_s=config.link.telemetry_abort_s)))
+        record_path = os.path.join(out_dir, "soak_realtime.mcap")
+        recorder = resources.enter_context(contextlib.closing(
+            McapRecorder(record_path, {"tool": "soak_realtime", "duration_s": str(duration_s)})))
+        log = resources.enter_context(open(os.path.join(out_dir, "executor.log"), "w"))
+        executor = MavlinkExecutor(link, config, clock, recorder, stages=endless_stages(duration_s),
+                                   max_duration_s=duration_s, out=log, source_factory=partial(proposal_source, config))
+        ticks_per_second = max(1, round(config.rates.setpoint_hz))
+        executor.stats.tick_lateness_s = LatenessWindows(ticks_per_second)
+        stop = threading.Event()
+        faults: list[Fault] = []
+        samples = Samples()
+        impostor = resources.enter_context(contextlib.closing(Impostor(port)))
+        code: list[int] = []
+        flight = threading.Thread(target=lambda: code.append(executor.run()), name="soak-flight", daemon=True)
+
+        def end_flight() -> None:
+            stop.set()
+            executor.stop()
+            flight.join(timeout=10.0)
+
+        t0, t0_clock = time.monotonic(), clock.now_s()
+        flight.start()
+        resources.callback(end_flight)
+        _fly_with_faults(executor, link, relay, impostor, flight, stop, faults, samples, rng, t0, clock,
+                         duration_s, fault_every_s, say)
     machine = Machine(probes.result, steal_s() - steal_before_s, clock.epoch_s)
     return report(executor, recorder, record_path, faults, samples, duration_s, code[0] if code else None, out_dir,
                   t0_clock, machine)

@@ -94,7 +94,7 @@ class McapRecorder:
     @property
     def writer_native_id(self) -> int | None:
         """The writer thread's kernel id (``threading.Thread.native_id``): a real-time caller
-        raises it above a busy machine (``realtime.raise_thread``)."""
+        raises it above a busy machine (``realtime.raise_helper_thread``)."""
         return self._thread.native_id
 
     def write(self, channel: str, t_s: float, message: Mapping[str, object]) -> None:

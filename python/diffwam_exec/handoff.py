@@ -422,6 +422,13 @@ def _slowed_to_limits(lifted: LiftedProposal, config: HandoffConfig) -> _Slowed:
     return _Slowed(proposal, speed_factor, times_s, velocity_ratio)
 
 
+def _mean_horizontal_speed_m_s(lifted: LiftedProposal) -> float:
+    """The proposal's horizontal path length over its span (m/s)."""
+    p_bk = lifted.p_w_bk[:, 0:2]
+    return float(np.sum(np.linalg.norm(np.diff(p_bk, axis=0), axis=1))) / max(
+        float(lifted.times_s[-1] - lifted.times_s[0]), 1e-9)
+
+
 def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_id: int, lifted: LiftedProposal,
                  t_handoff_s: float, estimate: StateEstimate, model: TrackingModel,
                  config: HandoffConfig = HandoffConfig(), earlier_plans: Sequence[Reference] = (),
@@ -534,11 +541,9 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     # surged to 1.7 m/s at the orbit's entry (two of ten model-like demo flights over 2x the
     # perfect flight's integral of |j|^2). Not from rest, nor into a hold (a turn in place): a
     # far join only starts late there, or bends the hold (0.22 m back at a square's corner).
-    p_bk = lifted.p_w_bk[:, 0:2]
-    mean_speed = float(np.sum(np.linalg.norm(np.diff(p_bk, axis=0), axis=1))) / max(
-        float(lifted.times_s[-1] - lifted.times_s[0]), 1e-9)
     first_unaligned = (ours and disagreement is None and covered == 0
-                       and min(motion.speed_m_s, mean_speed) >= config.reversal_speed_m_s)
+                       and motion.speed_m_s >= config.reversal_speed_m_s
+                       and _mean_horizontal_speed_m_s(lifted) >= config.reversal_speed_m_s)
     disagrees = first_unaligned or (disagreement is not None and disagreement > config.disagreement_threshold_m)
     offsets = config.connection_offsets + (config.disagreement_connection_offsets if disagrees else ())
     candidates = sorted({base + offset for base in {covered, ahead} for offset in offsets

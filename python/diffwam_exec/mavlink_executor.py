@@ -16,7 +16,7 @@ Threads, each with one job:
 * planner (``_plan_loop``): plans each result's handoff (``MissionExecutor.begin_result``, the
   job's ``run()`` outside the lock, ``finish_result``). Planning takes 5-20 ms of CPU, more on a
   loaded machine: on the control thread it made ticks late and, past two periods, skipped them.
-  It runs just below the control thread's priority (``realtime.raise_calling_thread``), so that
+  It runs just below the control thread's priority (``realtime.raise_helper_thread``), so that
   no other job on the machine preempts it while it holds the GIL the control thread waits for;
 * proposal source (``source_process``: its own process by default, else ``SourceWorker``
   threads): runs the source's blocking ``request`` off the control thread and delivers each
@@ -64,7 +64,7 @@ from diffwam_exec.mavlink_link import (
 )
 from diffwam_exec.mission import MissionManager, RuleBasedRewriter
 from diffwam_exec.missions import describe, describe_crossing, mission_stages, proposal_source
-from diffwam_exec.realtime import (control_thread_priority, raise_calling_thread, raise_thread, realtime_interpreter,
+from diffwam_exec.realtime import (control_thread_priority, raise_helper_thread, realtime_interpreter,
                                    unraised)
 from diffwam_exec.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
 from diffwam_exec.report import summary_table
@@ -322,6 +322,11 @@ class MavlinkExecutor:
                           + (f"; proposal source process nice +{source_nice}" if source_nice else ""))
                 self.recorder.write(LINK, t0_s, {"event": "control_priority", "priority": priority,
                                                  "source_nice": source_nice})
+                writer = getattr(self.recorder, "writer_native_id", None)
+                if writer is not None:  # the record's writer holds the GIL while it serialises a batch
+                    got = raise_helper_thread("recorder", rates.control_priority, rates.fifo_priority,
+                                              rates.control_nice, native_id=writer)
+                    self.recorder.write(LINK, t0_s, {"event": "recorder_priority", "priority": got})
                 return self._control_loop(t0_s, worker)
         finally:
             worker.stop()
@@ -479,13 +484,9 @@ class MavlinkExecutor:
     def _plan_loop(self, worker: SourceWorker | ProcessSourceWorker) -> None:
         """The planner thread: each result as it becomes ready, until the flight ends."""
         rates = self.config.rates
-        self.planner_priority = raise_calling_thread(rates.control_priority, max(1, rates.fifo_priority - 1),
-                                                     rates.control_nice)
+        self.planner_priority = raise_helper_thread("planner", rates.control_priority, rates.fifo_priority,
+                                                    rates.control_nice)
         self.recorder.write(LINK, self.clock.now_s(), {"event": "planner_priority", "priority": self.planner_priority})
-        writer = getattr(self.recorder, "writer_native_id", None)
-        if writer is not None:  # the record's writer holds the GIL while it serialises a batch
-            got = raise_thread(writer, rates.control_priority, max(1, rates.fifo_priority - 3), rates.control_nice)
-            self.recorder.write(LINK, self.clock.now_s(), {"event": "recorder_priority", "priority": got})
         try:
             while not (self._planner_stop.is_set() or self._stop.is_set()):
                 for request_id, result in worker.wait_ready(0.05):
@@ -735,7 +736,7 @@ class MavlinkExecutor:
         # control thread with it (a 59 ms setpoint gap under the soak's CPU load, 29 ms of it
         # the machine's own stall).
         rates = self.config.rates
-        priority = raise_calling_thread(rates.control_priority, max(1, rates.fifo_priority - 2), rates.control_nice)
+        priority = raise_helper_thread("receive", rates.control_priority, rates.fifo_priority, rates.control_nice)
         self.recorder.write(LINK, self.clock.now_s(), {"event": "receive_priority", "priority": priority})
         while not self._stop.is_set():
             try:

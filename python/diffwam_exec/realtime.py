@@ -135,6 +135,23 @@ def raise_thread(native_id: int, policy: str = "auto", fifo_priority: int = 10, 
     return got or f"normal (not permitted: {'; '.join(refused)})"
 
 
+LEVELS_BELOW_CONTROL = {"planner": 1, "receive": 2, "relay": 2, "recorder": 3}
+"""How many SCHED_FIFO levels below the control thread each helper thread runs. Each holds the
+GIL (the receive thread also the lock) that the control thread waits for, so a busy process
+must not preempt it meanwhile; the planner nearest, as its work is the next plan; the record's
+writer lowest, as its queue absorbs a late batch."""
+
+
+def raise_helper_thread(role: str, policy: str = "auto", fifo_priority: int = 10, nice: int = -10,
+                        native_id: int = 0) -> str:
+    """The helper thread ``role`` (a key of ``LEVELS_BELOW_CONTROL``) raised just below a control
+    thread at ``fifo_priority`` (never below SCHED_FIFO 1), or at ``nice`` where SCHED_FIFO is
+    refused, as ``raise_thread``; ``native_id`` 0 is the calling thread. Returns what it got."""
+    if role not in LEVELS_BELOW_CONTROL:
+        raise ValueError(f"role must be one of {sorted(LEVELS_BELOW_CONTROL)}, got {role!r}")
+    return raise_thread(native_id, policy, max(1, fifo_priority - LEVELS_BELOW_CONTROL[role]), nice)
+
+
 _unraised: tuple | None = None  # (policy, param, nice) of the raised thread before it was raised
 
 

@@ -17,7 +17,8 @@ from diffwam_exec.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, LinkConfig
 from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT, MavlinkExecutor
 from diffwam_exec.mavlink_link import NoHeartbeatError
-from diffwam_exec.realtime import GIL_SWITCH_INTERVAL_S, control_thread_priority, lower_this_process, realtime_interpreter
+from diffwam_exec.realtime import (GIL_SWITCH_INTERVAL_S, control_thread_priority, lower_this_process, raise_helper_thread,
+                                   realtime_interpreter)
 
 
 class Node:
@@ -243,3 +244,47 @@ def test_a_thread_raised_for_good_stays_raised_and_leaves_the_control_threads_bo
     assert raise_calling_thread("off") == "normal (off)"
     with pytest.raises(ValueError, match="policy"):
         raise_calling_thread("realtime")
+
+
+@pytest.mark.parametrize("role, control, expected", [("planner", 10, 9), ("receive", 10, 8), ("relay", 10, 8),
+                                                     ("recorder", 10, 7), ("recorder", 2, 1)])
+def test_a_helper_thread_runs_its_roles_levels_below_the_control_thread_never_below_1(role, control, expected):
+    seen = {}
+
+    def helper() -> None:
+        seen["got"] = raise_helper_thread(role, "fifo", control, -5)
+        seen["scheduling"] = _thread_scheduling()
+
+    thread = threading.Thread(target=helper)  # its own thread: raised for good, it ends here
+    thread.start()
+    thread.join()
+    if _permitted(os.SCHED_FIFO, expected):
+        assert seen["got"] == f"SCHED_FIFO priority {expected}" and seen["scheduling"][:2] == (os.SCHED_FIFO, expected)
+    else:
+        assert seen["got"].startswith("normal (not permitted: SCHED_FIFO")
+
+
+def test_a_helper_thread_raised_by_its_native_id_from_another_thread():
+    started, release, seen = threading.Event(), threading.Event(), {}
+
+    def writer() -> None:
+        started.set()
+        release.wait(5.0)
+        seen["scheduling"] = _thread_scheduling()
+
+    thread = threading.Thread(target=writer)
+    thread.start()
+    started.wait(5.0)
+    caller_before = _thread_scheduling()
+    got = raise_helper_thread("recorder", "fifo", 12, -5, native_id=thread.native_id)
+    caller_after = _thread_scheduling()
+    release.set()
+    thread.join()
+    if _permitted(os.SCHED_FIFO, 9):
+        assert got == "SCHED_FIFO priority 9" and seen["scheduling"][:2] == (os.SCHED_FIFO, 9)
+    assert caller_after == caller_before  # the named thread raised, not the caller
+
+
+def test_an_unknown_helper_role_is_refused():
+    with pytest.raises(ValueError, match="role must be one of"):
+        raise_helper_thread("logger")
