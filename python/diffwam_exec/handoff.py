@@ -85,9 +85,11 @@ class HandoffConfig:
     connection_offsets: tuple[int, ...] = (1, 4, 9, 15, 22)  # connection samples tried after the covered prefix
     duration_factors: tuple[float, ...] = (1.3,)  # times ruckig's lower bound, besides the nominal
     delay_offsets_s: tuple[float, ...] = (0.4, 0.8, 1.2)  # ours: also this much longer than the nominal (the proposal delayed)
+    launch_delay_offsets_s: tuple[float, ...] = (1.8, 2.4)  # ours, from rest into a moving proposal: these delays too
     min_duration_s: float = 0.2
     qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
     timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing
+    timing_speed_m_s: float = 1.0            # ours: ... times (speed at t_h / this)^2 below it, for a moving proposal (0: off)
     acceleration_jump_weight: float = 20.0   # cost per (m/s^2)^2 of a p+v-only join's acceleration jump
     tracking_tolerance_m: float = 1.0        # |p~_h - p^-(t_h)| allowed beyond 3 sigma
     tracking_tolerance_m_s: float = 1.0
@@ -422,6 +424,30 @@ def _slowed_to_limits(lifted: LiftedProposal, config: HandoffConfig) -> _Slowed:
     return _Slowed(proposal, speed_factor, times_s, velocity_ratio)
 
 
+def _timing_terms(motion: MotionAtHandoff, lifted: LiftedProposal, config: HandoffConfig) -> tuple[float, tuple[float, ...]]:
+    """Ours: the cost per s^2 of moving a moving proposal's timing, and the delays offered.
+
+    A timing shift is worth what it puts between the vehicle's schedule and the proposal's: at
+    speed v, v * shift metres along the path. So below ``timing_speed_m_s`` the cost scales with
+    (v / timing_speed_m_s)^2, and a vehicle that is slow at t_h (just launched, or braking) need
+    not surge to keep a timing it could not fly: in the square's perfect flight it did, 0 -> 1.4
+    -> 0.7 m/s on every leg, most of the flight's integral of |j|^2. From rest (below the
+    reversal speed) the launch delays are offered too: the proposal's timing then counts from a
+    capture the vehicle waited through, not from anything the task asks. A proposal that does
+    not move horizontally (a turn in place) keeps the plain cost and delays: slowing it would
+    only cost time, not jerk."""
+    if _mean_horizontal_speed_m_s(lifted) < config.reversal_speed_m_s:
+        return config.timing_weight, config.delay_offsets_s
+    weight = config.timing_weight
+    if config.timing_speed_m_s > 0.0:
+        speed = float(np.linalg.norm(motion.state[3:6]))
+        weight *= min(1.0, (speed / config.timing_speed_m_s) ** 2)
+    delays = config.delay_offsets_s
+    if motion.speed_m_s < config.reversal_speed_m_s:
+        delays = delays + config.launch_delay_offsets_s
+    return weight, delays
+
+
 def _mean_horizontal_speed_m_s(lifted: LiftedProposal) -> float:
     """The proposal's horizontal path length over its span (m/s)."""
     p_bk = lifted.p_w_bk[:, 0:2]
@@ -557,6 +583,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     settings = core.transition_settings(inside * limits.velocity, inside * limits.acceleration, inside * limits.jerk,
                                         config.tracking_weight, config.bound_samples, config.continuous_acceleration)
     start = MotionState.from_reference(committed, t_h)
+    timing_weight, delays = _timing_terms(motion, lifted, config) if ours else (config.timing_weight, ())
     best = None
     tried = 0
     last_failure = ""
@@ -576,7 +603,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
         nominal = t_connection - t_h
         durations = sorted({max(config.min_duration_s, t_min, d) for d in
                             [nominal, *(factor * t_min for factor in config.duration_factors if factor * t_min > nominal),
-                             *(nominal + delay for delay in (config.delay_offsets_s if ours else ()))]})
+                             *(nominal + delay for delay in delays)]})
         for duration in durations:
             shift = t_h + duration - t_connection
             shifted = proposal.shifted(shift)
@@ -588,7 +615,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
                 continue
             # p+v-only joins rank after every fully continuous candidate (DESIGN.md: acceleration
             # continuity where feasible), sharp turns after every candidate without one; then cost.
-            cost = (0 if info["acceleration_continuous"] else 1, info["objective"] + config.timing_weight * shift**2)
+            cost = (0 if info["acceleration_continuous"] else 1, info["objective"] + timing_weight * shift**2)
             if not info["acceleration_continuous"]:
                 jumps = [np.linalg.norm(motion.state[6:9] - transition.evaluate(t_h)[6:9]),
                          np.linalg.norm(transition.evaluate(t_h + duration)[6:9] - shifted.evaluate(t_h + duration)[6:9])]

@@ -16,10 +16,12 @@ from diffwam_exec.flight_quality import (
     polyline_deviation_m,
     reversal_episodes,
 )
+from diffwam_exec.handoff import HandoffConfig
 from diffwam_exec.mission import ScriptedStageSource
 from diffwam_exec.mission_flight import MissionFlight
 from diffwam_exec.missions import BUILT_IN_MISSIONS
 from diffwam_exec.recorder import PLAN, REQUEST, MemoryRecorder
+from diffwam_exec.scheduler import SchedulerConfig
 from diffwam_exec.sources import Imperfections, ScriptedSource
 
 T = np.arange(0.0, 10.0, 0.02)
@@ -95,11 +97,12 @@ def test_flight_quality_row_counts_the_episodes():
 START = np.array([0.0, 0.0, -2.0])
 
 
-def fly(mission: str, imperfections: Imperfections, seed: int):
+def fly(mission: str, imperfections: Imperfections, seed: int, handoff: HandoffConfig | None = None):
     stages = BUILT_IN_MISSIONS[mission](START, 0.0, 0.0)
     recorder = MemoryRecorder()
+    config = SchedulerConfig(tick_period_s=0.02, handoff=handoff or HandoffConfig())
     flight = MissionFlight(stages, ScriptedStageSource(ScriptedSource(seed, None, imperfections)), start_ned=START,
-                           tick_s=0.02, recorder=recorder, mission_id=f"{mission}-{seed}")
+                           tick_s=0.02, recorder=recorder, mission_id=f"{mission}-{seed}", config=config)
     summary = flight.run(150.0)
     return flight, summary, recorder
 
@@ -109,10 +112,12 @@ def fly(mission: str, imperfections: Imperfections, seed: int):
     # its own capture distance) and before a landing never climbed: demo 55.6 m^2/s^5 and 41.1 s,
     # pass-and-land 15.7 and 24.4 s; then 35.1 and 41.1 s, 13.6 and 22.5 s, the square 47.2 and
     # 62.1 s. Since transitions may delay the proposal (delay_offsets_s): demo 13.4 and 43.1 s,
-    # pass-and-land 7.9 and 22.2 s, the square 23.0 and 60.3 s.
-    ("demo", 16.0, 44.5),
-    ("pass-and-land", 9.5, 23.5),
-    ("square", 27.0, 62.0),
+    # pass-and-land 7.9 and 22.2 s, the square 23.0 and 60.3 s. Since a slow vehicle's timing
+    # costs less and a launch may wait longer (timing_speed_m_s, launch_delay_offsets_s): 7.2 and
+    # 46.5 s, 4.3 and 24.0 s, 12.5 and 64.8 s (smoother, and slower by the launches).
+    ("demo", 9.0, 48.0),
+    ("pass-and-land", 5.5, 25.0),
+    ("square", 15.0, 66.5),
 ])
 def test_perfect_proposals_fly_every_mission_without_a_reversal_or_a_near_stop(mission, jerk_energy, duration_s):
     # Before: the demo's orbit started by turning back (a knot: 2 reversals, 1 near-stop).
@@ -186,11 +191,19 @@ def test_a_model_like_orbit_entry_is_joined_far_enough_on_not_to_surge():
     0.5 m off where the pass saw it) covers nothing of the flown pass, and joined at sample 22
     at most it surged to catch up: the integral of |j|^2 30.2 against the perfect flight's
     13.3 (2.28x; the target is 2x). Offered the far joins too (28, 34), as a proposal that
-    disagrees is: 18.2, 1.37x."""
+    disagrees is: 18.2, 1.37x. That was with the timing cost of then (constant, delays of at
+    most 1.2 s), and is checked so. With today's, the slow entry's timing costs less and the
+    far joins hardly matter (15.3 with, 15.5 without): 1.98x today's smoother perfect flight
+    (7.7)."""
+    then = HandoffConfig(timing_speed_m_s=0.0, launch_delay_offsets_s=())
+    perfect, _, _ = fly("demo", Imperfections(), 5, then)
+    flight, summary, _ = fly("demo", Imperfections.model_like(), 5, then)
+    assert summary["mission_completed"] and summary["waiting_fraction"] == 0.0
+    assert flight.quality().jerk_energy <= 1.8 * perfect.quality().jerk_energy
     perfect, _, _ = fly("demo", Imperfections(), 5)
     flight, summary, _ = fly("demo", Imperfections.model_like(), 5)
     assert summary["mission_completed"] and summary["waiting_fraction"] == 0.0
-    assert flight.quality().jerk_energy <= 1.8 * perfect.quality().jerk_energy
+    assert flight.quality().jerk_energy <= 2.0 * perfect.quality().jerk_energy
 
 
 @pytest.mark.parametrize("seed", [2, 3])

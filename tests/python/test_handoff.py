@@ -566,3 +566,70 @@ def test_a_vehicle_behind_the_proposals_timing_delays_the_proposal_instead_of_su
     assert shift == 0.0 and peak > 1.4  # the premise: it surges
     shift, peak_delayed, jerk_delayed = flown["delayed"]
     assert shift > 0.3 and peak_delayed < peak - 0.2 and jerk_delayed < 0.4 * jerk, flown
+
+
+def hover_committed(t1: float = 10.0) -> Reference:
+    """At rest 10 m up at the origin over [0, t1] s."""
+    t = np.linspace(0.0, t1, 11)
+    return Reference.cubic_spline(t, np.column_stack([np.zeros_like(t), np.zeros_like(t), np.full_like(t, -10.0)]),
+                                  np.zeros_like(t))
+
+
+def in_place_proposal(yaw_rate: float = 0.3) -> np.ndarray:
+    """A camera turning right on the spot at ``yaw_rate`` (camera frame)."""
+    poses = arc_proposal(1.0, yaw_rate)
+    poses[:, :3, 3] = 0.0
+    return poses
+
+
+def launch_from_rest(config: HandoffConfig, proposal_poses: np.ndarray | None = None):
+    """The vehicle hovers; the proposal, captured at 2.0 s, flies forward at 1 m/s from its first
+    pose (as the scripted source's legs do); the handoff is at 3.2 s."""
+    committed = hover_committed()
+    T_w_b = np.eye(4)
+    T_w_b[:3, 3] = committed.evaluate(2.0)[:3]
+    poses = arc_proposal(1.0, 1e-3) if proposal_poses is None else proposal_poses
+    lifted = lift_proposal(Proposal(poses), CameraExtrinsic(), Pose(T_w_b), 2.0)
+    t_h = 3.2
+    estimate = StateEstimate(t_h - 0.05, committed.evaluate(t_h - 0.05)[:9], np.eye(9) * 1e-4)
+    plan = plan_handoff(committed, 1, 1, lifted, t_h, estimate, TrackingModel.second_order(), config)
+    assert plan.accepted, plan.detail
+    assert max(max(v) for v in plan.residuals.values()) <= 1e-9  # continuity at t_h and the connection
+    t = np.arange(t_h, plan.reference.expiry_s, 0.01)
+    samples = plan.reference.evaluate_many(t)
+    return (plan.timing_shift_s, float(np.max(np.linalg.norm(samples[:, 3:5], axis=1))),
+            float(np.sum(samples[:, 9:12] ** 2) * 0.01))
+
+
+def test_a_launch_from_rest_takes_its_time_instead_of_surging_to_the_proposals_timing():
+    """The square's legs: from a hover into a proposal that flies 1 m/s from its capture 1.2 s
+    ago. With its timing kept as dear as at cruise and delays of at most 1.2 s, the launch
+    overshoots to 1.51 m/s to catch up (the square's perfect flight: 0 -> 1.4 -> 0.7 m/s on every
+    leg). The default (the timing cost scaled by the vehicle's speed, the launch delays) delays
+    the proposal by 2.4 s and reaches the proposal's 1.00 m/s, with a ninth of the integral of
+    |j|^2 (0.72 against 8.0 m^2/s^5)."""
+    old = HandoffConfig(launch_delay_offsets_s=(), timing_speed_m_s=0.0)
+    shift, peak, jerk = launch_from_rest(old)
+    assert shift <= 1.2 + 1e-9 and peak > 1.4, (shift, peak, jerk)  # the premise: it surges
+    shift_now, peak_now, jerk_now = launch_from_rest(HandoffConfig())
+    assert shift_now >= 1.8 - 1e-9 and peak_now <= 1.05 and jerk_now < 0.25 * jerk, (shift_now, peak_now, jerk_now, jerk)
+
+
+def test_the_timing_cost_scales_with_the_speed_and_the_launch_delays_are_for_a_moving_proposal_from_rest():
+    from diffwam_exec.handoff import MotionAtHandoff, _timing_terms
+
+    config = HandoffConfig()
+    hover = MotionAtHandoff.of(hover_committed(), 3.2)
+    half = MotionAtHandoff.of(straight_committed(0.5), 3.2)
+    fast = MotionAtHandoff.of(straight_committed(1.5), 3.2)
+    T_w_b = np.eye(4)
+    moving = lift_proposal(Proposal(arc_proposal(1.0, 1e-3)), CameraExtrinsic(), Pose(T_w_b), 2.0)
+    turning = lift_proposal(Proposal(in_place_proposal()), CameraExtrinsic(), Pose(T_w_b), 2.0)
+    launch = config.delay_offsets_s + config.launch_delay_offsets_s
+    assert _timing_terms(hover, moving, config) == (0.0, launch)
+    assert _timing_terms(half, moving, config) == (pytest.approx(config.timing_weight * 0.25), config.delay_offsets_s)
+    assert _timing_terms(fast, moving, config) == (config.timing_weight, config.delay_offsets_s)
+    # A turn in place: slowing it costs time and saves no jerk.
+    assert _timing_terms(hover, turning, config) == (config.timing_weight, config.delay_offsets_s)
+    off = HandoffConfig(timing_speed_m_s=0.0)
+    assert _timing_terms(half, moving, off) == (off.timing_weight, off.delay_offsets_s)
