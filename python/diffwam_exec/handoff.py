@@ -89,6 +89,8 @@ class HandoffConfig:
     min_duration_s: float = 0.2
     qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
     timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing
+    stop_jerk_weight: float = 1.0            # ours: the retained proposal's integral of |j|^2 to a stop within...
+    stop_horizon_s: float = 3.0              # ... this long after t_h counts in the candidate's cost (weight 0: off)
     timing_speed_m_s: float = 1.0            # ours: ... times (speed at t_h / this)^2 below it, for a moving proposal (0: off)
     acceleration_jump_weight: float = 20.0   # cost per (m/s^2)^2 of a p+v-only join's acceleration jump
     tracking_tolerance_m: float = 1.0        # |p~_h - p^-(t_h)| allowed beyond 3 sigma
@@ -448,6 +450,24 @@ def _timing_terms(motion: MotionAtHandoff, lifted: LiftedProposal, config: Hando
     return weight, delays
 
 
+def _stop_jerk_energy(proposal: Reference, t_from: float, t_to: float, rest_speed_m_s: float) -> float:
+    """The integral of |j|^2 (m^2/s^5) of ``proposal`` over [t_from, t_to] when it is at rest
+    (slower than ``rest_speed_m_s``) by ``t_to`` or its expiry, else 0. Exact: Gauss-Legendre
+    on each polynomial piece (degree 7 at most, so |j|^2 is of degree 8 and 5 nodes suffice)."""
+    t_to = min(t_to, proposal.expiry_s)
+    if t_to <= t_from + 1e-3 or float(np.linalg.norm(proposal.evaluate(t_to)[3:6])) >= rest_speed_m_s:
+        return 0.0
+    knots, _ = proposal.polynomials()
+    edges = np.concatenate([[t_from], knots[(knots > t_from) & (knots < t_to)], [t_to]])
+    a, b = edges[:-1], edges[1:]
+    t = 0.5 * (a + b)[:, None] + 0.5 * (b - a)[:, None] * _GAUSS_NODES[None, :]
+    jerk = proposal.evaluate_many(t.ravel())[:, 9:12].reshape(len(a), len(_GAUSS_NODES), 3)
+    return float(np.sum(0.5 * (b - a) * (np.sum(jerk * jerk, axis=2) @ _GAUSS_WEIGHTS)))
+
+
+_GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(5)
+
+
 def _mean_horizontal_speed_m_s(lifted: LiftedProposal) -> float:
     """The proposal's horizontal path length over its span (m/s)."""
     p_bk = lifted.p_w_bk[:, 0:2]
@@ -615,7 +635,13 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
                 continue
             # p+v-only joins rank after every fully continuous candidate (DESIGN.md: acceleration
             # continuity where feasible), sharp turns after every candidate without one; then cost.
-            cost = (0 if info["acceleration_continuous"] else 1, info["objective"] + timing_weight * shift**2)
+            # Ours: a proposal that comes to rest soon also counts its own jerk up to its stop (a
+            # scripted brake ends in an acceleration step, which a short join then flew as it is:
+            # 1.9 m^2/s^5 at each of the square's corners, a longer one smooths it).
+            stop_cost = (config.stop_jerk_weight * _stop_jerk_energy(shifted, t_h + duration, t_h + config.stop_horizon_s,
+                                                                     config.reversal_speed_m_s)
+                         if ours and config.stop_jerk_weight > 0.0 else 0.0)
+            cost = (0 if info["acceleration_continuous"] else 1, info["objective"] + timing_weight * shift**2 + stop_cost)
             if not info["acceleration_continuous"]:
                 jumps = [np.linalg.norm(motion.state[6:9] - transition.evaluate(t_h)[6:9]),
                          np.linalg.norm(transition.evaluate(t_h + duration)[6:9] - shifted.evaluate(t_h + duration)[6:9])]

@@ -292,14 +292,14 @@ def test_a_square_leg_whose_model_like_proposals_crept_back_turns_no_more():
     """Square, model-like proposals, seed 8: two leg proposals ended the fourth leg by drifting
     0.3-0.4 m back at 0.25-0.3 m/s, and the flight reversed at the corner (36.9 s). Held at
     their stops, the flight does not turn back. Flown with the timing cost of then (constant,
-    launch delays of at most 1.2 s), under which the case arose: with today's the flight has
+    launch delays of at most 1.2 s, no stop cost), under which the case arose: with today's the flight has
     other handoffs, and this one does not come up."""
     from diffwam_exec.handoff import HandoffConfig
     from diffwam_exec.recorder import PLAN
     from diffwam_exec.scheduler import SchedulerConfig
 
     results = {}
-    then = dict(timing_speed_m_s=0.0, launch_delay_offsets_s=())
+    then = dict(timing_speed_m_s=0.0, launch_delay_offsets_s=(), stop_jerk_weight=0.0)
     for name, handoff in (("held", HandoffConfig(**then)), ("not held", HandoffConfig(rest_retreat_m=0.0, **then))):
         stages = BUILT_IN_MISSIONS["square"](START, 0.0, 0.0)
         recorder = MemoryRecorder()

@@ -633,3 +633,60 @@ def test_the_timing_cost_scales_with_the_speed_and_the_launch_delays_are_for_a_m
     assert _timing_terms(hover, turning, config) == (config.timing_weight, config.delay_offsets_s)
     off = HandoffConfig(timing_speed_m_s=0.0)
     assert _timing_terms(half, moving, off) == (off.timing_weight, off.delay_offsets_s)
+
+
+def cruise_then_stop_proposal(speed: float = 1.0, cruise_m: float = 1.5, decel_m_s2: float = 0.5) -> np.ndarray:
+    """A camera flying forward at ``speed``, then braking at a constant ``decel_m_s2`` to rest
+    and staying there: the scripted source's leg end, an acceleration step where it stops."""
+    delta = np.linspace(0.0, 5.0, 39)
+    t_brake, t_stop = cruise_m / speed, cruise_m / speed + speed / decel_m_s2
+    tau = np.clip(delta - t_brake, 0.0, t_stop - t_brake)
+    z = speed * np.minimum(delta, t_brake) + speed * tau - 0.5 * decel_m_s2 * tau**2
+    poses = np.repeat(np.eye(4)[None], 39, axis=0)
+    poses[:, 2, 3] = z
+    return poses
+
+
+def test_a_join_just_before_a_proposals_stop_counts_the_stop_and_smooths_it():
+    """The vehicle flies north at 1 m/s; the proposal brakes to rest 1.5 m on, ending in an
+    acceleration step (-0.5 to 0 m/s^2, the scripted leg's end: 1.9 m^2/s^5 of jerk energy at
+    every corner of the square's perfect flight). Judged on the transition alone, a short join
+    won (sample 24, 1.96 s) and the plan flew the step as it is: 2.95 m^2/s^5, |j| up to 4.4
+    m/s^3. With the stop's own jerk in the candidate cost (``stop_jerk_weight``), the transition
+    reaches past it (sample 31, 2.88 s): 0.58 m^2/s^5, |j| up to 1.05 m/s^3."""
+    committed = straight_committed(1.0)
+    T_w_b = np.eye(4)
+    T_w_b[:3, 3] = committed.evaluate(2.0)[:3]
+    lifted = lift_proposal(Proposal(cruise_then_stop_proposal()), CameraExtrinsic(), Pose(T_w_b), 2.0)
+    t_h = 3.2
+    estimate = StateEstimate(t_h - 0.05, committed.evaluate(t_h - 0.05)[:9], np.eye(9) * 1e-4)
+    flown = {}
+    for name, weight in (("transition only", 0.0), ("stop counted", 1.0)):
+        plan = plan_handoff(committed, 1, 1, lifted, t_h, estimate, TrackingModel.second_order(),
+                            HandoffConfig(stop_jerk_weight=weight))
+        assert plan.accepted, plan.detail
+        assert max(max(v) for v in plan.residuals.values()) <= 1e-9
+        t = np.arange(t_h, plan.reference.expiry_s, 0.01)
+        samples = plan.reference.evaluate_many(t)
+        jerk = np.linalg.norm(samples[:, 9:12], axis=1)
+        flown[name] = (float(np.sum(jerk**2) * 0.01), float(np.max(jerk)), float(np.linalg.norm(samples[-1, 3:6])))
+    energy, peak, end_speed = flown["transition only"]
+    assert peak > 2.0, flown  # the premise: the step, flown as it is
+    energy_now, peak_now, end_speed_now = flown["stop counted"]
+    assert energy_now < 0.5 * energy and peak_now < 0.5 * peak and end_speed_now < 1e-6, flown
+
+
+def test_the_stop_cost_counts_only_a_proposal_at_rest_by_the_horizons_end():
+    from diffwam_exec.handoff import _stop_jerk_energy
+
+    T_w_b = np.eye(4)
+    stopping = reference_from_lifted_proposal(
+        lift_proposal(Proposal(cruise_then_stop_proposal()), CameraExtrinsic(), Pose(T_w_b), 0.0))
+    cruising = reference_from_lifted_proposal(
+        lift_proposal(Proposal(arc_proposal(1.0, 1e-3)), CameraExtrinsic(), Pose(T_w_b), 0.0))
+    t = np.arange(0.5, 4.5, 1e-4)
+    dense = np.sum(np.linalg.norm(stopping.evaluate_many(t)[:, 9:12], axis=1) ** 2) * 1e-4
+    assert _stop_jerk_energy(stopping, 0.5, 4.5, 0.2) == pytest.approx(dense, rel=1e-3)  # at rest from 3.5 s
+    assert _stop_jerk_energy(stopping, 0.5, 2.5, 0.2) == 0.0   # still braking at the horizon's end
+    assert _stop_jerk_energy(cruising, 0.5, 4.5, 0.2) == 0.0   # never at rest
+    assert _stop_jerk_energy(stopping, 4.5, 4.5, 0.2) == 0.0   # an empty window
