@@ -88,10 +88,10 @@ class HandoffConfig:
     launch_delay_offsets_s: tuple[float, ...] = (1.8, 2.4)  # ours, from rest into a moving proposal: these delays too
     min_duration_s: float = 0.2
     qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
-    timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing
+    timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing...
+    timing_speed_m_s: float = 1.0            # ours: ... times (speed at t_h / this)^2 below it, for a moving proposal (0: off)
     stop_jerk_weight: float = 1.0            # ours: the retained proposal's integral of |j|^2 to a stop within...
     stop_horizon_s: float = 3.0              # ... this long after t_h counts in the candidate's cost (weight 0: off)
-    timing_speed_m_s: float = 1.0            # ours: ... times (speed at t_h / this)^2 below it, for a moving proposal (0: off)
     acceleration_jump_weight: float = 20.0   # cost per (m/s^2)^2 of a p+v-only join's acceleration jump
     tracking_tolerance_m: float = 1.0        # |p~_h - p^-(t_h)| allowed beyond 3 sigma
     tracking_tolerance_m_s: float = 1.0
