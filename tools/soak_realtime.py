@@ -63,6 +63,7 @@ from diffwam_exec.mavlink_link import AutopilotLink  # noqa: E402
 from diffwam_exec.missions import proposal_source  # noqa: E402
 from diffwam_exec.recorder import FALLBACK, TELEMETRY  # noqa: E402
 from diffwam_exec.realtime import raise_helper_thread  # noqa: E402
+from diffwam_exec.sim_vehicle import stop_process  # noqa: E402
 
 FAULTS = ("link_cut", "source_kill", "garbage", "impostor", "cpu_load")
 FAULT_SPAN_S = {"link_cut": 20.0, "source_kill": 35.0, "garbage": 10.0, "impostor": 10.0, "cpu_load": 40.0}
@@ -284,15 +285,6 @@ def cpu_load(duration_s: float, stop: threading.Event) -> None:
             hog.wait()
 
 
-def _end_process(process: subprocess.Popen) -> None:
-    process.terminate()
-    try:
-        process.wait(5.0)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
-
-
 def _fly_with_faults(executor, link, relay, impostor, flight: threading.Thread, stop: threading.Event,
                      faults: list, samples, rng, t0: float, clock, duration_s: float, fault_every_s: float,
                      say) -> None:
@@ -395,7 +387,7 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
              "--autopilot", "px4", "--speedup", "1", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2",
              "--start-airborne", "--start-armed", "--start-mode", "posctl"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        resources.callback(_end_process, vehicle)
+        resources.callback(stop_process, vehicle)
         link = resources.enter_context(contextlib.closing(
             AutopilotLink(f"udpin:127.0.0.1:{port}", clock, repin_silence_s=config.link.telemetry_abort_s)))
         record_path = os.path.join(out_dir, "soak_realtime.mcap")

@@ -95,6 +95,7 @@ import os
 import select
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -1447,6 +1448,17 @@ class SimulatedVehicle:
 
 # ----------------------------------------------------------------------------------------------
 # The process
+
+
+def stop_process(process: subprocess.Popen, grace_s: float = 5.0) -> None:
+    """Ends a ``python -m diffwam_exec.sim_vehicle`` child: SIGTERM, which it answers by closing
+    its endpoint and exiting, then SIGKILL after ``grace_s`` seconds."""
+    process.terminate()
+    try:
+        process.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
 
 
 def _ned(text: str) -> tuple[float, float, float]:

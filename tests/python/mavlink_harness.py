@@ -18,6 +18,7 @@ from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, Rates
 from diffwam_exec.mavlink_executor import MavlinkExecutor
 from diffwam_exec.mavlink_link import AutopilotLink
 from diffwam_exec.recorder import MemoryRecorder
+from diffwam_exec.sim_vehicle import stop_process
 
 # 2x real time: a machine that stalls for a few hundred ms (the shared CI machines do) must not
 # look like a telemetry loss; the thresholds below are in clock seconds.
@@ -92,13 +93,7 @@ def start_vehicle(autopilot: str, url: str, clock: MonotonicClock, *extra: str, 
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
-def stop(process: subprocess.Popen) -> None:
-    process.terminate()
-    try:
-        process.wait(5.0)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
+stop = stop_process  # the tests' name for it
 
 
 def config(mission: str = "pass-and-land", **link) -> ExecutorConfig:
