@@ -29,9 +29,12 @@ from dataclasses import dataclass
 
 PERIOD_S = 0.001
 """The probe's sleep between wake-ups (s)."""
-STALL_MIN_S = 0.002
+STALL_MIN_S = 0.0005
 """A wake-up later than this after its sleep (s) is recorded as a stall (a normal one is about
-0.1 ms late)."""
+0.1 ms late). Not 2 ms, as at first: a host that takes a vCPU back in many short slices (105 s
+of steal in one 3-minute CI soak) delays the probe by 0.5-2 ms again and again, and the
+control thread's work by as much, and a 43.7 ms gap with 13.8 ms of stalls over 2 ms was
+judged the executor's."""
 MAX_STALLS = 200_000
 """Recorded per probe at most (about 3 MB of JSON); more are counted, not kept."""
 EXPLAIN_SLACK_S = 0.005

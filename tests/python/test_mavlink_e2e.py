@@ -292,8 +292,13 @@ def test_an_ekf_reset_of_the_local_frame_changes_nothing_the_vehicle_flies():
     s = np.array([m["s"][:6] for _, m in flight.recorder.on(ESTIMATE)])
     explained = 0.5 * (s[1:, 3:6] + s[:-1, 3:6]) * np.diff(t_s)[:, None]
     assert np.max(np.linalg.norm(np.diff(s[:, :3], axis=0) - explained, axis=1)) < 0.05  # 0.008 measured
-    setpoints = np.array([m["p_ned"] for _, m in flight.recorder.on(SETPOINT)])
-    assert np.max(np.linalg.norm(np.diff(setpoints, axis=0), axis=1)) < 0.1
+    # Nor in what it sends: each step between setpoints is what their velocity explains (a
+    # skipped tick on a stalled machine is a longer step, 0.11 m once, not a jump).
+    t_sp = np.array([t for t, _ in flight.recorder.on(SETPOINT)])
+    p_sp = np.array([m["p_ned"] for _, m in flight.recorder.on(SETPOINT)])
+    v_sp = np.array([m["v_ned"] for _, m in flight.recorder.on(SETPOINT)])
+    explained = 0.5 * (v_sp[1:] + v_sp[:-1]) * np.diff(t_sp)[:, None]
+    assert np.max(np.linalg.norm(np.diff(p_sp, axis=0) - explained, axis=1)) < 0.05
     # Tracking after the reset is as good as before: the offset reached the vehicle.
     from diffwam_exec.identification import tracking_from_record
 

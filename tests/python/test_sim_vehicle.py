@@ -512,11 +512,15 @@ def test_follows_a_moving_setpoint(sim, autopilot, with_acceleration):
     assert state.yaw == pytest.approx(yaw, abs=0.02)
     last_setpoint = log[-1][1]
     assert math.dist(state.position, last_setpoint.position) < 0.15 + slack_m
-    # Telemetry reports the same state, with small noise.
+    # Telemetry reports the same state, with small noise. The report was sent after the drain
+    # began (what was sent before, the drain read); the vehicle flew on from then until ``now``,
+    # by more on a machine that stalls us in between (0.15 m once, in a CI run with heavy steal).
+    t_drain = clock.now_s()
     gcs.drain()
     lpn = gcs.recv("LOCAL_POSITION_NED")
     now = vehicle.state()
-    assert math.dist((lpn.x, lpn.y, lpn.z), now.position) < 0.1 + 0.05 * speed
+    flown_m = math.hypot(speed, 0.3) * max(0.0, now.t_s - t_drain)
+    assert math.dist((lpn.x, lpn.y, lpn.z), now.position) < 0.1 + 0.05 * speed + flown_m
     quat = gcs.recv("ATTITUDE_QUATERNION")
     assert quat.q1 == pytest.approx(math.cos(yaw / 2), abs=1e-3) and quat.q4 == pytest.approx(math.sin(yaw / 2), abs=1e-3)
     assert quat.q2 == 0.0 and quat.q3 == 0.0  # level (tilt=False)
