@@ -130,7 +130,7 @@ PropagatedState propagate_state(const Reference& committed, const TrackingModel&
   if (!out.s.allFinite() || !out.P.allFinite()) {  // an unstable model over a long horizon overflows
     std::ostringstream message;
     message << "state propagation over " << horizon_s << " s overflowed (is the tracking model unstable?)";
-    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+    throw Error(DWM_E_OVERFLOW, message.str());
   }
   return out;
 }

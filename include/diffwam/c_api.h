@@ -231,7 +231,8 @@ DWM_API int dwm_tracking_model_second_order(const double* omega_rad_s, const dou
                                             dwm_tracking_model* out);
 /* s_out = committed(t_s + horizon) + expm(A horizon) (s - committed(t_s)), per axis, and
  * P_out = F P F^T + Q(horizon). s: 9 values (p, v, a in NED), P: 81 (row-major, symmetric).
- * t_s and t_s + horizon_s must lie in the committed reference; horizon_s >= 0. */
+ * t_s and t_s + horizon_s must lie in the committed reference; horizon_s >= 0. A model whose
+ * propagation leaves float64 over the horizon (an unstable one) is DWM_E_OVERFLOW. */
 DWM_API int dwm_propagate_state(const dwm_reference* committed, const dwm_tracking_model* model,
                                 double t_s, const double* s, const double* P, double horizon_s,
                                 double* s_out, double* P_out);

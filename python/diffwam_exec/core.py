@@ -4,7 +4,10 @@ Each C symbol's signature is declared once, below. Every wrapper converts its ar
 contiguous float64 (a no-op for arrays that already are), checks their shapes, passes raw data
 pointers (``numpy.ctypeslib.ndpointer`` costs about 0.8 us per array in numpy 2, see
 docs/BENCHMARKS.md) and turns a non-zero status into the typed exception of ``errors.py``
-carrying the core's message. Outputs are fresh arrays owned by the caller.
+carrying the core's message. Outputs are fresh arrays owned by the caller, with two exceptions
+for the hot paths, each documented where it applies: ``ProposalLifter.lift`` returns three views
+of one fresh block (the caller owns the block; the views share it), and
+``SetpointFrameEncoder.sample`` is the encoder's own buffer, overwritten by its next call.
 
 Poses are (4, 4) arrays ``T_a_b`` (row-major, x_a = R x_b + p); batches are (n, 4, 4).
 """
@@ -415,7 +418,10 @@ class ProposalLifter:
         return block
 
     def lift(self, T_w_b_capture, T_cn_ck) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(T_w_ck, T_w_bk, yaw_ned_rad)`` as ``lift_proposal_arrays`` returns them (views of one block)."""
+        """``(T_w_ck, T_w_bk, yaw_ned_rad)`` as ``lift_proposal_arrays`` returns them: views of one
+        block made fresh by this call (one allocation on the hot path), so they share memory with
+        each other and with nothing else: writing one never changes another call's result, but a
+        caller that writes into one and keeps the others should copy first."""
         block = self.lift_block(T_w_b_capture, T_cn_ck)
         n = block.shape[0] // 33
         return block[: 16 * n].reshape(n, 4, 4), block[16 * n : 32 * n].reshape(n, 4, 4), block[32 * n :]
@@ -509,15 +515,24 @@ class Reference:
 
     __slots__ = ("_handle", "start_s", "expiry_s", "__weakref__")
 
-    def __init__(self, handle: c_void_p) -> None:
-        """Takes ownership of a handle from the core; use the class methods to make one."""
-        self._handle = handle
+    def __init__(self, *_args, **_kwargs) -> None:
+        # A public constructor taking a handle let two References own one, which the second
+        # destructor then freed again. Only _adopt takes a handle, one the core just made.
+        raise TypeError("Reference is made by Reference.cubic_spline, Reference.from_polynomials or the "
+                        "methods that return a new one, not constructed directly")
+
+    @classmethod
+    def _adopt(cls, handle: c_void_p) -> Reference:
+        """Takes ownership of ``handle``, which the core has just created and nothing else holds."""
+        self = object.__new__(cls)
+        self._handle = handle  # owned from here: freed by __del__ even if the span query fails
         start, expiry = c_double(), c_double()
         status = _reference_span(handle, ctypes.byref(start), ctypes.byref(expiry))
         if status:
             _raise_for(status)
         self.start_s = start.value
         self.expiry_s = expiry.value
+        return self
 
     @classmethod
     def _made_by(cls, create, *args) -> Reference:
@@ -525,7 +540,17 @@ class Reference:
         status = create(*args, ctypes.byref(handle))
         if status:
             _raise_for(status)
-        return cls(handle)
+        return cls._adopt(handle)
+
+    def __copy__(self) -> Reference:
+        return self  # immutable: a copy may share it; a second owner of the handle may not exist
+
+    def __deepcopy__(self, memo) -> Reference:
+        return self
+
+    def __reduce__(self):
+        raise TypeError("a Reference holds a core handle and cannot be pickled; send reference.polynomials() "
+                        "and rebuild it with Reference.from_polynomials")
 
     @classmethod
     def cubic_spline(cls, t_s, p_ned, yaw_rad) -> Reference:
@@ -764,7 +789,7 @@ def plan_transition(committed: Reference, proposal: Reference, t_h: float, durat
         except CoreError as error:
             error.info = result
             raise
-    return Reference(handle), result
+    return Reference._adopt(handle), result
 
 
 MAVLINK_SETPOINT_FRAME_MAX = 65

@@ -114,6 +114,12 @@ TEST(StatePropagation, BadInputsAreErrors) {
   EXPECT_EQ(status([&] { TrackingModel::second_order({0.0, 1, 1}, {1, 1, 1}, {0.1, 0.1, 0.1}, {0, 0, 0}); }),
             DWM_E_INVALID_ARGUMENT);
   EXPECT_EQ(status([&] { default_model(-1.0); }), DWM_E_INVALID_ARGUMENT);
+  // Finite inputs whose result is beyond float64 (an unstable model, e^(100 x 8.9) per axis): an
+  // overflow, as c_api.h names it, not an argument outside its domain.
+  TrackingModel unstable{};
+  for (auto& A : unstable.error_dynamics) A = 100.0 * Eigen::Matrix3d::Identity();
+  unstable.jerk_noise_psd = {0.0, 0.0, 0.0};
+  EXPECT_EQ(status([&] { propagate_state(reference, unstable, 1.0, s, P, 8.9); }), DWM_E_OVERFLOW);
 }
 
 }  // namespace

@@ -118,3 +118,19 @@ def test_lifter_matches_the_per_call_lifting_and_numpy(T_w_b, T_b_c, T_cn_ck):
     block = lifter.lift_block(T_w_b, T_cn_ck)  # the documented layout
     np.testing.assert_array_equal(block[: 16 * 39].reshape(39, 4, 4), T_w_ck)
     np.testing.assert_array_equal(block[32 * 39 :], yaw)
+
+
+def test_the_lifters_views_share_one_fresh_block_per_call():
+    """As documented: one block per call, the three views in it, nothing shared between calls."""
+    lifter = core.ProposalLifter(np.eye(4))
+    T_cn_ck = np.tile(np.eye(4), (39, 1, 1))
+    T_cn_ck[:, 0, 3] = np.linspace(0.0, 5.0, 39)
+    first = lifter.lift(np.eye(4), T_cn_ck)
+    kept = [array.copy() for array in first]
+    assert first[0].base is first[1].base is first[2].base
+    second = lifter.lift(np.eye(4), T_cn_ck + 0.0)
+    assert not any(np.shares_memory(a, b) for a in first for b in second)
+    for array in second:
+        array[...] = 0.0  # writing this call's result leaves the earlier one alone
+    for array, copy in zip(first, kept):
+        np.testing.assert_array_equal(array, copy)

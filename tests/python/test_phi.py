@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from diffwam_exec.core import Reference
-from diffwam_exec.errors import InvalidArgumentError, OutOfRangeError
+from diffwam_exec.errors import InvalidArgumentError, OutOfRangeError, ResultOverflowError
 from diffwam_exec.trajectory import TrackingModel, phi
 
 
@@ -97,7 +97,7 @@ def test_bad_inputs():
 def test_an_unstable_model_that_overflows_is_an_error_not_nan():
     reference = committed_reference()
     unstable = TrackingModel(np.stack([100.0 * np.eye(3)] * 3), np.zeros(3))
-    with pytest.raises(InvalidArgumentError, match="overflowed"):
+    with pytest.raises(ResultOverflowError, match="overflowed"):
         phi(reference.evaluate(10.0)[:9] + 1.0, np.eye(9), 10.0, reference, unstable, 19.9)
 
 

@@ -262,3 +262,26 @@ def test_extrema_of_a_quintic_are_at_the_roots_of_its_derivatives():
     assert peaks[2, 0] == pytest.approx(132.0)
     assert peaks[1, 0] == pytest.approx(max(abs(a(x)) for x in (0.0, 2.0, (3 - 3**0.5) / 6, (3 + 3**0.5) / 6)))
     assert peaks[0, 0] == pytest.approx(v(2.0))
+
+
+def test_a_reference_has_one_owner_of_its_handle():
+    """Wrapping another reference's handle freed it twice: no public constructor takes a handle,
+    a copy is the same (immutable) object, and pickling, which would copy the handle, is refused."""
+    import copy
+    import gc
+    import pickle
+
+    reference = Reference.cubic_spline([0.0, 1.0, 2.0], np.zeros((3, 3)), np.zeros(3))
+    with pytest.raises(TypeError, match="not constructed directly"):
+        Reference(reference._handle)
+    gc.collect()  # the refused object owned nothing: the handle still works
+    assert reference.evaluate(1.0)[0] == 0.0
+    assert copy.copy(reference) is reference
+    assert copy.deepcopy({"plan": reference})["plan"] is reference
+    with pytest.raises(TypeError, match="cannot be pickled"):
+        pickle.dumps(reference)
+    # Every way of making one still gives a working, separately owned reference.
+    shifted = reference.shifted(1.0)
+    del reference
+    gc.collect()
+    assert shifted.start_s == 1.0 and shifted.evaluate(2.5)[0] == 0.0

@@ -65,6 +65,11 @@ def test_the_reference_frame_is_its_sample_framed():
     with pytest.raises(OutOfRangeError):
         encoder.reference_frame(reference, 15.5, 0, 0, 1, 1)
     np.testing.assert_array_equal(encoder.sample, before)  # a refusal leaves the last sample
+    # As documented, ``sample`` is the encoder's own buffer: the next call overwrites it in place.
+    held = encoder.sample
+    encoder.reference_frame(reference, 12.5, 0, 0, 1, 1)
+    assert held is encoder.sample
+    np.testing.assert_array_equal(held, reference.evaluate(12.5))
 
 
 @pytest.mark.parametrize("index, value, error", [
