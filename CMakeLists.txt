@@ -1,9 +1,10 @@
 cmake_minimum_required(VERSION 3.22)
 project(diffwam_core VERSION 0.1.0 LANGUAGES CXX)
 
-# The real-time core of diffwam-exec: SE(3) math, pose history, capture-time lifting.
-# Python reaches it only through include/diffwam/c_api.h (ctypes); C++ users may link
-# it with find_package(diffwam_core).
+# The real-time core of diffwam-exec: SE(3) math, the pose history, capture-time lifting,
+# piecewise-polynomial references, state propagation Phi, the dense QP and the handoff
+# transition, and the MAVLink setpoint frame. Python reaches it only through
+# include/diffwam/c_api.h (ctypes); C++ users may link it with find_package(diffwam_core).
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -45,12 +46,20 @@ add_library(diffwam_core SHARED
   cpp/dense_qp.cpp
   cpp/transition.cpp
   cpp/mavlink_setpoint.cpp
-  cpp/c_api.cpp
+  cpp/c_api/status.cpp
+  cpp/c_api/se3.cpp
+  cpp/c_api/pose_history.cpp
+  cpp/c_api/lifting.cpp
+  cpp/c_api/reference.cpp
+  cpp/c_api/state_propagation.cpp
+  cpp/c_api/transition.cpp
+  cpp/c_api/mavlink_setpoint.cpp
 )
 add_library(diffwam::diffwam_core ALIAS diffwam_core)
 target_include_directories(diffwam_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_include_directories(diffwam_core PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cpp)  # c_api/abi.hpp
 target_link_libraries(diffwam_core PUBLIC Eigen3::Eigen)
 target_compile_features(diffwam_core PUBLIC cxx_std_17)
 target_compile_definitions(diffwam_core PRIVATE DIFFWAM_VERSION="${PROJECT_VERSION}")

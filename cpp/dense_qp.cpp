@@ -18,7 +18,7 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 
 void check_problem(const QpProblem& p) {
   const Eigen::Index n = p.P.rows();
-  auto fail = [](const std::string& message) { throw Error(DWM_E_INVALID_SIZE, "QP: " + message); };
+  auto fail = [](const std::string& message) { throw Error(Status::kInvalidSize, "QP: " + message); };
   if (n < 1 || p.P.cols() != n || p.q.size() != n) fail("P must be n x n and q n long, n >= 1");
   if (p.A_eq.rows() != p.b_eq.size() || (p.A_eq.rows() > 0 && p.A_eq.cols() != n)) fail("A_eq must be m_eq x n");
   if (p.A_in.rows() != p.l_in.size() || p.A_in.rows() != p.u_in.size() ||
@@ -27,15 +27,15 @@ void check_problem(const QpProblem& p) {
   }
   auto finite = [](const auto& m) { return m.size() == 0 || m.allFinite(); };
   if (!finite(p.P) || !finite(p.q) || !finite(p.A_eq) || !finite(p.b_eq) || !finite(p.A_in)) {
-    throw Error(DWM_E_NON_FINITE, "QP: NaN or Inf in P, q, A_eq, b_eq or A_in");
+    throw Error(Status::kNonFinite, "QP: NaN or Inf in P, q, A_eq, b_eq or A_in");
   }
   for (Eigen::Index i = 0; i < p.l_in.size(); ++i) {
     if (std::isnan(p.l_in[i]) || std::isnan(p.u_in[i]) || p.l_in[i] == kInf || p.u_in[i] == -kInf) {
-      throw Error(DWM_E_NON_FINITE, "QP: bound row " + std::to_string(i) + " is NaN or an impossible infinity");
+      throw Error(Status::kNonFinite, "QP: bound row " + std::to_string(i) + " is NaN or an impossible infinity");
     }
   }
   if ((p.P - p.P.transpose()).cwiseAbs().maxCoeff() > 1e-9 * (1.0 + p.P.cwiseAbs().maxCoeff())) {
-    throw Error(DWM_E_INVALID_ARGUMENT, "QP: P is not symmetric");
+    throw Error(Status::kInvalidArgument, "QP: P is not symmetric");
   }
 }
 

@@ -15,17 +15,17 @@ void Lifter::lift(const double* T_w_b_capture, const double* T_cn_ck, std::size_
   if (n == 0 || n > kMaxProposalPoses) {
     std::ostringstream message;
     message << "proposal has " << n << " poses; expected 1 to " << kMaxProposalPoses;
-    throw Error(DWM_E_INVALID_SIZE, message.str());
+    throw Error(Status::kInvalidSize, message.str());
   }
   const SE3 W_T_B = pose_from_row_major(T_w_b_capture, "capture-time body pose W_T_B(t_n)");
-  check_poses(T_cn_ck, n, DWM_ROTATION_TOLERANCE, "proposal pose Cn_T_Ck");
+  check_poses(T_cn_ck, n, kRotationTolerance, "proposal pose Cn_T_Ck");
   const SE3 first = SE3::from_row_major(T_cn_ck);
   const double first_error = std::max((first.R - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff(),
                                       first.p.cwiseAbs().maxCoeff());
-  if (first_error > DWM_ROTATION_TOLERANCE) {
+  if (first_error > kRotationTolerance) {
     std::ostringstream message;
     message << "proposal pose k = 0 must be the identity (Cn_T_C0 = I); max error " << first_error;
-    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+    throw Error(Status::kInvalidArgument, message.str());
   }
 
   const SE3 W_T_Cn = W_T_B * B_T_C_;

@@ -22,9 +22,9 @@ void put_u32(std::uint8_t* out, std::uint32_t value) {
 }
 
 void put_float(std::uint8_t* out, double value, const char* name) {
-  if (!std::isfinite(value)) throw Error(DWM_E_NON_FINITE, std::string(name) + " is not finite");
+  if (!std::isfinite(value)) throw Error(Status::kNonFinite, std::string(name) + " is not finite");
   if (std::fabs(value) > FLT_MAX) {
-    throw Error(DWM_E_INVALID_ARGUMENT, std::string(name) + " = " + std::to_string(value) + " does not fit a float32");
+    throw Error(Status::kInvalidArgument, std::string(name) + " = " + std::to_string(value) + " does not fit a float32");
   }
   const float narrowed = static_cast<float>(value);  // round to nearest, as struct.pack('<f')
   std::uint32_t bits;

@@ -26,14 +26,14 @@ void check_knots(const double* t_s, std::size_t n, const char* what) {
     if (!std::isfinite(t_s[i])) {
       std::ostringstream message;
       message << what << ": time " << i << " is " << t_s[i];
-      throw Error(DWM_E_NON_FINITE, message.str());
+      throw Error(Status::kNonFinite, message.str());
     }
     if (i > 0 && !(t_s[i] > t_s[i - 1])) {
       std::ostringstream message;
       message.precision(17);
       message << what << ": times must be strictly increasing, but t[" << i << "] = " << t_s[i]
               << " s <= t[" << i - 1 << "] = " << t_s[i - 1] << " s";
-      throw Error(DWM_E_NOT_INCREASING, message.str());
+      throw Error(Status::kNotIncreasing, message.str());
     }
   }
 }
@@ -71,7 +71,7 @@ void solve_tridiagonal(std::vector<double> lower, std::vector<double> diagonal,
     }
   }
   for (std::size_t i = n; i-- > 0;) {
-    if (diagonal[i] == 0.0) throw Error(DWM_E_INVALID_ARGUMENT, "times too unevenly spaced for a spline (its system is singular)");
+    if (diagonal[i] == 0.0) throw Error(Status::kInvalidArgument, "times too unevenly spaced for a spline (its system is singular)");
     for (int k = 0; k < m; ++k) {
       double value = row(i)[k];
       if (i + 1 < n) value -= upper[i] * row(i + 1)[k];
@@ -199,26 +199,26 @@ double wrap_angle(double angle_rad) {
 Reference::Reference(std::vector<double> knots_s, std::vector<double> coefficients)
     : knots_s_(std::move(knots_s)), coefficients_(std::move(coefficients)) {
   if (knots_s_.size() < 2) {
-    throw Error(DWM_E_INVALID_SIZE, "a reference needs at least 2 knots (1 segment), got " +
+    throw Error(Status::kInvalidSize, "a reference needs at least 2 knots (1 segment), got " +
                                         std::to_string(knots_s_.size()));
   }
   const std::size_t expected = segment_count() * kReferenceAxes * kCoefficients;
   if (coefficients_.size() != expected) {
-    throw Error(DWM_E_INVALID_SIZE, "a reference of " + std::to_string(segment_count()) +
+    throw Error(Status::kInvalidSize, "a reference of " + std::to_string(segment_count()) +
                                         " segments needs " + std::to_string(expected) +
                                         " coefficients, got " + std::to_string(coefficients_.size()));
   }
   check_knots(knots_s_.data(), knots_s_.size(), "reference knots");
   for (std::size_t i = 0; i < coefficients_.size(); ++i) {
     if (!std::isfinite(coefficients_[i])) {
-      throw Error(DWM_E_NON_FINITE, "reference coefficient " + std::to_string(i) + " is not finite");
+      throw Error(Status::kNonFinite, "reference coefficient " + std::to_string(i) + " is not finite");
     }
   }
 }
 
 Reference Reference::cubic_spline(const double* t_s, const double* p_ned, const double* yaw_rad,
                                   std::size_t n) {
-  if (n < 2) throw Error(DWM_E_INVALID_SIZE, "a spline needs at least 2 samples, got " + std::to_string(n));
+  if (n < 2) throw Error(Status::kInvalidSize, "a spline needs at least 2 samples, got " + std::to_string(n));
   check_knots(t_s, n, "spline sample times");
   // Values per sample and axis; yaw unwrapped so that a turn through +-pi is a short turn.
   std::vector<double> y(n * kReferenceAxes);
@@ -229,7 +229,7 @@ Reference Reference::cubic_spline(const double* t_s, const double* p_ned, const 
   }
   for (std::size_t i = 0; i < y.size(); ++i) {
     if (!std::isfinite(y[i])) {
-      throw Error(DWM_E_NON_FINITE, "spline sample " + std::to_string(i / kReferenceAxes) +
+      throw Error(Status::kNonFinite, "spline sample " + std::to_string(i / kReferenceAxes) +
                                         " has a NaN or Inf position or yaw");
     }
   }
@@ -302,11 +302,11 @@ std::size_t Reference::segment_at(double t_s) const {
     std::ostringstream message;
     message.precision(17);
     if (std::isnan(t_s)) {
-      throw Error(DWM_E_NON_FINITE, "reference evaluated at NaN");
+      throw Error(Status::kNonFinite, "reference evaluated at NaN");
     }
     message << "time " << t_s << " s is outside the reference [" << start_s() << ", " << expiry_s()
             << "] s";
-    throw Error(DWM_E_OUT_OF_RANGE, message.str());
+    throw Error(Status::kOutOfRange, message.str());
   }
   const auto after = std::upper_bound(knots_s_.begin(), knots_s_.end(), t_s);
   const std::size_t segment = static_cast<std::size_t>(after - knots_s_.begin());
@@ -349,24 +349,24 @@ void Reference::evaluate_many(const double* t_s, std::size_t n, double* samples)
 }
 
 std::array<double, 4> Reference::axis_derivatives(double t_s, int axis) const {
-  if (axis < 0 || axis >= kReferenceAxes) throw Error(DWM_E_INVALID_ARGUMENT, "axis must be 0..3");
+  if (axis < 0 || axis >= kReferenceAxes) throw Error(Status::kInvalidArgument, "axis must be 0..3");
   const std::size_t segment = segment_at(t_s);
   return polynomial_derivatives(coefficients_.data() + coefficient_index(segment, axis, 0), t_s - knots_s_[segment]);
 }
 
 Reference Reference::shifted(double dt_s) const {
-  if (!std::isfinite(dt_s)) throw Error(DWM_E_NON_FINITE, "time shift is not finite");
+  if (!std::isfinite(dt_s)) throw Error(Status::kNonFinite, "time shift is not finite");
   std::vector<double> knots = knots_s_;
   for (double& knot : knots) knot += dt_s;
   return Reference(std::move(knots), coefficients_);
 }
 
 Reference Reference::sliced(double from_s, double to_s) const {
-  if (!std::isfinite(from_s) || !std::isfinite(to_s)) throw Error(DWM_E_NON_FINITE, "slice bounds are not finite");
+  if (!std::isfinite(from_s) || !std::isfinite(to_s)) throw Error(Status::kNonFinite, "slice bounds are not finite");
   if (!(from_s < to_s)) {
     std::ostringstream message;
     message << "slice [" << from_s << ", " << to_s << "] s is empty";
-    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+    throw Error(Status::kInvalidArgument, message.str());
   }
   const std::size_t first = segment_at(from_s);
   std::size_t last = segment_at(to_s);
@@ -390,7 +390,7 @@ Reference Reference::retimed(double speed_factor) const {
   if (!(std::isfinite(speed_factor) && speed_factor > 0.0)) {
     std::ostringstream message;
     message << "speed factor " << speed_factor << " must be finite and > 0";
-    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+    throw Error(Status::kInvalidArgument, message.str());
   }
   // p'(tau') = p(speed_factor * tau'): coefficient d scales by speed_factor^d.
   std::vector<double> knots(knots_s_.size());
@@ -415,7 +415,7 @@ Reference Reference::concatenate(const Reference& first, const Reference& second
     message.precision(17);
     message << "the second reference starts at " << second.start_s()
             << " s, not where the first expires (" << first.expiry_s() << " s)";
-    throw Error(DWM_E_DISCONTINUOUS, message.str());
+    throw Error(Status::kDiscontinuous, message.str());
   }
   std::array<double, kSampleSize> end{}, begin{};
   first.evaluate_in_segment(first.segment_count() - 1, first.expiry_s(), end.data());
@@ -446,7 +446,7 @@ Reference Reference::concatenate(const Reference& first, const Reference& second
       message << check.derivative << " jumps by " << check.jump << " " << check.unit
               << " at the join (t = " << first.expiry_s() << " s), more than the tolerance "
               << check.limit << " " << check.unit;
-      throw Error(DWM_E_DISCONTINUOUS, message.str());
+      throw Error(Status::kDiscontinuous, message.str());
     }
   }
 

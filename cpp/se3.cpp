@@ -20,7 +20,7 @@ void throw_first_non_finite(const double* values, int count, const char* what) {
     if (!std::isfinite(values[i])) {
       std::ostringstream message;
       message << "element " << i << " is " << values[i] << " (NaN or Inf)";
-      throw Error(DWM_E_NON_FINITE, describe(what, message.str()));
+      throw Error(Status::kNonFinite, describe(what, message.str()));
     }
   }
 }
@@ -36,7 +36,7 @@ void check_tolerance(double tolerance) {
   if (!(std::isfinite(tolerance) && tolerance > 0.0 && tolerance <= 0.1)) {
     std::ostringstream message;
     message << "rotation tolerance " << tolerance << " outside (0, 0.1]";
-    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+    throw Error(Status::kInvalidArgument, message.str());
   }
 }
 
@@ -71,10 +71,10 @@ void check_rotation_measures(const RotationMeasures& measures, double tolerance,
     std::ostringstream message;
     message << "rotation is not orthonormal: max|R^T R - I| = " << measures.orthonormality_error
             << " > tolerance " << tolerance;
-    throw Error(DWM_E_NOT_ROTATION, describe(what, message.str()));
+    throw Error(Status::kNotRotation, describe(what, message.str()));
   }
   if (measures.determinant < 0.0) {
-    throw Error(DWM_E_NOT_ROTATION, describe(what, "rotation is a reflection (det R = -1)"));
+    throw Error(Status::kNotRotation, describe(what, "rotation is a reflection (det R = -1)"));
   }
 }
 
@@ -92,8 +92,8 @@ namespace {
 bool pose_is_valid(const double* T, double tolerance) {
   bool ok = (std::abs(T[12]) <= tolerance) & (std::abs(T[13]) <= tolerance) &
             (std::abs(T[14]) <= tolerance) & (std::abs(T[15] - 1.0) <= tolerance) &
-            (std::abs(T[3]) <= DWM_MAX_TRANSLATION_M) & (std::abs(T[7]) <= DWM_MAX_TRANSLATION_M) &
-            (std::abs(T[11]) <= DWM_MAX_TRANSLATION_M);
+            (std::abs(T[3]) <= kMaxTranslationM) & (std::abs(T[7]) <= kMaxTranslationM) &
+            (std::abs(T[11]) <= kMaxTranslationM);
   const double* r0 = T;
   const double* r1 = T + 4;
   const double* r2 = T + 8;
@@ -115,18 +115,18 @@ void diagnose_pose(const double* T, double tolerance, const char* what) {
     std::ostringstream message;
     message << "bottom row of the 4x4 transform is not (0, 0, 0, 1): max error "
             << bottom_row_error;
-    throw Error(DWM_E_NOT_ROTATION, describe(what, message.str()));
+    throw Error(Status::kNotRotation, describe(what, message.str()));
   }
   check_rotation_measures(measure_rotation(T, 4), tolerance, what);
   const double largest_translation =
       std::max(std::max(std::abs(T[3]), std::abs(T[7])), std::abs(T[11]));
-  if (largest_translation > DWM_MAX_TRANSLATION_M) {
+  if (largest_translation > kMaxTranslationM) {
     std::ostringstream message;
     message << "translation component " << largest_translation << " m exceeds "
-            << DWM_MAX_TRANSLATION_M << " m";
-    throw Error(DWM_E_INVALID_ARGUMENT, describe(what, message.str()));
+            << kMaxTranslationM << " m";
+    throw Error(Status::kInvalidArgument, describe(what, message.str()));
   }
-  throw Error(DWM_E_INTERNAL, describe(what, "pose check disagrees with its diagnosis"));
+  throw Error(Status::kInternal, describe(what, "pose check disagrees with its diagnosis"));
 }
 
 }  // namespace
@@ -179,7 +179,7 @@ SE3 interpolate(const SE3& T0, const SE3& T1, double alpha) {
   if (!(alpha >= 0.0 && alpha <= 1.0)) {
     std::ostringstream message;
     message << "interpolation fraction " << alpha << " outside [0, 1]";
-    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+    throw Error(Status::kInvalidArgument, message.str());
   }
   if (alpha == 0.0) return T0;
   if (alpha == 1.0) return T1;

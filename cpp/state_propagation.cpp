@@ -23,7 +23,7 @@ State reference_state(const Reference& reference, double t_s) {
 void check_finite(const double* values, int count, const char* what) {
   for (int i = 0; i < count; ++i) {
     if (!std::isfinite(values[i])) {
-      throw Error(DWM_E_NON_FINITE, std::string(what) + ": element " + std::to_string(i) + " is not finite");
+      throw Error(Status::kNonFinite, std::string(what) + ": element " + std::to_string(i) + " is not finite");
     }
   }
 }
@@ -71,7 +71,7 @@ TrackingModel TrackingModel::second_order(const std::array<double, 3>& omega_rad
       std::ostringstream message;
       message << "tracking model axis " << axis << ": omega " << omega << " rad/s, zeta " << damping
               << " and acceleration lag " << lag << " s must all be finite and > 0";
-      throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+      throw Error(Status::kInvalidArgument, message.str());
     }
     model.error_dynamics[axis] << 0.0, 1.0, 0.0,
                                   0.0, 0.0, 1.0,
@@ -89,7 +89,7 @@ void TrackingModel::validate() const {
       std::ostringstream message;
       message << "tracking model axis " << axis << ": jerk noise PSD " << jerk_noise_psd[axis]
               << " must be finite and >= 0";
-      throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+      throw Error(Status::kInvalidArgument, message.str());
     }
   }
 }
@@ -101,13 +101,13 @@ PropagatedState propagate_state(const Reference& committed, const TrackingModel&
   check_finite(P.data(), kStateSize * kStateSize, "state covariance");
   const double asymmetry = (P - P.transpose()).cwiseAbs().maxCoeff();
   if (asymmetry > 1e-9 * std::max(1.0, P.cwiseAbs().maxCoeff())) {
-    throw Error(DWM_E_INVALID_ARGUMENT,
+    throw Error(Status::kInvalidArgument,
                 "state covariance is not symmetric (max |P - P^T| = " + std::to_string(asymmetry) + ")");
   }
   if (!(std::isfinite(horizon_s) && horizon_s >= 0.0)) {
     std::ostringstream message;
     message << "propagation horizon " << horizon_s << " s must be finite and >= 0";
-    throw Error(DWM_E_INVALID_ARGUMENT, message.str());
+    throw Error(Status::kInvalidArgument, message.str());
   }
   const State error_at_estimate = s - reference_state(committed, t_s);
   const State reference_at_handoff = reference_state(committed, t_s + horizon_s);
@@ -130,7 +130,7 @@ PropagatedState propagate_state(const Reference& committed, const TrackingModel&
   if (!out.s.allFinite() || !out.P.allFinite()) {  // an unstable model over a long horizon overflows
     std::ostringstream message;
     message << "state propagation over " << horizon_s << " s overflowed (is the tracking model unstable?)";
-    throw Error(DWM_E_OVERFLOW, message.str());
+    throw Error(Status::kOverflow, message.str());
   }
   return out;
 }

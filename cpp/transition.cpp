@@ -115,22 +115,22 @@ double smoothstep(double s) { return s * s * s * (10.0 + s * (-15.0 + 6.0 * s));
 
 void check_settings(const Reference& committed, const Reference& proposal, double t_h, double duration_s,
                     const TransitionSettings& settings) {
-  if (!std::isfinite(t_h)) throw Error(DWM_E_NON_FINITE, "handoff time is not finite");
+  if (!std::isfinite(t_h)) throw Error(Status::kNonFinite, "handoff time is not finite");
   if (!(std::isfinite(duration_s) && duration_s > 0.0)) {
-    throw Error(DWM_E_INVALID_ARGUMENT, "transition duration must be finite and > 0, got " + std::to_string(duration_s));
+    throw Error(Status::kInvalidArgument, "transition duration must be finite and > 0, got " + std::to_string(duration_s));
   }
   for (int axis = 0; axis < kReferenceAxes; ++axis) {
     for (double limit : {settings.max_velocity[axis], settings.max_acceleration[axis], settings.max_jerk[axis]}) {
       if (!(std::isfinite(limit) && limit > 0.0)) {
-        throw Error(DWM_E_INVALID_ARGUMENT, "transition limits must be finite and > 0 (axis " + std::to_string(axis) + ")");
+        throw Error(Status::kInvalidArgument, "transition limits must be finite and > 0 (axis " + std::to_string(axis) + ")");
       }
     }
   }
   if (!(std::isfinite(settings.tracking_weight) && settings.tracking_weight > 0.0)) {
-    throw Error(DWM_E_INVALID_ARGUMENT, "transition tracking weight must be finite and > 0");
+    throw Error(Status::kInvalidArgument, "transition tracking weight must be finite and > 0");
   }
   if (settings.bound_samples < 2 || settings.bound_samples > 1000) {
-    throw Error(DWM_E_INVALID_ARGUMENT, "transition bound samples must be in [2, 1000]");
+    throw Error(Status::kInvalidArgument, "transition bound samples must be in [2, 1000]");
   }
   auto inside = [](const Reference& r, double t) { return t >= r.start_s() && t <= r.expiry_s(); };
   if (!inside(committed, t_h)) {
@@ -138,14 +138,14 @@ void check_settings(const Reference& committed, const Reference& proposal, doubl
     message.precision(17);
     message << "handoff time " << t_h << " s is outside the committed reference [" << committed.start_s() << ", "
             << committed.expiry_s() << "] s";
-    throw Error(DWM_E_OUT_OF_RANGE, message.str());
+    throw Error(Status::kOutOfRange, message.str());
   }
   if (!inside(proposal, t_h + duration_s)) {
     std::ostringstream message;
     message.precision(17);
     message << "connection time " << t_h + duration_s << " s is outside the proposal reference ["
             << proposal.start_s() << ", " << proposal.expiry_s() << "] s";
-    throw Error(DWM_E_OUT_OF_RANGE, message.str());
+    throw Error(Status::kOutOfRange, message.str());
   }
 }
 
@@ -217,7 +217,7 @@ QpProblem axis_qp(const Reference& committed, const Reference& proposal, double 
 QpProblem transition_qp(const Reference& committed, const Reference& proposal, double t_h, double duration_s,
                         const TransitionSettings& settings, int axis) {
   check_settings(committed, proposal, t_h, duration_s, settings);
-  if (axis < 0 || axis >= kReferenceAxes) throw Error(DWM_E_INVALID_ARGUMENT, "axis must be 0..3");
+  if (axis < 0 || axis >= kReferenceAxes) throw Error(Status::kInvalidArgument, "axis must be 0..3");
   return axis_qp(committed, proposal, t_h, duration_s, settings, axis, settings.continuous_acceleration);
 }
 
@@ -258,8 +258,8 @@ Reference plan_transition(const Reference& committed, const Reference& proposal,
     message << "transition of " << duration_s << " s: the " << axes[result.failed_axis] << " axis QP "
             << (worst == QpStatus::kInfeasible ? "is infeasible" : worst == QpStatus::kMaxIterations ? "did not converge" : "is not convex")
             << " (max constraint violation " << result.max_violation << ")";
-    throw Error(worst == QpStatus::kInfeasible ? DWM_E_INFEASIBLE
-                : worst == QpStatus::kMaxIterations ? DWM_E_NOT_CONVERGED : DWM_E_NOT_CONVEX,
+    throw Error(worst == QpStatus::kInfeasible ? Status::kInfeasible
+                : worst == QpStatus::kMaxIterations ? Status::kNotConverged : Status::kNotConvex,
                 message.str());
   }
   return Reference({t_h, t_h + duration_s}, std::move(coefficients));

@@ -9,7 +9,7 @@ times.
     .venv/bin/python tools/identify_tracking_model.py runs/flight-1.mcap [runs/flight-2.mcap ...] \
         [--horizon 0.05,0.1,0.2,0.5] [--max-delay 1]
 
-The fit (method: diffwam_exec.identification) is what ``[tracking] model = "px4"`` and
+The fit (method: diffwam_exec.estimation.identification) is what ``[tracking] model = "px4"`` and
 ``"ardupilot"`` ship (``TrackingModel.for_autopilot``); the last lines print it as a config
 section to paste under ``[tracking]`` for a vehicle of your own. Records of flights whose
 setpoints led the reference (``[tracking] lead_s``, recorded) fit what the lead left: the
@@ -24,10 +24,10 @@ import sys
 
 import numpy as np
 
-from diffwam_exec.flight_record import read_record
-from diffwam_exec.identification import (PHI_HORIZONS_S, identify_flights, prediction_error_m, tracking_error_m,
+from diffwam_exec.record.flight_record import read_record
+from diffwam_exec.estimation.identification import (PHI_HORIZONS_S, identify_flights, prediction_error_m, tracking_error_m,
                                          tracking_from_record)
-from diffwam_exec.trajectory import TrackingModel
+from diffwam_exec.planning.trajectory import TrackingModel
 
 
 def _horizons(text: str) -> tuple[float, ...]:

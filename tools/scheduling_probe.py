@@ -44,7 +44,7 @@ own work before the stall hit (about 1 ms) and the wake-up's latency."""
 
 def probe(cpu: int, policy: str, fifo_priority: int, nice: int, out_path: str) -> None:
     """One probe on ``cpu`` until SIGTERM, then its stalls written to ``out_path`` (JSON)."""
-    from diffwam_exec.realtime import raise_calling_thread
+    from diffwam_exec.mavlink.realtime import raise_calling_thread
 
     os.sched_setaffinity(0, {cpu})
     priority = raise_calling_thread(policy, fifo_priority, nice)

@@ -71,13 +71,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from diffwam_exec.errors import OutOfRangeError
-from diffwam_exec.flight_record import FlightRecord, McapRecorder, read_record
-from diffwam_exec.latency import BACKBONE
-from diffwam_exec.limits import MotionLimits
-from diffwam_exec.mission import ScriptedStageSource, Stage
-from diffwam_exec.mission_flight import MissionFlight
-from diffwam_exec.recorder import CHANNELS, LAUNCH, PLAN, REQUEST, STAGE, Recorder, to_json_compatible
-from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
+from diffwam_exec.record.flight_record import FlightRecord, McapRecorder, read_record
+from diffwam_exec.scheduling.latency import BACKBONE
+from diffwam_exec.planning.limits import MotionLimits
+from diffwam_exec.mission.manager import ScriptedStageSource, Stage
+from diffwam_exec.sim.mission_flight import MissionFlight
+from diffwam_exec.record.recorder import CHANNELS, LAUNCH, PLAN, REQUEST, STAGE, Recorder, to_json_compatible
+from diffwam_exec.scheduling.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
 from diffwam_exec.sources import (
     SOURCE_STAGES,
     STATUS_FAILED,
@@ -91,7 +91,7 @@ from diffwam_exec.sources import (
     ScriptedSource,
     inference_critical_path_s,
 )
-from diffwam_exec.trajectory import ReferenceSample
+from diffwam_exec.planning.trajectory import ReferenceSample
 
 TICK_S = 0.02
 """Control tick (s)."""
@@ -278,11 +278,12 @@ class FaultRates:
 class OutageRates:
     """Source outages: one every ``mean_interval_s`` on average (exponential, s, of capture
     time), each lasting uniformly ``duration_s`` (s); every request captured during one times
-    out. Outages longer than the fallback's hold (``SchedulerConfig.hold_s``, 30 s) leave the
-    executor without a committed plan (see the report): keep the default below it."""
+    out. The default reaches past the fallback's hold (``SchedulerConfig.hold_s``, 30 s) on
+    purpose: a hold that runs out with nothing valid is extended by a new brake-and-hold from
+    where the vehicle is, and the soak checks that a committed plan covers every tick."""
 
     mean_interval_s: float = 600.0
-    duration_s: tuple[float, float] = (5.0, 45.0)  # longer than the 30 s hold: it is extended
+    duration_s: tuple[float, float] = (5.0, 45.0)
 
 
 class FaultInjectingSource:
@@ -985,8 +986,8 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"flat: second-half RSS slope below this, MB / 10 simulated min (default "
                              f"{RSS_SLOPE_LIMIT_MB_PER_10_MIN:g})")
     parser.add_argument("--outage-max", type=float, default=OutageRates().duration_s[1], metavar="S",
-                        help="longest source outage, s (default %(default)g; above the 30 s hold the executor "
-                             "runs out of plan)")
+                        help="longest source outage, s (default %(default)g: past the 30 s hold, so that the "
+                             "hold's extension is flown too)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     args = parser.parse_args(argv)
     if not (args.duration > 0 and args.rss_period > 0 and args.outage_max >= OutageRates().duration_s[0]):

@@ -54,16 +54,16 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from scheduling_probe import SchedulingProbes, explain_gaps, steal_s  # noqa: E402
 from soak import mission_cycle  # noqa: E402  (the endless mission's cycles)
 
-from diffwam_exec.clock import MonotonicClock  # noqa: E402
+from diffwam_exec.mavlink.clock import MonotonicClock  # noqa: E402
 from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig, TrackingConfig  # noqa: E402
-from diffwam_exec.distribution import Distribution  # noqa: E402
-from diffwam_exec.flight_record import McapRecorder, read_record  # noqa: E402
-from diffwam_exec.mavlink_executor import LONG_GAPS_KEPT, MavlinkExecutor  # noqa: E402
-from diffwam_exec.mavlink_link import AutopilotLink  # noqa: E402
-from diffwam_exec.missions import proposal_source  # noqa: E402
-from diffwam_exec.recorder import FALLBACK, TELEMETRY  # noqa: E402
-from diffwam_exec.realtime import raise_helper_thread  # noqa: E402
-from diffwam_exec.sim_vehicle import stop_process  # noqa: E402
+from diffwam_exec.record.distribution import Distribution  # noqa: E402
+from diffwam_exec.record.flight_record import McapRecorder, read_record  # noqa: E402
+from diffwam_exec.mavlink.executor import LONG_GAPS_KEPT, MavlinkExecutor  # noqa: E402
+from diffwam_exec.mavlink.link import AutopilotLink  # noqa: E402
+from diffwam_exec.mission.builtin import proposal_source  # noqa: E402
+from diffwam_exec.record.recorder import FALLBACK, TELEMETRY  # noqa: E402
+from diffwam_exec.mavlink.realtime import raise_helper_thread  # noqa: E402
+from diffwam_exec.sim.vehicle import stop_process  # noqa: E402
 
 FAULTS = ("link_cut", "source_kill", "garbage", "impostor", "cpu_load")
 FAULT_SPAN_S = {"link_cut": 20.0, "source_kill": 35.0, "garbage": 10.0, "impostor": 10.0, "cpu_load": 40.0}
@@ -383,7 +383,7 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
         relay = FaultRelay(port, rates)
         resources.callback(relay.close)
         vehicle = subprocess.Popen(
-            [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"udpout:127.0.0.1:{relay.vehicle_port}",
+            [sys.executable, "-m", "diffwam_exec.sim.vehicle", "--connect", f"udpout:127.0.0.1:{relay.vehicle_port}",
              "--autopilot", "px4", "--speedup", "1", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2",
              "--start-airborne", "--start-armed", "--start-mode", "posctl"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

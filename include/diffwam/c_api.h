@@ -1,7 +1,7 @@
 /*
  * diffwam-exec core: the one plain-C boundary that Python (ctypes) and other languages see.
  *
- * Conventions (see docs/FRAMES.md and shared DESIGN.md):
+ * Conventions (docs/DESIGN.md: frames, timestamps and the equations cited here):
  *  - A pose is a 4x4 homogeneous transform, 16 contiguous row-major float64 values.
  *    T_a_b maps coordinates in frame b into frame a: x_a = R_a_b x_b + p_a_b.
  *  - A batch of n poses is n*16 contiguous values, pose after pose.
@@ -279,6 +279,10 @@ typedef struct dwm_transition_settings {
   int continuous_acceleration;  /* 1: ask for it, fall back to p+v per axis where infeasible */
   dwm_qp_settings qp;
 } dwm_transition_settings;
+/* The transition's defaults, their one home: tracking_weight 1 (1/s^6), bound_samples 20,
+ * continuous_acceleration 1 and qp {500 iterations, 1e-9}. The limits are the caller's: written
+ * as 0, which dwm_transition_qp and dwm_transition_plan refuse, so none is taken by accident. */
+DWM_API int dwm_transition_default_settings(dwm_transition_settings* out);
 typedef struct dwm_transition_info {
   int status;                   /* DWM_QP_... of the first axis not solved (DWM_QP_SOLVED if all were) */
   int failed_axis;              /* -1 when every axis was solved */

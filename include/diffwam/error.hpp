@@ -1,22 +1,23 @@
 // Errors of the C++ core. Functions throw diffwam::Error; the C ABI (cpp/c_api.cpp) turns each
-// into its dwm_status and the thread's last-error message, so nothing escapes as an exception.
+// into its dwm_status (the same value as its Status) and the thread's last-error message, so
+// nothing escapes as an exception.
 #pragma once
 
 #include <stdexcept>
 #include <string>
 
-#include "diffwam/c_api.h"
+#include "diffwam/status.hpp"
 
 namespace diffwam {
 
 class Error : public std::runtime_error {
  public:
-  Error(dwm_status status, const std::string& message)
+  Error(Status status, const std::string& message)
       : std::runtime_error(message), status_(status) {}
-  dwm_status status() const noexcept { return status_; }
+  Status status() const noexcept { return status_; }
 
  private:
-  dwm_status status_;
+  Status status_;
 };
 
 }  // namespace diffwam

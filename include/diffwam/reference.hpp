@@ -77,7 +77,7 @@ class Reference {
   // `first` then `second`: second must start where first expires (within 1e-9 s) and join it
   // without a jump beyond `tolerance` in position, velocity, acceleration, yaw (modulo 2 pi,
   // second's yaw is shifted by whole turns to match) or yaw rate. A jump throws
-  // Error(DWM_E_DISCONTINUOUS) naming the derivative and its size.
+  // Error(Status::kDiscontinuous) naming the derivative and its size.
   static Reference concatenate(const Reference& first, const Reference& second,
                                const ContinuityTolerance& tolerance);
 

@@ -8,9 +8,14 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 
-#include "diffwam/c_api.h"
-
 namespace diffwam {
+
+// Default tolerance of the rotation checks: max |R^T R - I| entry, and |bottom row - (0,0,0,1)|
+// (DWM_ROTATION_TOLERANCE). Loose enough for rotations produced in float32.
+constexpr double kRotationTolerance = 1e-6;
+// Largest translation component (m) a pose may have: keeps every product of poses finite
+// (DWM_MAX_TRANSLATION_M).
+constexpr double kMaxTranslationM = 1e7;
 
 using Matrix4RowMajor = Eigen::Matrix<double, 4, 4, Eigen::RowMajor>;
 
@@ -40,9 +45,9 @@ struct SE3 {
   }
 };
 
-// Throws Error(DWM_E_NON_FINITE / DWM_E_NOT_ROTATION) naming `what` unless T is a valid pose:
+// Throws Error(Status::kNonFinite / Status::kNotRotation) naming `what` unless T is a valid pose:
 // finite, max|R^T R - I| <= tolerance, det R > 0, bottom row (0,0,0,1) within tolerance;
-// Error(DWM_E_INVALID_ARGUMENT) if a translation component exceeds DWM_MAX_TRANSLATION_M.
+// Error(Status::kInvalidArgument) if a translation component exceeds kMaxTranslationM.
 void check_pose(const double* T, double tolerance, const char* what);
 // check_pose for each of n poses (n*16 values); the message names `what` and the failing index k.
 void check_poses(const double* T, std::size_t n, double tolerance, const char* what);
@@ -50,7 +55,7 @@ void check_poses(const double* T, std::size_t n, double tolerance, const char* w
 void check_rotation(const double* R, double tolerance, const char* what);
 // Valid poses only: checks, then converts.
 SE3 pose_from_row_major(const double* T, const char* what,
-                        double tolerance = DWM_ROTATION_TOLERANCE);
+                        double tolerance = kRotationTolerance);
 
 // Exp: rotation vector (axis * angle, rad) -> rotation. Log: rotation -> rotation vector with
 // angle in [0, pi]. Both via unit quaternions with atan2, accurate at small angles.

@@ -48,8 +48,8 @@ struct TransitionResult {
 // Solves the four axes; when the acceleration-continuous problem is infeasible on an axis and
 // settings.continuous_acceleration is set, solves again with position and velocity continuity
 // only (reported in acceleration_continuous). Returns the segment on [t_h, t_h + T] only when
-// every axis was solved; otherwise throws Error(DWM_E_INFEASIBLE, DWM_E_NOT_CONVERGED or
-// DWM_E_NOT_CONVEX) after filling `result`.
+// every axis was solved; otherwise throws Error(Status::kInfeasible, Status::kNotConverged or
+// Status::kNotConvex) after filling `result`.
 Reference plan_transition(const Reference& committed, const Reference& proposal, double t_h, double duration_s,
                           const TransitionSettings& settings, TransitionResult& result);
 

@@ -2,9 +2,43 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from diffwam_exec.errors import NotIncreasingError
+from diffwam_exec.errors import InvalidArgumentError, NonFiniteError, NotIncreasingError
+
+
+def finite(name: str, value: float) -> float:
+    """``value`` as a float, or ``NonFiniteError`` naming ``name`` if it is NaN or infinite."""
+    value = float(value)
+    if not math.isfinite(value):
+        raise NonFiniteError(f"{name} is {value}")
+    return value
+
+
+def positive(name: str, value: float) -> float:
+    """``value`` as a float, finite and > 0, else an error naming ``name``."""
+    value = finite(name, value)
+    if value <= 0.0:
+        raise InvalidArgumentError(f"{name} must be > 0, got {value}")
+    return value
+
+
+def non_negative(name: str, value: float) -> float:
+    """``value`` as a float, finite and >= 0, else an error naming ``name``."""
+    value = finite(name, value)
+    if value < 0.0:
+        raise InvalidArgumentError(f"{name} must be >= 0, got {value}")
+    return value
+
+
+def probability(name: str, value: float) -> float:
+    """``value`` as a float in [0, 1], else an error naming ``name``."""
+    value = finite(name, value)
+    if not 0.0 <= value <= 1.0:
+        raise InvalidArgumentError(f"{name} must be in [0, 1], got {value}")
+    return value
 
 
 def require_strictly_increasing(values: np.ndarray, name: str, element: str | None = None) -> None:

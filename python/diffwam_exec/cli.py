@@ -91,7 +91,7 @@ def _load(args):
         config = replace(config, mission=replace(config.mission, name=args.mission, stages=()))
     if args.quiet:
         config = replace(config, rates=replace(config.rates, progress_s=0.0))
-    from diffwam_exec.missions import mission_stages
+    from diffwam_exec.mission.builtin import mission_stages
 
     mission_stages(config.mission, (0.0, 0.0, 0.0), 0.0)  # a bad mission is an error before connecting
     return config
@@ -116,11 +116,11 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
     """Fly the mission over the link at ``url``; the exit code. The flight record, read back once
     at the end for the flight-quality line, is appended to ``records`` with its flight quality
     (``report.record_quality``) when given."""
-    from diffwam_exec.flight_record import McapRecorder
-    from diffwam_exec.mavlink_executor import MavlinkExecutor
-    from diffwam_exec.mavlink_link import AutopilotLink
+    from diffwam_exec.record.flight_record import McapRecorder
+    from diffwam_exec.mavlink.executor import MavlinkExecutor
+    from diffwam_exec.mavlink.link import AutopilotLink
 
-    from diffwam_exec.signing import read_signing_key
+    from diffwam_exec.mavlink.signing import read_signing_key
 
     link_config = config.link
     key = read_signing_key(link_config.signing_key_file) if link_config.signing_key_file else None
@@ -129,13 +129,13 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
                              allowed_ids=link_config.allowed_pairs(), repin_silence_s=link_config.telemetry_abort_s)
     except OSError as error:  # refused TCP connection, missing serial device, address in use
         print(f"error: cannot open the link {url}: {error.strerror or error}", flush=True)
-        from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT
+        from diffwam_exec.mavlink.executor import EXIT_NO_HEARTBEAT
 
         return EXIT_NO_HEARTBEAT
     recorder = McapRecorder(record_path, _versions())
     from functools import partial
 
-    from diffwam_exec.missions import proposal_source
+    from diffwam_exec.mission.builtin import proposal_source
 
     factory = partial(proposal_source, config) if config.source.process else None
     executor = MavlinkExecutor(link, config, clock, recorder, max_duration_s=duration_s, source_factory=factory)
@@ -156,8 +156,8 @@ def _print_flight_quality(record_path: str):
     """The flight-quality rows of the summary (``report.summarize``), from the record just closed;
     (the record, its flight quality), or None when it cannot be read: that is only said (the
     exit code stands)."""
-    from diffwam_exec.flight_record import read_record
-    from diffwam_exec.report import record_quality, summarize
+    from diffwam_exec.record.flight_record import read_record
+    from diffwam_exec.record.report import record_quality, summarize
 
     try:
         record = read_record(record_path)
@@ -185,13 +185,13 @@ def _die_with_parent() -> None:
 
 
 def _run_sim(args, config) -> int:
-    from diffwam_exec.clock import MonotonicClock
+    from diffwam_exec.mavlink.clock import MonotonicClock
 
     port = _free_port()
     clock = MonotonicClock(args.speedup)
     vehicle_url, executor_url = ((f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{port}") if args.transport == "udp"
                                  else (f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"))
-    command = [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", vehicle_url, "--autopilot",
+    command = [sys.executable, "-m", "diffwam_exec.sim.vehicle", "--connect", vehicle_url, "--autopilot",
                args.autopilot, "--speedup", str(args.speedup), "--epoch", repr(clock.epoch_s),
                # Hovering at 2 m in the autopilot's own hold mode, as after a manual take-off.
                "--start-ned", "0,0,-2", "--start-airborne", "--start-armed",
@@ -211,7 +211,7 @@ def _run_sim(args, config) -> int:
         code = _fly(executor_url, config, clock, duration, record_path, records=records)
         if not records:
             return code
-        from diffwam_exec.report import make_figures
+        from diffwam_exec.record.report import make_figures
 
         record, quality = records[0]
         figures = make_figures(record, os.path.splitext(record_path)[0], quality)
@@ -235,13 +235,12 @@ def main(argv: list[str] | None = None) -> int:
 
         return posehead_main(argv[1:])
     if argv[:1] == ["report"]:  # figures and summary from a flight record
-        from diffwam_exec.report import main as report_main
+        from diffwam_exec.record.report import main as report_main
 
         return report_main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.lifting_demo:
-        from diffwam_exec import lifting_demo
-
+        from diffwam_exec.sim import lifting_demo
         if not (0.0 < args.latency <= args.capture_time):
             return _error("--latency must be in (0, --capture-time]")
         return lifting_demo.main(args.capture_time, args.latency)
@@ -258,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         config = _load(args)
         if args.sim:
             return _run_sim(args, config)
-        from diffwam_exec.clock import MonotonicClock
+        from diffwam_exec.mavlink.clock import MonotonicClock
 
         return _fly(args.mavlink, config, MonotonicClock(), args.duration, _record_path(args, "flight"), args.baud)
     except InvalidArgumentError as error:

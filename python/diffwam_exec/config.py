@@ -76,7 +76,7 @@ in the key names. Example (all defaults except the mission)::
                                    # reference itself (0: send the reference as it is)
 
     [mission]
-    name = "demo"                  # a built-in mission (see missions.py), or give stages:
+    name = "demo"                  # a built-in mission (see mission/builtin.py), or give stages:
     # [[mission.stages]]
     # maneuver = "pass_object"
     # target_w = [8.0, 0.0, -2.0]
@@ -91,7 +91,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.limits import MAX_TRACKING_DELAY_S, MotionLimits
+from diffwam_exec.planning.limits import MAX_TRACKING_DELAY_S, MotionLimits
 
 
 class ConfigError(InvalidArgumentError):
@@ -359,7 +359,7 @@ def setpoint_lead_s(tracking: TrackingConfig, model) -> float:
 def tracking_model(tracking: TrackingConfig, autopilot: str):
     """The ``TrackingModel`` that ``[tracking]`` asks for; "auto" takes the one identified for the
     heartbeat's ``autopilot`` ("px4", "ardupilot"), the generic one for any other."""
-    from diffwam_exec.trajectory import AUTOPILOT_TRACKING, TrackingModel  # trajectory loads the core
+    from diffwam_exec.planning.trajectory import AUTOPILOT_TRACKING, TrackingModel  # trajectory loads the core
 
     if tracking.model == "custom":
         return TrackingModel.second_order(tracking.omega_rad_s, tracking.zeta, tracking.accel_lag_s,

@@ -10,6 +10,7 @@ add_executable(diffwam_core_tests
   test_reference.cpp
   test_state_propagation.cpp
   test_dense_qp.cpp
+  test_transition.cpp
   test_mavlink_setpoint.cpp
 )
 target_link_libraries(diffwam_core_tests PRIVATE diffwam_core GTest::gtest_main Threads::Threads)

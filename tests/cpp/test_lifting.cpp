@@ -93,14 +93,14 @@ TEST(Lifting, RoundTripRecoversTheProposal) {
   }
 }
 
-int status_of_lift(const double* wb, const double* bc, const std::vector<double>& in, std::size_t n) {
+Status status_of_lift(const double* wb, const double* bc, const std::vector<double>& in, std::size_t n) {
   std::vector<double> c(16 * std::max<std::size_t>(n, 1)), b(c.size()), yaw(std::max<std::size_t>(n, 1));
   try {
     lift_proposal(wb, bc, in.data(), n, c.data(), b.data(), yaw.data());
   } catch (const Error& error) {
     return error.status();
   }
-  return DWM_OK;
+  return Status::kOk;
 }
 
 TEST(Lifting, RejectsBadInputs) {
@@ -109,23 +109,23 @@ TEST(Lifting, RejectsBadInputs) {
   std::vector<double> two(32);
   SE3::identity().to_row_major(two.data());
   SE3::identity().to_row_major(two.data() + 16);
-  EXPECT_EQ(status_of_lift(I, I, two, 2), DWM_OK);
-  EXPECT_EQ(status_of_lift(I, I, two, 0), DWM_E_INVALID_SIZE);
+  EXPECT_EQ(status_of_lift(I, I, two, 2), Status::kOk);
+  EXPECT_EQ(status_of_lift(I, I, two, 0), Status::kInvalidSize);
 
   std::vector<double> bad = two;
   bad[16 + 3] = std::nan("");
-  EXPECT_EQ(status_of_lift(I, I, bad, 2), DWM_E_NON_FINITE);
+  EXPECT_EQ(status_of_lift(I, I, bad, 2), Status::kNonFinite);
   bad = two;
   bad[16 + 0] = 1.5;
-  EXPECT_EQ(status_of_lift(I, I, bad, 2), DWM_E_NOT_ROTATION);
+  EXPECT_EQ(status_of_lift(I, I, bad, 2), Status::kNotRotation);
   bad = two;
   bad[3] = 0.5;  // first pose not the identity
-  EXPECT_EQ(status_of_lift(I, I, bad, 2), DWM_E_INVALID_ARGUMENT);
+  EXPECT_EQ(status_of_lift(I, I, bad, 2), Status::kInvalidArgument);
 
   double bad_extrinsic[16];
   SE3::identity().to_row_major(bad_extrinsic);
   bad_extrinsic[0] = -1.0;  // a reflection
-  EXPECT_EQ(status_of_lift(I, bad_extrinsic, two, 2), DWM_E_NOT_ROTATION);
+  EXPECT_EQ(status_of_lift(I, bad_extrinsic, two, 2), Status::kNotRotation);
 }
 
 }  // namespace

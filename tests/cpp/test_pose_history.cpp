@@ -13,13 +13,13 @@ void push_one(PoseHistory& history, double t, const SE3& T) {
   history.push(&t, buffer, 1);
 }
 
-int status_of_push(PoseHistory& history, double t, const double* T) {
+Status status_of_push(PoseHistory& history, double t, const double* T) {
   try {
     history.push(&t, T, 1);
   } catch (const Error& error) {
     return error.status();
   }
-  return DWM_OK;
+  return Status::kOk;
 }
 
 TEST(PoseHistory, InterpolatesBetweenBracketingSamples) {
@@ -47,7 +47,7 @@ TEST(PoseHistory, OutsideTheSpanIsAnErrorBeyondTheTolerance) {
     history.at(0.9);
     FAIL() << "expected an error";
   } catch (const Error& error) {
-    EXPECT_EQ(error.status(), DWM_E_OUT_OF_RANGE);
+    EXPECT_EQ(error.status(), Status::kOutOfRange);
   }
   EXPECT_THROW(history.at(2.1), Error);
   EXPECT_THROW(history.at(std::nan("")), Error);
@@ -58,9 +58,9 @@ TEST(PoseHistory, RejectsNonIncreasingTimesAndLeavesStateIntact) {
   push_one(history, 1.0, SE3::identity());
   double T[16];
   SE3::identity().to_row_major(T);
-  EXPECT_EQ(status_of_push(history, 1.0, T), DWM_E_NOT_INCREASING);
-  EXPECT_EQ(status_of_push(history, 0.5, T), DWM_E_NOT_INCREASING);
-  EXPECT_EQ(status_of_push(history, std::nan(""), T), DWM_E_NON_FINITE);
+  EXPECT_EQ(status_of_push(history, 1.0, T), Status::kNotIncreasing);
+  EXPECT_EQ(status_of_push(history, 0.5, T), Status::kNotIncreasing);
+  EXPECT_EQ(status_of_push(history, std::nan(""), T), Status::kNonFinite);
   EXPECT_EQ(history.size(), 1u);
 
   // A batch whose third sample is bad changes nothing.
@@ -77,7 +77,7 @@ TEST(PoseHistory, RejectsInvalidPoses) {
   double T[16];
   SE3::identity().to_row_major(T);
   T[0] = 2.0;
-  EXPECT_EQ(status_of_push(history, 1.0, T), DWM_E_NOT_ROTATION);
+  EXPECT_EQ(status_of_push(history, 1.0, T), Status::kNotRotation);
   EXPECT_EQ(history.size(), 0u);
 }
 
@@ -96,7 +96,7 @@ TEST(PoseHistory, EmptyAndBadConstruction) {
     history.at(0.0);
     FAIL();
   } catch (const Error& error) {
-    EXPECT_EQ(error.status(), DWM_E_EMPTY);
+    EXPECT_EQ(error.status(), Status::kEmpty);
   }
   EXPECT_THROW(PoseHistory(1, 0.0), Error);
   EXPECT_THROW(PoseHistory(8, -1.0), Error);

@@ -110,7 +110,7 @@ TEST(Reference, EvaluatingOutsideTheSpanIsAnError) {
     reference.evaluate(1.0 + 1e-12, sample);
     FAIL();
   } catch (const Error& error) {
-    EXPECT_EQ(error.status(), DWM_E_OUT_OF_RANGE);
+    EXPECT_EQ(error.status(), Status::kOutOfRange);
   }
   EXPECT_THROW(reference.evaluate(-0.1, sample), Error);
   EXPECT_THROW(reference.evaluate(std::nan(""), sample), Error);
@@ -127,7 +127,7 @@ TEST(Reference, BadSamplesAreRejected) {
     Reference::cubic_spline(t.data(), p.data(), y.data(), 3);
     FAIL();
   } catch (const Error& error) {
-    EXPECT_EQ(error.status(), DWM_E_NOT_INCREASING);
+    EXPECT_EQ(error.status(), Status::kNotIncreasing);
   }
   std::vector<double> bad_p(9, 0.0);
   bad_p[4] = INFINITY;
@@ -201,7 +201,7 @@ TEST(Reference, ConcatenationChecksContinuityAtTheJoin) {
       Reference::concatenate(first, c.second, tolerance);
       ADD_FAILURE() << "accepted a join that should fail with " << c.derivative;
     } catch (const Error& error) {
-      EXPECT_EQ(error.status(), DWM_E_DISCONTINUOUS);
+      EXPECT_EQ(error.status(), Status::kDiscontinuous);
       EXPECT_NE(std::string(error.what()).find(c.derivative), std::string::npos) << error.what();
     }
   }

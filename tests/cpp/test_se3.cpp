@@ -72,50 +72,50 @@ TEST(SE3, YawNed) {
   EXPECT_NEAR(std::abs(yaw_ned(rot_z(kPi))), kPi, 1e-15);
 }
 
-int status_of(const double* T, double tolerance = DWM_ROTATION_TOLERANCE) {
+Status status_of(const double* T, double tolerance = kRotationTolerance) {
   try {
     check_pose(T, tolerance, "T");
   } catch (const Error& error) {
     return error.status();
   }
-  return DWM_OK;
+  return Status::kOk;
 }
 
 TEST(SE3, ChecksRejectInvalidPoses) {
   double T[16];
   pose(rot_x(0.3), {1, 2, 3}).to_row_major(T);
-  EXPECT_EQ(status_of(T), DWM_OK);
+  EXPECT_EQ(status_of(T), Status::kOk);
 
   double nan_pose[16];
   std::copy(T, T + 16, nan_pose);
   nan_pose[5] = std::nan("");
-  EXPECT_EQ(status_of(nan_pose), DWM_E_NON_FINITE);
+  EXPECT_EQ(status_of(nan_pose), Status::kNonFinite);
   nan_pose[5] = INFINITY;
-  EXPECT_EQ(status_of(nan_pose), DWM_E_NON_FINITE);
+  EXPECT_EQ(status_of(nan_pose), Status::kNonFinite);
 
   double scaled[16];
   std::copy(T, T + 16, scaled);
   scaled[0] *= 1.001;
-  EXPECT_EQ(status_of(scaled), DWM_E_NOT_ROTATION);
-  EXPECT_EQ(status_of(scaled, 0.01), DWM_OK);  // within a looser stated tolerance
+  EXPECT_EQ(status_of(scaled), Status::kNotRotation);
+  EXPECT_EQ(status_of(scaled, 0.01), Status::kOk);  // within a looser stated tolerance
 
   double reflection[16];
   pose(Eigen::Matrix3d(Eigen::Vector3d(1, 1, -1).asDiagonal()), {0, 0, 0}).to_row_major(reflection);
-  EXPECT_EQ(status_of(reflection), DWM_E_NOT_ROTATION);
+  EXPECT_EQ(status_of(reflection), Status::kNotRotation);
 
   double bottom[16];
   std::copy(T, T + 16, bottom);
   bottom[12] = 0.5;
-  EXPECT_EQ(status_of(bottom), DWM_E_NOT_ROTATION);
+  EXPECT_EQ(status_of(bottom), Status::kNotRotation);
 
   double far[16];
-  pose(rot_x(0.3), {DWM_MAX_TRANSLATION_M, 0, 0}).to_row_major(far);
-  EXPECT_EQ(status_of(far), DWM_OK);
-  far[7] = -2 * DWM_MAX_TRANSLATION_M;
-  EXPECT_EQ(status_of(far), DWM_E_INVALID_ARGUMENT);
+  pose(rot_x(0.3), {kMaxTranslationM, 0, 0}).to_row_major(far);
+  EXPECT_EQ(status_of(far), Status::kOk);
+  far[7] = -2 * kMaxTranslationM;
+  EXPECT_EQ(status_of(far), Status::kInvalidArgument);
 
-  EXPECT_EQ(status_of(T, 0.0), DWM_E_INVALID_ARGUMENT);
-  EXPECT_EQ(status_of(T, -1.0), DWM_E_INVALID_ARGUMENT);
+  EXPECT_EQ(status_of(T, 0.0), Status::kInvalidArgument);
+  EXPECT_EQ(status_of(T, -1.0), Status::kInvalidArgument);
 }
 
 TEST(SE3, FloatPrecisionRotationsPass) {
@@ -123,7 +123,7 @@ TEST(SE3, FloatPrecisionRotationsPass) {
   const Eigen::Matrix3d R = (rot_z(0.9) * rot_x(-0.3)).cast<float>().cast<double>();
   double T[16];
   pose(R, {0, 0, 0}).to_row_major(T);
-  EXPECT_EQ(status_of(T), DWM_OK);
+  EXPECT_EQ(status_of(T), Status::kOk);
 }
 
 }  // namespace

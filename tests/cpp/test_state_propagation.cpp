@@ -99,27 +99,27 @@ TEST(StatePropagation, BadInputsAreErrors) {
     try {
       call();
     } catch (const Error& error) {
-      return static_cast<int>(error.status());
+      return error.status();
     }
-    return static_cast<int>(DWM_OK);
+    return Status::kOk;
   };
-  EXPECT_EQ(status([&] { propagate_state(reference, default_model(), 1.0, s, P, -0.1); }), DWM_E_INVALID_ARGUMENT);
-  EXPECT_EQ(status([&] { propagate_state(reference, default_model(), 1.0, s, P, 9.5); }), DWM_E_OUT_OF_RANGE);
+  EXPECT_EQ(status([&] { propagate_state(reference, default_model(), 1.0, s, P, -0.1); }), Status::kInvalidArgument);
+  EXPECT_EQ(status([&] { propagate_state(reference, default_model(), 1.0, s, P, 9.5); }), Status::kOutOfRange);
   State nan_state = s;
   nan_state[4] = std::nan("");
-  EXPECT_EQ(status([&] { propagate_state(reference, default_model(), 1.0, nan_state, P, 1.0); }), DWM_E_NON_FINITE);
+  EXPECT_EQ(status([&] { propagate_state(reference, default_model(), 1.0, nan_state, P, 1.0); }), Status::kNonFinite);
   StateCovariance asymmetric = P;
   asymmetric(0, 3) = 0.5;
-  EXPECT_EQ(status([&] { propagate_state(reference, default_model(), 1.0, s, asymmetric, 1.0); }), DWM_E_INVALID_ARGUMENT);
+  EXPECT_EQ(status([&] { propagate_state(reference, default_model(), 1.0, s, asymmetric, 1.0); }), Status::kInvalidArgument);
   EXPECT_EQ(status([&] { TrackingModel::second_order({0.0, 1, 1}, {1, 1, 1}, {0.1, 0.1, 0.1}, {0, 0, 0}); }),
-            DWM_E_INVALID_ARGUMENT);
-  EXPECT_EQ(status([&] { default_model(-1.0); }), DWM_E_INVALID_ARGUMENT);
+            Status::kInvalidArgument);
+  EXPECT_EQ(status([&] { default_model(-1.0); }), Status::kInvalidArgument);
   // Finite inputs whose result is beyond float64 (an unstable model, e^(100 x 8.9) per axis): an
   // overflow, as c_api.h names it, not an argument outside its domain.
   TrackingModel unstable{};
   for (auto& A : unstable.error_dynamics) A = 100.0 * Eigen::Matrix3d::Identity();
   unstable.jerk_noise_psd = {0.0, 0.0, 0.0};
-  EXPECT_EQ(status([&] { propagate_state(reference, unstable, 1.0, s, P, 8.9); }), DWM_E_OVERFLOW);
+  EXPECT_EQ(status([&] { propagate_state(reference, unstable, 1.0, s, P, 8.9); }), Status::kOverflow);
 }
 
 }  // namespace

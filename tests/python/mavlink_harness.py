@@ -13,12 +13,12 @@ from dataclasses import replace
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig, TrackingConfig
-from diffwam_exec.mavlink_executor import MavlinkExecutor
-from diffwam_exec.mavlink_link import AutopilotLink
-from diffwam_exec.recorder import MemoryRecorder
-from diffwam_exec.sim_vehicle import stop_process
+from diffwam_exec.mavlink.executor import MavlinkExecutor
+from diffwam_exec.mavlink.link import AutopilotLink
+from diffwam_exec.record.recorder import MemoryRecorder
+from diffwam_exec.sim.vehicle import stop_process
 
 # 2x real time: a machine that stalls for a few hundred ms (the shared CI machines do) must not
 # look like a telemetry loss; the thresholds below are in clock seconds.
@@ -87,7 +87,7 @@ def start_vehicle(autopilot: str, url: str, clock: MonotonicClock, *extra: str, 
     """The simulated vehicle hovering 2 m up, armed (``airborne``), or disarmed on the ground."""
     where = ["--start-ned", "0,0,-2", "--start-airborne", "--start-armed"] if airborne else ["--start-ned", "0,0,0"]
     return subprocess.Popen(
-        [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", url, "--autopilot", autopilot,
+        [sys.executable, "-m", "diffwam_exec.sim.vehicle", "--connect", url, "--autopilot", autopilot,
          "--speedup", repr(clock.speedup), "--epoch", repr(clock.epoch_s), *where,
          "--start-mode", "posctl" if autopilot == "px4" else "loiter", *extra],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

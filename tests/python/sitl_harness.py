@@ -25,8 +25,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 from pymavlink import mavutil
 
-from diffwam_exec import flight_quality
-from diffwam_exec.flight_record import read_record
+from diffwam_exec.record import flight_quality
+from diffwam_exec.record.flight_record import read_record
 
 mavlink = mavutil.mavlink
 
@@ -243,6 +243,6 @@ def horizontal_speed(v: np.ndarray) -> np.ndarray:
 
 def reversals(t: np.ndarray, v: np.ndarray) -> int:
     """Episodes where the horizontal velocity turns more than 120 degrees within 1 s while
-    moving faster than 0.2 m/s (``diffwam_exec.flight_quality``, the flight-quality issue's
+    moving faster than 0.2 m/s (``diffwam_exec.record.flight_quality``, the flight-quality issue's
     definition)."""
     return len(flight_quality.reversal_episodes(t, v))

@@ -6,8 +6,8 @@ import time
 
 import pytest
 
-from diffwam_exec import clock as clock_module
-from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.mavlink import clock as clock_module
+from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.errors import InvalidArgumentError
 
 

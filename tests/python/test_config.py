@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from diffwam_exec.config import ConfigError, ExecutorConfig, load_config, parse_config, tracking_model
-from diffwam_exec.missions import BUILT_IN_MISSIONS, mission_stages, proposal_source
+from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS, mission_stages, proposal_source
 from diffwam_exec.config import MissionConfig
 from diffwam_exec.sources import RecordedSource, ScriptedSource
-from diffwam_exec.trajectory import AUTOPILOT_TRACKING, TrackingModel
+from diffwam_exec.planning.trajectory import AUTOPILOT_TRACKING, TrackingModel
 
 FULL = """
 [link]
@@ -176,7 +176,7 @@ def test_built_in_missions_are_laid_out_from_the_start_pose(yaw):
 
 
 def test_a_recorded_source_is_built_from_its_path(tmp_path):
-    from diffwam_exec.proposal import Proposal
+    from diffwam_exec.sources.proposal import Proposal
     from diffwam_exec.sources import STATUS_OK, ProposalResult, save_recording
     import numpy as np
 

@@ -7,15 +7,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from diffwam_exec.consensus import (ConsensusConfig, closest_on_polyline, consensus_with, no_retreat_after_rest,
+from diffwam_exec.planning.consensus import (ConsensusConfig, closest_on_polyline, consensus_with, no_retreat_after_rest,
                                     stop_not_pulled_back)
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.lifting import LiftedProposal
-from diffwam_exec.mission import ScriptedStageSource
-from diffwam_exec.mission_flight import MissionFlight
-from diffwam_exec.missions import BUILT_IN_MISSIONS
-from diffwam_exec.recorder import MemoryRecorder
+from diffwam_exec.planning.lifting import LiftedProposal
+from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.sim.mission_flight import MissionFlight
+from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS
+from diffwam_exec.record.recorder import MemoryRecorder
 from diffwam_exec.sources import Imperfections, ScriptedSource
 
 DELTA = np.linspace(0.0, 5.0, 39)
@@ -175,8 +175,8 @@ def test_model_like_flights_are_smoother_with_the_consensus_than_without(mission
     """Same proposals (same seeds, same cadence), with and without the consensus: the integral
     of |j|^2 falls by more than a quarter (seeds 0-9: 1.5-4.6x less on the square, 1.8-3.6x on
     pass-and-land; 2.1-5.3x before transitions could delay the proposal, which smooth both)."""
-    from diffwam_exec.handoff import HandoffConfig
-    from diffwam_exec.scheduler import SchedulerConfig
+    from diffwam_exec.planning.handoff import HandoffConfig
+    from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
     energies = {}
     for name, handoff in (("with", HandoffConfig()), ("without", HandoffConfig(consensus=ConsensusConfig(weight=0.0),
@@ -294,9 +294,9 @@ def test_a_square_leg_whose_model_like_proposals_crept_back_turns_no_more():
     their stops, the flight does not turn back. Flown with the timing cost of then (constant,
     launch delays of at most 1.2 s, no stop cost), under which the case arose: with today's the flight has
     other handoffs, and this one does not come up."""
-    from diffwam_exec.handoff import HandoffConfig
-    from diffwam_exec.recorder import PLAN
-    from diffwam_exec.scheduler import SchedulerConfig
+    from diffwam_exec.planning.handoff import HandoffConfig
+    from diffwam_exec.record.recorder import PLAN
+    from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
     results = {}
     then = dict(timing_speed_m_s=0.0, launch_delay_offsets_s=(), stop_jerk_weight=0.0)

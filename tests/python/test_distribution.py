@@ -8,8 +8,8 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from diffwam_exec.distribution import RELATIVE_ACCURACY, Distribution
-from diffwam_exec.mavlink_executor import FlightStats
+from diffwam_exec.record.distribution import RELATIVE_ACCURACY, Distribution
+from diffwam_exec.mavlink.executor import FlightStats
 
 
 def _within_rank(value: float, data: np.ndarray, q: float) -> bool:

@@ -11,7 +11,7 @@ import os
 import numpy as np
 import pytest
 
-from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
+from diffwam_exec.estimation.state_estimation import EstimatorConfig, StateEstimator
 
 TRACE = os.path.join(os.path.dirname(__file__), "data", "px4_sih_local_position.npz")
 

@@ -16,10 +16,10 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
 
-from diffwam_exec.clock import MonotonicClock
-from diffwam_exec.mavlink_executor import (EXIT_ESTIMATE_LOST, EXIT_INTERRUPTED, EXIT_NO_ESTIMATE,
+from diffwam_exec.mavlink.clock import MonotonicClock
+from diffwam_exec.mavlink.executor import (EXIT_ESTIMATE_LOST, EXIT_INTERRUPTED, EXIT_NO_ESTIMATE,
                                            EXIT_NO_HEARTBEAT, MavlinkExecutor)
-from diffwam_exec.mavlink_link import AutopilotLink
+from diffwam_exec.mavlink.link import AutopilotLink
 from mavlink_harness import SPEEDUP, Flight, config, free_port
 
 mavlink = mavutil.mavlink

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import ruckig
 
-from diffwam_exec import fallback
+from diffwam_exec.planning import fallback
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import (
     InternalError,
@@ -18,8 +18,8 @@ from diffwam_exec.errors import (
     NonFiniteError,
     OutOfRangeError,
 )
-from diffwam_exec.fallback import MotionState, brake_and_hold, minimum_duration, reserve_s
-from diffwam_exec.limits import MotionLimits
+from diffwam_exec.planning.fallback import MotionState, brake_and_hold, minimum_duration, reserve_s
+from diffwam_exec.planning.limits import MotionLimits
 
 LIMITS = MotionLimits()
 T0_S = 100.0
@@ -372,7 +372,7 @@ def test_validation_rejects_a_discontinuous_plan(monkeypatch):
 
 
 def test_limits_within_ardupilot_shaping_take_the_tighter_of_each_axis():
-    from diffwam_exec.limits import MotionLimits, within_ardupilot_shaping
+    from diffwam_exec.planning.limits import MotionLimits, within_ardupilot_shaping
 
     ours = MotionLimits()  # 5/5/2 m/s, 3/3/2 m/s^2, 10 m/s^3
     # ArduCopter SITL's defaults: 10 m/s, up 2.5 / down 1.5 m/s, 2.5 / 1 m/s^2, 5 m/s^3.

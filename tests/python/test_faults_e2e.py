@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from diffwam_exec.clock import MonotonicClock
-from diffwam_exec.flight_record import read_record
-from diffwam_exec.mavlink_executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK
-from diffwam_exec.mission import ScriptedStageSource
-from diffwam_exec.recorder import ESTIMATE, FALLBACK, LINK, PLAN, REQUEST
+from diffwam_exec.mavlink.clock import MonotonicClock
+from diffwam_exec.record.flight_record import read_record
+from diffwam_exec.mavlink.executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK
+from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.record.recorder import ESTIMATE, FALLBACK, LINK, PLAN, REQUEST
 from diffwam_exec.sources import ScriptedSource
 from mavlink_harness import SPEEDUP, Flight, config, free_port, start_vehicle, stop
 
@@ -140,7 +140,7 @@ def key_file(tmp_path):
 
 
 def test_signed_link_flies_and_an_unsigned_executor_is_ignored_by_a_vehicle_requiring_signing(key_file):
-    from diffwam_exec.signing import read_signing_key
+    from diffwam_exec.mavlink.signing import read_signing_key
 
     key = read_signing_key(key_file)
     vehicle_args = ("--signing-key", str(key_file), "--require-signing")
@@ -155,7 +155,7 @@ def test_signed_link_flies_and_an_unsigned_executor_is_ignored_by_a_vehicle_requ
 
 
 def test_an_executor_requiring_signing_hears_no_unsigned_autopilot(key_file):
-    from diffwam_exec.signing import read_signing_key
+    from diffwam_exec.mavlink.signing import read_signing_key
 
     flight = Flight("px4", config(heartbeat_timeout_s=2.0), signing_key=read_signing_key(key_file),
                     require_signing=True)
@@ -165,7 +165,7 @@ def test_an_executor_requiring_signing_hears_no_unsigned_autopilot(key_file):
 
 def test_a_key_file_readable_by_others_or_malformed_is_refused(tmp_path):
     from diffwam_exec.errors import InvalidArgumentError
-    from diffwam_exec.signing import read_signing_key
+    from diffwam_exec.mavlink.signing import read_signing_key
 
     loose = tmp_path / "loose.key"
     loose.write_text("00" * 32)

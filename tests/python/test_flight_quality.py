@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from diffwam_exec.flight_quality import (
+from diffwam_exec.record.flight_quality import (
     flight_quality,
     jerk_energy,
     near_stop_episodes,
@@ -16,12 +16,12 @@ from diffwam_exec.flight_quality import (
     polyline_deviation_m,
     reversal_episodes,
 )
-from diffwam_exec.handoff import HandoffConfig
-from diffwam_exec.mission import ScriptedStageSource
-from diffwam_exec.mission_flight import MissionFlight
-from diffwam_exec.missions import BUILT_IN_MISSIONS
-from diffwam_exec.recorder import PLAN, REQUEST, MemoryRecorder
-from diffwam_exec.scheduler import SchedulerConfig
+from diffwam_exec.planning.handoff import HandoffConfig
+from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.sim.mission_flight import MissionFlight
+from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS
+from diffwam_exec.record.recorder import PLAN, REQUEST, MemoryRecorder
+from diffwam_exec.scheduling.scheduler import SchedulerConfig
 from diffwam_exec.sources import Imperfections, ScriptedSource
 
 T = np.arange(0.0, 10.0, 0.02)

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.flight_record import McapRecorder, read_record
-from diffwam_exec.recorder import (
+from diffwam_exec.record.flight_record import McapRecorder, read_record
+from diffwam_exec.record.recorder import (
     CHANNELS,
     CONFIG,
     ESTIMATE,
@@ -29,7 +29,7 @@ from diffwam_exec.recorder import (
     SUMMARY,
     to_json_compatible,
 )
-from diffwam_exec.report import FIGURES, make_figures, summarize
+from diffwam_exec.record.report import FIGURES, make_figures, summarize
 
 SPEEDUP = "4"
 
@@ -111,7 +111,7 @@ def test_the_demo_made_its_figures_and_the_report_remakes_them(sim_record, tmp_p
 
 WRITER = textwrap.dedent("""
     import sys, time
-    from diffwam_exec.flight_record import McapRecorder
+    from diffwam_exec.record.flight_record import McapRecorder
     recorder = McapRecorder(sys.argv[1])
     i = 0
     while True:

@@ -14,10 +14,10 @@ import pytest
 from pymavlink import mavutil
 
 from diffwam_exec.config import CameraConfig, ConfigError, parse_config
-from diffwam_exec.frames import (CLOCK, DEVICE, DEVICE_READ, ClockFrames, DeviceFrames, FrameWatchdog,
+from diffwam_exec.sources.frames import (CLOCK, DEVICE, DEVICE_READ, ClockFrames, DeviceFrames, FrameWatchdog,
                                  mavlink_capture_time)
-from diffwam_exec.mavlink_executor import EXIT_INCOMPLETE, EXIT_OK
-from diffwam_exec.recorder import LAUNCH, LINK
+from diffwam_exec.mavlink.executor import EXIT_INCOMPLETE, EXIT_OK
+from diffwam_exec.record.recorder import LAUNCH, LINK
 from mavlink_harness import Flight, config
 
 mavlink = mavutil.mavlink
@@ -157,7 +157,7 @@ def test_a_real_opencv_capture_is_read_in_order_decoded_and_stamped_by_its_read_
     through the same VideoCapture): every frame arrives, in order, as an image; a file's
     timestamps are positions, not CLOCK_MONOTONIC, so each frame is stamped by its read time."""
     from diffwam_exec.errors import InvalidArgumentError
-    from diffwam_exec.frames import open_video_device
+    from diffwam_exec.sources.frames import open_video_device
 
     path = tmp_path / "camera.avi"
     _write_video(path)
@@ -205,8 +205,8 @@ def test_device_frames_fly_the_executor_and_a_camera_that_stops_is_said(tmp_path
     """The executor with [camera] frames = "device" on OpenCV (a 10 Hz file for a camera): its
     requests carry the device's frames, stamped by their read time; when the camera stops (the
     file ends), the silence is reported and no request is made without a frame."""
-    import diffwam_exec.mavlink_executor as mavlink_executor
-    from diffwam_exec.frames import open_video_device
+    import diffwam_exec.mavlink.executor as mavlink_executor
+    from diffwam_exec.sources.frames import open_video_device
 
     path = tmp_path / "camera.avi"
     _write_video(path, frames=25)  # 2.5 s of a 10 Hz camera: 5 s of the harness clock at its 2x

@@ -1,7 +1,7 @@
 """Fuzz targets for every function of the C ABI, include/diffwam/c_api.h.
 
 Each function is called raw through ctypes, with signatures read from the header itself and
-bypassing core.py's shape and type checks, so what is exercised is the C side's own validation.
+bypassing diffwam_exec.core's shape and type checks, so what is exercised is the C side's own validation.
 Inputs: random bytes read as float64 arrays; valid poses, times and references with one thing
 broken (NaN, Inf, huge, subnormal, a non-orthonormal or reflected rotation, a damaged bottom row, a
 translation beyond DWM_MAX_TRANSLATION_M, times not increasing, a time outside a span); NULL for
@@ -45,7 +45,7 @@ from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
 
 from diffwam_exec import core
-from diffwam_exec._library import load_library
+from diffwam_exec.core._library import load_library
 from diffwam_exec.errors import CoreError
 
 HEADER = Path(__file__).resolve().parents[2] / "include" / "diffwam" / "c_api.h"
@@ -118,7 +118,7 @@ class _Counted:
 
 
 def _bind() -> dict:
-    library = load_library()  # a CDLL of our own: core.py's function objects keep their declarations
+    library = load_library()  # a CDLL of our own: diffwam_exec.core's function objects keep their declarations
     functions = {}
     for name, (restype, params) in DECLARATIONS.items():
         function = getattr(library, name)
@@ -1077,6 +1077,20 @@ def transition_case(draw, handles: Handles):
     return committed, proposal, t_h, duration, null_or(draw, draw(transition_settings()))
 
 
+@fuzzes("dwm_transition_default_settings")
+@fuzz
+@given_(data=st.data())
+def test_fuzz_transition_default_settings(data):
+    four = (c_double * 4)(*[SENTINEL] * 4)
+    settings_ = null_or(data.draw, TransitionSettings(four, four, four, SENTINEL, -12345, -12345, QpSettings(-12345, SENTINEL)))
+    status = call("dwm_transition_default_settings", addr(settings_), outputs=present(settings_))
+    assert (status == OK) == (settings_ is not None)
+    if status == OK:  # "the limits are the caller's": written as 0, which a plan refuses
+        assert list(settings_.max_velocity) == list(settings_.max_acceleration) == list(settings_.max_jerk) == [0.0] * 4
+        assert settings_.tracking_weight > 0 and 2 <= settings_.bound_samples <= 1000
+        assert settings_.qp.max_iterations >= 1 and 0 < settings_.qp.feasibility_tolerance < 1
+
+
 @fuzzes("dwm_transition_qp")
 @fuzz
 @given_(data=st.data(), axis=st.one_of(st.integers(0, 3), st.sampled_from([-1, 4, 2**31 - 1])))
@@ -1323,12 +1337,12 @@ def test_a_transition_plan_far_from_the_origin_is_refused():
         destroy(proposal)
 
 
-# ---- The same through core.py's wrappers --------------------------------------------------------
+# ---- The same through diffwam_exec.core's wrappers --------------------------------------------------------
 
 
 @st.composite
 def any_arrays(draw):
-    """Arrays of awkward shapes and dtypes, as a caller of core.py might pass."""
+    """Arrays of awkward shapes and dtypes, as a caller of diffwam_exec.core might pass."""
     shape = draw(st.sampled_from([(), (0,), (4,), (16,), (4, 4), (3, 3), (1, 4, 4), (2, 4, 4), (4, 4, 1), (0, 4, 4)]))
     dtype = draw(st.sampled_from([np.float64, np.float32, np.int64, np.bool_, np.complex128, object]))
     size = int(np.prod(shape))
@@ -1347,7 +1361,7 @@ def any_arrays(draw):
 @fuzz
 @given_(a=any_arrays(), b=any_arrays(), alpha=any_double)
 def test_fuzz_core_wrappers_raise_typed_errors(a, b, alpha):
-    """core.py's wrappers either answer or raise one of errors.py's types, whatever they get."""
+    """diffwam_exec.core's wrappers either answer or raise one of errors.py's types, whatever they get."""
     operations = [
         lambda: core.se3_check(a),
         lambda: core.se3_compose(a, b),

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from diffwam_exec.identification import (
+from diffwam_exec.estimation.identification import (
     delayed,
     error_dynamics,
     fit_delay,
@@ -132,7 +132,7 @@ def test_tool_prints_the_fit(tmp_path):
 def _record(path, t, reference, measured, lead_s=None, link_events=()):
     """A flight record with the channels the fit reads: config (with the lead), setpoints (the
     reference), estimates (the vehicle) and link events."""
-    from diffwam_exec.flight_record import McapRecorder
+    from diffwam_exec.record.flight_record import McapRecorder
 
     with McapRecorder(path) as recorder:
         recorder.write("config", float(t[0]), {"config": {}, **({} if lead_s is None else {"setpoint_lead_s": lead_s})})
@@ -144,7 +144,7 @@ def _record(path, t, reference, measured, lead_s=None, link_events=()):
 
 
 def test_only_what_the_autopilot_followed_counts_from_engagement_to_the_landing_hand_over(tmp_path):
-    from diffwam_exec.flight_record import read_record
+    from diffwam_exec.record.flight_record import read_record
 
     t = np.arange(0.0, 10.0, 0.02)
     reference = np.zeros((t.size, 9))
@@ -197,8 +197,8 @@ def test_prediction_error_ranks_the_true_model_first():
     """On a vehicle 0.23 s late with a known loop, the true model (loop and delay) predicts where
     it will be better than the loop without the delay, and that better than a wrong loop; at zero
     horizon every model is exact up to the measurement noise."""
-    from diffwam_exec.identification import prediction_error_m
-    from diffwam_exec.trajectory import TrackingModel
+    from diffwam_exec.estimation.identification import prediction_error_m
+    from diffwam_exec.planning.trajectory import TrackingModel
 
     omega, zeta, lag = (1.5, 2.5, 3.0), (0.7, 0.9, 1.1), (0.08, 0.15, 0.05)
     t, reference, measured = simulated_flight(omega, zeta, lag, seed=3, n=6000, delay_s=0.23)

@@ -13,8 +13,8 @@ import pytest
 
 from diffwam_exec import Proposal
 from diffwam_exec.errors import InvalidArgumentError, NonFiniteError
-from diffwam_exec.inference import ParallelProposalPipeline, PipelineClosedError, pose_head_callable
-from diffwam_exec.latency import BACKBONE, CONDITIONING, GEOMETRY, HEAD, REWRITE
+from diffwam_exec.scheduling.inference import ParallelProposalPipeline, PipelineClosedError, pose_head_callable
+from diffwam_exec.scheduling.latency import BACKBONE, CONDITIONING, GEOMETRY, HEAD, REWRITE
 from diffwam_exec.sources import SOURCE_STAGES, Condition, ProposalSource, inference_critical_path_s
 
 CONDITION = Condition("forward", {"speed_m_s": 1.0})

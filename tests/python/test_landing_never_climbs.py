@@ -9,14 +9,14 @@ import pytest
 
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.handoff import HandoffConfig, plan_handoff
-from diffwam_exec.lifting import BLEND_OVERSHOOT, CEILING_BLEND_M, LiftedProposal, above_floor, below_ceiling
-from diffwam_exec.mission import ScriptedStageSource
-from diffwam_exec.mission_flight import MissionFlight
-from diffwam_exec.missions import BUILT_IN_MISSIONS
+from diffwam_exec.planning.handoff import HandoffConfig, plan_handoff
+from diffwam_exec.planning.lifting import BLEND_OVERSHOOT, CEILING_BLEND_M, LiftedProposal, above_floor, below_ceiling
+from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.sim.mission_flight import MissionFlight
+from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS
 from diffwam_exec.sources import Imperfections, ScriptedSource
-from diffwam_exec.state_estimation import StateEstimate
-from diffwam_exec.trajectory import TrackingModel
+from diffwam_exec.estimation.state_estimation import StateEstimate
+from diffwam_exec.planning.trajectory import TrackingModel
 
 DELTA = np.linspace(0.0, 5.0, 39)
 

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from diffwam_exec import latency
+from diffwam_exec.scheduling import latency
 from diffwam_exec.errors import InvalidArgumentError, NonFiniteError
-from diffwam_exec.latency import LatencyEstimate, LatencyModel, admit, critical_path_s, flight_time_budget_s, uncovered_time_s
+from diffwam_exec.scheduling.latency import LatencyEstimate, LatencyModel, admit, critical_path_s, flight_time_budget_s, uncovered_time_s
 
 BASE = {
     "input": 0.01, "rewrite": 0.10, "conditioning": 0.05, "backbone": 0.60, "feature_transfer": 0.02,

@@ -12,9 +12,9 @@ import math
 import numpy as np
 import pytest
 
-from diffwam_exec.geometry import CameraExtrinsic, Pose, StabilisedCamera
-from diffwam_exec.lifting import lift_proposal
-from diffwam_exec.mission import MissionManager, RuleBasedRewriter, ScriptedStageSource, Stage
+from diffwam_exec.core.geometry import CameraExtrinsic, Pose, StabilisedCamera
+from diffwam_exec.planning.lifting import lift_proposal
+from diffwam_exec.mission.manager import MissionManager, RuleBasedRewriter, ScriptedStageSource, Stage
 from diffwam_exec.sources import DOWN_C, STATUS_OK, Condition, ScriptedSource, level_frame
 
 
@@ -142,7 +142,7 @@ def _rot_y(a: float) -> np.ndarray:
 
 @pytest.mark.parametrize("roll, pitch", TILTS)
 def test_a_gimbal_camera_takes_b_t_c_from_the_reported_attitude_in_either_yaw_frame(roll, pitch):
-    from diffwam_exec.geometry import GIMBAL_YAW_IN_EARTH_FRAME, GIMBAL_YAW_IN_VEHICLE_FRAME, GimbalCamera
+    from diffwam_exec.core.geometry import GIMBAL_YAW_IN_EARTH_FRAME, GIMBAL_YAW_IN_VEHICLE_FRAME, GimbalCamera
 
     body = _body(roll, pitch, 1.1)
     gimbal_ned = _rot_z(0.8) @ _rot_y(-math.radians(20.0))  # looking at bearing 0.8 rad, 20 degrees down
@@ -163,7 +163,7 @@ def test_a_gimbal_camera_takes_b_t_c_from_the_reported_attitude_in_either_yaw_fr
 
 def test_a_gimbal_camera_without_a_recent_report_is_an_error_and_the_flags_choose_the_frame():
     from diffwam_exec.errors import OutOfRangeError
-    from diffwam_exec.geometry import GimbalCamera, gimbal_yaw_in_earth_frame
+    from diffwam_exec.core.geometry import GimbalCamera, gimbal_yaw_in_earth_frame
 
     gimbal = GimbalCamera(max_age_s=0.2)
     with pytest.raises(OutOfRangeError, match="no gimbal attitude"):

@@ -12,9 +12,8 @@ from pathlib import Path
 import pytest
 
 import diffwam_exec
-from diffwam_exec import _library, core
-
-
+from diffwam_exec import core
+from diffwam_exec.core import _library
 def run_python(code: str, **env_overrides: str) -> subprocess.CompletedProcess:
     env = {**os.environ, **env_overrides}
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)

@@ -17,13 +17,13 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 
-from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import RatesConfig
-from diffwam_exec.handoff import BELOW_FLOOR
-from diffwam_exec.mavlink_executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
-from diffwam_exec.mavlink_link import AutopilotLink
-from diffwam_exec.mission import ScriptedStageSource
-from diffwam_exec.recorder import ESTIMATE, FALLBACK, LAUNCH, LINK, PLAN, REQUEST, SETPOINT, STAGE
+from diffwam_exec.planning.handoff import BELOW_FLOOR
+from diffwam_exec.mavlink.executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
+from diffwam_exec.mavlink.link import AutopilotLink
+from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.record.recorder import ESTIMATE, FALLBACK, LAUNCH, LINK, PLAN, REQUEST, SETPOINT, STAGE
 from diffwam_exec.sources import STATUS_TIMEOUT, ProposalResult, ScriptedSource
 from mavlink_harness import SPEEDUP, Flight, config, free_port
 
@@ -209,8 +209,8 @@ def test_the_tracking_model_is_the_one_identified_for_the_autopilot_of_the_heart
     from dataclasses import replace
 
     from diffwam_exec.config import TrackingConfig
-    from diffwam_exec.recorder import CONFIG
-    from diffwam_exec.trajectory import AUTOPILOT_TRACKING
+    from diffwam_exec.record.recorder import CONFIG
+    from diffwam_exec.planning.trajectory import AUTOPILOT_TRACKING
 
     flight = Flight(autopilot, replace(config(), tracking=TrackingConfig()), max_duration_s=2.0)
     flight.run()
@@ -228,7 +228,7 @@ def test_setpoints_led_by_the_autopilots_delay_make_a_late_vehicle_fly_the_refer
     modelled as such: sent as they are, it trails the reference by 0.3 s of motion; led by 0.3 s
     (the default for that model), it flies the reference itself, within a third of that."""
     from diffwam_exec.config import TrackingConfig
-    from diffwam_exec.identification import tracking_error_m
+    from diffwam_exec.estimation.identification import tracking_error_m
 
     errors = {}
     for lead_s in (0.0, None):
@@ -300,7 +300,7 @@ def test_an_ekf_reset_of_the_local_frame_changes_nothing_the_vehicle_flies():
     explained = 0.5 * (v_sp[1:] + v_sp[:-1]) * np.diff(t_sp)[:, None]
     assert np.max(np.linalg.norm(np.diff(p_sp, axis=0) - explained, axis=1)) < 0.05
     # Tracking after the reset is as good as before: the offset reached the vehicle.
-    from diffwam_exec.identification import tracking_from_record
+    from diffwam_exec.estimation.identification import tracking_from_record
 
     t, reference, measured = tracking_from_record(flight.recorder)
     error = np.linalg.norm(measured[:, :3] - reference[:, :3], axis=1)
@@ -332,7 +332,7 @@ def test_planning_runs_off_the_control_thread_and_slow_planning_skips_no_tick(mo
     but for its switch interval (a loaded machine's 5-20 ms, and more): planned on the control
     thread, as before, every one of them would skip a tick. On the planner thread the stream goes
     on, none of it is the control thread's work, and the mission flies."""
-    from diffwam_exec.scheduler import PlanningJob
+    from diffwam_exec.scheduling.scheduler import PlanningJob
 
     threads, run = [], PlanningJob.run
     burn_s = 2.5 * (1.0 / RatesConfig().setpoint_hz) / SPEEDUP  # wall seconds: the clock runs SPEEDUP x
@@ -427,7 +427,7 @@ def test_arducopter_on_the_ground_waits_for_its_prearm_checks_and_acknowledgemen
 def test_what_may_pass_later_depends_on_the_result_and_the_autopilot():
     from pymavlink.dialects.v20 import common as mav
 
-    from diffwam_exec.mavlink_link import ARDUPILOT, PX4, CommandRejectedError
+    from diffwam_exec.mavlink.link import ARDUPILOT, PX4, CommandRejectedError
 
     def later(result, autopilot):
         return CommandRejectedError("x", result, autopilot).may_pass_later

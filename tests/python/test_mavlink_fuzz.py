@@ -25,11 +25,11 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 
-from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig
-from diffwam_exec.mavlink_executor import MavlinkExecutor
-from diffwam_exec.mavlink_link import AutopilotLink
-from diffwam_exec.recorder import TELEMETRY, MemoryRecorder
+from diffwam_exec.mavlink.executor import MavlinkExecutor
+from diffwam_exec.mavlink.link import AutopilotLink
+from diffwam_exec.record.recorder import TELEMETRY, MemoryRecorder
 
 # -- an encoder of our own -------------------------------------------------------------------------
 

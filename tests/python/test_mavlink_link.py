@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.mavlink_link import (
+from diffwam_exec.mavlink.link import (
     ARDUPILOT,
     PX4,
     AutopilotInfo,

@@ -20,7 +20,7 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     NotRotationError,
 )
-from diffwam_exec.mission import (
+from diffwam_exec.mission.manager import (
     REPETITIONS_REMAINING,
     MissionManager,
     PromptRewriter,
@@ -28,7 +28,7 @@ from diffwam_exec.mission import (
     Stage,
     scripted_condition,
 )
-from diffwam_exec.missions import describe_crossing
+from diffwam_exec.mission.builtin import describe_crossing
 from diffwam_exec.sources import Condition, ScriptedSource, maneuver_poses
 
 TREE_W = (10.0, 0.0, -2.0)
@@ -120,7 +120,7 @@ def test_orbit_counts_only_about_its_target():
 
 
 def test_scripted_half_orbit_left_is_what_the_half_orbit_stage_left_counts():
-    """Cross-check with sources.py's own convention: its "left" half orbit, flown in the world
+    """Cross-check with the scripted maneuvers' own convention: its "left" half orbit, flown in the world
     with the camera facing north, completes a "left" half_orbit stage and not a "right" one."""
     delta_s = np.linspace(0.0, 5.0, 201)
     poses_c = maneuver_poses("half_orbit", {"direction": "left", "radius_m": 3.0}, delta_s)
@@ -499,7 +499,7 @@ def test_bad_missions_and_camera_poses_are_rejected():
 
 def test_a_turn_in_place_holds_every_pose_where_it_is_told_and_keeps_the_yaws():
     from diffwam_exec import CameraExtrinsic, Pose, Proposal, lift_proposal
-    from diffwam_exec.mission import held_in_place
+    from diffwam_exec.mission.manager import held_in_place
 
     poses = maneuver_poses("rotate_in_place", {"direction": "right", "angle_rad": 1.0})
     poses[:, 0, 3] += np.linspace(0.0, 0.4, 39)  # a model's drift during the turn

@@ -1,6 +1,6 @@
 """A whole multi-stage mission through the executor core: mission manager, rule-based rewriter,
 scripted source (with model-like errors, at DiffWAM-Flash latency), scheduler, handoff planner
-and fallback, on a simulated clock (diffwam_exec.mission_flight)."""
+and fallback, on a simulated clock (diffwam_exec.sim.mission_flight)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from diffwam_exec.errors import NotRotationError, OutOfRangeError
-from diffwam_exec.limits import MotionLimits
-from diffwam_exec.mission import ScriptedStageSource, Stage
-from diffwam_exec.mission_flight import MissionFlight, body_pose
-from diffwam_exec.recorder import FALLBACK, LAUNCH, PLAN, PROPOSAL, REQUEST, STAGE, MemoryRecorder
+from diffwam_exec.planning.limits import MotionLimits
+from diffwam_exec.mission.manager import ScriptedStageSource, Stage
+from diffwam_exec.sim.mission_flight import MissionFlight, body_pose
+from diffwam_exec.record.recorder import FALLBACK, LAUNCH, PLAN, PROPOSAL, REQUEST, STAGE, MemoryRecorder
 from diffwam_exec.sources import Imperfections, LatencyDistribution, ScriptedSource
 
 TREE_W = (8.0, 0.0, -2.0)   # 8 m north, at flight altitude
@@ -166,7 +166,7 @@ def test_bad_input_to_the_executor_raises_and_leaves_its_state_alone():
 
 
 def test_an_estimate_jump_holds_where_the_new_estimate_is():
-    from diffwam_exec.state_estimation import StateEstimate
+    from diffwam_exec.estimation.state_estimation import StateEstimate
 
     flight, _, recorder = fly(0, max_s=6.0)
     executor = flight.executor
@@ -182,7 +182,7 @@ def test_an_estimate_jump_holds_where_the_new_estimate_is():
 
 @pytest.mark.parametrize("corrupt", ["nan_pose", "not_rotation", "delta_not_increasing", "wrong_count", "not_a_result"])
 def test_a_source_returning_garbage_is_a_recorded_failure_and_the_flight_goes_on(corrupt):
-    from diffwam_exec.proposal import Proposal
+    from diffwam_exec.sources.proposal import Proposal
     from diffwam_exec.sources import STATUS_OK, ProposalResult
 
     class Corrupting:
@@ -219,7 +219,7 @@ def test_a_source_returning_garbage_is_a_recorded_failure_and_the_flight_goes_on
 
 
 def test_a_source_silent_for_longer_than_the_hold_leaves_the_vehicle_holding():
-    from diffwam_exec.recorder import FALLBACK
+    from diffwam_exec.record.recorder import FALLBACK
 
     flight, summary, recorder = fly(3, latency=LatencyDistribution(timeout_probability=1.0),
                                     stages=[Stage("forward", {"distance_m": 5.0})], max_s=100.0)

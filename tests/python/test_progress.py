@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NonFiniteError, NotIncreasingError
-from diffwam_exec.progress import ProgressConfig, covered_prefix
+from diffwam_exec.planning.progress import ProgressConfig, covered_prefix
 
 T_N = 100.0  # capture time on the executor clock (s)
 PROPOSAL_T = T_N + np.linspace(0.0, 5.0, 39)

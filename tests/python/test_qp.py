@@ -135,3 +135,21 @@ def test_not_convex_reports_the_residual_at_its_iterate():
     with pytest.raises(NotConvexError) as raised:
         core.qp_solve(-np.eye(1), [0.0], A_eq=[[1.0]], b_eq=[5.0])
     assert raised.value.info["max_violation"] == pytest.approx(5.0)
+
+
+def test_the_transition_defaults_have_one_home_in_the_core():
+    """dwm_transition_default_settings is where the defaults live; the wrappers and the handoff
+    configuration take theirs from it instead of restating them."""
+    from diffwam_exec.planning.handoff import HandoffConfig
+
+    defaults = core.TRANSITION_DEFAULTS
+    assert (defaults.tracking_weight, defaults.bound_samples, defaults.continuous_acceleration,
+            defaults.max_iterations, defaults.feasibility_tolerance) == (1.0, 20, True, 500, 1e-9)  # as c_api.h states
+    config = HandoffConfig()
+    assert (config.tracking_weight, config.bound_samples, config.continuous_acceleration) == (
+        defaults.tracking_weight, defaults.bound_samples, defaults.continuous_acceleration)
+    settings = core.transition_settings(np.ones(4), np.ones(4), np.ones(4))
+    assert (settings.tracking_weight, settings.bound_samples, settings.continuous_acceleration) == (1.0, 20, 1)
+    assert (settings.qp.max_iterations, settings.qp.feasibility_tolerance) == (500, 1e-9)
+    chosen = core.transition_settings(np.ones(4), np.ones(4), np.ones(4), tracking_weight=2.5, max_iterations=7)
+    assert (chosen.tracking_weight, chosen.bound_samples, chosen.qp.max_iterations) == (2.5, 20, 7)

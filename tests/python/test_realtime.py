@@ -13,11 +13,11 @@ import weakref
 
 import pytest
 
-from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, LinkConfig
-from diffwam_exec.mavlink_executor import EXIT_NO_HEARTBEAT, MavlinkExecutor
-from diffwam_exec.mavlink_link import NoHeartbeatError
-from diffwam_exec.realtime import (GIL_SWITCH_INTERVAL_S, control_thread_priority, lower_this_process, raise_helper_thread,
+from diffwam_exec.mavlink.executor import EXIT_NO_HEARTBEAT, MavlinkExecutor
+from diffwam_exec.mavlink.link import NoHeartbeatError
+from diffwam_exec.mavlink.realtime import (GIL_SWITCH_INTERVAL_S, control_thread_priority, lower_this_process, raise_helper_thread,
                                    realtime_interpreter)
 
 
@@ -181,7 +181,7 @@ def test_not_permitted_is_said_and_the_thread_runs_as_it_was(monkeypatch):
 def test_threads_the_raised_thread_starts_run_unraised():
     """Linux threads inherit their creator's policy and nice: the executor's threads started from
     the control loop (re-engaging, landing) call ``unraised`` first."""
-    from diffwam_exec.realtime import unraised
+    from diffwam_exec.mavlink.realtime import unraised
 
     before = _thread_scheduling()
     seen = {}
@@ -202,7 +202,7 @@ def test_threads_the_raised_thread_starts_run_unraised():
 
 
 def test_a_child_lowers_itself_by_the_increment():
-    code = ("import os; from diffwam_exec.realtime import lower_this_process; "
+    code = ("import os; from diffwam_exec.mavlink.realtime import lower_this_process; "
             "before = os.getpriority(os.PRIO_PROCESS, 0); lower_this_process(7); "
             "print(os.getpriority(os.PRIO_PROCESS, 0) - before)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ))
@@ -215,7 +215,7 @@ def test_a_thread_raised_for_good_stays_raised_and_leaves_the_control_threads_bo
     """The planner thread raises itself with ``raise_calling_thread`` (no block to leave: it ends
     with the flight) while the control thread is raised: the threads the control thread starts
     afterwards must still be put back to where it was before it was raised."""
-    from diffwam_exec.realtime import raise_calling_thread, unraised
+    from diffwam_exec.mavlink.realtime import raise_calling_thread, unraised
 
     before = _thread_scheduling()
     seen = {}

@@ -17,7 +17,7 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     OutOfRangeError,
 )
-from diffwam_exec.trajectory import (
+from diffwam_exec.planning.trajectory import (
     SPLINE_OVERSHOOT_BOUND,
     ContinuityTolerance,
     concatenate,

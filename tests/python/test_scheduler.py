@@ -7,8 +7,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from diffwam_exec.scheduler import ACCEPTED, MISSED_HANDOFF, SUPERSEDED, UNFINISHED, Activated, FallbackEntered
-from diffwam_exec.sim_flight import SimulatedFlight, forward_proposal
+from diffwam_exec.scheduling.scheduler import ACCEPTED, MISSED_HANDOFF, SUPERSEDED, UNFINISHED, Activated, FallbackEntered
+from diffwam_exec.sim.scheduler_flight import SimulatedFlight, forward_proposal
 
 TICK = 0.02
 
@@ -86,7 +86,7 @@ def test_an_early_result_waits_for_t_h_and_a_late_one_is_rescheduled():
 
 
 def test_a_hanging_source_times_out_and_the_flight_goes_on():
-    from diffwam_exec.scheduler import SchedulerConfig
+    from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
     flight = SimulatedFlight([1.0], hang={0}, config=SchedulerConfig(tick_period_s=TICK, request_timeout_s=2.0))
     flight.run(15.0)
@@ -117,8 +117,8 @@ def test_the_end_of_a_completed_mission_is_held_and_is_no_fallback():
     moment after the land stage completed): its result is superseded, nothing more is launched,
     and the last plan's end is braked to and held as the plan "end_hold", extended for as long as
     the flight goes on. No fallback (the waiting fraction counts none): nothing more was wanted."""
-    from diffwam_exec.recorder import FALLBACK, PLAN, MemoryRecorder
-    from diffwam_exec.scheduler import HeldAtEnd, SchedulerConfig
+    from diffwam_exec.record.recorder import FALLBACK, PLAN, MemoryRecorder
+    from diffwam_exec.scheduling.scheduler import HeldAtEnd, SchedulerConfig
 
     flight = SimulatedFlight([1.0], config=SchedulerConfig(tick_period_s=TICK, hold_s=3.0))
     flight.scheduler.recorder = recorder = MemoryRecorder()
@@ -148,7 +148,7 @@ def test_the_end_of_a_completed_mission_is_held_and_is_no_fallback():
 
 
 def test_a_vehicle_that_drifts_off_after_planning_is_rejected_at_activation():
-    from diffwam_exec.scheduler import REJECTED, STATE_MISMATCH
+    from diffwam_exec.scheduling.scheduler import REJECTED, STATE_MISMATCH
 
     # 0.4 s latency: planned at ~0.4 s for t_h ~1.1 s; from 0.8 s the estimate is 5 m off.
     drift = lambda t: np.array([5.0, 0, 0, 0, 0, 0, 0, 0, 0]) if 0.8 <= t < 1.5 else np.zeros(9)  # noqa: E731
@@ -159,7 +159,7 @@ def test_a_vehicle_that_drifts_off_after_planning_is_rejected_at_activation():
 
 
 def test_flight_summary_counts_every_request_and_measures_waiting():
-    from diffwam_exec.scheduler import SchedulerConfig
+    from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
     # Never in time: the vehicle brakes and holds while it waits for each 9 s result.
     flight = SimulatedFlight([9.0], config=SchedulerConfig(tick_period_s=TICK, request_timeout_s=30.0))
@@ -174,7 +174,7 @@ def test_flight_summary_counts_every_request_and_measures_waiting():
 
 def test_a_proposal_that_cannot_be_lifted_is_rejected_and_the_flight_goes_on():
     from diffwam_exec.errors import OutOfRangeError
-    from diffwam_exec.scheduler import PLANNING_ERROR, REJECTED
+    from diffwam_exec.scheduling.scheduler import PLANNING_ERROR, REJECTED
 
     flight = SimulatedFlight([1.0])
     lift = flight.scheduler._lift
@@ -204,7 +204,7 @@ def _launched(flight: SimulatedFlight, now_s: float = 0.0) -> int:
 
 
 def _timings(latency_s: float) -> dict:
-    from diffwam_exec.latency import BACKBONE, STAGES
+    from diffwam_exec.scheduling.latency import BACKBONE, STAGES
 
     return {**dict.fromkeys(STAGES, 0.0), BACKBONE: latency_s}
 
@@ -263,7 +263,7 @@ def test_a_stage_change_while_planning_supersedes_the_result():
 
 
 def test_a_plan_done_within_the_replan_margin_after_t_h_activates_and_a_later_one_is_planned_again():
-    from diffwam_exec.scheduler import MISSED_HANDOFF, SchedulerConfig
+    from diffwam_exec.scheduling.scheduler import MISSED_HANDOFF, SchedulerConfig
 
     margin = SchedulerConfig().replan_margin_s
     on_time, late, late_twice = SimulatedFlight([1.0]), SimulatedFlight([1.0]), SimulatedFlight([1.0])
@@ -316,7 +316,7 @@ def test_the_flight_ending_while_planning_records_the_result_unfinished_and_igno
 
 def test_a_plan_that_raises_is_a_rejection_and_a_defect_is_raised():
     from diffwam_exec.errors import InvalidArgumentError
-    from diffwam_exec.scheduler import PLANNING_ERROR, REJECTED, PlanningJob
+    from diffwam_exec.scheduling.scheduler import PLANNING_ERROR, REJECTED, PlanningJob
 
     def bad_proposal(*_args, **_kwargs):
         raise InvalidArgumentError("poses are not rotations")
@@ -343,7 +343,7 @@ def test_a_plan_that_raises_is_a_rejection_and_a_defect_is_raised():
 
 
 def test_the_planning_time_is_learned_as_the_planner_stage():
-    from diffwam_exec.latency import LatencyModel
+    from diffwam_exec.scheduling.latency import LatencyModel
 
     planned_at_once, planned_slowly = LatencyModel(min_samples=3), LatencyModel(min_samples=3)
     SimulatedFlight([1.0], latency=planned_at_once).run(12.0)

@@ -22,9 +22,9 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil is imported
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
-from diffwam_exec.clock import MonotonicClock  # noqa: E402
+from diffwam_exec.mavlink.clock import MonotonicClock  # noqa: E402
 from diffwam_exec.errors import InvalidArgumentError  # noqa: E402
-from diffwam_exec.sim_vehicle import (  # noqa: E402
+from diffwam_exec.sim.vehicle import (  # noqa: E402
     MASK_ACCELERATION,
     MASK_POSITION,
     MASK_VELOCITY,
@@ -736,7 +736,7 @@ def test_process_sends_heartbeats_and_exits_cleanly_on_signal(autopilot, signum)
     port = free_port()
     gcs = Gcs(f"udpin:127.0.0.1:{port}", clock)
     process = subprocess.Popen(
-        [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"udpout:127.0.0.1:{port}",
+        [sys.executable, "-m", "diffwam_exec.sim.vehicle", "--connect", f"udpout:127.0.0.1:{port}",
          "--autopilot", autopilot, "--speedup", "4", "--epoch", repr(clock.epoch_s)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=subprocess_env())
     try:
@@ -759,7 +759,7 @@ def test_process_exits_after_duration_on_a_tcp_server():
     port = free_port(socket.SOCK_STREAM)
     started = time.monotonic()
     process = subprocess.Popen(
-        [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"tcpin:127.0.0.1:{port}",
+        [sys.executable, "-m", "diffwam_exec.sim.vehicle", "--connect", f"tcpin:127.0.0.1:{port}",
          "--autopilot", "ardupilot", "--speedup", "10", "--duration", "5"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=subprocess_env())
     try:

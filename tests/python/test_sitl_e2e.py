@@ -24,11 +24,11 @@ import time
 import numpy as np
 import pytest
 
-from diffwam_exec.handoff import TRACKING_ERROR
-from diffwam_exec.identification import tracking_error_m
-from diffwam_exec.recorder import CONFIG, REQUEST, SETPOINT
-from diffwam_exec.report import summarize
-from diffwam_exec.scheduler import REJECTED
+from diffwam_exec.planning.handoff import TRACKING_ERROR
+from diffwam_exec.estimation.identification import tracking_error_m
+from diffwam_exec.record.recorder import CONFIG, REQUEST, SETPOINT
+from diffwam_exec.record.report import summarize
+from diffwam_exec.scheduling.scheduler import REJECTED
 from sitl_harness import Autopilot, Listener, fly, horizontal_speed, reversals, sitl_missing_reason
 
 pytestmark = pytest.mark.skipif(sitl_missing_reason() is not None, reason=str(sitl_missing_reason()))

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 import diffwam_exec
-from diffwam_exec.flight_record import McapRecorder, read_record
-from diffwam_exec.limits import MotionLimits
-from diffwam_exec.recorder import PLAN, REQUEST, NullRecorder
-from diffwam_exec.trajectory import ReferenceSample
+from diffwam_exec.record.flight_record import McapRecorder, read_record
+from diffwam_exec.planning.limits import MotionLimits
+from diffwam_exec.record.recorder import PLAN, REQUEST, NullRecorder
+from diffwam_exec.planning.trajectory import ReferenceSample
 
 ROOT = Path(__file__).resolve().parents[2]
 SOAK_PATH = ROOT / "tools" / "soak.py"

@@ -16,7 +16,9 @@ import math
 import numpy as np
 import pytest
 
-from diffwam_exec import Proposal, latency
+from diffwam_exec import Proposal
+
+from diffwam_exec.scheduling import latency
 from diffwam_exec.errors import (
     EmptyError,
     InvalidArgumentError,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from diffwam_exec.state_estimation import EstimatorConfig, StateEstimator
+from diffwam_exec.estimation.state_estimation import EstimatorConfig, StateEstimator
 
 
 def truth(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -9,8 +9,8 @@ import pytest
 
 import reference as ref
 from diffwam_exec import CameraExtrinsic, Pose, PoseHistory, Proposal, lift_proposal, lift_proposal_at_capture
-from diffwam_exec.geometry import R_B_C_FORWARD
-from diffwam_exec.lifting_demo import CircleFlight, synthetic_arc_proposal
+from diffwam_exec.core.geometry import R_B_C_FORWARD
+from diffwam_exec.sim.lifting_demo import CircleFlight, synthetic_arc_proposal
 
 
 def rot_z(angle):

@@ -46,11 +46,11 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 
 from _report import write_section  # this folder's helper
-from diffwam_exec.clock import MonotonicClock
+from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, RatesConfig
-from diffwam_exec.mavlink_executor import FlightStats, MavlinkExecutor
-from diffwam_exec.mavlink_link import AutopilotLink
-from diffwam_exec.mission import ScriptedStageSource, Stage
+from diffwam_exec.mavlink.executor import FlightStats, MavlinkExecutor
+from diffwam_exec.mavlink.link import AutopilotLink
+from diffwam_exec.mission.manager import ScriptedStageSource, Stage
 from diffwam_exec.sources import ScriptedSource
 
 
@@ -138,7 +138,7 @@ def fly(rate_hz: float, duration_s: float, source, source_factory=None, warm_up_
     clock = MonotonicClock()
     port = free_port()
     vehicle = subprocess.Popen(
-        [sys.executable, "-m", "diffwam_exec.sim_vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot",
+        [sys.executable, "-m", "diffwam_exec.sim.vehicle", "--connect", f"udpout:127.0.0.1:{port}", "--autopilot",
          "px4", "--epoch", repr(clock.epoch_s), "--start-ned", "0,0,-2", "--start-airborne", "--start-armed",
          "--start-mode", "posctl"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     link = VariantLink(f"udpin:127.0.0.1:{port}", clock, core_frames=core_frames, **cuts)

@@ -125,6 +125,8 @@ def main() -> int:
     by_name = {name: median for name, median, _ in results}
     wrapper = by_name[cases[3][0]]
     bare, lift_core, lift_block, lift_numpy, lift_checked = (by_name[cases[i][0]] for i in (5, 6, 7, 8, 9))
+    # What passing one array costs each way: the three-array call less the bare call, per array.
+    per_array_ndpointer, per_array_ctypes_data = ((by_name[cases[i][0]] - by_name[cases[0][0]]) / 3 for i in (1, 2))
     ratio, ratio_checked, ratio_block = lift_numpy / lift_core, lift_checked / lift_core, lift_numpy / lift_block
     print(f"wrapper overhead, three-array call: {wrapper * 1e6:.3f} us (target < 2 us)")
     print(f"lifting: the lifter is {ratio_block:.1f}x faster than numpy without checks (target >= 3x); "
@@ -156,7 +158,10 @@ numpy {np.__version__}, {platform.platform()}.
   {bare * 1e6:.2f} µs (validation, 78 pose products, 39 `atan2`); the rest, about
   {(lift_core - bare) * 1e6:.1f} µs, is Python: converting and shape-checking three inputs, allocating
   three outputs and taking six data pointers (each about 0.15 µs, read from the array object at the
-  offset verified at import; `arr.ctypes.data` would be 0.8 µs each)."""
+  offset verified at import).
+- Passing one array costs {per_array_ndpointer * 1e6:.2f} µs through `numpy.ctypeslib.ndpointer`
+  argtypes and {per_array_ctypes_data * 1e6:.2f} µs through `arr.ctypes.data` (the three-array
+  calls less the bare call, per array): why the wrappers read the data pointer themselves."""
         path = write_section("bench_ctypes", body)
         print(f"wrote {path}")
     return 0

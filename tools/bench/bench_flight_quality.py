@@ -8,7 +8,7 @@ flight is flown once per handoff policy (``handoff.HANDOFF_POLICIES``) on the sa
 the scripted source draws the same answers for the same seed and request sequence, and the
 requests stay in step as long as the policies keep the same cadence.
 
-Metrics from the setpoints (``diffwam_exec.flight_quality``): near-stops in cruise stages,
+Metrics from the setpoints (``diffwam_exec.record.flight_quality``): near-stops in cruise stages,
 reversals, the integral of |j|^2, mission time and path length against our own perfect-proposal
 flight of the same mission and seed, the orbit radius's spread, the waiting fraction, and the
 handoffs that joined with p and v only (an acceleration step). With perfect proposals, each
@@ -36,15 +36,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffwam_exec.handoff import HANDOFF_POLICIES, HandoffConfig
-from diffwam_exec.mission import ScriptedStageSource
-from diffwam_exec.mission_flight import MissionFlight
-from diffwam_exec.missions import BUILT_IN_MISSIONS
-from diffwam_exec.flight_record import read_record
-from diffwam_exec.flight_quality import polyline_deviation_m
-from diffwam_exec.recorder import PLAN, MemoryRecorder
-from diffwam_exec.report import summarize
-from diffwam_exec.scheduler import SchedulerConfig
+from diffwam_exec.planning.handoff import HANDOFF_POLICIES, HandoffConfig
+from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.sim.mission_flight import MissionFlight
+from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS
+from diffwam_exec.record.flight_record import read_record
+from diffwam_exec.record.flight_quality import polyline_deviation_m
+from diffwam_exec.record.recorder import PLAN, MemoryRecorder
+from diffwam_exec.record.report import summarize
+from diffwam_exec.scheduling.scheduler import SchedulerConfig
 from diffwam_exec.sources import Imperfections, ScriptedSource
 
 from _report import write_section  # this folder's helper (the script's directory is on sys.path)
@@ -246,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
             f"`.venv/bin/python tools/bench/bench_flight_quality.py --write` ({len(flights)} flights on "
             f"`MissionFlight`, seeds 0-{args.seeds - 1}, DiffWAM-Flash latency; {elapsed:.0f} s on "
             f"{platform.machine()}, Python {platform.python_version()}). Metrics from the setpoints "
-            "(`diffwam_exec.flight_quality`); ratios against our own perfect-proposal flight of the same mission "
+            "(`diffwam_exec.record.flight_quality`); ratios against our own perfect-proposal flight of the same mission "
             "and seed. Policies on the same proposals: ours (`progress`), replace at arrival (FUEL, EGO-Planner), "
             "drop the time-elapsed prefix (RTC, LeRobot), ACT-style temporal ensembling. "
             "\"∫‖j‖² at the perfect pace\" is the ratio times the time ratio to the fifth: the same path "

@@ -23,7 +23,7 @@ from scipy.interpolate import CubicSpline
 from scipy.linalg import expm
 
 from diffwam_exec.core import Reference
-from diffwam_exec.trajectory import TrackingModel, phi, sample_reference
+from diffwam_exec.planning.trajectory import TrackingModel, phi, sample_reference
 
 from _report import write_section  # this folder's helper (the script's directory is on sys.path)
 

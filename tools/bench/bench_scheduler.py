@@ -19,8 +19,8 @@ from collections import Counter
 import numpy as np
 
 from _report import write_section  # this folder's helper (the script's directory is on sys.path)
-from diffwam_exec.scheduler import SchedulerConfig
-from diffwam_exec.sim_flight import SimulatedFlight
+from diffwam_exec.scheduling.scheduler import SchedulerConfig
+from diffwam_exec.sim.scheduler_flight import SimulatedFlight
 
 P50S = (0.8, 1.1, 3.2, 11.2)
 
@@ -47,8 +47,10 @@ def main() -> int:
             results[policy] = (flight.waiting_fraction(), outcomes)
         # Does the next request fit? After a handoff Delta ~ L after capture, a 5 s proposal leaves
         # a committed horizon of about 5 - L; the request needs L + M + R of it.
+        # L and M as the scheduler itself estimated them (the margin grows with the latency's spread).
         reserve = max(r.reserve_s for r in flight.scheduler.records)
-        fits = p50 + 0.031 + reserve < 5.0 - p50
+        margin = max(r.margin_s for r in flight.scheduler.records)
+        fits = p50 + margin + reserve < 5.0 - p50
         if fits:
             assert results["fastdreamer"][0] == 0.0, "FastDreamer waited although latency + margin + reserve fit"
         results["fits"] = fits

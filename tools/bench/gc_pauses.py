@@ -16,7 +16,7 @@ import os
 import sys
 import time
 
-import diffwam_exec.mavlink_executor as mavlink_executor
+import diffwam_exec.mavlink.executor as mavlink_executor
 
 _pauses: list[tuple[float, float, int]] = []  # (wall s, CPU s, generation)
 _state = {"in_flight": False, "explicit": False, "start": (0.0, 0.0)}

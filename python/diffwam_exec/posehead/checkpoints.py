@@ -35,6 +35,7 @@ from torch import nn
 
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.posehead.config import LossConfig, PoseHeadConfig
+from diffwam_exec.posehead.weights import file_sha256, unwrap
 
 FORMAT_NAME = "diffwam-posehead-checkpoint"
 FORMAT_VERSION = 1
@@ -86,11 +87,6 @@ def build_model(kind: str, config: PoseHeadConfig) -> nn.Module:
     if kind == "mean":
         return MeanTrajectory(config)
     raise InvalidArgumentError(f"model kind must be one of {MODEL_KINDS}, got {kind!r}")
-
-
-def unwrap(model: nn.Module) -> nn.Module:
-    """The module inside a DistributedDataParallel wrapper (or the module itself)."""
-    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
 
 
 def save_checkpoint(path: str | os.PathLike, *, kind: str, model: nn.Module, model_config: PoseHeadConfig,
@@ -167,7 +163,6 @@ def block_provenance(config: PoseHeadConfig, seed: int, init_from: str | os.Path
     """Per block: where its weights started and whether training changes it (see the module
     doc). ``loads``: the ``weights.BlockLoad`` results, in the order they were applied."""
     from diffwam_exec.posehead.config import BLOCKS
-    from diffwam_exec.posehead.weights import file_sha256
 
     record: dict[str, dict[str, Any]] = {
         block: {"initial": {"kind": "seed", "seed": int(seed)}, "trained": block not in config.frozen_blocks}

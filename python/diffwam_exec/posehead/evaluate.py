@@ -67,7 +67,7 @@ def rotations_from_output(output: PoseHeadOutput) -> np.ndarray:
 
 
 def predict(model: nn.Module, batch: Batch, device: torch.device | str = "cpu", precision: str = "fp32") -> list[Prediction]:
-    from diffwam_exec.posehead.train import autocast_context
+    from diffwam_exec.posehead.precision import autocast_context
 
     device = torch.device(device)
     with torch.no_grad(), autocast_context(device, precision):

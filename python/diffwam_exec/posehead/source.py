@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.inference import ParallelProposalPipeline, pose_head_callable
+from diffwam_exec.scheduling.inference import ParallelProposalPipeline, pose_head_callable
 from diffwam_exec.posehead.config import PoseHeadConfig
 from diffwam_exec.posehead.dataset import check_layout
 from diffwam_exec.posehead.inputs import FeatureProvider, GeometryProvider

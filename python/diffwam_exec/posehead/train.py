@@ -35,7 +35,6 @@ import math
 import os
 import sys
 import time
-from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -60,6 +59,7 @@ from diffwam_exec.posehead.config import LossConfig, PoseHeadConfig
 from diffwam_exec.posehead.dataset import Batch, RecordBatches
 from diffwam_exec.posehead.distributed import DistributedContext, from_environment, shutdown
 from diffwam_exec.posehead.losses import pose_loss
+from diffwam_exec.posehead.precision import autocast_context
 from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split, split_spec_for
 from diffwam_exec.posehead.weights import load_blocks
 
@@ -144,15 +144,6 @@ def learning_rate_factor(step: int, config: TrainConfig) -> float:
     remaining = max(config.steps - config.warmup_steps, 1)
     progress = min((step - config.warmup_steps) / remaining, 1.0)
     return config.min_lr_ratio + (1.0 - config.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
-
-
-def autocast_context(device: torch.device, precision: str):
-    """BF16 autocast for "bf16", or for "auto" on a CUDA device that supports bf16; else nothing."""
-    enabled = precision == "bf16" or (
-        precision == "auto" and device.type == "cuda" and torch.cuda.is_bf16_supported())
-    if not enabled:
-        return nullcontext()
-    return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
 
 
 def train_config_from_dict(values: dict[str, Any]) -> TrainConfig:

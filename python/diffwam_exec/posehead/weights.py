@@ -82,6 +82,11 @@ def file_sha256(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
+def unwrap(model: nn.Module) -> nn.Module:
+    """The module inside a DistributedDataParallel wrapper (or the module itself)."""
+    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+
+
 def block_of(name: str) -> str:
     """The block a state-dict key belongs to (its first component)."""
     return name.split(".", 1)[0]
@@ -104,7 +109,6 @@ def _naming(names: str) -> str:
 
 
 def _head(model: nn.Module) -> nn.Module:
-    from diffwam_exec.posehead.checkpoints import unwrap
 
     inner = unwrap(model)
     if not all(hasattr(inner, block) for block in BLOCKS):

@@ -15,7 +15,7 @@ from diffwam_exec.posehead.source import (
     RecordedGeometryProvider,
     describe_condition,
 )
-from diffwam_exec.proposal import Proposal
+from diffwam_exec.sources.proposal import Proposal
 from diffwam_exec.sources import Condition, ProposalSource, inference_critical_path_s
 
 CONDITION = Condition("orbit", {"direction": "left", "radius_m": 3.0})

@@ -12,7 +12,8 @@ from diffwam_exec.posehead.checkpoints import CheckpointError, initialise_from, 
 from diffwam_exec.posehead.config import LossConfig, PoseHeadConfig
 from diffwam_exec.posehead.dataset import evaluation_batches
 from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split
-from diffwam_exec.posehead.train import TrainConfig, autocast_context, learning_rate_factor, train
+from diffwam_exec.posehead.precision import autocast_context
+from diffwam_exec.posehead.train import TrainConfig, learning_rate_factor, train
 
 FAST = TrainConfig(steps=6, batch_size=4, peak_lr=1e-3, warmup_steps=2, checkpoint_every=3, log_every=1,
                    validation_fraction=0.15, test_fraction=0.1, progress=False, device="cpu", precision="fp32")

@@ -1,0 +1,989 @@
+"""The executor on a MAVLink link: the imperative shell around ``executor.MissionExecutor``.
+
+Threads, each with one job:
+
+* receive (``_receive_loop``): telemetry into the state estimator (filterpy), poses and
+  estimates into the core, camera trigger times into the frame queue, heartbeats, ACKs; two
+  below the control thread's priority (it holds the lock and the GIL the control thread waits
+  for), and the flight record's writer three below;
+* control (the caller's thread, ``run``): at ``rates.setpoint_hz`` on the clock: send the
+  setpoint (sampled and framed in one core call), then hand frames to the core (which may launch
+  a request), watch telemetry and the autopilot's mode, print progress, and take the scheduler's
+  actions for the next tick (``_decide``). It wakes
+  ``rates.warm_up_ms`` before each tick, makes the tick's frame (and on UDP links warms the
+  send path with it: ``mavlink_link.SendPathWarmer``) and spins until the tick, which only sends
+  that frame, so the tick finds its code and data in the CPU caches;
+* planner (``_plan_loop``): plans each result's handoff (``MissionExecutor.begin_result``, the
+  job's ``run()`` outside the lock, ``finish_result``). Planning takes 5-20 ms of CPU, more on a
+  loaded machine: on the control thread it made ticks late and, past two periods, skipped them.
+  It runs just below the control thread's priority (``realtime.raise_helper_thread``), so that
+  no other job on the machine preempts it while it holds the GIL the control thread waits for;
+* proposal source (``source_process``: its own process by default, else ``SourceWorker``
+  threads): runs the source's blocking ``request`` off the control thread and delivers each
+  result no earlier than launch + its reported latency (so a scripted source's simulated latency
+  is real on the clock, and a real one's is what it took);
+* commander: the mode switch and arming, which wait for ACKs while the setpoint stream goes on
+  (PX4 accepts OFFBOARD only after setpoints have streamed for a second).
+
+The core is touched under one lock. Exit codes: see ``EXIT_*``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from diffwam_exec.mavlink.clock import Clock
+from diffwam_exec.config import ExecutorConfig, setpoint_lead_s, tracking_model
+from diffwam_exec.record.distribution import Distribution
+from diffwam_exec.errors import CoreError
+from diffwam_exec.scheduling.executor import MissionExecutor
+from diffwam_exec.sources.frames import (CLOCK, DEVICE, MAVLINK, CapturedFrame, ClockFrames, DeviceFrames, FrameWatchdog,
+                                 mavlink_capture_time, open_video_device)
+from diffwam_exec.core.geometry import CameraExtrinsic, GimbalCamera, Pose, StabilisedCamera
+from diffwam_exec.mavlink.link import (
+    ARDUPILOT,
+    ATTITUDE_QUATERNION,
+    EXTENDED_SYS_STATE,
+    HOME_POSITION,
+    LANDED_STATE_IN_AIR,
+    LANDED_STATE_ON_GROUND,
+    LANDED_STATE_UNDEFINED,
+    LOCAL_POSITION_NED,
+    PX4,
+    AutopilotLink,
+    CommandRejectedError,
+    LinkError,
+    NoHeartbeatError,
+)
+from diffwam_exec.mission.manager import MissionManager, RuleBasedRewriter
+from diffwam_exec.mission.builtin import describe, describe_crossing, mission_stages, proposal_source
+from diffwam_exec.mavlink.realtime import (control_thread_priority, raise_helper_thread, realtime_interpreter,
+                                   unraised)
+from diffwam_exec.record.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
+from diffwam_exec.record.report import summary_table
+from diffwam_exec.scheduling.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
+from diffwam_exec.planning.handoff import HandoffConfig
+from diffwam_exec.planning.limits import ARDUPILOT_SHAPING_PARAMETERS, within_ardupilot_shaping
+from diffwam_exec.sources.process import ProcessSourceWorker, SourceWorker
+from diffwam_exec.sources import ProposalSource
+from diffwam_exec.estimation.state_estimation import EstimatorConfig, StateEstimator
+from diffwam_exec.planning.trajectory import describe_tracking
+
+
+AUTOPILOT_LIMIT_MARGIN = 0.9
+"""Plans stay within this fraction of an autopilot's own shaping limits (ArduCopter GUIDED)."""
+
+GROUND_CLEARANCE_M = 0.2
+"""No accepted plan goes closer to the ground than this (less where the landing hands over lower)."""
+
+MAX_CLOCK_SKEW = 0.02
+"""An autopilot clock off the executor's by more than this fraction is flagged as an error."""
+
+EXIT_OK = 0                 # mission complete
+EXIT_INCOMPLETE = 1         # stopped (time limit) before the mission completed
+EXIT_USAGE = 2              # bad command line or configuration
+EXIT_NO_HEARTBEAT = 3       # no autopilot heartbeat
+EXIT_NO_ESTIMATE = 4        # no position estimate to start from
+EXIT_ESTIMATE_LOST = 5      # telemetry lost beyond telemetry_abort_s: stream stopped, autopilot failsafe
+EXIT_MODE_REFUSED = 6       # the autopilot refused OFFBOARD/GUIDED or arming
+EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsafe
+
+RETRY_FIRST_S = 0.5         # a command refused "for now" is asked again after this, then twice as long
+RETRY_MAX_S = 4.0           # ... up to this (s, clock time)
+LONG_GAPS_KEPT = 1000        # FlightStats.long_setpoint_gaps, the latest kept
+PLANNING_PRIOR_WALL_S = 0.03  # a handoff's planning before any is measured (wall s; 5-20 ms CPU measured)
+
+
+@dataclass
+class FlightStats:
+    """What the shell measured: tick lateness against the schedule (s); the tick's work from its
+    wake-up to the setpoint sent (sample, frame, send) as the control thread's CPU time and as
+    wall time (which includes waiting for the GIL); the CPU time of each tick's decision (the
+    scheduler's actions, taken after the previous tick) and of each warm-up (the tick's sample
+    and frame made ahead, and the warm send); the estimate update's CPU time per position
+    message (filter, pose history, mission progress, on the receive thread); the CPU time of
+    each result's handoff planning (on the planner thread) and of each tick's work after its
+    send (frames, checks, the next tick's decision: no planning); the longest gap between
+    setpoints sent (s), setpoints sent, ticks skipped after an overrun, and when the long gaps were."""
+
+    # Distributions in bounded memory (percentiles within 1 %): a 30-minute flight's arrays of
+    # every value grew 4.3 MB. keep_samples: every value as well, for a benchmark's pairing.
+    keep_samples: bool = False
+    tick_lateness_s: Distribution = field(init=False)
+    tick_work_s: Distribution = field(init=False)       # CPU time of the control thread
+    tick_wall_s: Distribution = field(init=False)       # wall time, GIL waits included
+    decide_work_s: Distribution = field(init=False)     # CPU time of each tick's decision
+    warm_up_work_s: Distribution = field(init=False)    # CPU time of each warm-up
+    estimate_work_s: Distribution = field(init=False)   # CPU time per position message
+    planning_work_s: Distribution = field(init=False)   # CPU time per result planned
+    after_send_work_s: Distribution = field(init=False)  # CPU time of each tick's work after its send
+    max_setpoint_gap_s: float = 0.0
+    # (clock time sent, gap s) of each setpoint sent more than 1.5 periods after the last, the
+    # latest LONG_GAPS_KEPT: when they were, to set beside what else the machine did then.
+    long_setpoint_gaps: deque = field(default_factory=lambda: deque(maxlen=LONG_GAPS_KEPT))
+    setpoints_sent: int = 0
+    ticks_skipped: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("tick_lateness_s", "tick_work_s", "tick_wall_s", "decide_work_s", "warm_up_work_s",
+                     "estimate_work_s", "planning_work_s", "after_send_work_s"):
+            setattr(self, name, Distribution(self.keep_samples))
+
+
+class MavlinkExecutor:
+    """One flight: ``run()`` returns an exit code (``EXIT_*``) and leaves ``summary`` set.
+
+    ``stages``: the mission's stages (default: the configured mission, laid out from where the
+    vehicle is when the core starts). ``source``: default the configured one. ``max_duration_s``:
+    clock seconds after the core starts before giving up (None: until the mission completes).
+    ``settle_s``: after completion, how long to keep streaming before landing/stopping.
+    ``source_factory``: a picklable callable making the source, to run it in its own process
+    (``source_process``; the setpoint stream then never waits for the source's GIL); without
+    it ``source`` runs on threads of this process."""
+
+    def __init__(self, link: AutopilotLink, config: ExecutorConfig, clock: Clock, recorder: Recorder | None = None,
+                 source: ProposalSource | None = None, stages=None, max_duration_s: float | None = None,
+                 settle_s: float = 2.0, out=sys.stdout, source_factory=None) -> None:
+        self.link = link
+        self.config = config
+        self.clock = clock
+        self.recorder = NullRecorder() if recorder is None else recorder
+        self.source_factory = source_factory
+        self._worker = None  # the process worker, when there is a factory
+        self.source = None if source_factory is not None else (proposal_source(config) if source is None else source)
+        self._stages = stages
+        self.max_duration_s = max_duration_s
+        self.settle_s = settle_s
+        self.out = out
+        self.estimator = StateEstimator(EstimatorConfig(max_gap_s=config.link.telemetry_loss_s))
+        camera = config.camera
+        if camera.mount == "gimbal":  # fed by the receive thread
+            self.extrinsic = GimbalCamera(camera.lever_arm_b_m)
+        elif camera.mount == "stabilised":
+            self.extrinsic = StabilisedCamera(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
+        else:
+            self.extrinsic = CameraExtrinsic.forward(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
+        self.scheduler_config = SchedulerConfig(tick_period_s=1.0 / config.rates.setpoint_hz,
+                                                handoff=HandoffConfig(limits=config.limits))
+        self.core: MissionExecutor | None = None
+        self.stats = FlightStats()
+        self.summary: dict | None = None
+        self.frames_dropped = 0
+        self.frames_received = 0
+        self._frames_seen = 0  # frames_received at the last watchdog check
+        self.frame_watchdog = FrameWatchdog(camera.frame_silence_s)
+        self._refusals_said: set[int] = set()  # request ids whose rejection or missed handoff was said
+        self._refusals_open_from = 0           # requests before this index are all closed and said
+        self._crossings_said = 0               # core.pass_crossings said so far
+        self._clock_frames = ClockFrames(camera.frame_s) if camera.frames == CLOCK else None
+        self._device_frames: DeviceFrames | None = None  # opened when the flight starts
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._frames: deque[CapturedFrame] = deque(maxlen=64)  # oldest first, capture times on the executor clock
+        self._t_last_position_s: float | None = None
+        self._fatal: tuple[int, str] | None = None
+        self._planner_stop = threading.Event()            # set when the flight ends (before the summary)
+        self._planner_error: BaseException | None = None  # raised on the control thread, as before
+        self.planner_priority = ""
+        self._threads: list[threading.Thread] = []
+        self._ever_engaged = False
+        self._skew_reported = 0.0
+        self._position_resets_seen = 0
+        self.ground_down_m = 0.0            # NED down of the ground (HOME_POSITION z where the autopilot says)
+        self._landing_handed_over = False   # MAV_CMD_NAV_LAND sent over the pad: the autopilot touches down
+        self._t_land_request_s = -math.inf
+        self._guid_timeout_restore: float | None = None  # ArduPilot GUID_TIMEOUT before we changed it
+        self._resets_seen = 0
+        self._t_reengage_s = -math.inf
+
+    # -- the flight ----------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        # A short GIL switch interval, and no full garbage collection of the heap that was
+        # there before the flight (up to 0.55 s with torch loaded): see ``realtime``.
+        try:
+            with realtime_interpreter():
+                return self._run()
+        except KeyboardInterrupt:
+            self._say("interrupted: setpoint stream stopped, the autopilot's own failsafe takes over")
+            if self.core is not None and self.summary is None:
+                with self._lock:
+                    self.summary = self.core.finish(self.clock.now_s(), self._shell_stats())
+                self._say(self.summary_table())
+            return EXIT_INTERRUPTED
+        finally:
+            self._restore_guid_timeout()  # on every exit, while the receive thread still runs
+            if self._worker is not None:
+                self._worker.stop()
+            if self._device_frames is not None:
+                self._device_frames.stop()
+            self._stop.set()
+            for thread in self._threads:
+                thread.join(timeout=1.0)
+            if self.core is not None and self.summary is None:
+                self.summary = self.core.finish(self.clock.now_s())
+
+    def stop(self) -> None:
+        """Ask ``run`` to stop streaming and return EXIT_INTERRUPTED (from another thread or a
+        signal handler: SIGTERM)."""
+        self._stop.set()
+
+    def _run(self) -> int:
+        link_cfg = self.config.link
+        if self.source_factory is not None:  # started first: it boots while the link comes up
+            self._worker = ProcessSourceWorker(self.source_factory, self.clock, self.scheduler_config.request_timeout_s,
+                                               nice_increment=self.config.rates.source_nice)
+        try:
+            info = self.link.wait_heartbeat(link_cfg.heartbeat_timeout_s)
+        except NoHeartbeatError as error:
+            self._say(f"error: {error}")
+            return EXIT_NO_HEARTBEAT
+        self.recorder.write(LINK, self.clock.now_s(), {"event": "heartbeat", "autopilot": info.kind,
+                                                       "system_id": info.system_id})
+        self._say(f"autopilot: {info.kind} (system {info.system_id}, component {info.component_id}) on {self.link.url}")
+        if link_cfg.takeoff_altitude_m > 0.0 and info.kind == PX4:
+            self._say("error: takeoff_altitude_m is for ArduPilot (MAV_CMD_NAV_TAKEOFF in GUIDED); "
+                      "with PX4, take off first and let the executor take over in the air")
+            return EXIT_USAGE
+        self._start_thread(self._receive_loop, "mavlink-receive")
+        for message_id, rate_hz in ((LOCAL_POSITION_NED, self.config.rates.telemetry_hz),
+                                    (ATTITUDE_QUATERNION, self.config.rates.telemetry_hz),
+                                    (EXTENDED_SYS_STATE, 5.0)):
+            try:
+                self.link.set_message_interval(message_id, rate_hz)
+            except CommandRejectedError as error:
+                self._say(f"warning: telemetry rate request for message {message_id} unanswered ({error})")
+        for _ in range(5):
+            self.link.send_timesync()
+            self._sleep(0.05)
+        self._read_home()
+        self._fit_limits_to_autopilot()
+        if info.kind == ARDUPILOT and link_cfg.takeoff_altitude_m > 0.0:
+            code = self._ardupilot_takeoff(link_cfg.takeoff_altitude_m)
+            if code != EXIT_OK:
+                return code
+        if self.config.camera.frames == DEVICE:
+            try:
+                self._device_frames = DeviceFrames(open_video_device(self.config.camera.device), self._from_monotonic_s)
+            except CoreError as error:
+                self._say(f"error: {error}")
+                return EXIT_USAGE
+            self._device_frames.start()
+        start = self._wait_for_estimate(link_cfg.estimate_timeout_s)
+        if start is None:
+            self._say(f"error: no position estimate within {link_cfg.estimate_timeout_s:.0f} s (is the autopilot "
+                      "sending LOCAL_POSITION_NED and ATTITUDE_QUATERNION?)")
+            return EXIT_NO_ESTIMATE
+        return self._fly(*start)
+
+    def _fly(self, t0_s: float, T_w_b: np.ndarray, estimate) -> int:
+        pose = Pose(T_w_b)
+        stages = (self._stages if self._stages is not None
+                  else mission_stages(self.config.mission, pose.p, pose.yaw_ned, self.ground_down_m))
+        # The vehicle follows its setpoints the autopilot's delay late: sent that far ahead of
+        # the reference, they make it fly the reference itself, and Phi models what is left.
+        autopilot_model = tracking_model(self.config.tracking, self.link.autopilot.kind)
+        lead_s = setpoint_lead_s(self.config.tracking, autopilot_model)
+        model = autopilot_model.led_by(lead_s)
+        self.link.setpoint_lead_s = lead_s
+        described = describe_tracking(autopilot_model) + (
+            f"; setpoints sent {lead_s:.3g} s ahead of the reference, which the vehicle then follows "
+            f"{model.delay_s:.3g} s late" if lead_s else "")
+        self.recorder.write(CONFIG, t0_s, {"config": self.config, "autopilot": self.link.autopilot.kind,
+                                           "tracking_model": described, "setpoint_lead_s": lead_s,
+                                           "stages": [{"maneuver": s.maneuver, "params": dict(s.params),
+                                                       "repetitions": s.repetitions} for s in stages]})
+        self._say("tracking model: " + described)
+        with self._lock:
+            self.core = MissionExecutor(MissionManager(stages, self.config.mission.name or "mission"), self.extrinsic,
+                                        t0_s, T_w_b, estimate, model=model, config=self.scheduler_config,
+                                        recorder=self.recorder,
+                                        rewriter=RuleBasedRewriter(self.config.link.land_handover_height_m))
+            self.core.engaged = False
+            # Until its own are measured, results are expected to take this long to plan.
+            self.core.scheduler.planning_prior_s = PLANNING_PRIOR_WALL_S * getattr(self.clock, "speedup", 1.0)
+        self._say("mission:\n" + "\n".join(describe(stages)))
+        worker = self._worker if self._worker is not None else SourceWorker(self.source, self.clock)
+        self._start_thread(self._commander, "mavlink-commander")
+        self._start_thread(lambda: self._plan_loop(worker), "mavlink-planner")
+        rates = self.config.rates
+        source_nice = rates.source_nice if self._worker is not None else 0  # only a source process is lowered
+        try:
+            # The control loop runs on this thread: raised for the flight, put back after it.
+            with control_thread_priority(rates.control_priority, rates.fifo_priority, rates.control_nice) as priority:
+                self._say(f"control thread: {priority}"
+                          + (f"; proposal source process nice +{source_nice}" if source_nice else ""))
+                self.recorder.write(LINK, t0_s, {"event": "control_priority", "priority": priority,
+                                                 "source_nice": source_nice})
+                writer = getattr(self.recorder, "writer_native_id", None)
+                if writer is not None:  # the record's writer holds the GIL while it serialises a batch
+                    got = raise_helper_thread("recorder", rates.control_priority, rates.fifo_priority,
+                                              rates.control_nice, native_id=writer)
+                    self.recorder.write(LINK, t0_s, {"event": "recorder_priority", "priority": got})
+                return self._control_loop(t0_s, worker)
+        finally:
+            worker.stop()
+
+    def _watch_peer(self) -> None:
+        """Says and records each address the udpin link pinned as the autopilot's (the only one
+        it answers)."""
+        changes = self.link.peer_changes
+        while changes:
+            change = changes.popleft()
+            address = f"{change.address[0]}:{change.address[1]}"
+            self._say(f"link: answering only {address} ({change.why})" if change.previous is None else
+                      f"link: the autopilot moved from {change.previous[0]}:{change.previous[1]} to {address} "
+                      f"({change.why}); answering only it")
+            self.recorder.write(LINK, change.t_s, {"event": "peer_pinned", "address": address, "why": change.why,
+                                                   "previous": None if change.previous is None else
+                                                   f"{change.previous[0]}:{change.previous[1]}"})
+
+    def _control_loop(self, t0_s: float, worker: SourceWorker | ProcessSourceWorker) -> int:
+        period = 1.0 / self.config.rates.setpoint_hz
+        # The first tick at the start plan's start: t0_s is the first pose's time, the autopilot's
+        # stamp mapped to this clock, and can lie a millisecond ahead of now (a tick before the
+        # plan began crashed one ArduCopter SITL start: "no committed reference at 2.6796 s").
+        t_next = max(self.clock.now_s(), t0_s)
+        t_last_sent = None
+        t_heartbeat = t_progress = -math.inf
+        t_completed = None
+        lost_since = None
+        warm_up_s = self.config.rates.warm_up_ms * 1e-3 * getattr(self.clock, "speedup", 1.0)
+        reference, t_sample = self._decide(t_next)
+        while not self._stop.is_set():
+            if warm_up_s > 0.0:
+                # Make the tick's frame (warming its code, data and send path), then keep the
+                # CPU until the tick, which only sends it: any sleep in between (even 0.4 ms)
+                # lets the caches go cold again (docs/BENCHMARKS.md).
+                self.clock.sleep_until(t_next - warm_up_s)
+                cpu_start = time.thread_time()
+                self.link.prepare_reference_setpoint(t_sample, reference)
+                self.stats.warm_up_work_s.append(time.thread_time() - cpu_start)
+                self.clock.spin_until(t_next)
+            else:
+                self.clock.sleep_until(t_next)
+            now = self.clock.now_s()
+            cpu_start = time.thread_time()
+            sample = self.link.send_reference_setpoint(t_sample, reference)
+            work_s, wall_s = time.thread_time() - cpu_start, self.clock.now_s() - now
+            # Recorded after the send: a sketch's append (about a microsecond) is not the setpoint's.
+            self.stats.tick_lateness_s.append(now - t_next)
+            self.stats.tick_work_s.append(work_s)
+            self.stats.tick_wall_s.append(wall_s)
+            if t_last_sent is not None:
+                gap_s = now - t_last_sent
+                self.stats.max_setpoint_gap_s = max(self.stats.max_setpoint_gap_s, gap_s)
+                if gap_s > 1.5 * period:
+                    self.stats.long_setpoint_gaps.append((now, gap_s))
+            t_last_sent = now
+            self.stats.setpoints_sent += 1
+            after_send_cpu_s = time.thread_time()
+            # Logged at the time it is the reference for (the tick's), not the wake-up's.
+            self.recorder.write(SETPOINT, t_sample, {"p_ned": sample[0:3].copy(), "v_ned": sample[3:6].copy(),
+                                                "a_ned": sample[6:9].copy(), "yaw_rad": float(sample[12])})
+            # After the send: heartbeats, results and frames (planning happens here), checks.
+            if now - t_heartbeat >= 1.0:
+                self.link.send_heartbeat()
+                self.link.send_timesync()
+                t_heartbeat = now
+                self._watch_clock_skew(now)
+            self._collect_frames()
+            self._watch_peer()
+            self._launch_frames(now, worker)
+            self._watch_frames(now)
+            lost_since = self._watch_telemetry(now, lost_since)
+            if self._planner_error is not None:
+                raise self._planner_error
+            if self._fatal is not None:
+                self._say(f"error: {self._fatal[1]}")
+                return self._finish(now, complete=False, code=self._fatal[0])
+            if lost_since is not None and now - lost_since > self.config.link.telemetry_abort_s:
+                self._say(f"error: estimate lost for {now - lost_since:.1f} s: setpoint stream stopped, the "
+                          "autopilot's own failsafe takes over")
+                return self._finish(now, complete=False, code=EXIT_ESTIMATE_LOST)
+            if self.config.rates.progress_s > 0 and now - t_progress >= self.config.rates.progress_s:
+                self._say(self.progress_line(now))
+                self._say_refusals()
+                t_progress = now
+            self._say_pass_crossings(t0_s)
+            self._hand_over_landing(now)
+            if t_completed is None and self._landing_handed_over and self.link.landed_state == LANDED_STATE_ON_GROUND:
+                t_completed = now  # the autopilot touched down where the executor handed over
+                with self._lock:
+                    self.core.on_touchdown(now)
+                self._say(f"[{now - t0_s:6.1f} s] landed: the autopilot reports the vehicle on the ground")
+            if t_completed is None and self.core.mission.completed:
+                t_completed = now
+                self._say(f"[{now - t0_s:6.1f} s] mission complete")
+            if t_completed is not None and now - t_completed >= self.settle_s:
+                return self._finish(now, complete=self.core.mission.completed or self._landing_handed_over)
+            if self.max_duration_s is not None and now - t0_s >= self.max_duration_s:
+                self._say(f"[{now - t0_s:6.1f} s] time limit reached before the mission completed")
+                return self._finish(now, complete=False)
+            t_next += period
+            if self.clock.now_s() - t_next > period:  # overran a whole period: skip, keep the phase
+                skipped = math.floor((self.clock.now_s() - t_next) / period)
+                self.stats.ticks_skipped += skipped
+                t_next += skipped * period
+            reference, t_sample = self._decide(t_next)
+            self.stats.after_send_work_s.append(time.thread_time() - after_send_cpu_s)
+        # The scheduler has already acted for t_next: finish no earlier.
+        self._say("stopped: setpoint stream stopped, the autopilot's own failsafe takes over")
+        return self._finish(max(self.clock.now_s(), t_next), complete=False, code=EXIT_INTERRUPTED)
+
+    def _finish(self, now: float, complete: bool, code: int | None = None) -> int:
+        """Summary (recorded and printed), landing where the mission ends in one; returns
+        ``code``, by default EXIT_OK or EXIT_INCOMPLETE."""
+        self._stop_planner()
+        with self._lock:
+            self.summary = self.core.finish(now, self._shell_stats())
+        if self.config.rates.progress_s > 0:  # refusals since the last progress line, none lost
+            self._say_refusals()
+        if (complete and self.config.link.land_at_end and self.core.mission.stages[-1].maneuver == "land"
+                and not self._landing_handed_over):
+            try:
+                self.link.land()
+                self._say("landing: MAV_CMD_NAV_LAND accepted")
+            except LinkError as error:
+                self._say(f"warning: land command: {error}")
+        self._say(self.summary_table())
+        if code is not None:
+            return code
+        return EXIT_OK if complete else EXIT_INCOMPLETE
+
+    def _shell_stats(self) -> dict:
+        """The shell's own figures for the summary."""
+        lateness = self.stats.tick_lateness_s
+        return {"tick_lateness_p50_ms": 1e3 * lateness.percentile(50), "tick_lateness_p99_ms": 1e3 * lateness.percentile(99),
+                "max_setpoint_gap_s": self.stats.max_setpoint_gap_s, "setpoints_sent": self.stats.setpoints_sent,
+                "frames_received": self.frames_received, "frames_dropped": self.frames_dropped,
+                "link_rejected": dict(self.link.rejected)}
+
+    # -- pieces of the control tick --------------------------------------------------------------------
+
+    def _decide(self, t_next: float):
+        """The scheduler's actions for the tick at ``t_next`` (activation at t_h, timeouts, the
+        fallback), taken as soon as the previous tick's results, frames and checks are through:
+        nothing but estimates reaches the core until ``t_next``, and the recheck at activation
+        propagates the latest estimate to ``t_next`` (Phi). So an activation (about 1 ms of
+        validation and commit) never delays a setpoint, and at ``t_next`` only the sample, frame
+        and send remain. Returns the reference and time that tick sends."""
+        cpu_start = time.thread_time()
+        with self._lock:
+            reference, t_sample, _ = self.core.on_tick_reference(t_next)
+        self.stats.decide_work_s.append(time.thread_time() - cpu_start)
+        return reference, t_sample
+
+    def _plan_loop(self, worker: SourceWorker | ProcessSourceWorker) -> None:
+        """The planner thread: each result as it becomes ready, until the flight ends."""
+        rates = self.config.rates
+        self.planner_priority = raise_helper_thread("planner", rates.control_priority, rates.fifo_priority,
+                                                    rates.control_nice)
+        self.recorder.write(LINK, self.clock.now_s(), {"event": "planner_priority", "priority": self.planner_priority})
+        try:
+            while not (self._planner_stop.is_set() or self._stop.is_set()):
+                for request_id, result in worker.wait_ready(0.05):
+                    self._plan_result(request_id, result)
+        except BaseException as error:  # noqa: BLE001 - a defect: the control thread raises it
+            self._planner_error = error
+
+    def _plan_result(self, request_id: int, result) -> None:
+        """One result: checked and recorded under the lock, planned outside it (the control
+        thread samples and sends meanwhile), then made pending (or its outcome recorded) under
+        the lock. The planning time is the latency's planner stage."""
+        with self._lock:
+            job = self.core.begin_result(self.clock.now_s(), request_id, result)
+        while job is not None:  # planned once more when done too late for its t_h
+            t_start, cpu_start = self.clock.now_s(), time.thread_time()
+            outcome = job.run()
+            self.stats.planning_work_s.append(time.thread_time() - cpu_start)
+            with self._lock:
+                now = self.clock.now_s()
+                job = self.core.finish_result(now, job, outcome, planning_s=now - t_start)
+
+    def _stop_planner(self) -> None:
+        """No result is planned after this: the one being planned is finished first (or, if it
+        hangs, recorded as unfinished by the summary)."""
+        self._planner_stop.set()
+        for thread in self._threads:
+            if thread.name == "mavlink-planner" and thread is not threading.current_thread():
+                thread.join(timeout=2.0)
+
+    def _launch_frames(self, now: float, worker: SourceWorker | ProcessSourceWorker) -> None:
+        """Frames whose capture time the pose history covers go to the core; the requests it
+        launches go to the source."""
+        history_end = None
+        while self._frames:
+            frame = self._frames[0]
+            t_capture = frame.t_capture_s
+            with self._lock:
+                if history_end is None:
+                    history_end = self.core.history.span()[1] if len(self.core.history) else -math.inf
+                if t_capture > history_end + self.core.history_tolerance_s:
+                    if now - t_capture > 0.5:  # telemetry for it never came
+                        self._frames.popleft()
+                        self.frames_dropped += 1
+                        continue
+                    break  # wait for the telemetry that covers the capture time
+                self._frames.popleft()
+                try:
+                    requests = self.core.on_frame(now, t_capture, frame.image, frame.source)
+                except CoreError:
+                    self.frames_dropped += 1  # capture older than the pose history
+                    continue
+            for request in requests:
+                worker.submit(now, request)
+
+    def _hand_over_landing(self, now: float) -> None:
+        """Over the pad at the hand-over height (``land_handover_height_m``; the land stage's
+        proposals stop there), MAV_CMD_NAV_LAND: the autopilot touches down with its own land
+        detector, and no setpoint is ever sent into the ground. Sent from a thread of its own
+        (it waits for the ACK); a refusal is said and retried 2 s later."""
+        handover_m = self.config.link.land_handover_height_m
+        stage = self.core.mission.active_stage
+        if (handover_m <= 0.0 or self._landing_handed_over or stage is None or stage.maneuver != "land"
+                or not self.core.engaged or now - self._t_land_request_s < 2.0):
+            return
+        estimate = self.estimator.estimate()
+        if estimate is None:
+            return
+        pad = np.asarray(stage.target_w, dtype=np.float64)
+        off_centre_m = math.hypot(estimate.s[0] - pad[0], estimate.s[1] - pad[1])
+        height_m = pad[2] - estimate.s[2]
+        if (off_centre_m > float(stage.params.get("pad_radius_m", 0.5)) or height_m > handover_m + 0.15
+                or np.linalg.norm(estimate.s[3:6]) > 0.3):
+            return
+        self._t_land_request_s = now
+
+        def land() -> None:
+            try:
+                self.link.land()
+            except LinkError as error:
+                self._say(f"warning: land command: {error} (trying again)")
+                return
+            self._landing_handed_over = True
+            self.recorder.write(LINK, self.clock.now_s(), {"event": "landing_handed_over", "height_m": height_m,
+                                                           "off_centre_m": off_centre_m})
+            self._say(f"landing: over the pad ({off_centre_m:.2f} m off centre, {height_m:.2f} m up), "
+                      "MAV_CMD_NAV_LAND accepted: the autopilot touches down")
+
+        self._start_thread(land, "mavlink-land")
+
+    def _fit_limits_to_autopilot(self) -> None:
+        """ArduCopter's GUIDED shapes every setpoint with its own limits (WPNAV_ACCEL,
+        WPNAV_ACCEL_Z, PSC_JERK_XY / _Z, WPNAV_SPEED*): a reference beyond them is flown late and
+        then overshot (issue 21: 2.8 m/s against 2.0 m/s setpoints). The plans are therefore
+        made within ``AUTOPILOT_LIMIT_MARGIN`` of them where they are tighter than [limits].
+        PX4's offboard position control takes the setpoints as they are (no shaping)."""
+        if self.link.autopilot.kind != ARDUPILOT:
+            return
+        read = {}
+        for name in ARDUPILOT_SHAPING_PARAMETERS:
+            try:
+                read[name] = self.link.get_param(name, timeout_s=1.0)
+            except LinkError:
+                pass
+        if not read:
+            self._say("warning: ArduPilot's GUIDED limits (WPNAV_*, PSC_JERK_*) unread: planning with [limits] as set")
+            return
+        fitted = within_ardupilot_shaping(self.config.limits, read, AUTOPILOT_LIMIT_MARGIN)
+        if fitted != self.config.limits:
+            self.scheduler_config = replace(self.scheduler_config, handoff=replace(self.scheduler_config.handoff,
+                                                                                   limits=fitted))
+            self._say("limits fitted to ArduCopter's GUIDED shaping: velocity "
+                      + "/".join(f"{v:g}" for v in fitted.max_velocity_m_s) + " m/s, acceleration "
+                      + "/".join(f"{a:g}" for a in fitted.max_acceleration_m_s2) + " m/s^2, jerk "
+                      + "/".join(f"{j:g}" for j in fitted.max_jerk_m_s3) + " m/s^3 (north/east/down)")
+
+    def _read_home(self) -> None:
+        """The ground's NED down from HOME_POSITION (missions put their heights above it); 0
+        where the autopilot does not answer."""
+        try:
+            self.link.request_message(HOME_POSITION)
+        except LinkError:
+            pass
+        deadline = self.clock.now_s() + 1.0
+        while self.link.home_ned is None and self.clock.now_s() < deadline:
+            self._sleep(0.05)
+        if self.link.home_ned is not None:
+            self.ground_down_m = self.link.home_ned[2]
+            self._say(f"home: NED ({', '.join(f'{v:.2f}' for v in self.link.home_ned)}): the ground is at "
+                      f"down {self.ground_down_m:.2f} m")
+        else:
+            self._say("home: no HOME_POSITION answer; the ground is taken at NED down 0")
+        # No plan is accepted that goes lower than this over the ground (the landing hands over
+        # higher up); a proposal that would is rejected (below_floor) and the plan flown goes on.
+        clearance_m = min(GROUND_CLEARANCE_M, self.config.link.land_handover_height_m)
+        self.scheduler_config = replace(self.scheduler_config, handoff=replace(
+            self.scheduler_config.handoff, floor_down_m=self.ground_down_m - clearance_m))
+        self.link.setpoint_floor_down_m = self.ground_down_m - clearance_m  # the lead keeps above it too
+
+    def _set_guid_timeout(self) -> None:
+        """ArduPilot: GUID_TIMEOUT short before GUIDED, so that a dead executor's last setpoint
+        (position, velocity and acceleration, which GUIDED integrates) is extrapolated for
+        ``ardupilot_guid_timeout_s`` only, not 3 s (issue 21: 9.7 m/s and 49 m after a SIGKILL).
+        The old value is restored at a clean exit."""
+        timeout_s = self.config.link.ardupilot_guid_timeout_s
+        if timeout_s <= 0.0 or self.link.autopilot.kind != ARDUPILOT or self._guid_timeout_restore is not None:
+            return
+        try:
+            previous = self.link.get_param("GUID_TIMEOUT")
+            self.link.set_param("GUID_TIMEOUT", timeout_s)
+        except LinkError as error:
+            self._say(f"warning: GUID_TIMEOUT not set ({error}): a dead executor's last setpoint is extrapolated "
+                      "for the autopilot's own timeout")
+            return
+        self._guid_timeout_restore = previous
+        self._say(f"GUID_TIMEOUT {previous:g} s -> {timeout_s:g} s (restored at exit)")
+
+    def _restore_guid_timeout(self) -> None:
+        if self._guid_timeout_restore is None:
+            return
+        try:
+            self.link.set_param("GUID_TIMEOUT", self._guid_timeout_restore)
+            self._say(f"GUID_TIMEOUT restored to {self._guid_timeout_restore:g} s")
+            self._guid_timeout_restore = None
+        except LinkError as error:
+            self._say(f"warning: GUID_TIMEOUT not restored ({error})")
+
+    def _watch_clock_skew(self, now: float) -> None:
+        """An autopilot clock running more than 2 % off the executor's (a lockstep simulator
+        behind real time, a drifting crystal) is an error in the record and said; the mapping
+        follows it either way (``TimeMapping``)."""
+        skew = self.link.time.skew
+        if abs(skew) > MAX_CLOCK_SKEW and abs(skew - self._skew_reported) > 0.01:
+            self._skew_reported = skew
+            self._say(f"error: the autopilot's clock runs {100 * -skew / (1 + skew):+.1f} % against the executor's "
+                      "(over 2 %): time mapped with that rate; a real autopilot should not drift so")
+            self.recorder.write(LINK, now, {"event": "clock_skew", "level": "error", "skew": skew})
+
+    def _collect_frames(self) -> None:
+        """The frames the clock or the camera device made since the last tick (MAVLink frames
+        arrive through the receive thread)."""
+        if self._clock_frames is not None:
+            frames = self._clock_frames.poll(self.clock.now_s())
+        elif self._device_frames is not None:
+            frames = self._device_frames.frames()
+        else:
+            return
+        self._frames.extend(frames)
+        self.frames_received += len(frames)
+
+    def _watch_frames(self, now: float) -> None:
+        """A frame source gone silent while the mission needs frames is said, never silence."""
+        if self.frames_received != self._frames_seen:
+            self._frames_seen = self.frames_received
+            self.frame_watchdog.frame(now)
+        active = self.core.engaged and not self.core.mission.completed
+        silent = self.frame_watchdog.check(now, active)
+        if silent is not None:
+            self._say(f"warning: no camera frame for {silent:.1f} s ([camera] frames = "
+                      f"\"{self.config.camera.frames}\"): no requests can be made")
+            self.recorder.write(LINK, now, {"event": "no_frames", "silent_s": silent,
+                                            "frames": self.config.camera.frames})
+
+    def _watch_telemetry(self, now: float, lost_since: float | None) -> float | None:
+        t_last = self._t_last_position_s
+        lost = t_last is None or now - t_last > self.config.link.telemetry_loss_s
+        mode = self.link.mode
+        engaged = mode is not None and mode.is_offboard(self.link.autopilot.kind) and mode.armed
+        if engaged:
+            self._ever_engaged = True
+        elif (self.config.link.reengage and self._ever_engaged and not lost and mode is not None and mode.armed
+              and not self._commander_running() and now - self._t_reengage_s > 3.0):
+            self._t_reengage_s = now  # the autopilot's failsafe (or a pilot) took over; ask again
+            self._say("requesting the setpoint mode again (reengage = true)")
+            self._start_thread(lambda: self._commander(fatal=False), "mavlink-commander")
+        if self.estimator.resets > self._resets_seen:
+            self._resets_seen = self.estimator.resets
+            estimate = self.estimator.estimate()
+            history = self.estimator.pose_history
+            yaw = Pose(history.at(history.span()[1])).yaw_ned if len(history) else 0.0
+            with self._lock:
+                self.core.on_estimate_jump(now, estimate, yaw)
+            self._say("the autopilot's velocity estimate reset: braking from the new estimate, then holding")
+            self.recorder.write(LINK, now, {"event": "velocity_reset", "resets": self.estimator.resets})
+        with self._lock:
+            if engaged != self.core.engaged:
+                self.core.engaged = engaged
+                self._say(f"autopilot {'follows the executor' if engaged else 'is not following the executor'} "
+                          f"(mode {mode.mode if mode else None}, {'armed' if mode and mode.armed else 'disarmed'})")
+                self.recorder.write(LINK, now, {"event": "engaged" if engaged else "disengaged"})
+            if lost and lost_since is None:
+                self.core.on_estimate_lost(now, "telemetry lost")
+                self._say(f"telemetry lost (no position for {self.config.link.telemetry_loss_s} s): fallback, holding")
+                self.recorder.write(LINK, now, {"event": "telemetry_lost"})
+                return now
+            if not lost and lost_since is not None:
+                self.core.on_estimate_restored(now)
+                self._say(f"telemetry restored after {now - lost_since:.1f} s")
+                self.recorder.write(LINK, now, {"event": "telemetry_restored", "lost_s": now - lost_since})
+                return None
+        return lost_since
+
+    # -- other threads ---------------------------------------------------------------------------------
+
+    def _receive_loop(self) -> None:
+        # Below the planner, above the rest of the machine: it holds the lock and the GIL the
+        # control thread waits for, and preempted meanwhile by a busy process it held the
+        # control thread with it (a 59 ms setpoint gap under the soak's CPU load, 29 ms of it
+        # the machine's own stall).
+        rates = self.config.rates
+        priority = raise_helper_thread("receive", rates.control_priority, rates.fifo_priority, rates.control_nice)
+        self.recorder.write(LINK, self.clock.now_s(), {"event": "receive_priority", "priority": priority})
+        while not self._stop.is_set():
+            try:
+                received = self.link.receive(0.05)
+                if received is not None:
+                    self._on_message(*received)
+            except (OSError, LinkError):
+                continue  # pymavlink reconnects; a loss shows as missing telemetry
+            except Exception as error:  # noqa: BLE001 - one bad frame must not end the telemetry
+                # Nothing found by the fuzzing gets here; should anything, the thread lives on
+                # and the flight record says what it was.
+                self.link.rejected["receive_error"] += 1
+                self.recorder.write(LINK, self.clock.now_s(), {"event": "receive_error", "error": repr(error)})
+
+    def _on_message(self, message, t_arrival: float) -> None:
+        """One message the link accepted, arrived at ``t_arrival`` (executor clock)."""
+        mavlink_time = self.link.time
+        kind = message.get_type()
+        if not mavlink_time.synchronised:
+            return
+        if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":  # from the gimbal, a component of the vehicle
+            if isinstance(self.extrinsic, GimbalCamera) and self.link.from_vehicle(message):
+                try:
+                    self.extrinsic.add(mavlink_time.to_executor_s(message.time_boot_ms * 1e-3), message.q,
+                                       message.flags)
+                except CoreError:
+                    self.link.rejected["invalid_gimbal_attitude"] += 1
+            return
+        if not self.link.from_autopilot(message):
+            return
+        if kind == "LOCAL_POSITION_NED":
+            cpu_start = time.thread_time()
+            t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
+            p_ned, v_ned = (message.x, message.y, message.z), (message.vx, message.vy, message.vz)
+            self.recorder.write(TELEMETRY, t_s, {"t_autopilot_s": message.time_boot_ms * 1e-3,
+                                                 "t_arrival_s": t_arrival, "p_ned": p_ned, "v_ned": v_ned})
+            if self.estimator.update_position_velocity(t_s, p_ned, v_ned, t_arrival):
+                self._t_last_position_s = t_arrival
+                if self.estimator.position_resets != self._position_resets_seen:
+                    self._on_position_reset(t_s)
+                self._feed_core(t_s)
+            self.stats.estimate_work_s.append(time.thread_time() - cpu_start)
+        elif kind == "ATTITUDE_QUATERNION":
+            t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
+            self.estimator.update_attitude(t_s, (message.q1, message.q2, message.q3, message.q4), t_arrival)
+        elif kind in ("CAMERA_TRIGGER", "CAMERA_IMAGE_CAPTURED") and self.config.camera.frames == MAVLINK:
+            t_capture = mavlink_capture_time(message, mavlink_time.to_executor_s, self._unix_to_executor_s)
+            if t_capture is not None:
+                self._frames.append(CapturedFrame(t_capture, MAVLINK))
+                self.frames_received += 1
+
+    def _on_position_reset(self, t_s: float) -> None:
+        """The autopilot's EKF moved its local frame (``StateEstimator``): from this message on
+        the estimate is taken in the executor's unchanged frame, and the link adds the new
+        offset to every setpoint, so that the plan, the pose history and the mission's targets
+        stay where they are, and the autopilot sees no step in its tracking error."""
+        self._position_resets_seen = self.estimator.position_resets
+        offset = tuple(float(x) for x in self.estimator.frame_offset_ned)
+        self.link.setpoint_offset_ned = offset  # one assignment: the next tick sends with it
+        delta = self.estimator.reset_log[-1].delta_p_ned
+        self.recorder.write(LINK, t_s, {"event": "position_reset", "delta_p_ned": delta, "frame_offset_ned": offset})
+        self._say(f"the autopilot's position estimate reset by ({', '.join(f'{d:+.2f}' for d in delta)}) m: "
+                  "the flight goes on in the executor's frame, setpoints offset to the autopilot's")
+
+    def _feed_core(self, t_s: float) -> None:
+        estimate = self.estimator.estimate()
+        history = self.estimator.pose_history
+        if self.core is None or not len(history) or history.span()[1] != t_s:
+            return
+        T_w_b = history.at(t_s)
+        self.recorder.write(ESTIMATE, t_s, {"s": estimate.s, "p_std_m": np.sqrt(np.diag(estimate.P)[:3])})
+        with self._lock:
+            try:
+                self.core.on_estimate(estimate)
+                self.core.on_pose(t_s, T_w_b)
+            except CoreError as error:
+                self.recorder.write(LINK, t_s, {"event": "pose_rejected", "error": str(error)})
+
+    def _commander(self, fatal: bool = True) -> None:
+        """Mode switch and arming while the stream runs (PX4 wants > 1 s of setpoints first). A
+        refusal ends the flight (exit 6) at start; when re-engaging it is reported only."""
+        link_cfg = self.config.link
+        self._sleep(1.2)
+        self._set_guid_timeout()
+        mode = self.link.mode
+        kind = self.link.autopilot.kind
+        try:
+            if link_cfg.request_offboard and not (mode is not None and mode.is_offboard(kind)):
+                self._until_accepted(self.link.request_offboard, link_cfg.mode_switch_timeout_s, "mode_switch_timeout_s")
+                self._say("mode: " + ("OFFBOARD" if kind == PX4 else "GUIDED") + " accepted")
+            if link_cfg.arm and not (self.link.mode is not None and self.link.mode.armed):
+                self._until_accepted(self.link.arm, link_cfg.arm_timeout_s, "arm_timeout_s")
+                self._say("armed")
+        except LinkError as error:
+            if fatal:
+                self._fatal = (EXIT_MODE_REFUSED, str(error))
+            else:
+                self._say(f"warning: {error}")
+
+    def _ardupilot_takeoff(self, altitude_m: float) -> int:
+        landed = self._landed_state(timeout_s=2.0)
+        if landed == LANDED_STATE_IN_AIR:  # a restart in the air: take over from here
+            self._say("already flying (EXTENDED_SYS_STATE in air): take-off skipped")
+            return EXIT_OK
+        self._set_guid_timeout()
+        try:
+            link_cfg = self.config.link
+            self._until_accepted(self.link.request_offboard, link_cfg.mode_switch_timeout_s, "mode_switch_timeout_s")
+            if not (self.link.mode is not None and self.link.mode.armed):
+                self._until_accepted(self.link.arm, link_cfg.arm_timeout_s, "arm_timeout_s")
+            self._until_accepted(lambda: self.link.takeoff(altitude_m), link_cfg.arm_timeout_s, "arm_timeout_s")
+        except LinkError as error:
+            self._say(f"error: {error}")
+            return EXIT_MODE_REFUSED
+        self._say(f"taking off to {altitude_m:.1f} m")
+        deadline = self.clock.now_s() + 30.0
+        while self.clock.now_s() < deadline:
+            estimate = self.estimator.estimate()
+            if estimate is not None and -estimate.s[2] >= 0.95 * altitude_m and abs(estimate.s[5]) < 0.2:
+                return EXIT_OK
+            self._sleep(0.1)
+        self._say("error: takeoff did not reach its altitude within 30 s")
+        return EXIT_MODE_REFUSED
+
+    # -- helpers -----------------------------------------------------------------------------------------
+
+    def _wait_for_estimate(self, timeout_s: float):
+        deadline = self.clock.now_s() + timeout_s
+        while self.clock.now_s() < deadline and not self._stop.is_set():
+            estimate = self.estimator.estimate()
+            history = self.estimator.pose_history
+            if estimate is not None and len(history):
+                t_s = history.span()[1]
+                return t_s, history.at(t_s), estimate
+            self._sleep(0.05)
+        return None
+
+    def _from_monotonic_s(self, monotonic_s: float) -> float:
+        """A CLOCK_MONOTONIC reading (a V4L2 timestamp) on the executor clock."""
+        from_monotonic = getattr(self.clock, "from_monotonic_s", None)
+        if from_monotonic is not None:
+            return from_monotonic(monotonic_s)
+        return self.clock.now_s() - (time.monotonic() - monotonic_s)
+
+    def _unix_to_executor_s(self, t_unix_s: float) -> float:
+        """A UNIX time (a camera's UTC stamp) on the executor clock, through this computer's
+        wall clock (which must be synchronised with the camera's)."""
+        return self.clock.now_s() - (time.time() - t_unix_s) * getattr(self.clock, "speedup", 1.0)
+
+    def _until_accepted(self, command, patience_s: float, option: str) -> None:
+        """``command()`` again while the autopilot answers "not now" (``may_pass_later``:
+        TEMPORARILY_REJECTED, IN_PROGRESS without a final result, ArduPilot's FAILED before its
+        pre-arm checks pass), after 0.5 s, then twice as long each time up to ``RETRY_MAX_S``,
+        for up to ``patience_s`` (the ``[link]`` ``option``); each new reason is said once. A
+        final refusal raises its ``CommandRejectedError``; patience run out, one saying so."""
+        deadline = self.clock.now_s() + patience_s
+        said = set()
+        wait_s = RETRY_FIRST_S
+        while True:
+            try:
+                return command()
+            except CommandRejectedError as error:
+                if not error.may_pass_later or self._stop.is_set():
+                    raise
+                if self.clock.now_s() + wait_s > deadline:
+                    raise CommandRejectedError(f"{error}, still after {patience_s:g} s ([link] {option})",
+                                               error.result, error.autopilot) from error
+                if str(error) not in said:
+                    said.add(str(error))
+                    self._say(f"waiting: {error}; asking again (for up to {patience_s:g} s, [link] {option})")
+                self._sleep(wait_s)
+                wait_s = min(2.0 * wait_s, RETRY_MAX_S)
+
+    def _landed_state(self, timeout_s: float) -> int:
+        """The autopilot's landed state (EXTENDED_SYS_STATE), waiting up to ``timeout_s`` for the
+        first report; LANDED_STATE_UNDEFINED if it sends none."""
+        deadline = self.clock.now_s() + timeout_s
+        while self.link.landed_state is None and self.clock.now_s() < deadline and not self._stop.is_set():
+            self._sleep(0.05)
+        return LANDED_STATE_UNDEFINED if self.link.landed_state is None else self.link.landed_state
+
+    def _commander_running(self) -> bool:
+        return any(t.name == "mavlink-commander" and t.is_alive() for t in self._threads)
+
+    def _start_thread(self, target, name: str) -> None:
+        def run() -> None:
+            unraised()  # started from the raised control thread (re-engaging, landing): not raised
+            target()
+
+        thread = threading.Thread(target=run, name=name, daemon=True)
+        thread.start()
+        self._threads.append(thread)
+
+    def _sleep(self, duration_s: float) -> None:
+        self.clock.sleep_until(self.clock.now_s() + duration_s)
+
+    def _say(self, line: str) -> None:
+        print(line, file=self.out, flush=True)
+
+    def progress_line(self, now: float) -> str:
+        core = self.core
+        mission = core.mission
+        stage = mission.active_stage
+        counts = core.scheduler.outcome_counts()
+        waited = core.scheduler.waiting_s(core.t_start_s, now)
+        where = "complete" if stage is None else f"{mission.active_index}/{len(mission.stages)} {stage.maneuver}"
+        line = (f"[{now - core.t_start_s:6.1f} s] stage {where:<18} | requests {len(core.scheduler.records):3d}: "
+                f"{counts[ACCEPTED]} accepted, {counts[REJECTED]} rejected, {counts[MISSED_HANDOFF]} missed, "
+                f"{counts[UNFINISHED]} unfinished, {counts[SUPERSEDED]} superseded | waiting {waited:4.1f} s")
+        silent = self.frame_watchdog.silent_for(now)
+        if core.engaged and not mission.completed and silent > self.frame_watchdog.silence_s:
+            line += f" | NO FRAMES for {silent:.1f} s"
+        return line
+
+    def _say_pass_crossings(self, t0_s: float) -> None:
+        """Each pass by a pass_object stage's object, once, with whether it counted: a pass that
+        did not leaves the stage open, and the output says why."""
+        for t_s, index, crossing in self.core.pass_crossings[self._crossings_said:]:
+            stage = self.core.mission.stages[index]
+            self._say(f"[{t_s - t0_s:6.1f} s] stage {index} {stage.maneuver}: {describe_crossing(stage, crossing)}")
+            self._crossings_said += 1
+
+    def _say_refusals(self) -> None:
+        for line in self.refusal_lines():
+            self._say(line)
+
+    def refusal_lines(self) -> list[str]:
+        """One line per request rejected or missing its handoff since the last call, with the
+        reason: the progress line counts them, this says why (a tracking error, a plan below the
+        floor, ...)."""
+        records = self.core.scheduler.records
+        lines = []
+        for record in records[self._refusals_open_from:]:
+            if record.outcome in (REJECTED, MISSED_HANDOFF) and record.request_id not in self._refusals_said:
+                self._refusals_said.add(record.request_id)
+                lines.append(f"  request {record.request_id} {record.outcome}: {record.reason}")
+        while self._refusals_open_from < len(records) and records[self._refusals_open_from].outcome is not None:
+            self._refusals_said.discard(records[self._refusals_open_from].request_id)
+            self._refusals_open_from += 1
+        return lines
+
+    def summary_table(self) -> str:
+        s = self.summary
+        shell_rows = [("setpoints sent", str(self.stats.setpoints_sent)),
+                      ("tick lateness P50 / P99", f"{s['tick_lateness_p50_ms']:.2f} / {s['tick_lateness_p99_ms']:.2f} ms"),
+                      ("longest setpoint gap", f"{1e3 * s['max_setpoint_gap_s']:.1f} ms")]
+        dropped = s.get("link_rejected", {})
+        shell_rows.append(("link messages dropped", ", ".join(f"{n} {why}" for why, n in sorted(dropped.items()))
+                           if dropped else "none"))
+        return "summary\n" + summary_table(s, shell_rows)

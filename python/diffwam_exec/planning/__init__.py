@@ -1,0 +1,1 @@
+"""Planning: references and Phi, lifting, progress, handoff transitions, consensus, limits, fallback."""

@@ -1,0 +1,1 @@
+"""Scheduling: flight-time compute admission, the latency model, inference, the mission executor."""

@@ -1,0 +1,1 @@
+"""Simulation: the built-in MAVLink vehicle and the deterministic scheduler and mission flights."""

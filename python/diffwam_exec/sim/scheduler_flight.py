@@ -1,0 +1,126 @@
+"""A deterministic simulated flight for the scheduler: a vehicle that flies its committed plan
+exactly, a camera frame every ``frame_s``, a control tick every ``tick_s``, and a proposal source
+whose results arrive after the latencies of a trace (a straight-ahead proposal each time).
+
+Used by the scheduler's tests and ``tools/bench/bench_scheduler.py``: a whole flight runs in
+well under a second on the simulated clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from diffwam_exec.core import Reference
+from diffwam_exec.core.geometry import CameraExtrinsic, Pose
+from diffwam_exec.scheduling.latency import BACKBONE, STAGES, LatencyModel
+from diffwam_exec.planning.lifting import lift_proposal
+from diffwam_exec.sources.proposal import Proposal
+from diffwam_exec.scheduling.scheduler import Activated, FallbackEntered, HeldAtEnd, PlanningJob, Scheduler, SchedulerConfig
+from diffwam_exec.estimation.state_estimation import StateEstimate
+from diffwam_exec.planning.trajectory import TrackingModel
+
+
+def straight_plan(t0_s: float, t1_s: float, p0_ned, speed_m_s: float) -> Reference:
+    """Level flight north at ``speed_m_s`` from ``p0_ned`` over [t0, t1]."""
+    t = np.linspace(t0_s, t1_s, max(4, int((t1_s - t0_s) * 4) + 1))
+    return Reference.cubic_spline(t, np.column_stack([p0_ned[0] + speed_m_s * (t - t0_s), p0_ned[1] + 0 * t,
+                                                      p0_ned[2] + 0 * t]), 0 * t)
+
+
+def forward_proposal(speed_m_s: float) -> Proposal:
+    """39 poses straight along the capture camera's optical axis (+z) at ``speed_m_s``."""
+    poses = np.repeat(np.eye(4)[None], 39, axis=0)
+    poses[:, 2, 3] = speed_m_s * np.linspace(0.0, 5.0, 39)
+    return Proposal(poses)
+
+
+class SimulatedFlight:
+    """``latencies_s`` is cycled over the requests; requests whose index is in ``failures``
+    fail. Stage timings report the whole latency as backbone time. ``planning_s``: each result
+    is planned off the control thread and takes this long (``begin_result`` when it arrives,
+    ``finish_result`` at the first tick that much later; ticks go on in between); 0 plans at
+    once (``on_result``)."""
+
+    def __init__(self, latencies_s: Sequence[float], failures=(), horizon_s: float = 6.0, speed_m_s: float = 3.0,
+                 tick_s: float = 0.02, frame_s: float = 0.1, config: SchedulerConfig | None = None,
+                 latency: LatencyModel | None = None, hang=(), estimate_error=None, planning_s: float = 0.0) -> None:
+        """``hang``: request indices whose result never comes; ``estimate_error(t_s)``: (9,) added
+        to the state estimate (p, v, a), to make the vehicle disagree with its plan."""
+        self.speed_m_s = speed_m_s
+        self.tick_s = tick_s
+        self.frame_s = frame_s
+        self.plans: list[tuple[float, Reference]] = [(0.0, straight_plan(0.0, horizon_s, [0.0, 0.0, -10.0], speed_m_s))]
+        self.latencies_s = list(latencies_s)
+        self.failures = set(failures)
+        self.hang = set(hang)
+        self.estimate_error = estimate_error
+        self.latency = LatencyModel() if latency is None else latency  # an empty model is falsy (len 0)
+        self.scheduler = Scheduler(self.plans[0][1], self.latency, TrackingModel.second_order(), self._lift,
+                                   self._estimate, config or SchedulerConfig(tick_period_s=tick_s))
+        self.now_s = 0.0
+        self.events: list = []
+        self._arrivals: list[tuple[float, int]] = []
+        self.planning_s = float(planning_s)
+        self._planning: list[tuple[float, PlanningJob, object]] = []  # (done at, job, its outcome)
+
+    def plan_at(self, t_s: float) -> Reference:
+        return [plan for start, plan in self.plans if start <= t_s][-1]
+
+    def _lift(self, proposal, t_capture_s: float):
+        sample = self.plan_at(t_capture_s).evaluate(t_capture_s)
+        c, s = math.cos(sample[12]), math.sin(sample[12])
+        T_w_b = np.eye(4)
+        T_w_b[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+        T_w_b[:3, 3] = sample[:3]
+        return lift_proposal(proposal, CameraExtrinsic(), Pose(T_w_b), t_capture_s)
+
+    def _estimate(self) -> StateEstimate:
+        t = max(0.0, self.now_s - 0.01)
+        s = self.plan_at(t).evaluate(t)[:9]
+        if self.estimate_error is not None:
+            s = s + self.estimate_error(t)
+        return StateEstimate(t, s, np.eye(9) * 1e-4)
+
+    def run(self, duration_s: float) -> None:
+        """Flies for ``duration_s``; raises AssertionError if the vehicle is ever left without a
+        committed reference covering the present."""
+        frame_every = round(self.frame_s / self.tick_s)
+        for step in range(int(round(duration_s / self.tick_s))):
+            self.now_s = step * self.tick_s
+            for done in [p for p in self._planning if p[0] <= self.now_s + 1e-12]:
+                self._planning.remove(done)
+                again = self.scheduler.finish_result(self.now_s, done[1], done[2], self.planning_s)
+                if again is not None:  # done too late for its t_h: planned once more
+                    self._planning.append((self.now_s + self.planning_s, again, again.run()))
+            for arrival in [a for a in self._arrivals if a[0] <= self.now_s + 1e-12]:
+                self._arrivals.remove(arrival)
+                request_id = arrival[1]
+                timings = dict.fromkeys(STAGES, 0.0)
+                timings[BACKBONE] = self.latencies_s[request_id % len(self.latencies_s)]
+                failed = request_id in self.failures
+                arguments = (self.now_s, request_id, None if failed else forward_proposal(self.speed_m_s), timings,
+                             "source crashed" if failed else "")
+                if self.planning_s <= 0.0:
+                    self.scheduler.on_result(*arguments)
+                elif (job := self.scheduler.begin_result(*arguments)) is not None:
+                    self._planning.append((self.now_s + self.planning_s, job, job.run()))
+            if step % frame_every == 0:
+                for launch in self.scheduler.on_frame(self.now_s, max(0.0, self.now_s - 0.01)):
+                    if launch.request_id in self.hang:
+                        continue  # the source never answers
+                    latency = self.latencies_s[launch.request_id % len(self.latencies_s)]
+                    self._arrivals.append((self.now_s + latency, launch.request_id))
+            for action in self.scheduler.on_tick(self.now_s):
+                self.events.append(action)
+                if isinstance(action, (Activated, FallbackEntered, HeldAtEnd)):
+                    self.plans.append((self.now_s, action.reference))
+            committed = self.scheduler.committed
+            assert committed.start_s - 1e-9 <= self.now_s <= committed.expiry_s, "vehicle without a valid reference"
+        self.scheduler.finish(self.now_s)
+
+    def waiting_fraction(self) -> float:
+        """Time in the fallback (braking or holding) over the flight time."""
+        return self.scheduler.summary(0.0, self.now_s)["waiting_fraction"]
