@@ -64,6 +64,7 @@ from diffwam_exec.mission.builtin import proposal_source  # noqa: E402
 from diffwam_exec.record.recorder import FALLBACK, TELEMETRY  # noqa: E402
 from diffwam_exec.mavlink.realtime import raise_helper_thread  # noqa: E402
 from diffwam_exec.sim.vehicle import stop_process  # noqa: E402
+from diffwam_exec.mavlink.ports import free_port
 
 FAULTS = ("link_cut", "source_kill", "garbage", "impostor", "cpu_load")
 FAULT_SPAN_S = {"link_cut": 20.0, "source_kill": 35.0, "garbage": 10.0, "impostor": 10.0, "cpu_load": 40.0}
@@ -74,12 +75,6 @@ SPOOF_NORTH_M = 555.0
 """The impostor's spoofed position (north, m): nowhere the mission goes."""
 RSS_GROWTH_LIMIT_MB = 5.0
 """Per 30 min, after the first sample."""
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class FaultRelay:

@@ -8,6 +8,11 @@ import numpy as np
 
 from diffwam_exec.errors import InvalidArgumentError, NonFiniteError, NotIncreasingError
 
+ROTATION_TOLERANCE = 1e-6
+"""The rotation checks' default tolerance, max |R^T R - I| entry: the core's
+``DWM_ROTATION_TOLERANCE`` (tests/python/test_fuzz_c_abi.py checks that they agree), also for
+the checks made in Python."""
+
 
 def finite(name: str, value: float) -> float:
     """``value`` as a float, or ``NonFiniteError`` naming ``name`` if it is NaN or infinite."""

@@ -16,13 +16,13 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from dataclasses import replace
 
 from diffwam_exec import __version__
+from diffwam_exec.mavlink.ports import free_port as _free_port
 
 DEFAULT_MAVLINK = "udpin:127.0.0.1:14540"
 
@@ -74,12 +74,6 @@ def build_parser() -> argparse.ArgumentParser:
 def _error(message: str) -> int:
     print(f"diffwam-exec: error: {message}", file=sys.stderr)
     return 2
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def _load(args):

@@ -19,16 +19,11 @@ from diffwam_exec.mavlink.executor import MavlinkExecutor
 from diffwam_exec.mavlink.link import AutopilotLink
 from diffwam_exec.record.recorder import MemoryRecorder
 from diffwam_exec.sim.vehicle import stop_process
+from diffwam_exec.mavlink.ports import free_port
 
 # 2x real time: a machine that stalls for a few hundred ms (the shared CI machines do) must not
 # look like a telemetry loss; the thresholds below are in clock seconds.
 SPEEDUP = 2.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class UdpRelay:

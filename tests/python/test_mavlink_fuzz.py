@@ -30,6 +30,7 @@ from diffwam_exec.config import ExecutorConfig
 from diffwam_exec.mavlink.executor import MavlinkExecutor
 from diffwam_exec.mavlink.link import AutopilotLink
 from diffwam_exec.record.recorder import TELEMETRY, MemoryRecorder
+from diffwam_exec.mavlink.ports import free_port
 
 # -- an encoder of our own -------------------------------------------------------------------------
 
@@ -191,12 +192,6 @@ class FuzzingAutopilot:
     def close(self) -> None:
         self.sock.close()
         self.intruder.close()
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _wait_for(condition, what: str, timeout_s: float = 10.0) -> None:

@@ -31,14 +31,9 @@ from diffwam_exec.mavlink.link import (
     check_connection_string,
     decode_mode,
 )
+from diffwam_exec.mavlink.ports import free_port
 
 mavlink = mavutil.mavlink
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class FakeAutopilot:

@@ -24,6 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 
 from diffwam_exec.mavlink.clock import MonotonicClock  # noqa: E402
 from diffwam_exec.errors import InvalidArgumentError  # noqa: E402
+from diffwam_exec.mavlink.ports import free_port  # noqa: E402
 from diffwam_exec.sim.vehicle import (  # noqa: E402
     MASK_ACCELERATION,
     MASK_POSITION,
@@ -46,12 +47,6 @@ REFUSED = {"px4": mav.MAV_RESULT_TEMPORARILY_REJECTED, "ardupilot": mav.MAV_RESU
 SETPOINT_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
 LAND_MODE = {"px4": "AUTO.LAND", "ardupilot": "LAND"}
 REPO = Path(__file__).resolve().parents[2]
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def mask_of(p=None, v=None, a=None, yaw=None, yaw_rate=None) -> int:

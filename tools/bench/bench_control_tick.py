@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -52,12 +51,7 @@ from diffwam_exec.mavlink.executor import FlightStats, MavlinkExecutor
 from diffwam_exec.mavlink.link import AutopilotLink
 from diffwam_exec.mission.manager import ScriptedStageSource, Stage
 from diffwam_exec.sources import ScriptedSource
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from diffwam_exec.mavlink.ports import free_port
 
 
 class BusySource:

@@ -20,6 +20,7 @@ from ctypes import POINTER, c_char, c_char_p, c_double, c_int, c_size_t, c_ubyte
 
 import numpy as np
 
+from diffwam_exec.checks import ROTATION_TOLERANCE  # noqa: F401  (the core's default, re-exported)
 from diffwam_exec.core._library import load_library
 from diffwam_exec.errors import (
     ERROR_BY_STATUS,
@@ -28,8 +29,6 @@ from diffwam_exec.errors import (
     InvalidSizeError,
 )
 
-ROTATION_TOLERANCE = 1e-6
-"""The core's default rotation tolerance (``DWM_ROTATION_TOLERANCE``): max |R^T R - I| entry."""
 
 MAX_TRANSLATION_M = 1e7
 """Largest translation component (m) the core accepts in a pose (``DWM_MAX_TRANSLATION_M``)."""

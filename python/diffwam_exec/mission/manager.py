@@ -63,11 +63,10 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     NotRotationError,
 )
+from diffwam_exec.checks import ROTATION_TOLERANCE  # also |det R - 1| accepted in a capture pose T_w_c
 from diffwam_exec.planning.lifting import LiftedProposal
 from diffwam_exec.sources import CLIMB_M, DOWN_C, MANEUVERS, Condition, ParamValue, ProposalResult, ProposalSource
 
-ROTATION_TOLERANCE = 1e-6
-"""Largest |R^T R - I| entry and |det R - 1| accepted in a capture pose T_w_c."""
 
 REPETITIONS_REMAINING = "repetitions_remaining"
 """Condition key of the repetitions the active stage still needs (the rewriter's temporal

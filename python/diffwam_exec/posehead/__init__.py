@@ -12,7 +12,7 @@ Modules, one responsibility each:
   adapters     MoGe-2, depth/LiDAR and pi^3 outputs -> grid / poses / depth
   metrics      FDE, RMSE, ADE, RoE, endpoint success, per task family
   synthetic    a task whose trajectories are recoverable from generated features
-  so3_numpy, layers, validation: helpers
+  layers, validation: helpers (float64 rotations: ``diffwam_exec.so3_numpy``)
 """
 
 from diffwam_exec.posehead.config import LossConfig, PoseHeadConfig, TeacherConfig

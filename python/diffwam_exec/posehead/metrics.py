@@ -24,7 +24,7 @@ from typing import Literal
 import numpy as np
 
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.posehead.so3_numpy import check_rotations, geodesic_angle, rotation_error
+from diffwam_exec.so3_numpy import check_rotations, geodesic_angle, rotation_error
 from diffwam_exec.posehead.validation import check_finite, check_shape
 
 SUCCESS_RADIUS_M = {"indoor": 1.0, "outdoor": 3.0}

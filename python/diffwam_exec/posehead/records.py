@@ -37,7 +37,7 @@ import torch
 
 from diffwam_exec.errors import EmptyError, InvalidArgumentError, InvalidSizeError, OutOfRangeError
 from diffwam_exec.posehead.config import GEOMETRY_CHANNELS
-from diffwam_exec.posehead.so3_numpy import check_rotations
+from diffwam_exec.so3_numpy import check_rotations
 from diffwam_exec.posehead.validation import check_finite, check_shape
 
 FORMAT_NAME = "diffwam-posehead-records"

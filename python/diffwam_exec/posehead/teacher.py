@@ -25,7 +25,7 @@ import numpy as np
 
 from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NotIncreasingError, OutOfRangeError
 from diffwam_exec.posehead.config import TeacherConfig
-from diffwam_exec.posehead.so3_numpy import check_rotations, matrix_to_quaternion, quaternion_to_matrix, slerp
+from diffwam_exec.so3_numpy import check_rotations, matrix_to_quaternion, quaternion_to_matrix, slerp
 from diffwam_exec.posehead.validation import check_finite, check_shape, check_trailing
 
 

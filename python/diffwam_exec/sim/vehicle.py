@@ -113,6 +113,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.mavlink.signing import read_signing_key, setup_signing  # noqa: E402
 from diffwam_exec.errors import InvalidArgumentError  # noqa: E402
+from diffwam_exec.so3_numpy import matrix_to_quaternion  # noqa: E402
 
 __all__ = ["AUTOPILOTS", "CameraFrame", "CommandRecord", "Setpoint", "SetpointCounts", "SimulatedVehicle",
            "VehicleConfig", "VehicleState", "attitude_of", "build_parser", "main", "px4_custom_mode"]
@@ -604,25 +605,6 @@ class _Dynamics:
         self.yaw = _wrap_pi(self.yaw + rate * dt)
 
 
-def _quaternion_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of a rotation matrix."""
-    trace = r[0, 0] + r[1, 1] + r[2, 2]
-    if trace > 0.0:
-        s = 2.0 * math.sqrt(trace + 1.0)
-        q = (0.25 * s, (r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s)
-    elif r[0, 0] > r[1, 1] and r[0, 0] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
-        q = ((r[2, 1] - r[1, 2]) / s, 0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s)
-    elif r[1, 1] > r[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
-        q = ((r[0, 2] - r[2, 0]) / s, (r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s)
-    else:
-        s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
-        q = ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
-    sign = 1.0 if q[0] >= 0.0 else -1.0
-    return tuple(sign * c for c in q)
-
-
 def attitude_of(acceleration_ned, yaw_rad: float, jerk_ned=(0.0, 0.0, 0.0), yaw_rate_rad_s: float = 0.0,
                 tilt: bool = False) -> tuple[tuple[float, float, float, float], tuple[float, float, float]]:
     """The attitude the vehicle reports: quaternion (w, x, y, z) rotating body FRD into NED, and
@@ -648,7 +630,8 @@ def attitude_of(acceleration_ned, yaw_rad: float, jerk_ned=(0.0, 0.0, 0.0), yaw_
     z_dot = -(np.asarray(jerk_ned, dtype=float) - z_b * float(z_b @ np.asarray(jerk_ned, dtype=float))) / norm
     omega_world = np.cross(z_b, z_dot) + yaw_rate_rad_s * np.array([0.0, 0.0, 1.0])
     rates = rotation.T @ omega_world
-    return _quaternion_from_matrix(rotation), (float(rates[0]), float(rates[1]), float(rates[2]))
+    w, x, y, z = (float(c) for c in matrix_to_quaternion(rotation))
+    return (w, x, y, z), (float(rates[0]), float(rates[1]), float(rates[2]))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from diffwam_exec.errors import InvalidSizeError
 from diffwam_exec.posehead.rotations import matrix_to_rotation_6d, rotation_6d_to_matrix, squared_geodesic
-from diffwam_exec.posehead.so3_numpy import geodesic_angle
+from diffwam_exec.so3_numpy import geodesic_angle
 
 
 def numpy_gram_schmidt(a: np.ndarray) -> np.ndarray:

@@ -1,15 +1,15 @@
-"""float64 numpy rotation helpers for the data side (teacher, adapters, metrics): checks,
-geodesic angle exactly as the paper writes it, and quaternion slerp for temporal resampling.
-Quaternions are (w, x, y, z), unit norm, ``w >= 0`` where it matters.
+"""float64 numpy rotation helpers outside the core (the pose head's data side, the simulated
+vehicle's attitude): checks, geodesic angle exactly as the paper writes it, matrix <-> quaternion
+and quaternion slerp for temporal resampling. Quaternions are (w, x, y, z), unit norm, ``w >= 0``
+where it matters.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from diffwam_exec.checks import ROTATION_TOLERANCE
 from diffwam_exec.errors import NotRotationError
-
-ROTATION_TOLERANCE = 1e-6
 
 
 def rotation_error(rotations: np.ndarray) -> np.ndarray:
