@@ -268,3 +268,35 @@ def test_a_sample_beyond_float64_is_a_typed_error_and_nothing_is_returned():
         reference.evaluate(1.0)
     with pytest.raises(ResultOverflowError):
         reference.evaluate_many([0.0, 1.0])
+
+
+def test_the_shared_checks_refuse_what_each_caller_refused():
+    """One home for the small validators (checks.py): bools, strings, NaN, negatives and
+    out-of-range values are refused with the error type the callers documented."""
+    from diffwam_exec import checks
+    from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NonFiniteError
+
+    assert checks.finite("x", np.float32(1.5)) == 1.5 and checks.count("n", np.int64(3), 1) == 3
+    for bad, error in ((True, InvalidArgumentError), ("1.0", InvalidArgumentError), (np.nan, NonFiniteError),
+                       (np.inf, NonFiniteError)):
+        with pytest.raises(error, match="x"):
+            checks.finite("x", bad)
+    with pytest.raises(InvalidArgumentError, match=">= 0"):
+        checks.non_negative("x", -1e-9)
+    with pytest.raises(InvalidArgumentError, match="> 0"):
+        checks.positive("x", 0.0)
+    with pytest.raises(InvalidArgumentError, match=r"\[0, 1\]"):
+        checks.probability("p", 1.5)
+    with pytest.raises(InvalidArgumentError, match=r"in \[1, 4\]"):
+        checks.count("n", 5, 1, 4)
+    with pytest.raises(InvalidArgumentError):
+        checks.count("n", True, 0)
+    vector = checks.real_vector("v", [1, 2, 3])
+    assert vector.dtype == np.float64 and not vector.flags.writeable
+    with pytest.raises(InvalidSizeError):
+        checks.real_vector("v", [1.0, 2.0])
+    with pytest.raises(NonFiniteError):
+        checks.real_vector("v", [1.0, np.nan, 0.0])
+    assert checks.real_scalar("s", np.array(2.0)) == 2.0
+    with pytest.raises(InvalidArgumentError):
+        checks.real_scalar("s", [1.0])

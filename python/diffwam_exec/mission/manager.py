@@ -63,7 +63,7 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     NotRotationError,
 )
-from diffwam_exec.checks import ROTATION_TOLERANCE  # also |det R - 1| accepted in a capture pose T_w_c
+from diffwam_exec.checks import ROTATION_TOLERANCE, count, non_negative  # the tolerance: also |det R - 1| of a capture pose
 from diffwam_exec.planning.lifting import LiftedProposal
 from diffwam_exec.sources import CLIMB_M, DOWN_C, MANEUVERS, Condition, ParamValue, ProposalResult, ProposalSource
 
@@ -110,11 +110,7 @@ class CompletionConfig:
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
-            value = float(getattr(self, name))
-            if not math.isfinite(value):
-                raise NonFiniteError(f"CompletionConfig.{name} is {value}")
-            if value < 0.0:
-                raise InvalidArgumentError(f"CompletionConfig.{name} must be >= 0, got {value}")
+            non_negative(f"CompletionConfig.{name}", getattr(self, name))
         if not 0.0 < self.max_angle_step_rad < math.pi:
             raise InvalidArgumentError(f"max_angle_step_rad must be in (0, pi) to unwrap, got {self.max_angle_step_rad}")
 
@@ -193,8 +189,7 @@ class Stage:
             raise InvalidArgumentError(f"{self.maneuver}: altitude_m must be a number, got {params['altitude_m']!r}")
         if "standoff_m" in params and not (isinstance(params["standoff_m"], float) and params["standoff_m"] >= 0.0):
             raise InvalidArgumentError(f"{self.maneuver}: standoff_m must be a number >= 0, got {params['standoff_m']!r}")
-        if isinstance(self.repetitions, bool) or not isinstance(self.repetitions, (int, np.integer)) or self.repetitions < 1:
-            raise InvalidArgumentError(f"repetitions must be an integer >= 1, got {self.repetitions!r}")
+        count("repetitions", self.repetitions, 1)
         # Reaching a place twice needs leaving it in between, which no criterion here verifies.
         if self.repetitions > 1 and (not kind.repeatable or "altitude_m" in params and self.maneuver in ("ascend", "descend")):
             raise InvalidArgumentError(f"{self.maneuver}: a target-reaching stage has exactly 1 repetition, got {self.repetitions}")
@@ -647,9 +642,7 @@ class RuleBasedRewriter:
     MAV_CMD_NAV_LAND there), so no setpoint is ever sent into the ground."""
 
     def __init__(self, land_handover_height_m: float = 0.0) -> None:
-        if not (math.isfinite(land_handover_height_m) and land_handover_height_m >= 0.0):
-            raise InvalidArgumentError(f"land_handover_height_m must be finite and >= 0, got {land_handover_height_m!r}")
-        self.land_handover_height_m = float(land_handover_height_m)
+        self.land_handover_height_m = non_negative("land_handover_height_m", land_handover_height_m)
 
     def rewrite(self, image: object, mission: MissionManager, history: Sequence[Condition], T_w_c) -> Condition:
         if not isinstance(mission, MissionManager):

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
+from diffwam_exec.checks import real_scalar, real_vector
 from diffwam_exec.core import Reference
-from diffwam_exec.errors import InternalError, InvalidArgumentError, InvalidSizeError, NonFiniteError
+from diffwam_exec.errors import InternalError, InvalidArgumentError
 from diffwam_exec.planning.limits import MotionLimits
 
 DOFS = 4
@@ -48,29 +49,6 @@ def wrap_angle(angle_rad: float) -> float:
     return wrapped + 2.0 * math.pi if wrapped <= -math.pi else wrapped
 
 
-def _real_vector(value, name: str) -> np.ndarray:
-    array = np.asarray(value)
-    if array.dtype.kind not in "fiu":
-        raise InvalidArgumentError(f"{name}: expected real numbers, got an array of dtype {array.dtype}")
-    if array.shape != (3,):
-        raise InvalidSizeError(f"{name}: expected shape (3,), got {array.shape}")
-    array = array.astype(np.float64)  # a copy: the state must not change under the caller's array
-    if not np.all(np.isfinite(array)):
-        raise NonFiniteError(f"{name}: not finite: {array}")
-    array.setflags(write=False)
-    return array
-
-
-def _real_scalar(value, name: str) -> float:
-    array = np.asarray(value)
-    if array.shape != () or array.dtype.kind not in "fiu":
-        raise InvalidArgumentError(f"{name}: expected a real number, got {value!r}")
-    number = float(array)
-    if not math.isfinite(number):
-        raise NonFiniteError(f"{name}: not finite: {number}")
-    return number
-
-
 def _check_limits(limits) -> None:
     if not isinstance(limits, MotionLimits):
         raise InvalidArgumentError(f"limits: expected a MotionLimits, got {type(limits).__name__}")
@@ -91,9 +69,9 @@ class MotionState:
 
     def __post_init__(self) -> None:
         for name in ("p_ned", "v_ned", "a_ned"):
-            object.__setattr__(self, name, _real_vector(getattr(self, name), name))
+            object.__setattr__(self, name, real_vector(name, getattr(self, name)))
         for name in ("yaw_rad", "yaw_rate_rad_s", "yaw_acceleration_rad_s2"):
-            object.__setattr__(self, name, _real_scalar(getattr(self, name), name))
+            object.__setattr__(self, name, real_scalar(name, getattr(self, name)))
 
     @classmethod
     def from_reference(cls, reference: Reference, t_s: float) -> MotionState:
@@ -104,7 +82,7 @@ class MotionState:
         come from the core's yaw polynomial itself (``axis_derivatives``): the unwrapped yaw keeps
         a fallback continuous with the reference it leaves.
         """
-        t_s = _real_scalar(t_s, "t_s")
+        t_s = real_scalar("t_s", t_s)
         sample = reference.evaluate(t_s)  # also checks the span
         yaw = reference.axis_derivatives(t_s, 3)  # unwrapped yaw, rate, acceleration, jerk
         return cls(sample[0:3], sample[3:6], sample[6:9], float(yaw[0]), float(sample[13]), float(yaw[2]))
@@ -378,8 +356,8 @@ def brake_and_hold(state: MotionState, t_s: float, limits: MotionLimits, hold_s:
     ``InvalidArgumentError``, ``InvalidSizeError`` or ``NonFiniteError``; ruckig's refusal
     ``InvalidArgumentError``, its failure ``InternalError``.
     """
-    t_s = _real_scalar(t_s, "t_s")
-    hold_s = _real_scalar(hold_s, "hold_s")
+    t_s = real_scalar("t_s", t_s)
+    hold_s = real_scalar("hold_s", hold_s)
     if hold_s <= 0:
         raise InvalidArgumentError(f"hold_s must be > 0, got {hold_s}")
     trajectory = _brake_trajectory(state, limits)

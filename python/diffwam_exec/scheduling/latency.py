@@ -23,7 +23,6 @@ admissible only when the committed trajectory already provides the required term
 from __future__ import annotations
 
 import dataclasses
-import math
 import numbers
 from collections import deque
 from collections.abc import Mapping
@@ -32,7 +31,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from diffwam_exec.errors import InvalidArgumentError, NonFiniteError
+from diffwam_exec.checks import count, finite, non_negative, probability
+from diffwam_exec.errors import InvalidArgumentError
 
 # Stage names: the terms of eq:criticalpath, eq:predictive_branch_latency,
 # eq:geometry_branch_latency and eq:estimated_prepare_latency.
@@ -92,14 +92,6 @@ DEFAULT_MARGIN_FLOOR_S = 0.010
 about 1 % of the Thor latency and half its P95 − P50 spread (21 ms); a judgement call, configurable."""
 
 
-def _duration(name: str, value: object) -> float:
-    """``value`` as a float duration in seconds, finite and >= 0."""
-    value = _time(name, value)
-    if value < 0.0:
-        raise InvalidArgumentError(f"{name} must be >= 0 s, got {value}")
-    return value
-
-
 def _stage_row(timings: Mapping[str, float]) -> np.ndarray:
     """A request's stage durations (s) as a (len(STAGES),) array in STAGES order, validated."""
     if not isinstance(timings, Mapping):
@@ -111,7 +103,7 @@ def _stage_row(timings: Mapping[str, float]) -> np.ndarray:
     if missing:
         # A missing stage is not a zero: it would silently shorten the critical path.
         raise InvalidArgumentError(f"timings: missing stages {missing} (report 0.0 for a stage that took no time)")
-    return np.array([_duration(f"timings[{name!r}]", timings[name]) for name in STAGES])
+    return np.array([non_negative(f"timings[{name!r}]", timings[name]) for name in STAGES])
 
 
 def _critical_paths(rows: np.ndarray) -> np.ndarray:
@@ -154,7 +146,7 @@ class LatencyEstimate:
 
     def __post_init__(self) -> None:
         for name in ("L_hat_s", "margin_s", "p50_s", "p95_s"):
-            object.__setattr__(self, name, _duration(f"LatencyEstimate.{name}", getattr(self, name)))
+            object.__setattr__(self, name, non_negative(f"LatencyEstimate.{name}", getattr(self, name)))
         if self.p50_s > self.p95_s:
             raise InvalidArgumentError(f"LatencyEstimate: p50_s {self.p50_s} > p95_s {self.p95_s}")
         if isinstance(self.samples, bool) or not isinstance(self.samples, numbers.Integral) or self.samples < 0:
@@ -167,8 +159,8 @@ class LatencyEstimate:
                 raise InvalidArgumentError(f"LatencyEstimate.stage_quantiles_s: unknown stage {name!r}")
             if not isinstance(pair, (tuple, list)) or len(pair) != 2:
                 raise InvalidArgumentError(f"LatencyEstimate.stage_quantiles_s[{name!r}] must be (p50_s, p95_s)")
-            quantiles[name] = (_duration(f"stage_quantiles_s[{name!r}][0]", pair[0]),
-                               _duration(f"stage_quantiles_s[{name!r}][1]", pair[1]))
+            quantiles[name] = (non_negative(f"stage_quantiles_s[{name!r}][0]", pair[0]),
+                               non_negative(f"stage_quantiles_s[{name!r}][1]", pair[1]))
         # Read-only, so that a frozen estimate cannot be changed through its mapping.
         object.__setattr__(self, "stage_quantiles_s", MappingProxyType(quantiles))
         object.__setattr__(self, "samples", int(self.samples))
@@ -185,7 +177,7 @@ def thor_flash_prior(margin_floor_s: float = DEFAULT_MARGIN_FLOOR_S) -> LatencyE
     (sec:efficiency); rewriting, external communication, planning and validation are excluded, so
     the prior under-estimates the full preparation latency of eq:estimated_prepare_latency. Pass a
     measured prior to ``LatencyModel`` where one exists."""
-    floor = _duration("margin_floor_s", margin_floor_s)
+    floor = non_negative("margin_floor_s", margin_floor_s)
     return LatencyEstimate(
         L_hat_s=THOR_FLASH_P50_S,
         margin_s=(THOR_FLASH_P95_S - THOR_FLASH_P50_S) + floor,
@@ -194,19 +186,6 @@ def thor_flash_prior(margin_floor_s: float = DEFAULT_MARGIN_FLOOR_S) -> LatencyE
         samples=THOR_FLASH_SAMPLES,
         from_prior=True,
     )
-
-
-def _probability(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) <= 1.0:
-        raise InvalidArgumentError(f"{name} must be a number in [0, 1], got {value!r}")
-    return float(value)
-
-
-def _count(name: str, value: object, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low or (high is not None and value > high):
-        bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
-        raise InvalidArgumentError(f"{name} must be an integer {bound}, got {value!r}")
-    return int(value)
 
 
 class LatencyModel:
@@ -236,17 +215,17 @@ class LatencyModel:
         margin_floor_s: float = DEFAULT_MARGIN_FLOOR_S,
         min_samples: int | None = None,
     ) -> None:
-        self.window = _count("window", window, 1)
-        self.estimate_quantile = _probability("estimate_quantile", estimate_quantile)
-        self.margin_quantile = _probability("margin_quantile", margin_quantile)
+        self.window = count("window", window, 1)
+        self.estimate_quantile = probability("estimate_quantile", estimate_quantile)
+        self.margin_quantile = probability("margin_quantile", margin_quantile)
         if self.margin_quantile < self.estimate_quantile:
             # M would always be just the floor: almost certainly swapped arguments.
             raise InvalidArgumentError(
                 f"margin_quantile {self.margin_quantile} must be >= estimate_quantile {self.estimate_quantile}")
-        self.margin_floor_s = _duration("margin_floor_s", margin_floor_s)
+        self.margin_floor_s = non_negative("margin_floor_s", margin_floor_s)
         if min_samples is None:
             min_samples = min(DEFAULT_MIN_SAMPLES, self.window)
-        self.min_samples = _count("min_samples", min_samples, 1, self.window)
+        self.min_samples = count("min_samples", min_samples, 1, self.window)
         if prior is None:
             prior = thor_flash_prior(self.margin_floor_s)
         elif not isinstance(prior, LatencyEstimate):
@@ -284,20 +263,10 @@ class LatencyModel:
         )
 
 
-def _time(name: str, value: object) -> float:
-    """A finite clock time in seconds (any sign: the executor's clock has an arbitrary origin)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise InvalidArgumentError(f"{name}: expected a real number of seconds, got {type(value).__name__}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise NonFiniteError(f"{name} must be finite, got {value}")
-    return value
-
-
 def flight_time_budget_s(u_s: float, e_s: float) -> float:
     """B = e − u (s), the remaining duration of the committed plan at request launch u
     (eq:flight_time_budget). ``e_s`` >= ``u_s``: a request launched after expiry has no budget."""
-    u, e = _time("u_s", u_s), _time("e_s", e_s)
+    u, e = finite("u_s", u_s), finite("e_s", e_s)
     if e < u:
         raise InvalidArgumentError(f"expiry e_s {e} is before launch u_s {u}")
     return e - u
@@ -316,9 +285,9 @@ def admit(
 
     In exact arithmetic eq:budget and u + L̂ + M <= e − R are the same condition; in floating point
     they can differ by an ulp, so both must hold and an admitted window is never empty."""
-    l_hat = _duration("L_hat_s", L_hat_s)
-    margin = _duration("margin_s", margin_s)
-    reserve = _duration("reserve_s", reserve_s)
+    l_hat = non_negative("L_hat_s", L_hat_s)
+    margin = non_negative("margin_s", margin_s)
+    reserve = non_negative("reserve_s", reserve_s)
     budget = flight_time_budget_s(u_s, e_s)
     u, e = float(u_s), float(e_s)
     earliest, latest = u + l_hat + margin, e - reserve
@@ -332,6 +301,6 @@ def uncovered_time_s(d_s: float, B_s: float) -> float:
     committed plan's expiry (eq:uncovered_time). g = 0 says only that preparation ended by e, not
     that the handoff was met or the proposal accepted. ``d_s``, ``B_s`` >= 0 (B = e − u with
     e >= u, as ``flight_time_budget_s`` gives it)."""
-    d = _duration("d_s", d_s)
-    budget = _duration("B_s", B_s)
+    d = non_negative("d_s", d_s)
+    budget = non_negative("B_s", B_s)
     return max(0.0, d - budget)
