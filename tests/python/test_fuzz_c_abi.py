@@ -48,7 +48,8 @@ from diffwam_exec import core
 from diffwam_exec.core._library import load_library
 from diffwam_exec.errors import CoreError
 
-HEADER = Path(__file__).resolve().parents[2] / "include" / "diffwam" / "c_api.h"
+from c_header import DECLARATIONS, DEFINES, HEADER_TEXT, STATUS, STATUS_NAMES, struct_fields
+
 EXAMPLES = int(os.environ.get("DIFFWAM_FUZZ_EXAMPLES", "100"))
 # Inputs are made to overflow on purpose.
 pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning",
@@ -59,44 +60,19 @@ fuzz = settings(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much],
 )
 
-# ---- The header, read as the source of truth ----------------------------------------------------
+# ---- The header, read as the source of truth (c_header.py) ------------------------------------
 
-
-def _strip_comments(text: str) -> str:
-    return re.sub(r"//[^\n]*", " ", re.sub(r"/\*.*?\*/", " ", text, flags=re.S))
-
-
-def parse_declarations(text: str) -> dict[str, tuple[str, list[str]]]:
-    """``name -> (return type, [parameter declarations])`` of every ``DWM_API ... dwm_x(...);``."""
-    code = _strip_comments(text)
-    declarations = {}
-    for match in re.finditer(r"\bDWM_API\s+([^;(){}]*?)\b(dwm_\w+)\s*\(([^)]*)\)\s*;", code):
-        restype, name, params = match.group(1).strip(), match.group(2), match.group(3).strip()
-        declarations[name] = (restype, [] if params in ("", "void") else [p.strip() for p in params.split(",")])
-    uses = len(re.findall(r"\bDWM_API\b", code)) - len(re.findall(r"#\s*define\s+DWM_API\b", code))
-    assert uses == len(declarations), f"{uses} DWM_API declarations in the header, {len(declarations)} parsed"
-    return declarations
-
-
-HEADER_TEXT = HEADER.read_text()
-DECLARATIONS = parse_declarations(HEADER_TEXT)
-STATUS = {name: int(value) for name, value in re.findall(r"\b(DWM_(?:OK|E_\w+))\s*=\s*(-?\d+)", HEADER_TEXT)}
-STATUS_NAMES = {value: name for name, value in STATUS.items()}
-DEFINES = {
-    name: float(value)
-    for name, value in re.findall(r"#define\s+(DWM_\w+)\s+\(?(-?[0-9][0-9.eE+-]*)\)?", HEADER_TEXT)
-}
 OK = STATUS["DWM_OK"]
 OVERFLOW = STATUS["DWM_E_OVERFLOW"]
 QP_FAILURES = {STATUS["DWM_E_INFEASIBLE"]: 1, STATUS["DWM_E_NOT_CONVERGED"]: 2, STATUS["DWM_E_NOT_CONVEX"]: 3}
 ROTATION_TOLERANCE = DEFINES["DWM_ROTATION_TOLERANCE"]
+MAX_TRANSLATION = DEFINES["DWM_MAX_TRANSLATION_M"]
 
 
 def test_the_python_rotation_tolerance_is_the_cores():
-    from diffwam_exec import checks, core
+    from diffwam_exec import checks
 
     assert checks.ROTATION_TOLERANCE == core.ROTATION_TOLERANCE == ROTATION_TOLERANCE
-MAX_TRANSLATION = DEFINES["DWM_MAX_TRANSLATION_M"]
 
 
 def _ctype(declaration: str, is_return: bool):
@@ -172,13 +148,10 @@ class MavlinkIds(ctypes.Structure):
 
 def test_structs_mirror_the_header():
     """Field names and order of the mirrored structs are the header's (sizes follow from them)."""
-    code = _strip_comments(HEADER_TEXT)
     for struct in (ContinuityTolerance, TrackingModel, QpSettings, QpInfo, TransitionSettings, TransitionInfo,
                    MavlinkIds):
         c_name = "dwm_" + re.sub(r"(?<!^)([A-Z])", r"_\1", struct.__name__).lower()
-        body = re.search(r"typedef struct %s \{(.*?)\}" % c_name, code, flags=re.S)
-        assert body, c_name
-        fields = re.findall(r"(\w+)(?:\[\d+\])*\s*;", body.group(1))
+        fields = struct_fields(HEADER_TEXT, c_name)
         mirrored = [name for name, _ in struct._fields_]
         if struct is TrackingModel:
             mirrored = ["error_dynamics", "jerk_noise_psd"]  # double[3][9] flattened here

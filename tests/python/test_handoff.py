@@ -154,19 +154,19 @@ def test_transition_qp_matches_osqp_on_the_same_matrices():
             for axis in range(4):
                 qp = core.transition_qp(committed, shifted, T_HANDOFF, duration, settings, axis)
                 solver = osqp.OSQP()
-                solver.setup(sp.csc_matrix(np.triu(qp["P"])), qp["q"],
-                             sp.csc_matrix(np.vstack([qp["A_eq"], qp["A_in"]])),
-                             np.concatenate([qp["b_eq"], qp["l_in"]]), np.concatenate([qp["b_eq"], qp["u_in"]]),
+                solver.setup(sp.csc_matrix(np.triu(qp.P)), qp.q,
+                             sp.csc_matrix(np.vstack([qp.A_eq, qp.A_in])),
+                             np.concatenate([qp.b_eq, qp.l_in]), np.concatenate([qp.b_eq, qp.u_in]),
                              eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=200000, verbose=False)
                 reference = solver.solve(raise_error=False)
                 try:
-                    x, _ = core.qp_solve(qp["P"], qp["q"], qp["A_eq"], qp["b_eq"], qp["A_in"], qp["l_in"], qp["u_in"])
+                    x, _ = core.qp_solve(qp.P, qp.q, qp.A_eq, qp.b_eq, qp.A_in, qp.l_in, qp.u_in)
                 except InfeasibleError:
                     assert reference.info.status == "primal infeasible"
                     infeasible += 1
                     continue
                 assert reference.info.status == "solved"
-                ours = 0.5 * x @ qp["P"] @ x + qp["q"] @ x
+                ours = 0.5 * x @ qp.P @ x + qp.q @ x
                 assert ours == pytest.approx(reference.info.obj_val, rel=1e-6, abs=1e-6)
                 solved += 1
     assert solved >= 20 and infeasible >= 1  # both outcomes exercised
@@ -176,7 +176,7 @@ def test_transition_segment_joins_both_ends():
     committed, lifted, _ = scenario()
     proposal = reference_from_lifted_proposal(lifted).shifted(0.1)
     segment, info = core.plan_transition(committed, proposal, T_HANDOFF, 1.2, settings_for())
-    assert info["status"] == "solved" and info["acceleration_continuous"]
+    assert info.status == "solved" and info.acceleration_continuous
     np.testing.assert_allclose(segment.evaluate(T_HANDOFF)[:9], committed.evaluate(T_HANDOFF)[:9], atol=1e-9)
     np.testing.assert_allclose(segment.evaluate(T_HANDOFF + 1.2)[:9], proposal.evaluate(T_HANDOFF + 1.2)[:9], atol=1e-9)
     assert (segment.start_s, segment.expiry_s) == (T_HANDOFF, T_HANDOFF + 1.2)
@@ -198,7 +198,7 @@ def test_acceleration_continuity_falls_back_to_position_and_velocity_where_limit
     proposal = polynomial_reference(3.5, 8.0, [15.6, 3.3, 0.45])
     limits = MotionLimits(max_velocity_m_s=(10, 10, 10), max_acceleration_m_s2=(5, 5, 5), max_jerk_m_s3=(2.0, 10, 10))
     segment, info = core.plan_transition(committed, proposal, 3.0, 0.5, settings_for(limits))
-    assert not info["acceleration_continuous"] and info["status"] == "solved"
+    assert not info.acceleration_continuous and info.status == "solved"
     np.testing.assert_allclose(segment.evaluate(3.0)[:6], committed.evaluate(3.0)[:6], atol=1e-9)
     np.testing.assert_allclose(segment.evaluate(3.5)[:6], proposal.evaluate(3.5)[:6], atol=1e-9)
     jerk = segment.evaluate_many(np.linspace(3.0, 3.5, 200))[:, 9]
@@ -206,13 +206,13 @@ def test_acceleration_continuity_falls_back_to_position_and_velocity_where_limit
     # With a jerk limit that allows the swing, acceleration stays continuous.
     relaxed = MotionLimits(max_velocity_m_s=(10, 10, 10), max_acceleration_m_s2=(5, 5, 5), max_jerk_m_s3=(30.0, 10, 10))
     segment, info = core.plan_transition(committed, proposal, 3.0, 0.5, settings_for(relaxed))
-    assert info["acceleration_continuous"]
+    assert info.acceleration_continuous
     np.testing.assert_allclose(segment.evaluate(3.0)[:9], committed.evaluate(3.0)[:9], atol=1e-9)
     # Velocity beyond the limit at t_h leaves no transition at all.
     slow = MotionLimits(max_velocity_m_s=(3.0, 10, 10), max_acceleration_m_s2=(5, 5, 5), max_jerk_m_s3=(30.0, 10, 10))
     with pytest.raises(InfeasibleError) as raised:
         core.plan_transition(committed, proposal, 3.0, 0.5, settings_for(slow))
-    assert raised.value.info["status"] == "infeasible" and raised.value.info["failed_axis"] == 0
+    assert raised.value.info.status == "infeasible" and raised.value.info.failed_axis == 0
 
 
 def test_transition_arguments_are_checked():
@@ -260,7 +260,7 @@ def test_refused_transition_arguments_report_no_qp_status():
         core.plan_transition(committed, proposal, T_HANDOFF, -1.0, settings_for())
     with pytest.raises(InvalidArgumentError, match="bound_samples"):
         core.transition_settings(np.ones(4), np.ones(4), np.ones(4), bound_samples=-3)
-    assert not hasattr(raised.value, "info") or raised.value.info["status"] == "not_run"
+    assert not hasattr(raised.value, "info") or raised.value.info.status == "not_run"
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,7 +16,6 @@ MAX_LINES = 500
 LARGER_MODULES = {
     "sim/vehicle.py": 1600,
     "mavlink/executor.py": 990,
-    "core/__init__.py": 910,
     "mavlink/link.py": 850,
     "mission/manager.py": 730,
     "planning/handoff.py": 690,

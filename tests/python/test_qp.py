@@ -84,10 +84,10 @@ def test_matches_osqp_on_random_feasible_problems(seed):
     else:  # e.g. "maximum iterations reached" on a degenerate vertex
         expected = slsqp_objective(P, q, A_eq, b_eq, A_in, l_in, u_in)
     objective = 0.5 * x @ P @ x + q @ x
-    assert info["objective"] == pytest.approx(objective, rel=1e-12, abs=1e-12)
+    assert info.objective == pytest.approx(objective, rel=1e-12, abs=1e-12)
     assert objective == pytest.approx(expected, rel=1e-6, abs=1e-6)
     assert violation(x, A_eq, b_eq, A_in, l_in, u_in) <= 1e-6 * scale
-    assert info["max_violation"] <= 1e-8 * scale  # ours holds its constraints to rounding
+    assert info.max_violation <= 1e-8 * scale  # ours holds its constraints to rounding
 
 
 @settings(max_examples=100, deadline=None)
@@ -96,8 +96,8 @@ def test_infeasible_problems_are_detected_by_both(seed):
     P, q, A_eq, b_eq, A_in, l_in, u_in = random_problem(np.random.default_rng(seed), feasible=False)
     with pytest.raises(InfeasibleError) as raised:
         core.qp_solve(P, q, A_eq, b_eq, A_in, l_in, u_in)
-    assert raised.value.info["status"] == "infeasible"
-    assert raised.value.info["max_violation"] > 0.0  # the residual that could not be removed
+    assert raised.value.info.status == "infeasible"
+    assert raised.value.info.max_violation > 0.0  # the residual that could not be removed
     assert osqp_solve(P, q, A_eq, b_eq, A_in, l_in, u_in).info.status == "primal infeasible"
 
 
@@ -120,7 +120,7 @@ def test_known_solution():
     # clipped by the bound to (1.5, 0.5).
     x, info = core.qp_solve(2 * np.eye(2), [-6.0, -2.0], [[1.0, 1.0]], [2.0], [[1.0, 0.0]], [-np.inf], [1.5])
     np.testing.assert_allclose(x, [1.5, 0.5], atol=1e-14)
-    assert info["status"] == "solved"
+    assert info.status == "solved"
 
 
 def test_a_looser_feasibility_tolerance_still_solves():
@@ -128,13 +128,13 @@ def test_a_looser_feasibility_tolerance_still_solves():
     # "not converged" for a solution inside the tolerance asked for.
     x, info = core.qp_solve(np.eye(1), [-0.99999], A_in=[[1.0]], l_in=[-np.inf], u_in=[0.99998],
                             feasibility_tolerance=1e-4)
-    assert info["status"] == "solved" and x[0] == pytest.approx(0.99999, abs=2e-5)
+    assert info.status == "solved" and x[0] == pytest.approx(0.99999, abs=2e-5)
 
 
 def test_not_convex_reports_the_residual_at_its_iterate():
     with pytest.raises(NotConvexError) as raised:
         core.qp_solve(-np.eye(1), [0.0], A_eq=[[1.0]], b_eq=[5.0])
-    assert raised.value.info["max_violation"] == pytest.approx(5.0)
+    assert raised.value.info.max_violation == pytest.approx(5.0)
 
 
 def test_the_transition_defaults_have_one_home_in_the_core():

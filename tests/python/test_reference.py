@@ -285,3 +285,23 @@ def test_a_reference_has_one_owner_of_its_handle():
     del reference
     gc.collect()
     assert shifted.start_s == 1.0 and shifted.evaluate(2.5)[0] == 0.0
+
+
+def test_handles_close_explicitly_and_refuse_use_afterwards():
+    """close() (or a with block) frees a handle now; a later call is a typed error, not a crash."""
+    from diffwam_exec.core import PoseHistory, ProposalLifter
+    from diffwam_exec.errors import CoreError, NullPointerError
+
+    with Reference.cubic_spline([0.0, 1.0, 2.0], np.zeros((3, 3)), np.zeros(3)) as reference:
+        assert reference.evaluate(0.5)[0] == 0.0
+    with pytest.raises(NullPointerError):
+        reference.evaluate(0.5)
+    reference.close()  # closing twice is harmless
+    with ProposalLifter(np.eye(4)) as lifter:
+        lifter.lift(np.eye(4), np.tile(np.eye(4), (39, 1, 1)))
+    with pytest.raises(NullPointerError):
+        lifter.lift(np.eye(4), np.tile(np.eye(4), (39, 1, 1)))
+    with PoseHistory() as history:
+        history.push(0.0, np.eye(4))
+    with pytest.raises(CoreError, match="closed"):
+        history.push(1.0, np.eye(4))

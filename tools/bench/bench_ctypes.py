@@ -21,6 +21,7 @@ import numpy as np
 from numpy.ctypeslib import ndpointer
 
 from diffwam_exec import core
+from diffwam_exec.core import _abi
 
 from _report import write_section  # this folder's helper (the script's directory is on sys.path)
 
@@ -96,15 +97,15 @@ def main() -> int:
     pose_ptr = ndpointer(dtype=np.float64, shape=(4, 4), flags="C_CONTIGUOUS")
     ndp_noop3.argtypes = [pose_ptr, pose_ptr, pose_ptr]
     ndp_noop3.restype = ctypes.c_int
-    raw_noop3 = core._noop3
+    raw_noop3 = _abi.dwm_noop3
     outputs = [np.empty((39, 4, 4)), np.empty((39, 4, 4)), np.empty(39)]
     lift_pointers = [ctypes.c_void_p(x.ctypes.data) for x in (T_w_b, T_b_c, proposal)]
     out_pointers = [ctypes.c_void_p(x.ctypes.data) for x in outputs]
-    bare_lift = core._lift_proposal
+    bare_lift = _abi.dwm_lift_proposal
     lifter = core.ProposalLifter(T_b_c)
 
     cases = [
-        ("bare ctypes call, no arguments (`dwm_noop`)", lambda: core._noop()),
+        ("bare ctypes call, no arguments (`dwm_noop`)", lambda: _abi.dwm_noop()),
         ("3 arrays, `ndpointer` argtypes (`dwm_noop3`)", lambda: ndp_noop3(a, b, out)),
         ("3 arrays, `arr.ctypes.data` pointers (`dwm_noop3`)", lambda: raw_noop3(a.ctypes.data, b.ctypes.data, out.ctypes.data)),
         ("3 arrays, our wrapper: conversion, shape checks, pointers, status (`core.noop3`)", lambda: core.noop3(a, b, out)),

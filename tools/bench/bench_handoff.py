@@ -47,17 +47,17 @@ def timed(call, n: int) -> np.ndarray:
     return out / 1e3  # microseconds
 
 
-def stacked(qps: list[dict]) -> dict:
-    return {"P": scipy.linalg.block_diag(*[q["P"] for q in qps]), "q": np.concatenate([q["q"] for q in qps]),
-            "A_eq": scipy.linalg.block_diag(*[q["A_eq"] for q in qps]), "b_eq": np.concatenate([q["b_eq"] for q in qps]),
-            "A_in": scipy.linalg.block_diag(*[q["A_in"] for q in qps]), "l_in": np.concatenate([q["l_in"] for q in qps]),
-            "u_in": np.concatenate([q["u_in"] for q in qps])}
+def stacked(qps: list[core.TransitionQp]) -> core.TransitionQp:
+    return core.TransitionQp(scipy.linalg.block_diag(*[q.P for q in qps]), np.concatenate([q.q for q in qps]),
+                             scipy.linalg.block_diag(*[q.A_eq for q in qps]), np.concatenate([q.b_eq for q in qps]),
+                             scipy.linalg.block_diag(*[q.A_in for q in qps]), np.concatenate([q.l_in for q in qps]),
+                             np.concatenate([q.u_in for q in qps]))
 
 
-def osqp_build_and_solve(qp: dict):
+def osqp_build_and_solve(qp: core.TransitionQp):
     solver = osqp.OSQP()
-    solver.setup(sp.csc_matrix(np.triu(qp["P"])), qp["q"], sp.csc_matrix(np.vstack([qp["A_eq"], qp["A_in"]])),
-                 np.concatenate([qp["b_eq"], qp["l_in"]]), np.concatenate([qp["b_eq"], qp["u_in"]]), **OSQP_SETTINGS)
+    solver.setup(sp.csc_matrix(np.triu(qp.P)), qp.q, sp.csc_matrix(np.vstack([qp.A_eq, qp.A_in])),
+                 np.concatenate([qp.b_eq, qp.l_in]), np.concatenate([qp.b_eq, qp.u_in]), **OSQP_SETTINGS)
     return solver, solver.solve(raise_error=False)
 
 
@@ -84,20 +84,20 @@ def main() -> int:
     rows.append(("full handoff planning (`handoff.plan_handoff`)", np.median(handoff), np.percentile(handoff, 99)))
     ratios = []
     for name, qp in problems.items():
-        x, info = core.qp_solve(qp["P"], qp["q"], qp["A_eq"], qp["b_eq"], qp["A_in"], qp["l_in"], qp["u_in"])
+        x, info = core.qp_solve(qp.P, qp.q, qp.A_eq, qp.b_eq, qp.A_in, qp.l_in, qp.u_in)
         solver, reference = osqp_build_and_solve(qp)
         assert reference.info.status == "solved", reference.info.status
-        objective_gap = abs(0.5 * x @ qp["P"] @ x + qp["q"] @ x - reference.info.obj_val) / max(1.0, abs(reference.info.obj_val))
-        ours = timed(lambda: core.qp_solve(qp["P"], qp["q"], qp["A_eq"], qp["b_eq"], qp["A_in"], qp["l_in"], qp["u_in"]), args.runs)
+        objective_gap = abs(0.5 * x @ qp.P @ x + qp.q @ x - reference.info.obj_val) / max(1.0, abs(reference.info.obj_val))
+        ours = timed(lambda: core.qp_solve(qp.P, qp.q, qp.A_eq, qp.b_eq, qp.A_in, qp.l_in, qp.u_in), args.runs)
         build = timed(lambda: osqp_build_and_solve(qp), args.runs)
         warm = timed(lambda: solver.solve(raise_error=False), args.runs)
-        n = qp["P"].shape[0]
-        label = f"{name}: {n} variables, {qp['A_eq'].shape[0]} equalities, {qp['A_in'].shape[0]} bound rows"
+        n = qp.P.shape[0]
+        label = f"{name}: {n} variables, {qp.A_eq.shape[0]} equalities, {qp.A_in.shape[0]} bound rows"
         rows += [(f"QP {label}: core `qp_solve`", np.median(ours), np.percentile(ours, 99)),
                  (f"QP {label}: OSQP build and solve", np.median(build), np.percentile(build, 99)),
                  (f"QP {label}: OSQP warm re-solve", np.median(warm), np.percentile(warm, 99))]
         ratios.append((name, np.median(build) / np.median(ours), np.median(warm) / np.median(ours), objective_gap,
-                       info["max_violation"]))
+                       info.max_violation))
 
     for name, median, p99 in rows:
         print(f"{median:10.1f} us median {p99:10.1f} us p99   {name}")

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from diffwam_exec.core import SAMPLE
 from diffwam_exec.mavlink.clock import Clock
 from diffwam_exec.config import ExecutorConfig, setpoint_lead_s, tracking_model
 from diffwam_exec.record.distribution import Distribution
@@ -386,8 +387,8 @@ class MavlinkExecutor:
             self.stats.setpoints_sent += 1
             after_send_cpu_s = time.thread_time()
             # Logged at the time it is the reference for (the tick's), not the wake-up's.
-            self.recorder.write(SETPOINT, t_sample, {"p_ned": sample[0:3].copy(), "v_ned": sample[3:6].copy(),
-                                                "a_ned": sample[6:9].copy(), "yaw_rad": float(sample[12])})
+            self.recorder.write(SETPOINT, t_sample, {"p_ned": sample[SAMPLE.p].copy(), "v_ned": sample[SAMPLE.v].copy(),
+                                                "a_ned": sample[SAMPLE.a].copy(), "yaw_rad": float(sample[SAMPLE.yaw])})
             # After the send: heartbeats, results and frames (planning happens here), checks.
             if now - t_heartbeat >= 1.0:
                 self.link.send_heartbeat()
@@ -558,7 +559,7 @@ class MavlinkExecutor:
         off_centre_m = math.hypot(estimate.s[0] - pad[0], estimate.s[1] - pad[1])
         height_m = pad[2] - estimate.s[2]
         if (off_centre_m > float(stage.params.get("pad_radius_m", 0.5)) or height_m > handover_m + 0.15
-                or np.linalg.norm(estimate.s[3:6]) > 0.3):
+                or np.linalg.norm(estimate.s[SAMPLE.v]) > 0.3):
             return
         self._t_land_request_s = now
 

@@ -46,7 +46,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from diffwam_exec.mavlink.clock import Clock
-from diffwam_exec.core import MAVLINK_SETPOINT_FRAME_MAX, Reference, SetpointFrameEncoder
+from diffwam_exec.core import MAVLINK_SETPOINT_FRAME_MAX, SAMPLE, Reference, SetpointFrameEncoder
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.mavlink.signing import setup_signing
 
@@ -466,7 +466,7 @@ class AutopilotLink:
         if not self._core_frames:  # pymavlink's encoder (a signed link)
             sample = reference.evaluate(t_s)
             sent = self.sent_sample(sample)
-            self.send_setpoint(t_s, sent[0:3], sent[3:6], sent[6:9], sent[12])
+            self.send_setpoint(t_s, sent[SAMPLE.p], sent[SAMPLE.v], sent[SAMPLE.a], sent[SAMPLE.yaw])
             encoder.sample[:] = sample
             return encoder.sample
         mav = self.connection.mav
@@ -488,11 +488,11 @@ class AutopilotLink:
         sent = np.array(sample, dtype=np.float64)
         lead = self.setpoint_lead_s
         if lead:
-            sent[0:3] += lead * sample[3:6]
-            sent[3:6] += lead * sample[6:9]
+            sent[SAMPLE.p] += lead * sample[SAMPLE.v]
+            sent[SAMPLE.v] += lead * sample[SAMPLE.a]
             sent[2] = min(sent[2], max(sample[2], self.setpoint_floor_down_m))  # NED: down is +z
         if self.setpoint_offset_ned is not None:
-            sent[0:3] += self.setpoint_offset_ned
+            sent[SAMPLE.p] += self.setpoint_offset_ned
         return sent
 
     def _adjustment(self) -> tuple:

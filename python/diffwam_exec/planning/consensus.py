@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffwam_exec.core import Reference
+from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.planning.lifting import LiftedProposal, translated
 
@@ -122,7 +122,7 @@ def consensus_with(lifted: LiftedProposal, times_s: np.ndarray, previous: Refere
         return unchanged
     count = max(2, int(math.ceil((previous.expiry_s - previous.start_s) / config.step_s)) + 1)
     path_t = np.linspace(previous.start_s, previous.expiry_s, count)
-    path = previous.evaluate_many(path_t)[:, 0:3]
+    path = previous.evaluate_many(path_t)[:, SAMPLE.p]
     window = max(1, int(round(config.window_s / config.step_s)))
     centre = np.searchsorted(path_t, times_s)
     first = np.clip(centre - window, 0, count - 2)
@@ -188,11 +188,11 @@ def stop_not_pulled_back(lifted: LiftedProposal, committed: Reference, t_h: floa
     unchanged = StopKept(lifted, 0.0)
     at_h = committed.evaluate(t_h)
     end = committed.evaluate(committed.expiry_s)
-    speed = float(np.linalg.norm(at_h[3:5]))
+    speed = float(np.linalg.norm(at_h[SAMPLE.v_horizontal]))
     p = lifted.p_w_bk
-    if speed < min_speed_m_s or float(np.linalg.norm(end[3:5])) >= min_speed_m_s or len(lifted) < 2:
+    if speed < min_speed_m_s or float(np.linalg.norm(end[SAMPLE.v_horizontal])) >= min_speed_m_s or len(lifted) < 2:
         return unchanged
-    u = at_h[3:5] / speed
+    u = at_h[SAMPLE.v_horizontal] / speed
     # It comes to rest: at its end along the motion (a model's error may still move it across),
     # or somewhere on the way, though its error then moves it on slowly (one such stopped a
     # square's last leg 0.8 m behind the committed stop and turned the vehicle back 0.3 m).
@@ -200,9 +200,9 @@ def stop_not_pulled_back(lifted: LiftedProposal, committed: Reference, t_h: floa
     if (abs(float((p[-1, 0:2] - p[-2, 0:2]) @ u)) >= min_speed_m_s * end_step_s
             and _first_stop(lifted, min_speed_m_s) is None):
         return unchanged  # the proposal does not come to rest
-    if float((end[0:2] - at_h[0:2]) @ u) <= 0.0:
+    if float((end[SAMPLE.p_horizontal] - at_h[SAMPLE.p_horizontal]) @ u) <= 0.0:
         return unchanged  # the committed stop is not ahead of the vehicle
-    moved_m = float((end[0:2] - p[-1, 0:2]) @ u)
+    moved_m = float((end[SAMPLE.p_horizontal] - p[-1, 0:2]) @ u)
     if not (0.0 < moved_m < max_pullback_m):
         return unchanged
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p[:, 0:2], axis=0), axis=1))])

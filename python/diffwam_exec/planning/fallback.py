@@ -23,7 +23,7 @@ import numpy as np
 import ruckig
 
 from diffwam_exec.checks import real_scalar, real_vector
-from diffwam_exec.core import Reference
+from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.errors import InternalError, InvalidArgumentError
 from diffwam_exec.planning.limits import MotionLimits
 
@@ -85,7 +85,7 @@ class MotionState:
         t_s = real_scalar("t_s", t_s)
         sample = reference.evaluate(t_s)  # also checks the span
         yaw = reference.axis_derivatives(t_s, 3)  # unwrapped yaw, rate, acceleration, jerk
-        return cls(sample[0:3], sample[3:6], sample[6:9], float(yaw[0]), float(sample[13]), float(yaw[2]))
+        return cls(sample[SAMPLE.p], sample[SAMPLE.v], sample[SAMPLE.a], float(yaw[0]), float(sample[SAMPLE.yaw_rate]), float(yaw[2]))
 
     def position(self) -> np.ndarray:
         """(4,): north, east, down (m), yaw (rad)."""
@@ -282,14 +282,14 @@ def _validate(plan: FallbackPlan, state: MotionState, limits: MotionLimits) -> N
     problems = []
     first = reference.evaluate(plan.t_start_s)
     if not (_close(first[0:9], np.concatenate([state.p_ned, state.v_ned, state.a_ned]))
-            and _close(np.array([wrap_angle(first[12] - state.yaw_rad), first[13]]),
+            and _close(np.array([wrap_angle(first[SAMPLE.yaw] - state.yaw_rad), first[SAMPLE.yaw_rate]]),
                        np.array([0.0, state.yaw_rate_rad_s]))):
         problems.append(f"it does not start on the state: sample {first.tolist()}")
     hold = np.concatenate([plan.hold_position_ned, np.zeros(9)])
     for t in (plan.t_rest_s, reference.expiry_s):
         sample = reference.evaluate(t)
-        if not (_close(sample[0:12], hold) and _close(np.array([wrap_angle(sample[12] - plan.hold_yaw_rad),
-                                                                 sample[13]]), np.zeros(2))):
+        if not (_close(sample[0:12], hold) and _close(np.array([wrap_angle(sample[SAMPLE.yaw] - plan.hold_yaw_rad),
+                                                                 sample[SAMPLE.yaw_rate]]), np.zeros(2))):
             problems.append(f"it is not at rest at the hold at t = {t!r} s: sample {sample.tolist()}")
     knots, coefficients = reference.polynomials()
     v_bound, a_bound = _brake_bounds(state, limits)
@@ -318,8 +318,8 @@ def _validate(plan: FallbackPlan, state: MotionState, limits: MotionLimits) -> N
     yaw = coefficients[segments, 3, :]  # cubic: acceleration 2 c2 + 6 c3 x, jerk 6 c3
     yaw_acceleration = 2.0 * yaw[:, 2] + 6.0 * yaw[:, 3] * x
     problems += _violations("v", samples[:, [3, 4, 5, 13]], v_bound, rounding[1])
-    problems += _violations("a", np.column_stack([samples[:, 6:9], yaw_acceleration]), a_bound, rounding[2])
-    problems += _violations("j", np.column_stack([samples[:, 9:12], 6.0 * yaw[:, 3]]), limits.jerk, 0.0)
+    problems += _violations("a", np.column_stack([samples[:, SAMPLE.a], yaw_acceleration]), a_bound, rounding[2])
+    problems += _violations("j", np.column_stack([samples[:, SAMPLE.j], 6.0 * yaw[:, 3]]), limits.jerk, 0.0)
     if problems:
         raise InternalError("the brake-and-hold reference failed its validation: " + "; ".join(problems))
 
@@ -383,7 +383,7 @@ def brake_and_hold(state: MotionState, t_s: float, limits: MotionLimits, hold_s:
         t_start_s=t_s,
         brake_duration_s=duration,
         t_rest_s=t_rest,
-        hold_position_ned=rest[0:3],
+        hold_position_ned=rest[SAMPLE.p],
         hold_yaw_rad=float(rest[3]),
     )
     _validate(plan, state, limits)

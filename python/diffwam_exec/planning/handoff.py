@@ -26,7 +26,7 @@ import numpy as np
 
 from diffwam_exec import core
 from diffwam_exec.planning.consensus import ConsensusConfig, consensus_with, no_retreat_after_rest, stop_not_pulled_back
-from diffwam_exec.core import Reference
+from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.errors import CoreError, InvalidArgumentError
 from diffwam_exec.planning.fallback import MotionState, minimum_duration
 from diffwam_exec.record.flight_quality import REVERSAL_ANGLE_RAD, REVERSAL_WINDOW_S, reversal_episodes
@@ -137,7 +137,7 @@ class HandoffPlan:
     proposal_speed_factor: float = 1.0
     acceleration_continuous: bool | None = None
     candidates_tried: int = 0
-    transition_info: dict | None = None
+    transition_info: core.TransitionResult | None = None
     residuals: dict = field(default_factory=dict)
     retained_proposal: Reference | None = None  # the whole proposal (covered prefix included) as shifted and retimed for this plan: the next one's consensus
     disagreement_m: float | None = None      # its cross-path offset to the previous proposal (None: no previous one; consensus.Consensus)
@@ -178,7 +178,7 @@ def tracking_mismatch(predicted: PredictedState, committed: Reference, config: H
     "" when it is compatible: position and velocity within the tolerances plus k sigma, after the
     lag the tracking model expects (``PredictedState.lag``: a vehicle following its setpoints
     late is tracking them, not off them)."""
-    reference_state = committed.evaluate(predicted.t_s)[:9] + predicted.lag
+    reference_state = committed.evaluate(predicted.t_s)[SAMPLE.state] + predicted.lag
     for name, rows, tolerance, unit in (("position", slice(0, 3), config.tracking_tolerance_m, "m"),
                                         ("velocity", slice(3, 6), config.tracking_tolerance_m_s, "m/s")):
         error = np.linalg.norm(predicted.s[rows] - reference_state[rows])
@@ -192,7 +192,7 @@ def tracking_mismatch(predicted: PredictedState, committed: Reference, config: H
 def _continuity_residuals(before: Reference, after: Reference, t_s: float) -> np.ndarray:
     """|p|, |v|, |a| jumps (3,) between two references at t_s (NED axes)."""
     a, b = before.evaluate(t_s), after.evaluate(t_s)
-    return np.array([np.linalg.norm(a[0:3] - b[0:3]), np.linalg.norm(a[3:6] - b[3:6]), np.linalg.norm(a[6:9] - b[6:9])])
+    return np.array([np.linalg.norm(a[SAMPLE.p] - b[SAMPLE.p]), np.linalg.norm(a[SAMPLE.v] - b[SAMPLE.v]), np.linalg.norm(a[SAMPLE.a] - b[SAMPLE.a])])
 
 
 @dataclass(frozen=True)
@@ -210,17 +210,17 @@ class MotionAtHandoff:
     @property
     def v_h(self) -> np.ndarray:
         """Horizontal velocity (2,) at t_h, m/s."""
-        return self.state[3:5]
+        return self.state[SAMPLE.v_horizontal]
 
     @property
     def speed_m_s(self) -> float:
-        return float(np.linalg.norm(self.state[3:5]))
+        return float(np.linalg.norm(self.state[SAMPLE.v_horizontal]))
 
     @classmethod
     def of(cls, committed: Reference, t_h: float, step_s: float = 0.05) -> MotionAtHandoff:
         state = committed.evaluate(t_h)
         before_t = np.arange(max(committed.start_s, t_h - REVERSAL_WINDOW_S), t_h, step_s)
-        before_v = committed.evaluate_many(before_t)[:, 3:5].reshape(-1, 2)
+        before_v = committed.evaluate_many(before_t)[:, SAMPLE.v_horizontal].reshape(-1, 2)
         return cls(t_h, state, before_t, before_v, step_s)
 
 
@@ -250,19 +250,19 @@ def turns_back(motion: MotionAtHandoff, transition: Reference, proposal: Referen
     if speed < min_speed_m_s:
         return "", ""
     target = proposal.evaluate(t_connection)
-    v_c = target[3:5]
+    v_c = target[SAMPLE.v_horizontal]
     speed_c = float(np.linalg.norm(v_c))
     if float(v_c @ v_h) < math.cos(REVERSAL_ANGLE_RAD) * speed_c * speed:
         return "", ""  # the proposal itself turns back: following it is not a reversal of ours
     if speed_c >= min_speed_m_s:
-        behind = float((state_h[0:2] - target[0:2]) @ v_c) / speed_c
+        behind = float((state_h[SAMPLE.p_horizontal] - target[SAMPLE.p_horizontal]) @ v_c) / speed_c
         if behind > behind_tolerance_m:
             return f"the connection lies {behind:.3f} m behind the vehicle", ""
     before = motion.before_t
     during = np.linspace(t_h, t_connection, max(2, int(math.ceil((t_connection - t_h) / step_s)) + 1))
     after = np.arange(t_connection + step_s, min(proposal.expiry_s, t_connection + REVERSAL_WINDOW_S), step_s)
-    v_during = transition.evaluate_many(during)[:, 3:5]
-    v_proposal = proposal.evaluate_many(np.clip(during, proposal.start_s, proposal.expiry_s))[:, 3:5]
+    v_during = transition.evaluate_many(during)[:, SAMPLE.v_horizontal]
+    v_proposal = proposal.evaluate_many(np.clip(during, proposal.start_s, proposal.expiry_s))[:, SAMPLE.v_horizontal]
     against = np.einsum("ij,ij->i", v_during, v_proposal)
     speeds = np.linalg.norm(v_during, axis=1) * np.linalg.norm(v_proposal, axis=1)
     # Against: more than 96 degrees apart (cos < -0.1), not a perpendicular join at the start.
@@ -274,7 +274,7 @@ def turns_back(motion: MotionAtHandoff, transition: Reference, proposal: Referen
                 f"({float(against[i] / np.linalg.norm(v_proposal[i])):.3f} m/s along the proposal)"), ""
     times = np.concatenate([before, during, after])
     v = np.concatenate([motion.before_v, v_during,
-                        proposal.evaluate_many(after)[:, 3:5].reshape(-1, 2)])
+                        proposal.evaluate_many(after)[:, SAMPLE.v_horizontal].reshape(-1, 2)])
     moving = np.linalg.norm(v, axis=1) >= min_speed_m_s
     heading = np.arctan2(v[:, 1], v[:, 0])
     involved = np.zeros(times.shape[0], dtype=bool)
@@ -310,7 +310,7 @@ def needless_reversal(committed: Reference, new_reference: Reference, t_h: float
     that turns back later may still be spared by the next handoff.
     (Stopping the new plan where it would turn back, with a time-optimal brake, was tried
     instead: its jerk doubled the flights' integral of |j|^2.)"""
-    slow_at_end = float(np.linalg.norm(committed.evaluate(committed.expiry_s)[3:5])) < config.reversal_end_speed_m_s
+    slow_at_end = float(np.linalg.norm(committed.evaluate(committed.expiry_s)[SAMPLE.v_horizontal])) < config.reversal_end_speed_m_s
     if committed.expiry_s - t_h < config.reversal_keep_s and not slow_at_end:
         return ""  # refusing would leave too little of the committed plan for the next request: a fallback
     step = 0.05
@@ -318,10 +318,10 @@ def needless_reversal(committed: Reference, new_reference: Reference, t_h: float
     t_to = min(new_reference.expiry_s, t_h + config.reversal_horizon_s)
     before = np.arange(t_from, t_h, step)
     after = np.append(np.arange(t_h, t_to, step), t_to)
-    v_before = committed.evaluate_many(before)[:, 3:6] if before.size else np.empty((0, 3))
+    v_before = committed.evaluate_many(before)[:, SAMPLE.v] if before.size else np.empty((0, 3))
     new = new_reference.evaluate_many(after)
     times = np.concatenate([before, after])
-    velocities = np.concatenate([v_before, new[:, 3:6]])
+    velocities = np.concatenate([v_before, new[:, SAMPLE.v]])
     turned = [episode for episode in reversal_episodes(times, velocities, REVERSAL_WINDOW_S, config.reversal_speed_m_s,
                                                        REVERSAL_ANGLE_RAD) if episode[1] >= t_h]
     if not turned:
@@ -329,11 +329,11 @@ def needless_reversal(committed: Reference, new_reference: Reference, t_h: float
     t_start, t_end = turned[0]
     old_times = np.append(np.arange(t_from, min(committed.expiry_s, t_to), step), min(committed.expiry_s, t_to))
     if any(old_start <= t_end for old_start, _ in reversal_episodes(
-            old_times, committed.evaluate_many(old_times)[:, 3:6], REVERSAL_WINDOW_S, config.reversal_speed_m_s,
+            old_times, committed.evaluate_many(old_times)[:, SAMPLE.v], REVERSAL_WINDOW_S, config.reversal_speed_m_s,
             REVERSAL_ANGLE_RAD)):
         return ""  # the committed plan turns back as well, as soon: the new one is no worse
     v_start = velocities[int(np.searchsorted(times, t_start)), 0:2]
-    along = (new[:, 0:2] - new[0, 0:2]) @ (v_start / np.linalg.norm(v_start))
+    along = (new[:, SAMPLE.p_horizontal] - new[0, 0:2]) @ (v_start / np.linalg.norm(v_start))
     retreat = float(np.max(np.maximum.accumulate(along) - along))
     if retreat >= config.reversal_retreat_m:
         return ""
@@ -354,7 +354,7 @@ def first_sample_ahead(motion: MotionAtHandoff, p_w_bk: np.ndarray, alignment, c
     limit = (config.progress.projection_window * alignment.executed_progress + config.progress.progress_tolerance_m)
     window = int(np.searchsorted(alignment.proposal_progress, limit, side="right"))
     for k in range(covered + 1, window):
-        if float((p_w_bk[k, 0:2] - state[0:2]) @ forward) >= 0.0:
+        if float((p_w_bk[k, 0:2] - state[SAMPLE.p_horizontal]) @ forward) >= 0.0:
             return k - 1
     return covered
 
@@ -387,9 +387,9 @@ def ensembled(lifted: LiftedProposal, committed: Reference) -> LiftedProposal:
     weight[inside] = 0.5 * ramp[inside]
     old = committed.evaluate_many(np.clip(t, committed.start_s, committed.expiry_s))
     T_w_bk = np.array(lifted.T_w_bk, copy=True)
-    T_w_bk[:, :3, 3] = (1.0 - weight[:, None]) * lifted.p_w_bk + weight[:, None] * old[:, 0:3]
+    T_w_bk[:, :3, 3] = (1.0 - weight[:, None]) * lifted.p_w_bk + weight[:, None] * old[:, SAMPLE.p]
     new_yaw = np.unwrap(lifted.yaw_ned_rad)
-    old_yaw = new_yaw + np.angle(np.exp(1j * (old[:, 12] - new_yaw)))  # the committed yaw nearest each new one
+    old_yaw = new_yaw + np.angle(np.exp(1j * (old[:, SAMPLE.yaw] - new_yaw)))  # the committed yaw nearest each new one
     yaw = (1.0 - weight) * new_yaw + weight * old_yaw
     for array in (T_w_bk, yaw):
         array.setflags(write=False)
@@ -442,7 +442,7 @@ def _timing_terms(motion: MotionAtHandoff, lifted: LiftedProposal, config: Hando
         return config.timing_weight, config.delay_offsets_s
     weight = config.timing_weight
     if config.timing_speed_m_s > 0.0:
-        speed = float(np.linalg.norm(motion.state[3:6]))
+        speed = float(np.linalg.norm(motion.state[SAMPLE.v]))
         weight *= min(1.0, (speed / config.timing_speed_m_s) ** 2)
     delays = config.delay_offsets_s
     if motion.speed_m_s < config.reversal_speed_m_s:
@@ -455,13 +455,13 @@ def _stop_jerk_energy(proposal: Reference, t_from: float, t_to: float, rest_spee
     (slower than ``rest_speed_m_s``) by ``t_to`` or its expiry, else 0. Exact: Gauss-Legendre
     on each polynomial piece (degree 7 at most, so |j|^2 is of degree 8 and 5 nodes suffice)."""
     t_to = min(t_to, proposal.expiry_s)
-    if t_to <= t_from + 1e-3 or float(np.linalg.norm(proposal.evaluate(t_to)[3:6])) >= rest_speed_m_s:
+    if t_to <= t_from + 1e-3 or float(np.linalg.norm(proposal.evaluate(t_to)[SAMPLE.v])) >= rest_speed_m_s:
         return 0.0
     knots, _ = proposal.polynomials()
     edges = np.concatenate([[t_from], knots[(knots > t_from) & (knots < t_to)], [t_to]])
     a, b = edges[:-1], edges[1:]
     t = 0.5 * (a + b)[:, None] + 0.5 * (b - a)[:, None] * _GAUSS_NODES[None, :]
-    jerk = proposal.evaluate_many(t.ravel())[:, 9:12].reshape(len(a), len(_GAUSS_NODES), 3)
+    jerk = proposal.evaluate_many(t.ravel())[:, SAMPLE.j].reshape(len(a), len(_GAUSS_NODES), 3)
     return float(np.sum(0.5 * (b - a) * (np.sum(jerk * jerk, axis=2) @ _GAUSS_WEIGHTS)))
 
 
@@ -641,10 +641,10 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
             stop_cost = (config.stop_jerk_weight * _stop_jerk_energy(shifted, t_h + duration, t_h + config.stop_horizon_s,
                                                                      config.reversal_speed_m_s)
                          if ours and config.stop_jerk_weight > 0.0 else 0.0)
-            cost = (0 if info["acceleration_continuous"] else 1, info["objective"] + timing_weight * shift**2 + stop_cost)
-            if not info["acceleration_continuous"]:
-                jumps = [np.linalg.norm(motion.state[6:9] - transition.evaluate(t_h)[6:9]),
-                         np.linalg.norm(transition.evaluate(t_h + duration)[6:9] - shifted.evaluate(t_h + duration)[6:9])]
+            cost = (0 if info.acceleration_continuous else 1, info.objective + timing_weight * shift**2 + stop_cost)
+            if not info.acceleration_continuous:
+                jumps = [np.linalg.norm(motion.state[SAMPLE.a] - transition.evaluate(t_h)[SAMPLE.a]),
+                         np.linalg.norm(transition.evaluate(t_h + duration)[SAMPLE.a] - shifted.evaluate(t_h + duration)[SAMPLE.a])]
                 cost = (cost[0], cost[1] + config.acceleration_jump_weight * max(jumps) ** 2)
             if best is not None and (0, *cost) >= best[0]:
                 continue  # cannot win even without a sharp turn: no need to look for one
@@ -664,10 +664,10 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     _, k, duration, t_min, shift, shifted, transition, info = best
     known = dict(predicted_state=predicted, covered_index=covered, connection_index=k, transition_duration_s=duration,
                  retained_proposal=shifted, disagreement_m=disagreement, stop_moved_m=stop_moved_m, retreat_cut_m=retreat_cut_m, minimum_duration_s=t_min, timing_shift_s=shift, proposal_speed_factor=speed_factor,
-                 acceleration_continuous=info["acceleration_continuous"], candidates_tried=tried, transition_info=info)
+                 acceleration_continuous=info.acceleration_continuous, candidates_tried=tried, transition_info=info)
     t_connection = t_h + duration
     retained = shifted.sliced(t_connection, shifted.expiry_s)
-    acceleration_tolerance = config.continuity_tolerance if info["acceleration_continuous"] else np.inf
+    acceleration_tolerance = config.continuity_tolerance if info.acceleration_continuous else np.inf
     try:
         new_reference = concatenate(transition, retained, ContinuityTolerance(
             config.continuity_tolerance, config.continuity_tolerance, acceleration_tolerance, 1e-9, np.inf))
@@ -678,7 +678,7 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     at_handoff = _continuity_residuals(committed, new_reference, t_h)
     at_connection = _continuity_residuals(transition, retained, t_connection)
     residuals = {"handoff": at_handoff.tolist(), "connection": at_connection.tolist()}
-    derivatives = 3 if info["acceleration_continuous"] else 2
+    derivatives = 3 if info.acceleration_continuous else 2
     for where, values in (("t_h", at_handoff), ("connection", at_connection)):
         if np.any(values[:derivatives] > config.continuity_tolerance):
             return reject(CONTINUITY, f"residual at {where}: {values[:derivatives].tolist()}", residuals=residuals, **known)

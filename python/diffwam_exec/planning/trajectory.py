@@ -22,7 +22,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from diffwam_exec import core
-from diffwam_exec.core import Reference
+from diffwam_exec.core import SAMPLE, Reference
+from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.planning.lifting import LiftedProposal
 from diffwam_exec.planning.limits import MAX_TRACKING_DELAY_S
 
@@ -60,7 +61,7 @@ class ReferenceSample:
 
     @classmethod
     def from_array(cls, t_s: float, sample: np.ndarray) -> ReferenceSample:
-        return cls(t_s, sample[0:3], sample[3:6], sample[6:9], sample[9:12], float(sample[12]), float(sample[13]))
+        return cls(t_s, sample[SAMPLE.p], sample[SAMPLE.v], sample[SAMPLE.a], sample[SAMPLE.j], float(sample[SAMPLE.yaw]), float(sample[SAMPLE.yaw_rate]))
 
 
 def sample_reference(reference: Reference, t_s: float) -> ReferenceSample:
@@ -116,7 +117,7 @@ class TrackingModel:
     def second_order(cls, omega_rad_s=(2.0, 2.0, 3.0), zeta=(0.8, 0.8, 0.9), accel_lag_s=(0.1, 0.1, 0.05),
                      jerk_noise_psd=(0.5, 0.5, 0.5), delay_s: float = 0.0) -> TrackingModel:
         if not (np.isfinite(delay_s) and 0.0 <= delay_s <= MAX_TRACKING_DELAY_S):
-            raise core.InvalidArgumentError(f"tracking delay {delay_s} s must be in [0, {MAX_TRACKING_DELAY_S}] s")
+            raise InvalidArgumentError(f"tracking delay {delay_s} s must be in [0, {MAX_TRACKING_DELAY_S}] s")
         A, q = core.tracking_model_second_order(omega_rad_s, zeta, accel_lag_s, jerk_noise_psd)
         as3 = lambda v: np.broadcast_to(np.asarray(v, dtype=float), (3,)).copy()  # noqa: E731
         return cls(A, q, as3(omega_rad_s), as3(zeta), as3(accel_lag_s), float(delay_s))
@@ -128,7 +129,7 @@ class TrackingModel:
         if kind == "generic":
             return cls.second_order()
         if kind not in AUTOPILOT_TRACKING:
-            raise core.InvalidArgumentError(f"no identified tracking model for autopilot {kind!r}; "
+            raise InvalidArgumentError(f"no identified tracking model for autopilot {kind!r}; "
                                             f"known: generic, {', '.join(AUTOPILOT_TRACKING)}")
         return cls.second_order(**AUTOPILOT_TRACKING[kind])
 
@@ -137,7 +138,7 @@ class TrackingModel:
         (``mavlink_link.AutopilotLink.setpoint_lead_s``: p + lead v, v + lead a, the reference
         ``lead_s`` ahead to first order): the same loop, ``lead_s`` less delay (never below 0)."""
         if not (np.isfinite(lead_s) and 0.0 <= lead_s <= MAX_TRACKING_DELAY_S):
-            raise core.InvalidArgumentError(f"setpoint lead {lead_s} s must be in [0, {MAX_TRACKING_DELAY_S}] s")
+            raise InvalidArgumentError(f"setpoint lead {lead_s} s must be in [0, {MAX_TRACKING_DELAY_S}] s")
         return replace(self, delay_s=max(0.0, self.delay_s - float(lead_s)))
 
     def reference_time_s(self, t_s: float, committed: Reference) -> float:
@@ -169,15 +170,15 @@ class PredictedState:
 
     @property
     def p_ned(self) -> np.ndarray:
-        return self.s[0:3]
+        return self.s[SAMPLE.p]
 
     @property
     def v_ned(self) -> np.ndarray:
-        return self.s[3:6]
+        return self.s[SAMPLE.v]
 
     @property
     def a_ned(self) -> np.ndarray:
-        return self.s[6:9]
+        return self.s[SAMPLE.a]
 
 
 def phi(s_estimate, P_estimate, t_estimate_s: float, committed: Reference, model: TrackingModel,
@@ -189,7 +190,7 @@ def phi(s_estimate, P_estimate, t_estimate_s: float, committed: Reference, model
     s~_h = s_ref(t_h - d) + Phi_A(t_h - t_s) (s(t_s) - s_ref(t_s - d)). The core propagates
     against s_ref(t); shifting its input and output by s_ref(t - d) - s_ref(t) gives exactly that."""
     def lag_at(t_s: float) -> np.ndarray:
-        return committed.evaluate(model.reference_time_s(t_s, committed))[:9] - committed.evaluate(t_s)[:9]
+        return committed.evaluate(model.reference_time_s(t_s, committed))[SAMPLE.state] - committed.evaluate(t_s)[SAMPLE.state]
 
     delayed = model.delay_s > 0.0
     s = np.asarray(s_estimate, dtype=float)

@@ -23,6 +23,7 @@ from functools import partial
 
 import numpy as np
 
+from diffwam_exec.core.reference import SAMPLE
 from diffwam_exec.record.flight_quality import FlightQuality, finite_difference_jerk, flight_quality
 from diffwam_exec.record.flight_record import FlightRecord, read_record
 from diffwam_exec.record.recorder import CONFIG, ESTIMATE, FALLBACK, PLAN, PROPOSAL, REQUEST, SETPOINT, STAGE, SUMMARY
@@ -265,7 +266,7 @@ def kinematics(record: FlightRecord, path: str, quality: FlightQuality | None = 
     if estimates:
         t = _array([ts for ts, _ in estimates]) - t_start
         s = _array([m["s"] for _, m in estimates])
-        series.append(("vehicle (estimate)", "black", t, s[:, 3:6], s[:, 6:9]))
+        series.append(("vehicle (estimate)", "black", t, s[:, SAMPLE.v], s[:, SAMPLE.a]))
     for label, colour, t, v, a in series:
         speed, accel, tj, jerk = _norms_and_jerk(t, v, a)
         axes[0].plot(t, speed, color=colour, lw=0.9, label=label)

@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from diffwam_exec.core import PoseHistory, Reference
+from diffwam_exec.core import SAMPLE, PoseHistory, Reference
 from diffwam_exec.errors import CoreError, InvalidArgumentError, OutOfRangeError
 from diffwam_exec.planning.fallback import MotionState, brake_and_hold
 from diffwam_exec.core.geometry import CameraExtrinsic, Pose
@@ -95,7 +95,7 @@ def ask_source(source: ProposalSource, request: ProposalRequest, elapsed_s) -> P
 
 def estimated_state(estimate: StateEstimate, yaw_rad: float) -> MotionState:
     """The estimate's p, v, a with ``yaw_rad`` (rad, NED), yaw rate 0: what a brake starts from."""
-    return MotionState(estimate.s[0:3], estimate.s[3:6], estimate.s[6:9], yaw_rad, 0.0)
+    return MotionState(estimate.s[SAMPLE.p], estimate.s[SAMPLE.v], estimate.s[SAMPLE.a], yaw_rad, 0.0)
 
 
 def hold_plan(estimate: StateEstimate, yaw_rad: float, t_s: float, config: SchedulerConfig) -> Reference:
@@ -332,7 +332,7 @@ class MissionExecutor:
         t_from = min(max(t_s, committed.start_s), committed.expiry_s)
         times = np.append(np.arange(t_from, committed.expiry_s, 0.05), committed.expiry_s)
         samples = committed.evaluate_many(times)
-        slow = np.flatnonzero(np.linalg.norm(samples[:, 3:6], axis=1) < REST_SPEED_M_S)
+        slow = np.flatnonzero(np.linalg.norm(samples[:, SAMPLE.v], axis=1) < REST_SPEED_M_S)
         if slow.size:
             return samples[slow[0], 0:3]
         state = MotionState.from_reference(committed, t_from)

@@ -37,7 +37,7 @@ from typing import Callable
 
 import numpy as np
 
-from diffwam_exec.core import Reference
+from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.errors import CoreError
 from diffwam_exec.planning.fallback import MotionState, brake_and_hold, reserve_s
 from diffwam_exec.planning.handoff import HandoffConfig, HandoffPlan, plan_handoff, tracking_mismatch
@@ -190,8 +190,8 @@ def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None
     times = np.append(times[times < plan.expiry_s], plan.expiry_s)
     samples = plan.evaluate_many(times)
     message = {"plan_id": plan_id, "why": why, "request_id": request_id, "start_s": plan.start_s,
-               "expiry_s": plan.expiry_s, "reserve_s": reserve_s, "t_s": times, "p_ned": samples[:, 0:3],
-               "v_ned": samples[:, 3:6], "a_ned": samples[:, 6:9], "yaw_rad": samples[:, 12]}
+               "expiry_s": plan.expiry_s, "reserve_s": reserve_s, "t_s": times, "p_ned": samples[:, SAMPLE.p],
+               "v_ned": samples[:, SAMPLE.v], "a_ned": samples[:, SAMPLE.a], "yaw_rad": samples[:, SAMPLE.yaw]}
     if handoff is not None:
         message.update(transition_duration_s=handoff.transition_duration_s, covered_index=handoff.covered_index,
                        connection_index=handoff.connection_index, timing_shift_s=handoff.timing_shift_s,

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffwam_exec.core import PoseHistory, Reference
+from diffwam_exec.core import SAMPLE, PoseHistory, Reference
 from diffwam_exec.planning.handoff import HandoffPlan, plan_handoff
 from diffwam_exec.core.geometry import CameraExtrinsic, Pose
 from diffwam_exec.planning.lifting import LiftedProposal, lift_proposal, lift_proposal_at_capture
@@ -80,7 +80,7 @@ def plan_demo_handoff(lifted: LiftedProposal, t_handoff_s: float) -> HandoffPlan
     poses = np.stack([flight.T_w_b(t) for t in times])
     committed = Reference.cubic_spline(times, poses[:, :3, 3], np.arctan2(poses[:, 1, 0], poses[:, 0, 0]))
     t_estimate = t_handoff_s - 0.1
-    estimate = StateEstimate(t_estimate, committed.evaluate(t_estimate)[:9] + 0.05, np.eye(9) * 0.01)
+    estimate = StateEstimate(t_estimate, committed.evaluate(t_estimate)[SAMPLE.state] + 0.05, np.eye(9) * 0.01)
     return plan_handoff(committed, 1, 1, lifted, t_handoff_s, estimate, TrackingModel.second_order())
 
 

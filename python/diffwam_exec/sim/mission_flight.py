@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from diffwam_exec.core import SAMPLE
 from diffwam_exec.scheduling.executor import MissionExecutor, ProposalRequest, ask_source
 from diffwam_exec.record.flight_quality import FlightQuality, flight_quality
 from diffwam_exec.core.geometry import CameraExtrinsic
@@ -105,7 +106,7 @@ class MissionFlight:
         self._step += 1
         now = self.now_s
         state = self.executor.scheduler.committed.evaluate(now)  # the vehicle flies the plan exactly
-        self.executor.on_pose(now, body_pose(state[0:3], state[12]))
+        self.executor.on_pose(now, body_pose(state[SAMPLE.p], state[SAMPLE.yaw]))
         self.executor.on_estimate(StateEstimate(now, state[0:9], ESTIMATE_COVARIANCE))
         for arrival in sorted(a for a in self._arrivals if a[0] <= now + 1e-12):
             self._arrivals.remove(arrival)

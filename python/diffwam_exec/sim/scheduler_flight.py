@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from diffwam_exec.core import Reference
+from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.core.geometry import CameraExtrinsic, Pose
 from diffwam_exec.scheduling.latency import BACKBONE, STAGES, LatencyModel
 from diffwam_exec.planning.lifting import lift_proposal
@@ -71,7 +71,7 @@ class SimulatedFlight:
 
     def _lift(self, proposal, t_capture_s: float):
         sample = self.plan_at(t_capture_s).evaluate(t_capture_s)
-        c, s = math.cos(sample[12]), math.sin(sample[12])
+        c, s = math.cos(sample[SAMPLE.yaw]), math.sin(sample[SAMPLE.yaw])
         T_w_b = np.eye(4)
         T_w_b[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
         T_w_b[:3, 3] = sample[:3]
@@ -79,7 +79,7 @@ class SimulatedFlight:
 
     def _estimate(self) -> StateEstimate:
         t = max(0.0, self.now_s - 0.01)
-        s = self.plan_at(t).evaluate(t)[:9]
+        s = self.plan_at(t).evaluate(t)[SAMPLE.state]
         if self.estimate_error is not None:
             s = s + self.estimate_error(t)
         return StateEstimate(t, s, np.eye(9) * 1e-4)
