@@ -19,7 +19,7 @@ LARGER_MODULES = {
     "mavlink/link.py": 850,
     "mission/manager.py": 730,
     "planning/handoff.py": 690,
-    "scheduling/scheduler.py": 580,
+    "scheduling/scheduler.py": 585,
     "posehead/records.py": 575,
 }
 

@@ -242,3 +242,19 @@ def test_a_pass_whose_line_is_far_from_the_tree_still_completes_within_the_band(
     assert crossings and crossings[-1]["counted"] and 0.5 <= crossings[-1]["offset_m"] <= 2.5
     p = flight.log.positions_ned()
     assert np.min(np.hypot(p[:, 0] - tree[0], p[:, 1] - tree[1])) >= 1.5 - 0.05
+
+
+def test_the_executor_says_which_captures_its_pose_history_covers():
+    """covers_capture: what a shell asks before it hands a frame over (the telemetry for its
+    capture time in), instead of reading the pose history and its tolerance itself."""
+    stages = [Stage("forward", {"distance_m": 5.0})]
+    flight = MissionFlight(stages, ScriptedStageSource(ScriptedSource(0)))
+    core = flight.executor
+    tolerance = core.history_tolerance_s
+    assert core.covers_capture(0.0) and core.covers_capture(tolerance - 1e-6)
+    assert not core.covers_capture(tolerance + 1e-3)
+    core.on_pose(0.5, body_pose(np.array([0.0, 0.0, -2.0]), 0.0))
+    assert core.covers_capture(0.5) and not core.covers_capture(0.5 + tolerance + 1e-3)
+    assert core.covers_capture(-10.0)  # older than the history: on_frame refuses it (OutOfRangeError)
+    with pytest.raises(OutOfRangeError):
+        core.on_frame(1.0, -10.0, None)

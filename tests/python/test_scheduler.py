@@ -177,7 +177,7 @@ def test_a_proposal_that_cannot_be_lifted_is_rejected_and_the_flight_goes_on():
     from diffwam_exec.scheduling.scheduler import PLANNING_ERROR, REJECTED
 
     flight = SimulatedFlight([1.0])
-    lift = flight.scheduler._lift
+    lift = flight.lift
     calls = []
 
     def lift_failing_first(proposal, t_capture_s):
@@ -186,7 +186,7 @@ def test_a_proposal_that_cannot_be_lifted_is_rejected_and_the_flight_goes_on():
             raise OutOfRangeError("capture time outside the pose history")
         return lift(proposal, t_capture_s)
 
-    flight.scheduler._lift = lift_failing_first
+    flight.lift = lift_failing_first
     flight.run(8.0)
     first = flight.scheduler.records[0]
     assert first.outcome == REJECTED and first.reason.startswith(PLANNING_ERROR)
@@ -203,6 +203,13 @@ def _launched(flight: SimulatedFlight, now_s: float = 0.0) -> int:
     return launches[0].request_id
 
 
+def _result(flight: SimulatedFlight, request_id: int) -> tuple:
+    """What a shell hands the scheduler with a result: the proposal lifted at the request's
+    capture pose, and the latest estimate."""
+    record = flight.scheduler.records[request_id]
+    return flight.lift(forward_proposal(3.0), record.t_capture_s), flight.estimate()
+
+
 def _timings(latency_s: float) -> dict:
     from diffwam_exec.scheduling.latency import BACKBONE, STAGES
 
@@ -215,12 +222,12 @@ def test_a_result_planned_in_three_steps_activates_exactly_like_one_planned_at_o
         request_id = _launched(flight)
         record = flight.scheduler.records[request_id]
         if flight is at_once:
-            flight.scheduler.on_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+            flight.scheduler.on_result(1.0, request_id, *_result(flight, request_id), _timings(1.0))
         else:
-            job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+            job = flight.scheduler.begin_result(1.0, request_id, *_result(flight, request_id), _timings(1.0))
             assert job is not None and job.record is record and record.outcome is None
             flight.scheduler.finish_result(1.0, job, job.run())
-        (activated,) = [a for a in flight.scheduler.on_tick(record.t_handoff_s) if isinstance(a, Activated)]
+        (activated,) = [a for a in flight.scheduler.on_tick(record.t_handoff_s, flight.estimate()) if isinstance(a, Activated)]
         assert record.outcome == ACCEPTED
     a, b = at_once.scheduler.committed, split.scheduler.committed
     t = np.linspace(a.start_s, a.expiry_s, 50)
@@ -231,31 +238,31 @@ def test_a_result_planned_in_three_steps_activates_exactly_like_one_planned_at_o
 def test_nothing_is_launched_while_a_result_is_being_planned():
     flight = SimulatedFlight([1.0])
     request_id = _launched(flight)
-    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    job = flight.scheduler.begin_result(1.0, request_id, *_result(flight, request_id), _timings(1.0))
     assert flight.scheduler.on_frame(1.01, 1.0) == []  # one in flight: the one being planned
     flight.scheduler.finish_result(1.02, job, job.run())
     record = flight.scheduler.records[request_id]
-    flight.scheduler.on_tick(record.t_handoff_s)
+    flight.scheduler.on_tick(record.t_handoff_s, flight.estimate())
     assert record.outcome == ACCEPTED and flight.scheduler.on_frame(record.t_handoff_s, record.t_handoff_s)
 
 
 def test_a_fallback_entered_while_planning_supersedes_the_result():
     flight = SimulatedFlight([1.0])
     request_id = _launched(flight)
-    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    job = flight.scheduler.begin_result(1.0, request_id, *_result(flight, request_id), _timings(1.0))
     entered = flight.scheduler.enter_fallback(1.01, "telemetry lost")
     assert entered is not None
     flight.scheduler.finish_result(1.03, job, job.run(), planning_s=0.03)
     record = flight.scheduler.records[request_id]
     assert record.outcome == SUPERSEDED and record.reason == f"plan {entered.plan_id} committed while planning"
-    assert not [a for a in flight.scheduler.on_tick(record.t_handoff_s) if isinstance(a, Activated)]
+    assert not [a for a in flight.scheduler.on_tick(record.t_handoff_s, flight.estimate()) if isinstance(a, Activated)]
     assert flight.scheduler.committed_plan_id == entered.plan_id
 
 
 def test_a_stage_change_while_planning_supersedes_the_result():
     flight = SimulatedFlight([1.0])
     request_id = _launched(flight)
-    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    job = flight.scheduler.begin_result(1.0, request_id, *_result(flight, request_id), _timings(1.0))
     flight.scheduler.on_stage_change(1.01, stage_index=1)
     flight.scheduler.finish_result(1.02, job, job.run())
     record = flight.scheduler.records[request_id]
@@ -272,13 +279,13 @@ def test_a_plan_done_within_the_replan_margin_after_t_h_activates_and_a_later_on
         request_id = _launched(flight)
         record = flight.scheduler.records[request_id]
         t_h = record.t_handoff_s
-        job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+        job = flight.scheduler.begin_result(1.0, request_id, *_result(flight, request_id), _timings(1.0))
         over_s = margin - 0.5 * TICK if flight is on_time else margin + 0.5 * TICK
         jobs[id(flight)] = (t_h, flight.scheduler.finish_result(t_h + over_s, job, job.run(), planning_s=t_h + over_s - 1.0))
     # Done within the margin: pending, activated at the next tick (the state rechecked there).
     t_h, again = jobs[id(on_time)]
     assert again is None
-    on_time.scheduler.on_tick(t_h + margin - 0.5 * TICK)
+    on_time.scheduler.on_tick(t_h + margin - 0.5 * TICK, on_time.estimate())
     assert on_time.scheduler.records[0].outcome == ACCEPTED
     assert on_time.scheduler.records[0].t_activated_s == t_h + margin - 0.5 * TICK
     # Later: planned again for when that planning is expected to be done (the longest measured).
@@ -289,10 +296,10 @@ def test_a_plan_done_within_the_replan_margin_after_t_h_activates_and_a_later_on
         assert again is not None and again.record is record and again.replans == 1 and record.outcome is None
         assert flight.scheduler.expected_planning_s() == planning_s
         assert record.rescheduled and record.t_handoff_s == t_h + margin + 0.5 * TICK + planning_s + margin
-        assert again.args[4] == record.t_handoff_s and flight.scheduler.on_frame(t_h + 0.1, t_h + 0.1) == []
+        assert again.t_handoff_s == record.t_handoff_s and flight.scheduler.on_frame(t_h + 0.1, t_h + 0.1) == []
     new_t_h = late.scheduler.records[0].t_handoff_s
     assert late.scheduler.finish_result(new_t_h - TICK, jobs[id(late)][1], jobs[id(late)][1].run(), 0.01) is None
-    late.scheduler.on_tick(new_t_h)
+    late.scheduler.on_tick(new_t_h, late.estimate())
     assert late.scheduler.records[0].outcome == ACCEPTED and late.scheduler.records[0].t_activated_s == new_t_h
     # Late again: it missed its handoff (planned again once at most).
     record, again = late_twice.scheduler.records[0], jobs[id(late_twice)][1]
@@ -306,7 +313,7 @@ def test_a_plan_done_within_the_replan_margin_after_t_h_activates_and_a_later_on
 def test_the_flight_ending_while_planning_records_the_result_unfinished_and_ignores_the_late_plan():
     flight = SimulatedFlight([1.0])
     request_id = _launched(flight)
-    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
+    job = flight.scheduler.begin_result(1.0, request_id, *_result(flight, request_id), _timings(1.0))
     flight.scheduler.finish(1.01)
     record = flight.scheduler.records[request_id]
     assert record.outcome == UNFINISHED and record.reason == "flight ended while planning"
@@ -316,7 +323,9 @@ def test_the_flight_ending_while_planning_records_the_result_unfinished_and_igno
 
 def test_a_plan_that_raises_is_a_rejection_and_a_defect_is_raised():
     from diffwam_exec.errors import InvalidArgumentError
-    from diffwam_exec.scheduling.scheduler import PLANNING_ERROR, REJECTED, PlanningJob
+    import dataclasses
+
+    from diffwam_exec.scheduling.scheduler import PLANNING_ERROR, REJECTED
 
     def bad_proposal(*_args, **_kwargs):
         raise InvalidArgumentError("poses are not rotations")
@@ -326,8 +335,8 @@ def test_a_plan_that_raises_is_a_rejection_and_a_defect_is_raised():
 
     flight = SimulatedFlight([1.0])
     request_id = _launched(flight)
-    job = flight.scheduler.begin_result(1.0, request_id, forward_proposal(3.0), _timings(1.0))
-    failing = PlanningJob(job.record, bad_proposal, job.args, job.kwargs, job.stage_timings_s)
+    job = flight.scheduler.begin_result(1.0, request_id, *_result(flight, request_id), _timings(1.0))
+    failing = dataclasses.replace(job, planner=bad_proposal)
     outcome = failing.run()
     assert isinstance(outcome, InvalidArgumentError)
     flight.scheduler.finish_result(1.01, failing, outcome)  # not the job begun: ignored
@@ -335,7 +344,7 @@ def test_a_plan_that_raises_is_a_rejection_and_a_defect_is_raised():
     flight.scheduler.finish_result(1.01, job, outcome)
     assert job.record.outcome == REJECTED and job.record.reason.startswith(f"{PLANNING_ERROR}: InvalidArgumentError")
     try:
-        PlanningJob(job.record, defect, job.args, job.kwargs, None).run()
+        dataclasses.replace(job, planner=defect, stage_timings_s=None).run()
     except KeyError:
         pass
     else:

@@ -520,14 +520,11 @@ class MavlinkExecutor:
     def _launch_frames(self, now: float, worker: SourceWorker | ProcessSourceWorker) -> None:
         """Frames whose capture time the pose history covers go to the core; the requests it
         launches go to the source."""
-        history_end = None
         while self._frames:
             frame = self._frames[0]
             t_capture = frame.t_capture_s
             with self._lock:
-                if history_end is None:
-                    history_end = self.core.history.span()[1] if len(self.core.history) else -math.inf
-                if t_capture > history_end + self.core.history_tolerance_s:
+                if not self.core.covers_capture(t_capture):
                     if now - t_capture > 0.5:  # telemetry for it never came
                         self._frames.popleft()
                         self.frames_dropped += 1

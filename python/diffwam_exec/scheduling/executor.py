@@ -139,8 +139,7 @@ class MissionExecutor:
         initial = hold_plan(estimate, Pose(np.asarray(T_w_b, dtype=np.float64)).yaw_ned, t_s, self.config)
         self._scheduler = Scheduler(initial, LatencyModel() if latency is None else latency,
                                    TrackingModel.second_order() if model is None else model,
-                                   self._lift, self._latest_estimate, self.config, mission.mission_id,
-                                   recorder=self.recorder)
+                                   self.config, mission.mission_id, recorder=self.recorder)
 
     # -- inputs from the state estimate ----------------------------------------------------------
 
@@ -182,6 +181,14 @@ class MissionExecutor:
                 self._scheduler.on_stage_change(t_s, self.mission.active_index, self.mission.completed)
         return completions
 
+    def covers_capture(self, t_capture_s: float) -> bool:
+        """Whether the pose history reaches ``t_capture_s`` (within its tolerance), so that a frame
+        captured then can be lifted: a shell holds a frame back until the telemetry covering it
+        is in. A capture older than the history is covered here and refused by ``on_frame``."""
+        if not len(self.history):
+            return False
+        return t_capture_s <= self.history.span()[1] + self.history_tolerance_s
+
     @property
     def scheduler(self) -> Scheduler:
         return self._scheduler
@@ -202,7 +209,7 @@ class MissionExecutor:
             try:
                 condition = self.rewriter.rewrite(image, self.mission, tuple(self.conditions), T_w_c)
             except Exception as error:  # noqa: BLE001 - the request fails, recorded; the flight goes on
-                self.scheduler.on_result(now_s, launch.request_id, None, None,
+                self.scheduler.on_result(now_s, launch.request_id, None, None, None,
                                          f"rewrite failed: {type(error).__name__}: {error}")
                 continue
             self.conditions.append(condition)
@@ -233,23 +240,26 @@ class MissionExecutor:
         message = {"request_id": request_id, "status": result.status, "t_capture_s": result.t_capture_s,
                    "latency_s": result.latency_s, "stage_timings_s": dict(result.stage_timings_s),
                    "error": result.error}
+        record = self._scheduler.open_request(request_id)
+        lifted, lift_error = None, ""
         if result.status == STATUS_OK:
             message.update(delta_s=result.proposal.delta_s, poses_cn_ck=result.proposal.poses_cn_ck)
-            try:  # as lifted for the record; the scheduler lifts again (3 us) for planning
-                lifted = self._lift(result.proposal, result.t_capture_s)
+            # Lifted once, at the capture pose of the request: for the record and for planning.
+            t_capture_s = record.t_capture_s if record is not None else result.t_capture_s
+            try:
+                lifted = self._lift(result.proposal, t_capture_s)
                 message.update(p_w_bk=lifted.p_w_bk, yaw_ned_rad=lifted.yaw_ned_rad)
-            except CoreError as error:
+            except (CoreError, ValueError) as error:  # a bad proposal is a rejection, never a crash
+                lift_error = f"{type(error).__name__}: {error}"
                 message.update(lift_error=str(error))
         self.recorder.write(PROPOSAL, now_s, message)
-        record = self._scheduler.open_request(request_id)
         timings = None
         if result.stage_timings_s and record is not None:
             timings = dict.fromkeys(STAGES, 0.0)
             timings.update(result.stage_timings_s)
             timings[COMMUNICATION] = max(0.0, now_s - record.t_launch_s - result.latency_s)
-        ok = result.status == STATUS_OK
-        return self._scheduler.begin_result(now_s, request_id, result.proposal if ok else None, timings,
-                                            "" if ok else f"{result.status}: {result.error}")
+        failed = "" if result.status == STATUS_OK else f"{result.status}: {result.error}"
+        return self._scheduler.begin_result(now_s, request_id, lifted, self._estimate, timings, failed, lift_error)
 
     def finish_result(self, now_s: float, job: PlanningJob, outcome, planning_s: float = 0.0) -> PlanningJob | None:
         """``job``'s outcome (``job.run()``), done at ``now_s`` after ``planning_s`` of planning;
@@ -288,7 +298,7 @@ class MissionExecutor:
         """``on_tick`` without the sample: the scheduler's actions at ``now_s``, the committed
         reference and the time to sample it at (``now_s``, kept inside its span). The MAVLink
         shell samples and frames it in one core call (``AutopilotLink.send_reference_setpoint``)."""
-        actions = tuple(self.scheduler.on_tick(now_s))
+        actions = tuple(self.scheduler.on_tick(now_s, self._estimate))
         committed = self.scheduler.committed
         if not committed.start_s - 1e-9 <= now_s <= committed.expiry_s:
             raise OutOfRangeError(f"no committed reference at {now_s} s: plan covers "
@@ -322,7 +332,7 @@ class MissionExecutor:
             return replace(lifted, descends_only=True)
         if stage is None or stage.maneuver not in TURNS_IN_PLACE:
             return lifted
-        return held_in_place(stage, lifted, self._rest_point_w(self._latest_estimate().t_s))
+        return held_in_place(stage, lifted, self._rest_point_w(self._estimate.t_s))
 
     def _rest_point_w(self, t_s: float) -> np.ndarray:
         """Where the vehicle comes to rest from ``t_s`` on (world NED m): where the committed plan
@@ -337,6 +347,3 @@ class MissionExecutor:
             return samples[slow[0], 0:3]
         state = MotionState.from_reference(committed, t_from)
         return np.asarray(brake_and_hold(state, t_from, self.scheduler.config.handoff.limits, 1.0).hold_position_ned)
-
-    def _latest_estimate(self) -> StateEstimate:
-        return self._estimate

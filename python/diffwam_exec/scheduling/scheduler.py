@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 
 from diffwam_exec.core import SAMPLE, Reference
-from diffwam_exec.errors import CoreError
+from diffwam_exec.errors import CoreError, InvalidArgumentError
 from diffwam_exec.planning.fallback import MotionState, brake_and_hold, reserve_s
 from diffwam_exec.planning.handoff import HandoffConfig, HandoffPlan, plan_handoff, tracking_mismatch
 from diffwam_exec.scheduling.latency import PLANNER, LatencyModel, admit, uncovered_time_s
@@ -152,23 +152,30 @@ class PlanningJob:
     planner and its inputs, every one a snapshot that nothing changes afterwards (the committed
     plan and the earlier ones, the lifted proposal, the estimate, the retained proposal), so
     ``run()`` is pure and may run on any thread. ``stage_timings_s``: the source's timings, the
-    latency model's once the planner stage is known (``finish_result``). ``lifted``: the
-    result's lifted proposal (also among ``args``), kept by name for a re-plan."""
+    latency model's once the planner stage is known (``finish_result``)."""
 
     record: RequestRecord
     planner: Callable[..., HandoffPlan]
-    args: tuple
-    kwargs: dict
+    t_handoff_s: float         # the record's t_h when the job was made (a re-plan moves the record's)
+    committed: Reference
+    committed_plan_id: int
+    lifted: LiftedProposal
+    estimate: StateEstimate
+    model: TrackingModel
+    config: HandoffConfig
+    earlier_plans: tuple[Reference, ...]
+    previous_proposal: Reference | None
     stage_timings_s: dict | None
     planned_s: float = 0.0     # planning time already spent on this result (a re-plan's first)
     replans: int = 0           # how often it was planned again for a later t_h
-    lifted: LiftedProposal | None = None
 
     def run(self) -> HandoffPlan | Exception:
         """The plan, or the error that made planning impossible (a bad proposal: a rejection,
         never a crash; anything else is raised)."""
         try:
-            return self.planner(*self.args, **self.kwargs)
+            return self.planner(self.committed, self.committed_plan_id, self.record.planned_against_plan_id,
+                                self.lifted, self.t_handoff_s, self.estimate, self.model, self.config,
+                                self.earlier_plans, previous_proposal=self.previous_proposal)
         except (CoreError, ValueError) as error:
             return error
 
@@ -201,12 +208,12 @@ def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None
 
 
 class Scheduler:
-    """See the module docstring. ``lift(result_proposal, t_capture_s)`` lifts a proposal at its
-    capture time (the pose history lives with the caller); ``estimate()`` gives the latest state
-    estimate; ``planner`` is ``handoff.plan_handoff`` unless a test injects another."""
+    """See the module docstring. A pure state machine: the caller lifts each result's proposal
+    at its capture time (the pose history lives with it) and passes it with the latest state
+    estimate into ``on_result`` / ``begin_result``, and the estimate into ``on_tick``;
+    ``planner`` is ``handoff.plan_handoff`` unless a test injects another."""
 
     def __init__(self, initial_plan: Reference, latency: LatencyModel, model: TrackingModel,
-                 lift: Callable[[object, float], LiftedProposal], estimate: Callable[[], StateEstimate],
                  config: SchedulerConfig = SchedulerConfig(), mission_id: str = "mission",
                  planner: Callable[..., HandoffPlan] = plan_handoff, recorder: Recorder | None = None) -> None:
         self.config = config
@@ -214,8 +221,6 @@ class Scheduler:
         self.latency = latency
         self.model = model
         self.mission_id = mission_id
-        self._lift = lift
-        self._estimate = estimate
         self._planner = planner
         self.committed = initial_plan
         self.committed_plan_id = 0
@@ -295,18 +300,22 @@ class Scheduler:
         """The record of ``request_id`` if it is launched and still waiting for its result."""
         return self._open.get(request_id)
 
-    def on_result(self, now_s: float, request_id: int, proposal, stage_timings_s=None, failed: str = "") -> list:
-        """The result of ``request_id`` is ready at ``now_s`` (r_n): ``proposal`` (a Proposal) or
-        ``failed`` (why not). Plans the handoff now; activation waits for t_h."""
-        job = self.begin_result(now_s, request_id, proposal, stage_timings_s, failed)
+    def on_result(self, now_s: float, request_id: int, lifted: LiftedProposal | None, estimate: StateEstimate | None,
+                  stage_timings_s=None, failed: str = "", rejected: str = "") -> list:
+        """The result of ``request_id`` is ready at ``now_s`` (r_n): ``lifted``, its proposal
+        lifted at the capture pose, with the latest ``estimate``; or ``failed`` (why there is no
+        proposal), or ``rejected`` (why the proposal could not be lifted: a bad proposal).
+        Plans the handoff now; activation waits for t_h."""
+        job = self.begin_result(now_s, request_id, lifted, estimate, stage_timings_s, failed, rejected)
         if job is not None:
             self.finish_result(now_s, job, job.run())  # at once: never too late for its t_h
         return []
 
-    def begin_result(self, now_s: float, request_id: int, proposal, stage_timings_s=None,
-                     failed: str = "") -> PlanningJob | None:
+    def begin_result(self, now_s: float, request_id: int, lifted: LiftedProposal | None,
+                     estimate: StateEstimate | None, stage_timings_s=None, failed: str = "",
+                     rejected: str = "") -> PlanningJob | None:
         """``on_result`` up to planning: the result's outcome when it has one without planning
-        (failed, superseded, missed, not liftable), else the ``PlanningJob`` to ``run()`` and
+        (failed, not liftable, superseded, missed), else the ``PlanningJob`` to ``run()`` and
         hand to ``finish_result``. Until then the request is being planned: it counts as in
         flight and ``finish`` records it unfinished."""
         record = self._open.pop(request_id, None)
@@ -315,36 +324,34 @@ class Scheduler:
         record.t_ready_s = now_s
         record.preparation_s = now_s - record.t_launch_s
         record.uncovered_s = uncovered_time_s(record.preparation_s, record.budget_s)
-        closed = self._closed_before_planning(now_s, record, proposal, failed)
+        closed = self._closed_before_planning(now_s, record, lifted is not None or bool(rejected), failed)
+        if closed is None and rejected:  # a bad proposal is a rejection, never a crash
+            closed = REJECTED, f"{PLANNING_ERROR}: {rejected}"
         if closed is None:
+            if not isinstance(estimate, StateEstimate):
+                raise InvalidArgumentError(f"a result to plan needs the latest StateEstimate, got {type(estimate).__name__}")
             record.delta_s = record.t_handoff_s - record.t_capture_s
-            try:
-                lifted = self._lift(proposal, record.t_capture_s)
-            except (CoreError, ValueError) as error:  # a bad proposal or lift is a rejection, never a crash
-                closed = REJECTED, f"{PLANNING_ERROR}: {type(error).__name__}: {error}"
-            else:
-                return self._planning_job(record, lifted, None if stage_timings_s is None else dict(stage_timings_s))
+            return self._planning_job(record, lifted, estimate, None if stage_timings_s is None else dict(stage_timings_s))
         if stage_timings_s is not None:
             self.latency.record(stage_timings_s)
         self._close(now_s, record, *closed)
         return None
 
-    def _planning_job(self, record: RequestRecord, lifted: LiftedProposal, stage_timings_s: dict | None,
-                      planned_s: float = 0.0, replans: int = 0) -> PlanningJob:
+    def _planning_job(self, record: RequestRecord, lifted: LiftedProposal, estimate: StateEstimate,
+                      stage_timings_s: dict | None, planned_s: float = 0.0, replans: int = 0) -> PlanningJob:
         """The job that plans ``record``'s handoff at its t_h against what is committed now; it
         becomes the one being planned."""
         previous = self._retained_proposal if self._committed_stage == record.stage_index else None
-        self._planning = PlanningJob(record, self._planner,
-                                     (self.committed, self.committed_plan_id, record.planned_against_plan_id, lifted,
-                                      record.t_handoff_s, self._estimate(), self.model, self.config.handoff,
-                                      tuple(self._earlier_plans)),
-                                     {"previous_proposal": previous}, stage_timings_s, planned_s, replans, lifted)
+        self._planning = PlanningJob(record, self._planner, record.t_handoff_s, self.committed, self.committed_plan_id,
+                                     lifted, estimate,
+                                     self.model, self.config.handoff, tuple(self._earlier_plans), previous,
+                                     stage_timings_s, planned_s, replans)
         return self._planning
 
-    def _closed_before_planning(self, now_s: float, record: RequestRecord, proposal, failed: str):
+    def _closed_before_planning(self, now_s: float, record: RequestRecord, has_proposal: bool, failed: str):
         """(outcome, reason) of a result that ends without planning, else None; a late result
         gets its new t_h here."""
-        if failed or proposal is None:
+        if failed or not has_proposal:
             return UNFINISHED, failed or "no proposal"
         if record.planned_against_plan_id != self.committed_plan_id:
             return SUPERSEDED, f"plan {self.committed_plan_id} committed since launch"
@@ -409,7 +416,7 @@ class Scheduler:
                 return self._finished(now_s, job, planned_s, MISSED_HANDOFF, late)
             record.t_handoff_s, record.rescheduled = t_h, True
             record.delta_s = t_h - record.t_capture_s
-            return self._planning_job(record, job.lifted, job.stage_timings_s, planned_s, job.replans + 1)
+            return self._planning_job(record, job.lifted, job.estimate, job.stage_timings_s, planned_s, job.replans + 1)
         self._finished(now_s, job, planned_s)
         self._pending = _Pending(record, outcome)
         return None
@@ -424,28 +431,29 @@ class Scheduler:
             self._close(now_s, job.record, outcome, reason)
         return None
 
-    def on_tick(self, now_s: float) -> list:
-        """A control tick: activate a pending plan at t_h, time out open requests, and enter the
-        fallback when nothing valid can take over before e - R."""
+    def on_tick(self, now_s: float, estimate: StateEstimate) -> list:
+        """A control tick: activate a pending plan at t_h (rechecked against the latest
+        ``estimate``), time out open requests, and enter the fallback when nothing valid can
+        take over before e - R."""
         actions: list = []
         for record in [r for r in self._open.values() if now_s - r.t_launch_s > self.config.request_timeout_s]:
             del self._open[record.request_id]
-            actions += self._close(now_s, record, UNFINISHED, "timeout")
+            self._close(now_s, record, UNFINISHED, "timeout")
         pending = self._pending
         if pending is not None and now_s >= pending.record.t_handoff_s:
             self._pending = None
             if pending.record.planned_against_plan_id != self.committed_plan_id:
-                actions += self._close(now_s, pending.record, SUPERSEDED, "plan changed before t_h")
+                self._close(now_s, pending.record, SUPERSEDED, "plan changed before t_h")
             elif pending.record.stage_index != self.stage_index:
-                actions += self._close(now_s, pending.record, SUPERSEDED, "mission stage changed before t_h")
-            elif mismatch := self._recheck(pending.plan, now_s):
-                actions += self._close(now_s, pending.record, REJECTED, f"{STATE_MISMATCH}: {mismatch}")
+                self._close(now_s, pending.record, SUPERSEDED, "mission stage changed before t_h")
+            elif mismatch := self._recheck(pending.plan, now_s, estimate):
+                self._close(now_s, pending.record, REJECTED, f"{STATE_MISMATCH}: {mismatch}")
             else:
                 self._leave_fallback(now_s)
                 self._commit(now_s, pending.plan.reference, "handoff", pending.record.request_id, pending.plan)
                 self._committed_stage, self._retained_proposal = pending.record.stage_index, pending.plan.retained_proposal
                 pending.record.t_activated_s = now_s
-                actions += self._close(now_s, pending.record, ACCEPTED, None)
+                self._close(now_s, pending.record, ACCEPTED, None)
                 actions.append(Activated(self.committed_plan_id, self.committed, now_s, pending.record.request_id))
         # The last tick before e - R enters the fallback unless a validated plan is about to take
         # over (its t_h was chosen <= e - R when it was planned). In the fallback, the hold is
@@ -517,10 +525,9 @@ class Scheduler:
 
     # -- internals --------------------------------------------------------------------------------
 
-    def _recheck(self, plan: HandoffPlan, now_s: float) -> str:
+    def _recheck(self, plan: HandoffPlan, now_s: float, estimate: StateEstimate) -> str:
         """At activation: is the latest estimate, propagated to now on the committed plan, still
         compatible with the new plan at now? "" if so, else why not."""
-        estimate = self._estimate()
         t_s = min(max(estimate.t_s, self.committed.start_s), now_s)
         if not (self.committed.start_s <= t_s and now_s <= self.committed.expiry_s
                 and plan.reference.start_s <= now_s <= plan.reference.expiry_s):
@@ -528,12 +535,12 @@ class Scheduler:
         predicted = phi(estimate.s, estimate.P, t_s, self.committed, self.model, now_s)
         return tracking_mismatch(predicted, plan.reference, self.config.handoff)
 
-    def _close(self, now_s: float, record: RequestRecord, outcome: str, reason: str | None) -> list:
+    def _close(self, now_s: float, record: RequestRecord, outcome: str, reason: str | None) -> None:
+        """Ends ``record`` with its one outcome, recorded."""
         assert record.outcome is None, f"request {record.request_id} already ended as {record.outcome}"
         record.outcome = outcome
         record.reason = reason
         self.recorder.write(REQUEST, now_s, asdict(record))
-        return []
 
     def _commit_brake_and_hold(self, now_s: float, state: MotionState | None = None, why: str = "fallback"):
         """Commits a brake-and-hold from ``state`` (default: the committed reference at now), as

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from diffwam_exec.errors import CoreError
 from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.core.geometry import CameraExtrinsic, Pose
 from diffwam_exec.scheduling.latency import BACKBONE, STAGES, LatencyModel
@@ -58,8 +59,8 @@ class SimulatedFlight:
         self.hang = set(hang)
         self.estimate_error = estimate_error
         self.latency = LatencyModel() if latency is None else latency  # an empty model is falsy (len 0)
-        self.scheduler = Scheduler(self.plans[0][1], self.latency, TrackingModel.second_order(), self._lift,
-                                   self._estimate, config or SchedulerConfig(tick_period_s=tick_s))
+        self.scheduler = Scheduler(self.plans[0][1], self.latency, TrackingModel.second_order(),
+                                   config or SchedulerConfig(tick_period_s=tick_s))
         self.now_s = 0.0
         self.events: list = []
         self._arrivals: list[tuple[float, int]] = []
@@ -69,7 +70,8 @@ class SimulatedFlight:
     def plan_at(self, t_s: float) -> Reference:
         return [plan for start, plan in self.plans if start <= t_s][-1]
 
-    def _lift(self, proposal, t_capture_s: float):
+    def lift(self, proposal, t_capture_s: float):
+        """``proposal`` lifted at the vehicle's pose at ``t_capture_s`` (it flies its plans exactly)."""
         sample = self.plan_at(t_capture_s).evaluate(t_capture_s)
         c, s = math.cos(sample[SAMPLE.yaw]), math.sin(sample[SAMPLE.yaw])
         T_w_b = np.eye(4)
@@ -77,7 +79,8 @@ class SimulatedFlight:
         T_w_b[:3, 3] = sample[:3]
         return lift_proposal(proposal, CameraExtrinsic(), Pose(T_w_b), t_capture_s)
 
-    def _estimate(self) -> StateEstimate:
+    def estimate(self) -> StateEstimate:
+        """The state estimate now: the plan flown 10 ms ago, plus ``estimate_error``."""
         t = max(0.0, self.now_s - 0.01)
         s = self.plan_at(t).evaluate(t)[SAMPLE.state]
         if self.estimate_error is not None:
@@ -101,8 +104,15 @@ class SimulatedFlight:
                 timings = dict.fromkeys(STAGES, 0.0)
                 timings[BACKBONE] = self.latencies_s[request_id % len(self.latencies_s)]
                 failed = request_id in self.failures
-                arguments = (self.now_s, request_id, None if failed else forward_proposal(self.speed_m_s), timings,
-                             "source crashed" if failed else "")
+                record = self.scheduler.open_request(request_id)
+                lifted, rejected = None, ""
+                if not failed and record is not None:
+                    try:
+                        lifted = self.lift(forward_proposal(self.speed_m_s), record.t_capture_s)
+                    except (CoreError, ValueError) as error:  # a bad proposal is a rejection, never a crash
+                        rejected = f"{type(error).__name__}: {error}"
+                arguments = (self.now_s, request_id, lifted, self.estimate(), timings, "source crashed" if failed else "",
+                             rejected)
                 if self.planning_s <= 0.0:
                     self.scheduler.on_result(*arguments)
                 elif (job := self.scheduler.begin_result(*arguments)) is not None:
@@ -113,7 +123,7 @@ class SimulatedFlight:
                         continue  # the source never answers
                     latency = self.latencies_s[launch.request_id % len(self.latencies_s)]
                     self._arrivals.append((self.now_s + latency, launch.request_id))
-            for action in self.scheduler.on_tick(self.now_s):
+            for action in self.scheduler.on_tick(self.now_s, self.estimate()):
                 self.events.append(action)
                 if isinstance(action, (Activated, FallbackEntered, HeldAtEnd)):
                     self.plans.append((self.now_s, action.reference))
