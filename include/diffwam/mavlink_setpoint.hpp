@@ -5,7 +5,7 @@
 // 100 us on a busy companion computer, and pymavlink's per-message Python encoding (struct, CRC,
 // object construction) is most of a tick; the official C library is a generated, header-only
 // tree not packaged by Debian. The bytes are checked against pymavlink's encoder in
-// tests/python/test_setpoint_frame.py. Unsigned frames only: a signed link uses pymavlink.
+// tests/python/core/test_setpoint_frame.py. Unsigned frames only: a signed link uses pymavlink.
 #pragma once
 
 #include <cstddef>

@@ -11,7 +11,7 @@ from diffwam_exec.errors import InvalidArgumentError, InvalidSizeError, NonFinit
 
 ROTATION_TOLERANCE = 1e-6
 """The rotation checks' default tolerance, max |R^T R - I| entry: the core's
-``DWM_ROTATION_TOLERANCE`` (tests/python/test_fuzz_c_abi.py checks that they agree), also for
+``DWM_ROTATION_TOLERANCE`` (tests/python/fuzz/test_zz_contract.py checks that they agree), also for
 the checks made in Python."""
 
 

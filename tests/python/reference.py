@@ -71,3 +71,25 @@ def lift(T_w_b: np.ndarray, T_b_c: np.ndarray, T_cn_ck: np.ndarray):
     T_w_ck = T_w_cn @ T_cn_ck
     T_w_bk = T_w_ck @ inverse(T_b_c)
     return T_w_ck, T_w_bk, yaw_ned(T_w_bk[:, :3, :3])
+
+
+def numpy_extrema(reference) -> tuple[np.ndarray, float, float]:
+    """Independent reference: per piece and axis, |p^(m)| at the ends and at the real roots of
+    p^(m+1) found by numpy's companion-matrix eigenvalues (np.roots)."""
+    knots, coefficients = reference.polynomials()
+    peaks = np.zeros((3, 4))
+    downs = []
+    for i in range(knots.shape[0] - 1):
+        length = knots[i + 1] - knots[i]
+        for axis in range(4):
+            poly = np.polynomial.Polynomial(coefficients[i, axis])
+            for m in range(0 if axis == 2 else 1, 4):
+                derivative = poly.deriv(m)
+                roots = np.roots(derivative.deriv().coef[::-1]) if derivative.deriv().degree() > 0 else []
+                at = [0.0, length] + [r.real for r in roots if abs(r.imag) < 1e-9 and 0.0 <= r.real <= length]
+                values = derivative(np.array(at))
+                if m == 0:
+                    downs += list(values)
+                else:
+                    peaks[m - 1, axis] = max(peaks[m - 1, axis], np.abs(values).max())
+    return peaks, min(downs), max(downs)

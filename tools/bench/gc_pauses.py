@@ -6,7 +6,7 @@ Times every automatic collection (``gc.callbacks``; explicit ``gc.collect()`` ca
 out) while a ``MavlinkExecutor`` control loop runs, and prints per test the collections by
 generation and the longest one, wall and CPU. With ``DIFFWAM_GC_FREEZE=0`` in the environment
 the flights run without ``realtime``'s freeze, for the comparison (leave out
-``tests/python/test_realtime.py`` then: it tests the freeze).
+``tests/python/mavlink/test_realtime.py`` then: it tests the freeze).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ mirrors ``llama.h``. Every symbol is declared once, with its C prototype beside 
 header's order; the structs carry the header's field names; the constants are the header's.
 Nothing here checks an argument: the wrappers beside this module do (``se3``, ``pose_history``,
 ``lifter``, ``reference``, ``propagation``, ``transition``, ``setpoint_frame``), and
-tests/python/test_abi_layer.py holds this file to the header.
+tests/python/core/test_abi_layer.py holds this file to the header.
 
 Every array crosses as a raw data pointer (``P``, a ``c_void_p``); a handle is a ``c_void_p``.
 """

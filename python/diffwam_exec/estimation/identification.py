@@ -19,7 +19,7 @@ omega, damping zeta and acceleration lag tau. Two steps:
    The residual reported is the RMS of those scaled prediction errors (1.0 would mean the model
    predicts no better than the spread of the data).
 
-Accuracy to expect (tests/python/test_identification.py): from 5 minutes of 50 Hz telemetry whose
+Accuracy to expect (tests/python/estimation/test_identification.py): from 5 minutes of 50 Hz telemetry whose
 tracking error is driven by white jerk, omega comes out within 5 %, zeta and the lag within about
 15 %; more flight, or manoeuvres that excite the error more, tighten both.
 """

@@ -32,7 +32,7 @@ AUTOPILOT_TRACKING: dict[str, dict] = {
     "px4": {"delay_s": 0.30},
 }
 """Per autopilot, the ``second_order`` arguments identified with tools/identify_tracking_model.py
-on the three SITL flights of tests/python/test_sitl_e2e.py each (square, demo killed mid-orbit,
+on the three SITL flights of tests/python/sim/test_sitl_e2e.py each (square, demo killed mid-orbit,
 demo; perfect proposals; ArduCopter V4.7.0-dev SITL, PX4 v1.14 SIH). Each vehicle follows its
 setpoints late by a near constant time: 46 ms on ArduCopter (GUIDED's input shaping), 0.30 s on
 PX4 SIH (its position loop). The loop fitted behind the delay predicted the vehicle no better

@@ -47,6 +47,7 @@ def test_percentiles_are_numpys_linear_ones() -> None:
         measure(Recorder(), RequestInputs(PoseHeadConfig.flash().reduced(), 1), passes=0)
 
 
+@pytest.mark.e2e
 def test_bench_scripts_run_on_a_reduced_head(monkeypatch, capsys) -> None:
     monkeypatch.syspath_prepend(str(BENCH))
     in_git = (BENCH.parents[1] / ".git").exists()  # the baseline is a commit of this checkout

@@ -11,6 +11,7 @@ from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.e2e
 def test_generate_train_evaluate_end_to_end(tmp_path, capsys) -> None:
     records, head, mean, figures = tmp_path / "records", tmp_path / "head", tmp_path / "mean", tmp_path / "figures"
     assert main(["generate", "--out", str(records), "--scenes", "8", "--records-per-scene", "3",

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from diffwam_exec.posehead.config import PoseHeadConfig
@@ -30,6 +31,7 @@ def training_loss(model: PoseHead, store: RecordStore, config: PoseHeadConfig) -
     return total / len(split.train)
 
 
+@pytest.mark.e2e
 def test_two_gloo_ranks_match_each_other_and_a_single_process(flash_records, tmp_path) -> None:
     records, _ = flash_records
     environment = {**os.environ, "OMP_NUM_THREADS": "1"}

@@ -54,6 +54,7 @@ def test_full_size_parameter_counts(flash_model: PoseHead) -> None:
         assert sum(v["trainable"] for v in counts.values()) == total - frozen
 
 
+@pytest.mark.e2e
 def test_full_size_flash_forward_on_native_feature_tensors(flash_model: PoseHead) -> None:
     c = flash_model.config
     h, w = c.feature_grid_hw

@@ -31,6 +31,7 @@ def test_the_plan_is_both_tasks_both_methods_every_seed_and_the_lr_ablation() ->
         ReproduceConfig(seeds=(1, 1))
 
 
+@pytest.mark.e2e
 def test_a_small_reproduce_trains_scores_and_tabulates_every_run(tmp_path, capsys) -> None:
     out = tmp_path / "run"
     assert main(["reproduce", "--out", str(out), "--seeds", "0,1", "--scenes", "12", "--records-per-scene", "2",

@@ -1,6 +1,7 @@
 """Training on the synthetic task provably learns: held-out errors fall well below hovering."""
 
 import numpy as np
+import pytest
 import torch
 
 from diffwam_exec.posehead.config import PoseHeadConfig
@@ -21,6 +22,7 @@ def held_out_summary(model: PoseHead, task: SyntheticTask, seed: int):
     return evaluate(episodes)["overall"]
 
 
+@pytest.mark.e2e
 def test_flash_head_learns_the_synthetic_task() -> None:
     torch.manual_seed(0)
     config = PoseHeadConfig.flash().reduced()

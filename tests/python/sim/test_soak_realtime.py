@@ -10,9 +10,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import diffwam_exec
 
-ROOT = Path(__file__).resolve().parents[2]
+pytestmark = [pytest.mark.e2e, pytest.mark.soak, pytest.mark.realtime]
+
+ROOT = Path(__file__).resolve().parents[3]
 TOOL = ROOT / "tools" / "soak_realtime.py"
 
 

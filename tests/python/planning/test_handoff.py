@@ -303,7 +303,7 @@ def test_an_accepted_plan_never_exceeds_a_limit_between_samples(seed):
     estimate exact at 4.95 s; the proposal flies forward at 2 m/s from a forward camera with
     per-pose jitter sigma = 25.7 mm. The checks are now exact: no accepted plan exceeds a limit
     anywhere, here judged by numpy's roots (test_reference.numpy_extrema) and a 0.1 ms grid."""
-    from test_reference import numpy_extrema
+    from reference import numpy_extrema
 
     t = np.linspace(0.0, 12.0, 49)
     committed = Reference.cubic_spline(t, np.column_stack([2.0 * t, np.zeros_like(t), np.full_like(t, -10.0)]),

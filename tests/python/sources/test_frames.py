@@ -111,6 +111,7 @@ def test_camera_configuration_is_checked():
         parse_config("[camera]\nframe_s = 0")
 
 
+@pytest.mark.e2e
 def test_clock_frames_fly_a_vehicle_that_sends_no_camera_trigger():
     flight = Flight("ardupilot", config(), vehicle_args=("--camera-rate", "0"))
     code = flight.run()
@@ -120,6 +121,7 @@ def test_clock_frames_fly_a_vehicle_that_sends_no_camera_trigger():
     assert "no camera frame" not in flight.output()
 
 
+@pytest.mark.e2e
 def test_configured_mavlink_frames_that_never_come_are_said_not_silence():
     cfg = config()
     cfg = replace(cfg, camera=replace(cfg.camera, frames="mavlink"), rates=replace(cfg.rates, progress_s=1.0))
@@ -132,6 +134,7 @@ def test_configured_mavlink_frames_that_never_come_are_said_not_silence():
     assert not list(flight.recorder.on(LAUNCH))
 
 
+@pytest.mark.e2e
 def test_mavlink_frames_carry_their_source_into_the_record():
     cfg = config()
     flight = Flight("px4", replace(cfg, camera=replace(cfg.camera, frames="mavlink")))
@@ -201,6 +204,7 @@ class PacedCapture:
         self.capture.release()
 
 
+@pytest.mark.e2e
 def test_device_frames_fly_the_executor_and_a_camera_that_stops_is_said(tmp_path, monkeypatch):
     """The executor with [camera] frames = "device" on OpenCV (a 10 Hz file for a camera): its
     requests carry the device's frames, stamped by their read time; when the camera stops (the

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from scipy.interpolate import CubicSpline
 
 from diffwam_exec import CameraExtrinsic, Pose, Proposal, lift_proposal
+from reference import numpy_extrema
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import (
     DiscontinuityError,
@@ -197,29 +198,7 @@ def test_reference_from_a_lifted_proposal_passes_through_the_body_poses():
     np.testing.assert_allclose(reference.evaluate_many(lifted.times_s)[:, :3], lifted.p_w_bk, atol=1e-12)
 
 
-# --- exact extrema --------------------------------------------------------------------------
-
-
-def numpy_extrema(reference: Reference) -> tuple[np.ndarray, float, float]:
-    """Independent reference: per piece and axis, |p^(m)| at the ends and at the real roots of
-    p^(m+1) found by numpy's companion-matrix eigenvalues (np.roots)."""
-    knots, coefficients = reference.polynomials()
-    peaks = np.zeros((3, 4))
-    downs = []
-    for i in range(knots.shape[0] - 1):
-        length = knots[i + 1] - knots[i]
-        for axis in range(4):
-            poly = np.polynomial.Polynomial(coefficients[i, axis])
-            for m in range(0 if axis == 2 else 1, 4):
-                derivative = poly.deriv(m)
-                roots = np.roots(derivative.deriv().coef[::-1]) if derivative.deriv().degree() > 0 else []
-                at = [0.0, length] + [r.real for r in roots if abs(r.imag) < 1e-9 and 0.0 <= r.real <= length]
-                values = derivative(np.array(at))
-                if m == 0:
-                    downs += list(values)
-                else:
-                    peaks[m - 1, axis] = max(peaks[m - 1, axis], np.abs(values).max())
-    return peaks, min(downs), max(downs)
+# --- exact extrema (against reference.numpy_extrema) --------------------------------------
 
 
 @settings(max_examples=300, deadline=None)

@@ -22,7 +22,7 @@ from diffwam_exec.estimation.identification import (
     tracking_from_record,
 )
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def simulated_flight(omega, zeta, lag, seed=0, n=15000, dt=0.02, jerk_psd=0.5, noise=1e-3, delay_s=0.0):
@@ -108,6 +108,7 @@ def test_delay_fit_against_a_shifted_copy():
         fit_delay([(t[:40], reference[:40], reference[:40])])
 
 
+@pytest.mark.e2e
 def test_tool_prints_the_fit(tmp_path):
     t, reference, measured = simulated_flight((2.0, 2.0, 2.0), (0.8, 0.8, 0.8), (0.1, 0.1, 0.1), seed=5)
     recording = tmp_path / "flight.npz"
@@ -143,6 +144,7 @@ def _record(path, t, reference, measured, lead_s=None, link_events=()):
             recorder.write("estimate", float(t_s), {"s": mea, "P_diag": np.zeros(9)})
 
 
+@pytest.mark.e2e
 def test_only_what_the_autopilot_followed_counts_from_engagement_to_the_landing_hand_over(tmp_path):
     from diffwam_exec.record.flight_record import read_record
 
@@ -162,6 +164,7 @@ def test_only_what_the_autopilot_followed_counts_from_engagement_to_the_landing_
     assert tracking_error_m(read_record(tmp_path / "g.mcap"))["max_m"] == pytest.approx(0.5)
 
 
+@pytest.mark.e2e
 def test_tool_fits_a_flight_flown_with_a_lead_as_the_delay_behind_the_setpoints(tmp_path):
     """A vehicle 0.3 s behind the reference in a flight whose setpoints led it by 0.2 s: the fit
     is 0.3 s behind the reference, so 0.5 s behind its setpoints; the section says both."""

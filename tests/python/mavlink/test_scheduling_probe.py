@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
+
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def _load_probe():

@@ -31,7 +31,8 @@ from diffwam_exec.record.report import summarize
 from diffwam_exec.scheduling.scheduler import REJECTED
 from sitl_harness import Autopilot, Listener, fly, horizontal_speed, reversals, sitl_missing_reason
 
-pytestmark = pytest.mark.skipif(sitl_missing_reason() is not None, reason=str(sitl_missing_reason()))
+pytestmark = [pytest.mark.e2e,
+              pytest.mark.skipif(sitl_missing_reason() is not None, reason=str(sitl_missing_reason()))]
 
 LANDED_STATE_ON_GROUND = 1
 ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED

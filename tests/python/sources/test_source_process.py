@@ -14,6 +14,8 @@ from diffwam_exec.mission.manager import ScriptedStageSource
 from diffwam_exec.sources.process import ProcessSourceWorker
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ScriptedSource
 
+pytestmark = [pytest.mark.e2e]
+
 
 class Behaving:
     """Module level (picklable): raises on "crash", sleeps on "hang", exits on "die"."""

@@ -12,6 +12,8 @@ import sys
 import threading
 import time
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
@@ -21,6 +23,8 @@ from diffwam_exec.mavlink.executor import (EXIT_ESTIMATE_LOST, EXIT_INTERRUPTED,
                                            EXIT_NO_HEARTBEAT, MavlinkExecutor)
 from diffwam_exec.mavlink.link import AutopilotLink
 from mavlink_harness import SPEEDUP, Flight, config, free_port
+
+pytestmark = [pytest.mark.e2e]
 
 mavlink = mavutil.mavlink
 

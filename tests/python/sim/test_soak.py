@@ -20,7 +20,9 @@ from diffwam_exec.planning.limits import MotionLimits
 from diffwam_exec.record.recorder import PLAN, REQUEST, NullRecorder
 from diffwam_exec.planning.trajectory import ReferenceSample
 
-ROOT = Path(__file__).resolve().parents[2]
+pytestmark = [pytest.mark.e2e, pytest.mark.soak]
+
+ROOT = Path(__file__).resolve().parents[3]
 SOAK_PATH = ROOT / "tools" / "soak.py"
 
 

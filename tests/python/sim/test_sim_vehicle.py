@@ -40,13 +40,15 @@ from diffwam_exec.sim.vehicle import (  # noqa: E402
     px4_custom_mode,
 )
 
+pytestmark = [pytest.mark.e2e]
+
 SPEEDUP = 10.0
 PERSONAS = ["px4", "ardupilot"]
 AUTOPILOT_FIELD = {"px4": mav.MAV_AUTOPILOT_PX4, "ardupilot": mav.MAV_AUTOPILOT_ARDUPILOTMEGA}
 REFUSED = {"px4": mav.MAV_RESULT_TEMPORARILY_REJECTED, "ardupilot": mav.MAV_RESULT_FAILED}
 SETPOINT_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
 LAND_MODE = {"px4": "AUTO.LAND", "ardupilot": "LAND"}
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 def mask_of(p=None, v=None, a=None, yaw=None, yaw_rate=None) -> int:

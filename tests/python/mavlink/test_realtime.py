@@ -20,6 +20,8 @@ from diffwam_exec.mavlink.link import NoHeartbeatError
 from diffwam_exec.mavlink.realtime import (GIL_SWITCH_INTERVAL_S, control_thread_priority, lower_this_process, raise_helper_thread,
                                    realtime_interpreter)
 
+pytestmark = [pytest.mark.e2e, pytest.mark.realtime]
+
 
 class Node:
     def __init__(self) -> None:

@@ -27,6 +27,8 @@ from diffwam_exec.record.recorder import ESTIMATE, FALLBACK, LINK, PLAN, REQUEST
 from diffwam_exec.sources import ScriptedSource
 from mavlink_harness import SPEEDUP, Flight, config, free_port, start_vehicle, stop
 
+pytestmark = [pytest.mark.e2e]
+
 mavlink = mavutil.mavlink
 
 

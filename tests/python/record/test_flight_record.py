@@ -52,6 +52,7 @@ def sim_record(tmp_path_factory):
     return path, result.stdout
 
 
+@pytest.mark.e2e
 def test_a_sim_flight_record_reads_back_completely(sim_record):
     path, stdout = sim_record
     record = read_record(path)
@@ -66,6 +67,7 @@ def test_a_sim_flight_record_reads_back_completely(sim_record):
     assert np.array(proposal["poses_cn_ck"]).shape == (39, 4, 4) and np.array(proposal["p_w_bk"]).shape == (39, 3)
 
 
+@pytest.mark.e2e
 def test_the_report_reproduces_the_flight_summary_from_the_raw_events(sim_record):
     path, _ = sim_record
     record = read_record(path)
@@ -91,6 +93,7 @@ def test_the_report_reproduces_the_flight_summary_from_the_raw_events(sim_record
             f"{recomputed['reversals']} reversals, integral of |jerk|^2 {recomputed['jerk_energy']:.1f}") in stdout
 
 
+@pytest.mark.e2e
 def test_the_demo_made_its_figures_and_the_report_remakes_them(sim_record, tmp_path):
     path, stdout = sim_record
     beside = path.with_suffix("")
@@ -141,6 +144,7 @@ def test_a_record_cut_off_by_sigkill_reads_up_to_its_last_complete_event(tmp_pat
     assert record.on(SETPOINT)[-1][1]["p_ned"] == [indices[-1], 0.5 * indices[-1], -2.0]
 
 
+@pytest.mark.e2e
 def test_the_executor_killed_mid_flight_leaves_a_readable_record(tmp_path):
     path = tmp_path / "mid-flight.mcap"
     process = subprocess.Popen([sys.executable, "-m", "diffwam_exec.cli", "--sim", "--speedup", SPEEDUP, "--quiet",

@@ -32,6 +32,8 @@ from diffwam_exec.mavlink.link import AutopilotLink
 from diffwam_exec.record.recorder import TELEMETRY, MemoryRecorder
 from diffwam_exec.mavlink.ports import free_port
 
+pytestmark = [pytest.mark.e2e]
+
 # -- an encoder of our own -------------------------------------------------------------------------
 
 HEARTBEAT, LOCAL_POSITION_NED = 0, 32

@@ -13,7 +13,7 @@ import pytest
 
 from diffwam_exec.estimation.state_estimation import EstimatorConfig, StateEstimator
 
-TRACE = os.path.join(os.path.dirname(__file__), "data", "px4_sih_local_position.npz")
+TRACE = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "px4_sih_local_position.npz")
 
 
 @pytest.fixture(scope="module")

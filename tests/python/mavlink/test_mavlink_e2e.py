@@ -27,6 +27,8 @@ from diffwam_exec.record.recorder import ESTIMATE, FALLBACK, LAUNCH, LINK, PLAN,
 from diffwam_exec.sources import STATUS_TIMEOUT, ProposalResult, ScriptedSource
 from mavlink_harness import SPEEDUP, Flight, config, free_port
 
+pytestmark = [pytest.mark.e2e]
+
 
 @pytest.fixture(scope="module", params=["px4", "ardupilot"])
 def mission_flight(request):
