@@ -30,8 +30,9 @@
 extern "C" {
 #endif
 
-/* Bumped whenever a signature or a status value changes. */
-#define DWM_ABI_VERSION 6
+/* Bumped whenever a signature or a status value changes (7: dwm_transition_default_settings,
+ * and an overflowing dwm_propagate_state is DWM_E_OVERFLOW). */
+#define DWM_ABI_VERSION 7
 
 typedef enum dwm_status {
   DWM_OK = 0,

@@ -1,4 +1,4 @@
-// Errors of the C++ core. Functions throw diffwam::Error; the C ABI (cpp/c_api.cpp) turns each
+// Errors of the C++ core. Functions throw diffwam::Error; the C ABI (cpp/c_api/) turns each
 // into its dwm_status (the same value as its Status) and the thread's last-error message, so
 // nothing escapes as an exception.
 #pragma once

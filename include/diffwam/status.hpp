@@ -1,5 +1,5 @@
 // The core's failure kinds. The C ABI's dwm_status (c_api.h) has the same values, which
-// cpp/c_api.cpp checks one by one at compile time, so no inner header needs the ABI header.
+// cpp/c_api/status.cpp checks one by one at compile time, so no inner header needs the ABI header.
 #pragma once
 
 namespace diffwam {

@@ -6,7 +6,7 @@
     diffwam-exec report RECORD [--out DIR]                 figures and summary of a flight record
     diffwam-exec posehead {generate,train,evaluate,export-blocks,reproduce} ...   (see docs/POSEHEAD.md)
 
-Exit codes are ``mavlink_executor.EXIT_*`` (0 mission complete, 1 incomplete, 2 usage or
+Exit codes are ``mavlink.executor.EXIT_*`` (0 mission complete, 1 incomplete, 2 usage or
 configuration error, 3 no heartbeat, 4 no estimate, 5 estimate lost, 6 mode or arming refused,
 130 interrupted).
 """

@@ -10,7 +10,7 @@ in one invocation so that they share the machine's state:
   (torch releases the GIL inside its kernels);
 * python: each request also runs ~0.3 s of pure-Python work in the source thread (holds the GIL
   between the interpreter's switch points: the worst case for a thread-based source);
-* python-process: the same source in its own process (``source_process``), as the CLI runs it.
+* python-process: the same source in its own process (``sources.process``), as the CLI runs it.
 
 Every case runs as the executor does by default: the scheduler's actions for a tick taken after
 the previous one; the loop woken ``[rates] warm_up_ms`` (1 ms) early to make the tick's sample and

@@ -15,7 +15,7 @@ from ctypes import POINTER, c_char_p, c_double, c_int, c_size_t, c_uint32, c_voi
 
 from diffwam_exec.core._library import load_library
 
-EXPECTED_ABI_VERSION = 6
+EXPECTED_ABI_VERSION = 7
 """``DWM_ABI_VERSION`` of the header this layer mirrors."""
 
 # Constants of the header (``#define DWM_...``).
@@ -39,6 +39,16 @@ QP_NOT_RUN, QP_SOLVED, QP_INFEASIBLE, QP_MAX_ITERATIONS, QP_NOT_CONVEX = -1, 0, 
 """``DWM_QP_...``: the status of a QP in ``dwm_qp_info`` and ``dwm_transition_info``."""
 
 _lib = load_library()
+
+# The version first, before any other symbol is looked up: a core built from other sources may
+# lack some, and then says so here rather than as an undefined symbol.
+_lib.dwm_abi_version.restype = c_int
+_lib.dwm_abi_version.argtypes = []
+if _lib.dwm_abi_version() != EXPECTED_ABI_VERSION:
+    raise ImportError(
+        f"diffwam core ABI version {_lib.dwm_abi_version()} does not match the Python package's "
+        f"{EXPECTED_ABI_VERSION}: rebuild the core and the package from the same source"
+    )
 
 P = c_void_p
 """An array argument: the address of its first element."""
@@ -219,10 +229,3 @@ dwm_mavlink_setpoint_frame = _declare(
 dwm_reference_setpoint_frame = _declare(
     "dwm_reference_setpoint_frame", c_int, c_void_p, c_double, c_uint32, POINTER(dwm_mavlink_ids), P, P, c_size_t, POINTER(c_size_t)
 )
-
-
-if dwm_abi_version() != EXPECTED_ABI_VERSION:
-    raise ImportError(
-        f"diffwam core ABI version {dwm_abi_version()} does not match the Python package's "
-        f"{EXPECTED_ABI_VERSION}: rebuild the core and the package from the same source"
-    )

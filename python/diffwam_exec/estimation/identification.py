@@ -224,7 +224,7 @@ def followed_span_s(record) -> tuple[float, float]:
 
 def tracking_from_record(record) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t_s, reference, measured)`` for ``identify`` from a flight record
-    (``flight_record.FlightRecord``): at each state estimate's time (the ``estimate`` channel:
+    (``record.flight_record.FlightRecord``): at each state estimate's time (the ``estimate`` channel:
     p, v, a of the filter), the setpoints sent (the ``setpoint`` channel: p, v, a of the
     reference) interpolated linearly, over the span where both exist and the autopilot followed
     them (``followed_span_s``)."""

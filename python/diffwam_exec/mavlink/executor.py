@@ -11,14 +11,14 @@ Threads, each with one job:
   a request), watch telemetry and the autopilot's mode, print progress, and take the scheduler's
   actions for the next tick (``_decide``). It wakes
   ``rates.warm_up_ms`` before each tick, makes the tick's frame (and on UDP links warms the
-  send path with it: ``mavlink_link.SendPathWarmer``) and spins until the tick, which only sends
+  send path with it: ``mavlink.link.SendPathWarmer``) and spins until the tick, which only sends
   that frame, so the tick finds its code and data in the CPU caches;
 * planner (``_plan_loop``): plans each result's handoff (``MissionExecutor.begin_result``, the
   job's ``run()`` outside the lock, ``finish_result``). Planning takes 5-20 ms of CPU, more on a
   loaded machine: on the control thread it made ticks late and, past two periods, skipped them.
   It runs just below the control thread's priority (``realtime.raise_helper_thread``), so that
   no other job on the machine preempts it while it holds the GIL the control thread waits for;
-* proposal source (``source_process``: its own process by default, else ``SourceWorker``
+* proposal source (``sources.process``: its own process by default, else ``SourceWorker``
   threads): runs the source's blocking ``request`` off the control thread and delivers each
   result no earlier than launch + its reported latency (so a scripted source's simulated latency
   is real on the clock, and a real one's is what it took);
@@ -146,7 +146,7 @@ class MavlinkExecutor:
     clock seconds after the core starts before giving up (None: until the mission completes).
     ``settle_s``: after completion, how long to keep streaming before landing/stopping.
     ``source_factory``: a picklable callable making the source, to run it in its own process
-    (``source_process``; the setpoint stream then never waits for the source's GIL); without
+    (``sources.process``; the setpoint stream then never waits for the source's GIL); without
     it ``source`` runs on threads of this process."""
 
     def __init__(self, link: AutopilotLink, config: ExecutorConfig, clock: Clock, recorder: Recorder | None = None,

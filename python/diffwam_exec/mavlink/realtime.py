@@ -104,7 +104,7 @@ def control_thread_priority(policy: str = "auto", fifo_priority: int = 10, nice:
 
 def raise_calling_thread(policy: str = "auto", fifo_priority: int = 10, nice: int = -10) -> str:
     """The calling thread raised as ``control_thread_priority`` raises it, for good (a thread
-    that ends with the flight: the planner, ``mavlink_executor``); returns what it got, in words.
+    that ends with the flight: the planner, ``mavlink.executor``); returns what it got, in words.
     A thread that holds the GIL the control thread waits for must not be preempted by the rest
     of the machine meanwhile, so the planner runs just below the control thread, not at normal
     priority."""

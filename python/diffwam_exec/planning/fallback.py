@@ -383,7 +383,7 @@ def brake_and_hold(state: MotionState, t_s: float, limits: MotionLimits, hold_s:
         t_start_s=t_s,
         brake_duration_s=duration,
         t_rest_s=t_rest,
-        hold_position_ned=rest[SAMPLE.p],
+        hold_position_ned=rest[:3],  # ruckig's (north, east, down, yaw)
         hold_yaw_rad=float(rest[3]),
     )
     _validate(plan, state, limits)

@@ -135,7 +135,7 @@ class TrackingModel:
 
     def led_by(self, lead_s: float) -> TrackingModel:
         """This model against the reference when the setpoints sent lead it by ``lead_s``
-        (``mavlink_link.AutopilotLink.setpoint_lead_s``: p + lead v, v + lead a, the reference
+        (``mavlink.link.AutopilotLink.setpoint_lead_s``: p + lead v, v + lead a, the reference
         ``lead_s`` ahead to first order): the same loop, ``lead_s`` less delay (never below 0)."""
         if not (np.isfinite(lead_s) and 0.0 <= lead_s <= MAX_TRACKING_DELAY_S):
             raise InvalidArgumentError(f"setpoint lead {lead_s} s must be in [0, {MAX_TRACKING_DELAY_S}] s")

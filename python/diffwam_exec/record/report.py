@@ -9,7 +9,7 @@ copied from the executor's own summary, so that comparing the two checks the rec
 * ``timeline.png``: one row per request as in the paper's fig:async: t_n, u_n, r_n, t_h, e_n,
   the fallback deadline e - R and the outcome; fallback intervals shaded;
 * ``kinematics.png``: speed, acceleration and jerk of the reference (setpoints) and of the
-  vehicle (estimates) over time, handoffs, near-stops and reversals (``flight_quality``) marked;
+  vehicle (estimates) over time, handoffs, near-stops and reversals (``record.flight_quality``) marked;
 * ``latency.png``: per-stage latency P50/P95 measured in this flight beside the paper's
   pipeline latencies (tab:runtime_archived).
 """

@@ -264,8 +264,8 @@ class MissionExecutor:
     def finish_result(self, now_s: float, job: PlanningJob, outcome, planning_s: float = 0.0) -> PlanningJob | None:
         """``job``'s outcome (``job.run()``), done at ``now_s`` after ``planning_s`` of planning;
         a new job to run and finish when it was done too late for its t_h: see
-        ``Scheduler.finish_result``."""
-        return self._scheduler.finish_result(now_s, job, outcome, planning_s)
+        ``Scheduler.finish_result`` (planned again from the latest estimate)."""
+        return self._scheduler.finish_result(now_s, job, outcome, planning_s, self._estimate)
 
     def on_estimate_lost(self, now_s: float, reason: str) -> FallbackEntered | None:
         """The estimate (or the link) is lost: enter the fallback now and launch nothing until

@@ -325,12 +325,13 @@ class Scheduler:
         record.preparation_s = now_s - record.t_launch_s
         record.uncovered_s = uncovered_time_s(record.preparation_s, record.budget_s)
         closed = self._closed_before_planning(now_s, record, lifted is not None or bool(rejected), failed)
+        if closed is None:
+            record.delta_s = record.t_handoff_s - record.t_capture_s
         if closed is None and rejected:  # a bad proposal is a rejection, never a crash
             closed = REJECTED, f"{PLANNING_ERROR}: {rejected}"
         if closed is None:
             if not isinstance(estimate, StateEstimate):
                 raise InvalidArgumentError(f"a result to plan needs the latest StateEstimate, got {type(estimate).__name__}")
-            record.delta_s = record.t_handoff_s - record.t_capture_s
             return self._planning_job(record, lifted, estimate, None if stage_timings_s is None else dict(stage_timings_s))
         if stage_timings_s is not None:
             self.latency.record(stage_timings_s)
@@ -379,12 +380,13 @@ class Scheduler:
         return max(self._planning_times_s) if self._planning_times_s else self.planning_prior_s
 
     def finish_result(self, now_s: float, job: PlanningJob, outcome: HandoffPlan | Exception,
-                      planning_s: float = 0.0) -> PlanningJob | None:
+                      planning_s: float = 0.0, estimate: StateEstimate | None = None) -> PlanningJob | None:
         """``job``'s plan (``outcome``, from ``job.run()``), done at ``now_s`` after ``planning_s``
         (0 when planned at once): pending for its t_h, or the request's outcome; or, when it was
         done too late for its t_h, a new job that plans it once more for a later t_h (run it and
         finish that too). The planning time is the latency's planner stage. Ignored when the job
-        is not the one being planned (the flight finished meanwhile and recorded it)."""
+        is not the one being planned (the flight finished meanwhile and recorded it).
+        ``estimate``: the latest state estimate, which a re-plan starts from (default: the job's)."""
         if job is not self._planning:
             return None
         self._planning = None
@@ -416,7 +418,9 @@ class Scheduler:
                 return self._finished(now_s, job, planned_s, MISSED_HANDOFF, late)
             record.t_handoff_s, record.rescheduled = t_h, True
             record.delta_s = t_h - record.t_capture_s
-            return self._planning_job(record, job.lifted, job.estimate, job.stage_timings_s, planned_s, job.replans + 1)
+            # Planned again from the latest estimate (``estimate``; the job's own when none is given).
+            return self._planning_job(record, job.lifted, job.estimate if estimate is None else estimate,
+                                      job.stage_timings_s, planned_s, job.replans + 1)
         self._finished(now_s, job, planned_s)
         self._pending = _Pending(record, outcome)
         return None

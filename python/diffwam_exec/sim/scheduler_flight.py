@@ -95,7 +95,7 @@ class SimulatedFlight:
             self.now_s = step * self.tick_s
             for done in [p for p in self._planning if p[0] <= self.now_s + 1e-12]:
                 self._planning.remove(done)
-                again = self.scheduler.finish_result(self.now_s, done[1], done[2], self.planning_s)
+                again = self.scheduler.finish_result(self.now_s, done[1], done[2], self.planning_s, self.estimate())
                 if again is not None:  # done too late for its t_h: planned once more
                     self._planning.append((self.now_s + self.planning_s, again, again.run()))
             for arrival in [a for a in self._arrivals if a[0] <= self.now_s + 1e-12]:

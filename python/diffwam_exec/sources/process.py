@@ -13,7 +13,7 @@ thread can only be abandoned.
 
 ``ProcessSourceWorker`` has ``SourceWorker``'s interface (``submit``, ``take_ready``, ``wait_ready``,
 ``running``, ``stop``). The source is built in the child by ``make_source`` (a picklable
-callable, e.g. ``functools.partial(missions.proposal_source, config)``), requests go one at a
+callable, e.g. ``functools.partial(mission.builtin.proposal_source, config)``), requests go one at a
 time in launch order over a pipe, and each answer comes back no earlier than launch + its
 reported latency. A request unanswered after ``timeout_s`` kills the child, starts a new one and
 fails ("source hung: restarted"); a child that dies is restarted the same way.
