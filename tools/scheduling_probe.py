@@ -166,17 +166,6 @@ def explain_gaps(gaps: list[tuple[float, float]], stalls_per_cpu: list[list[tupl
     return explained
 
 
-def steal_s() -> float:
-    """CPU time (s, all CPUs) the hypervisor gave to others since boot (/proc/stat); NaN where
-    not known."""
-    try:
-        with open("/proc/stat") as stat:
-            fields = stat.readline().split()
-        return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" and len(fields) > 8 else float("nan")
-    except (OSError, ValueError):
-        return float("nan")
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cpu", type=int, required=True)

@@ -51,7 +51,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scheduling_probe import SchedulingProbes, explain_gaps, steal_s  # noqa: E402
+from scheduling_probe import SchedulingProbes, explain_gaps  # noqa: E402
 from soak import mission_cycle  # noqa: E402  (the endless mission's cycles)
 
 from diffwam_exec.mavlink.clock import MonotonicClock  # noqa: E402
@@ -62,7 +62,7 @@ from diffwam_exec.mavlink.executor import LONG_GAPS_KEPT, MavlinkExecutor  # noq
 from diffwam_exec.mavlink.link import AutopilotLink  # noqa: E402
 from diffwam_exec.mission.builtin import proposal_source  # noqa: E402
 from diffwam_exec.record.recorder import FALLBACK, TELEMETRY  # noqa: E402
-from diffwam_exec.mavlink.realtime import raise_helper_thread  # noqa: E402
+from diffwam_exec.mavlink.realtime import host_steal_s, raise_helper_thread  # noqa: E402
 from diffwam_exec.sim.vehicle import stop_process  # noqa: E402
 from diffwam_exec.mavlink.ports import free_port
 
@@ -373,7 +373,7 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
         # Beside the flight from before it starts: the machine's own stalls, to tell them from ours.
         probes = resources.enter_context(SchedulingProbes(rates.control_priority, rates.fifo_priority,
                                                           rates.control_nice))
-        steal_before_s = steal_s()
+        steal_before_s = host_steal_s()
         port = free_port()
         relay = FaultRelay(port, rates)
         resources.callback(relay.close)
@@ -410,7 +410,7 @@ def run(duration_s: float, out_dir: str, fault_every_s: float, seed: int, say=pr
         resources.callback(end_flight)
         _fly_with_faults(executor, link, relay, impostor, flight, stop, faults, samples, rng, t0, clock,
                          duration_s, fault_every_s, say)
-    machine = Machine(probes.result, steal_s() - steal_before_s, clock.epoch_s)
+    machine = Machine(probes.result, host_steal_s() - steal_before_s, clock.epoch_s)
     return report(executor, recorder, record_path, faults, samples, duration_s, code[0] if code else None, out_dir,
                   t0_clock, machine)
 

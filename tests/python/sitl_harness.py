@@ -48,6 +48,7 @@ class Sample:
     t_boot_s: float
     p_ned: np.ndarray
     v_ned: np.ndarray
+    t_arrival_s: float = 0.0  # time.monotonic() when read: the autopilot's send delays, beside the executor's
 
 
 @dataclass
@@ -93,7 +94,8 @@ class Listener:
             if kind == "LOCAL_POSITION_NED":
                 with self._lock:
                     self.samples.append(Sample(message.time_boot_ms * 1e-3, np.array([message.x, message.y, message.z]),
-                                               np.array([message.vx, message.vy, message.vz])))
+                                               np.array([message.vx, message.vy, message.vz]),
+                                               time.monotonic()))
             elif kind == "EXTENDED_SYS_STATE":
                 self.landed_state = message.landed_state
             elif kind == "HEARTBEAT" and message.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
@@ -109,6 +111,15 @@ class Listener:
             chosen = [s for s in self.samples if t0_boot_s <= s.t_boot_s <= t1_boot_s]
         return (np.array([s.t_boot_s for s in chosen]), np.array([s.p_ned for s in chosen]).reshape(-1, 3),
                 np.array([s.v_ned for s in chosen]).reshape(-1, 3))
+
+    def arrival_lag_s(self, t0_monotonic_s: float, t1_monotonic_s: float) -> float:
+        """How much later than the best of them the autopilot's messages that arrived in
+        [t0, t1] (``time.monotonic()``) reached this listener (s): its stamp and the arrival go
+        together on loopback (10-20 ms on a quiet machine), so a large lag is the machine stalled,
+        the autopilot's threads or this process, never the executor."""
+        with self._lock:
+            lags = [s.t_arrival_s - s.t_boot_s for s in self.samples if t0_monotonic_s <= s.t_arrival_s <= t1_monotonic_s]
+        return float(max(lags) - min(lags)) if len(lags) > 1 else 0.0
 
     def wait_for(self, predicate, timeout_s: float, what: str) -> float:
         """Waits until ``predicate(listener)`` holds; returns how long that took (s)."""
@@ -183,6 +194,34 @@ class Autopilot:
             pass
 
 
+# A flight on a machine that stalled: the autopilot's messages reached the listener this late
+# (s; 10-20 ms in quiet flights), or the hypervisor took this share of the CPUs' time.
+STALL_LAG_S = 0.1
+STALL_STEAL_FRACTION = 0.05
+
+
+@dataclass(frozen=True)
+class MachineDuringFlight:
+    """What the machine did while a flight ran, measured outside the executor."""
+
+    wall_s: float
+    steal_s: float
+    listener_lag_s: float
+
+    @property
+    def steal_fraction(self) -> float:
+        return self.steal_s / max(1e-9, self.wall_s * (os.cpu_count() or 1))
+
+    @property
+    def stalled(self) -> bool:
+        return self.listener_lag_s >= STALL_LAG_S or self.steal_fraction >= STALL_STEAL_FRACTION
+
+    def __str__(self) -> str:
+        return (f"{self.steal_s:.1f} s of the CPUs' {self.wall_s * (os.cpu_count() or 1):.0f} s stolen by the host "
+                f"({100 * self.steal_fraction:.1f} %), the autopilot's messages up to "
+                f"{1e3 * self.listener_lag_s:.0f} ms late at the listener")
+
+
 @dataclass
 class ExecutorRun:
     """``diffwam-exec --mavlink`` run to its end (or killed): exit code, output and record."""
@@ -191,6 +230,7 @@ class ExecutorRun:
     output: str
     record_path: str
     killed_at_boot_s: float | None = None
+    machine: MachineDuringFlight | None = None  # set by the caller that measured it
 
     def record(self):
         return read_record(self.record_path)

@@ -179,3 +179,15 @@ def lower_this_process(nice_increment: int) -> None:
     control thread (a higher nice value is always permitted)."""
     if nice_increment > 0 and hasattr(os, "nice"):
         os.nice(nice_increment)
+
+
+def host_steal_s() -> float:
+    """CPU time (s, all CPUs) the hypervisor gave to others since boot (/proc/stat's steal
+    column): over a flight, what tells a stolen machine's stalls from the executor's own. NaN
+    where the kernel does not say."""
+    try:
+        with open("/proc/stat") as stat:
+            fields = stat.readline().split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK") if fields[0] == "cpu" and len(fields) > 8 else float("nan")
+    except (OSError, ValueError):
+        return float("nan")

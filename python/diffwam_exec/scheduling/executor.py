@@ -74,6 +74,12 @@ class Tick:
     actions: tuple
 
 
+LATE_TICK_TOLERANCE_S = 0.5
+"""How far before the committed plan's start a tick may be (s). A control loop woken late (a
+stolen CPU) acts for its scheduled tick after another of its checks, at the later wake-up time,
+committed a plan from there (the fallback on lost telemetry): that tick sends the plan's start.
+A tick further before it is a defect and raises."""
+
 REST_SPEED_M_S = 0.1
 """A plan slower than this (m/s) is at rest: a turn in place holds where the committed plan comes to rest."""
 
@@ -296,11 +302,13 @@ class MissionExecutor:
 
     def on_tick_reference(self, now_s: float) -> tuple[Reference, float, tuple]:
         """``on_tick`` without the sample: the scheduler's actions at ``now_s``, the committed
-        reference and the time to sample it at (``now_s``, kept inside its span). The MAVLink
-        shell samples and frames it in one core call (``AutopilotLink.send_reference_setpoint``)."""
+        reference and the time to sample it at (``now_s``, kept inside its span: a tick up to
+        ``LATE_TICK_TOLERANCE_S`` before a plan committed at a later clock reading gets its start).
+        The MAVLink shell samples and frames it in one core call
+        (``AutopilotLink.send_reference_setpoint``)."""
         actions = tuple(self.scheduler.on_tick(now_s, self._estimate))
         committed = self.scheduler.committed
-        if not committed.start_s - 1e-9 <= now_s <= committed.expiry_s:
+        if not committed.start_s - LATE_TICK_TOLERANCE_S <= now_s <= committed.expiry_s:
             raise OutOfRangeError(f"no committed reference at {now_s} s: plan covers "
                                   f"[{committed.start_s}, {committed.expiry_s}] s")
         return committed, min(max(now_s, committed.start_s), committed.expiry_s), actions

@@ -15,17 +15,17 @@ result and returns a ``PlanningJob``, a pure call on snapshots that ``run()`` an
 committed or a stage changed meanwhile supersedes it, as at activation, and a plan finished
 more than ``replan_margin_s`` after its t_h is planned once more for a later t_h (a new job;
 ``missed_handoff`` if that does not fit before e - R or it is late again). The measured planning
-time is the latency's planner stage (so later t_h leave room for it), and a result that would be
-planned after its t_h is rescheduled as a late one is (``expected_planning_s``). No request is
-launched while one is being planned.
+time (``RequestRecord.planning_s``) is the latency's planner stage, so later t_h leave room for
+it; a result that would be planned after its t_h is rescheduled as a late one is
+(``expected_planning_s``). No request is launched while one is being planned.
 
 Per request, with the committed plan expiring at e_n:
     admit at launch u_n iff L^ + M + R <= B = e_n - u_n       (eq:budget)
     choose t_h = u_n + L^ + M, within [u_n + L^ + M, e_n - R], before planning
     early result (r_n <= t_h): plan for t_h now, activate at the first tick >= t_h after
       rechecking that the plan it was built on is still the committed one
-    late result (r_n > t_h): re-plan for r_n + replan_margin if that is still <= e_n - R,
-      else "missed_handoff"; never activate with a stale boundary state
+    late result (r_n > t_h): re-plan for r_n + replan_margin if still <= e_n - R, else
+      "missed_handoff"; never activate with a stale boundary state
     nothing valid by e_n - R: enter the validated fallback (brake and hold)
 """
 
@@ -58,8 +58,7 @@ SUPERSEDED = "superseded"        # the plan it was planned against is no longer 
 STATE_MISMATCH = "state_mismatch_at_activation"
 # The proposal could not be lifted or planned at all (bad poses, capture outside the pose history).
 PLANNING_ERROR = "planning_error"
-# Planning times (off the control thread) that the next one is expected from: the last this many.
-PLANNING_WINDOW = 8
+PLANNING_WINDOW = 8  # the last planning times (off the control thread) the next is expected from
 # A plan done too late for its t_h is planned again for a later one at most this often.
 MAX_REPLANS = 1
 
@@ -107,6 +106,7 @@ class RequestRecord:
     reason: str | None = None
     t_activated_s: float | None = None  # the actual activation time, >= t_h
     rescheduled: bool = False
+    planning_s: float | None = None     # its handoff planning, wall s (re-plans included): the planner stage
 
 
 @dataclass(frozen=True)
@@ -149,10 +149,9 @@ class _Pending:
 @dataclass(frozen=True)
 class PlanningJob:
     """A result's handoff planning, taken out of the scheduler (``Scheduler.begin_result``): the
-    planner and its inputs, every one a snapshot that nothing changes afterwards (the committed
-    plan and the earlier ones, the lifted proposal, the estimate, the retained proposal), so
-    ``run()`` is pure and may run on any thread. ``stage_timings_s``: the source's timings, the
-    latency model's once the planner stage is known (``finish_result``)."""
+    planner and its inputs, all snapshots nothing changes afterwards, so ``run()`` is pure and
+    may run on any thread. ``stage_timings_s``: the source's, the latency model's once the
+    planner stage is known (``finish_result``)."""
 
     record: RequestRecord
     planner: Callable[..., HandoffPlan]
@@ -429,6 +428,7 @@ class Scheduler:
                   reason: str | None = None) -> None:
         """A result's planning is over: its timings (with the planner stage) to the latency model,
         and its outcome if it has one now."""
+        job.record.planning_s = planned_s
         if job.stage_timings_s is not None:
             self.latency.record({**job.stage_timings_s, PLANNER: planned_s})
         if outcome is not None:

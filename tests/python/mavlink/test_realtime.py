@@ -290,3 +290,21 @@ def test_a_helper_thread_raised_by_its_native_id_from_another_thread():
 def test_an_unknown_helper_role_is_refused():
     with pytest.raises(ValueError, match="role must be one of"):
         raise_helper_thread("logger")
+
+
+def test_the_hosts_steal_is_read_from_proc_stat_and_never_decreases(monkeypatch):
+    from diffwam_exec.mavlink import realtime
+
+    if not os.path.exists("/proc/stat"):
+        pytest.skip("no /proc/stat on this platform")
+    with open("/proc/stat") as stat:
+        fields = stat.readline().split()
+    first = realtime.host_steal_s()
+    assert first >= int(fields[8]) / os.sysconf("SC_CLK_TCK") and first == first  # finite, not NaN
+    assert realtime.host_steal_s() >= first
+
+    def unreadable(*_args, **_kwargs):
+        raise PermissionError("no /proc here")
+
+    monkeypatch.setattr("builtins.open", unreadable)
+    assert realtime.host_steal_s() != realtime.host_steal_s()  # NaN: not known, never a made-up 0

@@ -180,6 +180,28 @@ def test_an_estimate_jump_holds_where_the_new_estimate_is():
     assert np.linalg.norm(tick.setpoint.p_ned[:2] - moved[:2]) < 2.0  # near the new estimate, not the old plan
 
 
+def test_a_late_tick_before_a_fallback_entered_at_its_wake_up_sends_the_fallbacks_start():
+    """The control loop woke 30 ms late for its tick at t, lost telemetry there and entered the
+    fallback at its wake-up time; its next tick (t + 20 ms) is scheduled before that plan starts
+    (a PX4 SIH flight on a stolen machine crashed here with OutOfRangeError)."""
+    from diffwam_exec.scheduling.executor import LATE_TICK_TOLERANCE_S
+
+    flight, _, _ = fly(0, max_s=6.0)
+    executor = flight.executor
+    t_tick = flight.now_s + TICK_S
+    t_wake = t_tick + 0.03
+    entered = executor.on_estimate_lost(t_wake, "telemetry lost")
+    assert executor.scheduler.committed.start_s == pytest.approx(t_wake)
+    reference, t_sample, _ = executor.on_tick_reference(t_tick + TICK_S)
+    assert reference is executor.scheduler.committed and reference.start_s == pytest.approx(t_wake)
+    assert t_sample == reference.start_s
+    tick = executor.on_tick(t_tick + TICK_S)
+    np.testing.assert_array_equal(tick.setpoint.p_ned, reference.evaluate(reference.start_s)[0:3])
+    assert entered.plan_id == executor.scheduler.committed_plan_id
+    with pytest.raises(OutOfRangeError, match="no committed reference"):
+        executor.on_tick_reference(reference.start_s - LATE_TICK_TOLERANCE_S - 0.01)
+
+
 @pytest.mark.parametrize("corrupt", ["nan_pose", "not_rotation", "delta_not_increasing", "wrong_count", "not_a_result"])
 def test_a_source_returning_garbage_is_a_recorded_failure_and_the_flight_goes_on(corrupt):
     from diffwam_exec.sources.proposal import Proposal

@@ -4,6 +4,7 @@ latency traces and failures, checked for the paper's timestamp order and outcome
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -255,6 +256,7 @@ def test_a_fallback_entered_while_planning_supersedes_the_result():
     flight.scheduler.finish_result(1.03, job, job.run(), planning_s=0.03)
     record = flight.scheduler.records[request_id]
     assert record.outcome == SUPERSEDED and record.reason == f"plan {entered.plan_id} committed while planning"
+    assert record.planning_s == pytest.approx(0.03)  # recorded whatever the outcome: the planner stage
     assert not [a for a in flight.scheduler.on_tick(record.t_handoff_s, flight.estimate()) if isinstance(a, Activated)]
     assert flight.scheduler.committed_plan_id == entered.plan_id
 

@@ -10,6 +10,9 @@ another MAVLink port of the autopilot (``sitl_harness``). Per autopilot, three f
 PX4 fails safe to a landing whenever the executor's stream stops (the end of a flight, the
 SIGKILL), so it takes off from its shell before each flight. PX4 SIH breaks down now and then on a
 busy 2-core machine (``SIH_BREAKDOWN``): that flight is flown once more on a fresh PX4, said so.
+A flight whose checks fail while the machine stalled (the autopilot's messages late at the
+listener, or the host stealing the CPUs: ``sitl_harness.MachineDuringFlight``) is flown again,
+said so; every flight prints those figures.
 
 Skipped with the reason where ``../shared/sitl`` is absent (a user's machine); CI has it. About
 three minutes per autopilot, in real time.
@@ -26,10 +29,11 @@ import pytest
 
 from diffwam_exec.planning.handoff import TRACKING_ERROR
 from diffwam_exec.estimation.identification import tracking_error_m
+from diffwam_exec.mavlink.realtime import host_steal_s
 from diffwam_exec.record.recorder import CONFIG, REQUEST, SETPOINT
 from diffwam_exec.record.report import summarize
 from diffwam_exec.scheduling.scheduler import REJECTED
-from sitl_harness import Autopilot, Listener, fly, horizontal_speed, reversals, sitl_missing_reason
+from sitl_harness import Autopilot, Listener, MachineDuringFlight, fly, horizontal_speed, reversals, sitl_missing_reason
 
 pytestmark = [pytest.mark.e2e,
               pytest.mark.skipif(sitl_missing_reason() is not None, reason=str(sitl_missing_reason()))]
@@ -120,13 +124,20 @@ class Vehicle:
         print(f"\npx4 down ({how}) after {down_s:.1f} s, disarmed {disarmed_s:.1f} s later")
         self.px4_take_off()
 
-    def fly(self, *args, **kwargs):
+    def fly(self, mission: str, tmp_path, name: str, check=None, **kwargs):
         """``sitl_harness.fly`` on this vehicle, ready in the air first (PX4: taken off from its
-        shell; ArduCopter: the executor takes off). A PX4 SIH that breaks down (``SIH_BREAKDOWN``
-        in its log, or a take-off from its own shell that never settles) is replaced by a fresh
-        one and the flight flown again, up to three times in all, said in the output: the
-        simulator's failure is not the executor's (a CI run on a virtual machine whose host took
-        44 s of its CPUs in 3 minutes saw two breakdowns in a row)."""
+        shell; ArduCopter: the executor takes off), then ``check(run)``, the test's assertions.
+        Flown once more, said in the output, up to three flights in all, when the simulator's
+        failure or the machine's, not the executor's, spoilt it:
+
+        * a PX4 SIH that breaks down (``SIH_BREAKDOWN`` in its log, or a take-off from its own
+          shell that never settles) is replaced by a fresh one (a CI run on a virtual machine
+          whose host took 44 s of its CPUs in 3 minutes saw two breakdowns in a row);
+        * a flight whose check fails while the machine stalled (``MachineDuringFlight.stalled``,
+          measured outside the executor: the listener's lag and the host's steal) is flown
+          again (a CI run's PX4 square, its telemetry half a second late, braked twice).
+
+        Every flight's machine figures are printed, so a failure on a quiet machine says so."""
         if self.kind == "px4" and (broke := self.autopilot.breakdown_since(self._log_mark, SIH_BREAKDOWN)):
             self._replace(f"after the last flight ended: {broke}")
         for attempt in (1, 2, 3):
@@ -137,13 +148,28 @@ class Vehicle:
             except AssertionError as error:
                 if attempt == 3:
                     raise
-                broke = f"its take-off: {error}"
-            else:
-                run = fly(self.url, self.config, *args, listener=self.listener, **kwargs)
-                broke = self.autopilot.breakdown_since(self._log_mark, SIH_BREAKDOWN) if self.kind == "px4" else None
-                if broke is None or attempt == 3:
-                    return run
-            self._replace(broke)
+                self._replace(f"its take-off: {error}")
+                continue
+            t0_s, steal0_s = time.monotonic(), host_steal_s()
+            run = fly(self.url, self.config, mission, tmp_path, name, listener=self.listener, **kwargs)
+            t1_s = time.monotonic()
+            run.machine = MachineDuringFlight(t1_s - t0_s, host_steal_s() - steal0_s,
+                                              self.listener.arrival_lag_s(t0_s, t1_s))
+            print(f"\n{self.kind} {name}: the machine during the flight: {run.machine}")
+            broke = self.autopilot.breakdown_since(self._log_mark, SIH_BREAKDOWN) if self.kind == "px4" else None
+            if broke is not None and attempt < 3:
+                self._replace(broke)
+                continue
+            try:
+                if check is not None:
+                    check(run)
+                return run
+            except AssertionError as failure:
+                if attempt == 3 or not run.machine.stalled:
+                    raise
+                print(f"\n{self.kind} {name}: failed on a machine that stalled, flown again: "
+                      f"{str(failure).splitlines()[0][:300]}")
+        raise AssertionError("unreachable: the third flight returns or raises")
 
     def _replace(self, why: str) -> None:
         print(f"\n{self.kind}: the simulator broke down ({why}): replaced by a fresh one")
@@ -187,7 +213,8 @@ def _explain(vehicle: Vehicle, run) -> str:
     t, p, v = vehicle.listener.between(t_start, t_end)
     track = [f"  {ti - t_start:6.1f} s  NED ({pi[0]:7.2f}, {pi[1]:7.2f}, {pi[2]:6.2f})  {horizontal_speed(vi[None])[0]:.2f} m/s"
              for ti, pi, vi in zip(t[::200], p[::200], v[::200])]  # 20 Hz: every 10 s
-    return "\n".join([run.output, "--- notable lines of the output ---", *notable[-20:],
+    return "\n".join([run.output, f"--- the machine during the flight: {run.machine} ---",
+                      "--- notable lines of the output ---", *notable[-20:],
                       "--- the vehicle as the listener saw it ---", *track,
                       "--- the end of the autopilot's log ---", vehicle.autopilot.log_tail(15)])
 
@@ -217,7 +244,10 @@ def _flight_quality(vehicle: Vehicle, name: str, run) -> None:
 
 
 def test_square_from_the_ground(vehicle, tmp_path):
-    run = vehicle.fly("square", tmp_path, "square", duration_s=150.0)
+    vehicle.fly("square", tmp_path, "square", duration_s=150.0, check=lambda run: _square_flown(vehicle, run))
+
+
+def _square_flown(vehicle: Vehicle, run) -> None:
     assert run.code == 0, _explain(vehicle, run)
     assert "mission complete" in run.output
     stages = run.stage_boot_times()
@@ -241,7 +271,11 @@ def test_square_from_the_ground(vehicle, tmp_path):
 
 
 def test_sigkill_mid_orbit_comes_to_rest_within_3_m(vehicle, tmp_path):
-    run = vehicle.fly("demo", tmp_path, "killed", kill_when=lambda out: out.count("stage 1/3 orbit") >= 8)
+    vehicle.fly("demo", tmp_path, "killed", kill_when=lambda out: out.count("stage 1/3 orbit") >= 8,
+                check=lambda run: _came_to_rest(vehicle, run))
+
+
+def _came_to_rest(vehicle: Vehicle, run) -> None:
     assert run.killed_at_boot_s is not None, _explain(vehicle, run)
     t_kill = run.killed_at_boot_s
 
@@ -261,7 +295,10 @@ def test_sigkill_mid_orbit_comes_to_rest_within_3_m(vehicle, tmp_path):
 
 
 def test_demo_restarted_where_the_vehicle_is_flies_the_mission_and_lands_on_the_pad(vehicle, tmp_path):
-    run = vehicle.fly("demo", tmp_path, "demo", duration_s=200.0)
+    vehicle.fly("demo", tmp_path, "demo", duration_s=200.0, check=lambda run: _demo_flown(vehicle, run))
+
+
+def _demo_flown(vehicle: Vehicle, run) -> None:
     assert run.code == 0, _explain(vehicle, run)
     if vehicle.kind == "ardupilot":
         assert "take-off skipped" in run.output  # restarted in the air
