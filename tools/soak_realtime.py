@@ -2,7 +2,7 @@
 """Real-time soak (issue 19 item 4): the executor against the simulated vehicle as its own
 process, over UDP on loopback, in real time, for a set duration (default 30 min), with faults.
 
-The executor flies an endless mission (``tools/soak.py``'s cycles without the landing: through
+The executor flies an endless mission (``diffwam_exec.sim.soak``'s cycles without the landing: through
 MAVLink a landing hands the vehicle to the autopilot) with its proposal source in a child
 process, through a relay that can cut the link. A fault is injected every ``--fault-every-s``,
 in turn:
@@ -52,9 +52,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from scheduling_probe import SchedulingProbes, explain_gaps  # noqa: E402
-from soak import mission_cycle  # noqa: E402  (the endless mission's cycles)
 
 from diffwam_exec.mavlink.clock import MonotonicClock  # noqa: E402
+from diffwam_exec.sim.soak import mission_cycle  # noqa: E402  (the endless mission's cycles)
 from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig, TrackingConfig  # noqa: E402
 from diffwam_exec.record.distribution import Distribution  # noqa: E402
 from diffwam_exec.record.flight_record import McapRecorder, read_record  # noqa: E402
@@ -191,7 +191,7 @@ def open_fds() -> dict[int, str]:
 
 
 def endless_stages(duration_s: float) -> list:
-    """Cycles of ``tools/soak.py``'s mission without its landing (a MAVLink landing hands the
+    """Cycles of ``diffwam_exec.sim.soak``'s mission without its landing (a MAVLink landing hands the
     vehicle to the autopilot), enough for ``duration_s`` at about 60 s a cycle and more."""
     stages = []
     k = 0

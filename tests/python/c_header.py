@@ -4,6 +4,7 @@ side to it: the function declarations, the statuses, the numeric defines and the
 from __future__ import annotations
 
 import re
+from ctypes import c_double, c_int, c_size_t, c_uint32
 from pathlib import Path
 
 HEADER = Path(__file__).resolve().parents[2] / "include" / "diffwam" / "c_api.h"
@@ -42,3 +43,13 @@ DEFINES = {
 }
 DEFINES.update({name: float(int(base) << int(shift))  # (1u << 24)
                 for name, base, shift in re.findall(r"#define\s+(DWM_\w+)\s+\((\d+)u?\s*<<\s*(\d+)\)", HEADER_TEXT)})
+
+
+SCALAR_CTYPES = {"int": c_int, "size_t": c_size_t, "double": c_double, "uint32_t": c_uint32}
+"""The header's scalar C types and their ctypes (``void`` is a return type only: None)."""
+
+
+def type_tokens(declaration: str) -> list[str]:
+    """A declaration's tokens without ``const``, each ``*`` one of them: "const double* p_w"
+    is ["double", "*", "p_w"]."""
+    return re.sub(r"\bconst\b", " ", declaration).replace("*", " * ").split()

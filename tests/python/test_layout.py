@@ -14,7 +14,7 @@ PACKAGE = ROOT / "python" / "diffwam_exec"
 MAX_LINES = 500
 """About the most a module should hold; the ones below are larger and may only shrink."""
 LARGER_MODULES = {
-    "sim/vehicle.py": 1600,
+    "sim/vehicle/endpoint.py": 840,
     "mavlink/executor.py": 990,
     "mavlink/link.py": 850,
     "mission/manager.py": 730,

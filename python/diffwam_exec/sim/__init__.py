@@ -1,1 +1,1 @@
-"""Simulation: the built-in MAVLink vehicle and the deterministic scheduler and mission flights."""
+"""Simulation: the built-in MAVLink vehicle, the deterministic scheduler and mission flights, and the soak."""

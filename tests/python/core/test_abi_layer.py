@@ -6,21 +6,21 @@ from __future__ import annotations
 
 import ctypes
 import re
-from ctypes import c_char_p, c_double, c_int, c_size_t, c_uint32, c_void_p
+from ctypes import c_char_p, c_void_p
 from pathlib import Path
 
-from c_header import DECLARATIONS, DEFINES, HEADER_TEXT, STATUS, strip_comments, struct_fields
+from c_header import (DECLARATIONS, DEFINES, HEADER_TEXT, SCALAR_CTYPES as SCALARS, STATUS, strip_comments,
+                      struct_fields, type_tokens)
 from diffwam_exec.core import _abi
 from diffwam_exec.errors import ERROR_BY_STATUS
 
 ABI_SOURCE = Path(_abi.__file__).read_text()
-SCALARS = {"int": c_int, "size_t": c_size_t, "double": c_double, "uint32_t": c_uint32}
 
 
 def expected_ctype(declaration: str, is_return: bool):
     """The ctypes type the layer must use for one C type: a pointer to a header struct is a
     POINTER of its mirror, a handle or an array is a raw address (c_void_p)."""
-    tokens = re.sub(r"\bconst\b", " ", declaration).replace("*", " * ").split()
+    tokens = type_tokens(declaration)
     base = tokens[0]
     if tokens.count("*") == 1 and hasattr(_abi, base) and isinstance(getattr(_abi, base), type):
         return ctypes.POINTER(getattr(_abi, base))
@@ -37,7 +37,7 @@ def accepted_ctypes(declaration: str) -> tuple:
     """A parameter's ctypes type, or for a pointer to a scalar also POINTER of the scalar (an
     out-value the wrapper passes with byref)."""
     expected = expected_ctype(declaration, False)
-    tokens = re.sub(r"\bconst\b", " ", declaration).replace("*", " * ").split()
+    tokens = type_tokens(declaration)
     if tokens.count("*") == 1 and tokens[0] in SCALARS:
         return expected, ctypes.POINTER(SCALARS[tokens[0]])
     return (expected,)

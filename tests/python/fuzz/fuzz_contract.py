@@ -28,14 +28,13 @@ from __future__ import annotations
 import ctypes
 import math
 import os
-import re
-from ctypes import c_char_p, c_double, c_int, c_size_t, c_ubyte, c_uint32, c_void_p
+from ctypes import c_char_p, c_double, c_int, c_ubyte, c_void_p
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
-from c_header import DECLARATIONS, DEFINES, STATUS, STATUS_NAMES
+from c_header import DECLARATIONS, DEFINES, SCALAR_CTYPES, STATUS, STATUS_NAMES, type_tokens
 from diffwam_exec.core._library import load_library
 
 EXAMPLES = int(os.environ.get("DIFFWAM_FUZZ_EXAMPLES", "100"))
@@ -58,12 +57,12 @@ MAX_TRANSLATION = DEFINES["DWM_MAX_TRANSLATION_M"]
 
 def _ctype(declaration: str, is_return: bool):
     """The ctypes type of one C type: every pointer crosses as a raw address (c_void_p)."""
-    tokens = re.sub(r"\bconst\b", " ", declaration).replace("*", " * ").split()
+    tokens = type_tokens(declaration)
     if "*" in tokens:
         return c_char_p if is_return and tokens[0] == "char" else c_void_p
     base = tokens[0] if is_return else " ".join(tokens[:-1])  # a parameter ends with its name
-    known = {"int": c_int, "size_t": c_size_t, "double": c_double, "uint32_t": c_uint32, "void": None}
-    assert base in known, f"no ctypes mapping for C type {base!r} ({declaration}): extend _ctype"
+    known = {**SCALAR_CTYPES, "void": None}
+    assert base in known, f"no ctypes mapping for C type {base!r} ({declaration}): extend SCALAR_CTYPES"
     return known[base]
 
 

@@ -25,20 +25,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: E402
 from diffwam_exec.mavlink.clock import MonotonicClock  # noqa: E402
 from diffwam_exec.errors import InvalidArgumentError  # noqa: E402
 from diffwam_exec.mavlink.ports import free_port  # noqa: E402
-from diffwam_exec.sim.vehicle import (  # noqa: E402
-    MASK_ACCELERATION,
-    MASK_POSITION,
-    MASK_VELOCITY,
-    MASK_YAW,
-    MASK_YAW_RATE,
-    MASK_Y,
-    MASK_Z,
-    SimulatedVehicle,
-    VehicleConfig,
-    attitude_of,
-    main,
-    px4_custom_mode,
-)
+from diffwam_exec.sim.vehicle import SimulatedVehicle, VehicleConfig, attitude_of, main, px4_custom_mode  # noqa: E402
+from diffwam_exec.sim.vehicle.config import (  # noqa: E402
+    MASK_ACCELERATION, MASK_POSITION, MASK_VELOCITY, MASK_Y, MASK_YAW, MASK_YAW_RATE, MASK_Z)
 
 pytestmark = [pytest.mark.e2e]
 

@@ -1,10 +1,9 @@
-"""The soak (tools/soak.py) in CI: ten simulated minutes through the same code as the one-hour run
+"""The soak (``diffwam_exec.sim.soak``) in CI: ten simulated minutes through the same code as the one-hour run
 (every check must pass), the command line, and the checkers themselves catching what they are
 there to catch. The hour is run by hand; its figures are in docs/RELIABILITY.md."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -15,6 +14,7 @@ import numpy as np
 import pytest
 
 import diffwam_exec
+import diffwam_exec.sim.soak as soak
 from diffwam_exec.record.flight_record import McapRecorder, read_record
 from diffwam_exec.planning.limits import MotionLimits
 from diffwam_exec.record.recorder import PLAN, REQUEST, NullRecorder
@@ -22,19 +22,6 @@ from diffwam_exec.planning.trajectory import ReferenceSample
 
 pytestmark = [pytest.mark.e2e, pytest.mark.soak]
 
-ROOT = Path(__file__).resolve().parents[3]
-SOAK_PATH = ROOT / "tools" / "soak.py"
-
-
-def _load_soak():
-    spec = importlib.util.spec_from_file_location("diffwam_soak_tool", SOAK_PATH)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up while the class is made
-    spec.loader.exec_module(module)
-    return module
-
-
-soak = _load_soak()
 
 SHORT_S = 600.0
 # A short run's second half still carries the warm-up's tail (allocator arenas, caches): it
@@ -99,7 +86,7 @@ def test_the_command_line_runs_and_exits_zero(tmp_path):
     # The same diffwam_exec this process imported (the source tree or the installed package).
     package_parent = str(Path(diffwam_exec.__file__).resolve().parents[1])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_parent, os.environ.get("PYTHONPATH")])))
-    done = subprocess.run([sys.executable, str(SOAK_PATH), "--duration", "60", "--seed", "3", "--quiet",
+    done = subprocess.run([sys.executable, "-m", "diffwam_exec.sim.soak", "--duration", "60", "--seed", "3", "--quiet",
                            "--rss-slope-limit", "1000", "--out", str(tmp_path / "out"),
                            "--record", str(tmp_path / "soak.mcap")],
                           capture_output=True, text=True, env=env, timeout=120)
