@@ -49,7 +49,8 @@ from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, RatesConfig
 from diffwam_exec.mavlink.executor import FlightStats, MavlinkExecutor
 from diffwam_exec.mavlink.link import AutopilotLink
-from diffwam_exec.mission.manager import ScriptedStageSource, Stage
+from diffwam_exec.mission.rewriter import ScriptedStageSource
+from diffwam_exec.mission.stages import Stage
 from diffwam_exec.sources import ScriptedSource
 from diffwam_exec.mavlink.ports import free_port
 

@@ -63,7 +63,8 @@ from diffwam_exec.mavlink.link import (
     LinkError,
     NoHeartbeatError,
 )
-from diffwam_exec.mission.manager import MissionManager, RuleBasedRewriter
+from diffwam_exec.mission.manager import MissionManager
+from diffwam_exec.mission.rewriter import RuleBasedRewriter
 from diffwam_exec.mission.builtin import describe, describe_crossing, mission_stages, proposal_source
 from diffwam_exec.mavlink.realtime import (control_thread_priority, raise_helper_thread, realtime_interpreter,
                                    unraised)

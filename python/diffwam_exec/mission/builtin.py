@@ -15,7 +15,8 @@ import numpy as np
 
 from diffwam_exec.config import ConfigError, ExecutorConfig, MissionConfig
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.mission.manager import PassCrossing, ScriptedStageSource, Stage
+from diffwam_exec.mission.rewriter import ScriptedStageSource
+from diffwam_exec.mission.stages import PassCrossing, Stage
 from diffwam_exec.sources import Imperfections, LatencyDistribution, ProposalSource, RecordedSource, ScriptedSource
 
 

@@ -32,16 +32,15 @@ from diffwam_exec.planning.fallback import MotionState, brake_and_hold
 from diffwam_exec.core.geometry import CameraExtrinsic, Pose
 from diffwam_exec.scheduling.latency import COMMUNICATION, STAGES, LatencyModel
 from diffwam_exec.planning.lifting import lift_proposal
-from diffwam_exec.mission.manager import (
-    MissionManager,
-    PassCrossing,
+from diffwam_exec.mission.manager import MissionManager
+from diffwam_exec.mission.rewriter import (
     PromptRewriter,
     RuleBasedRewriter,
     DESCENDS_ONLY,
     TURNS_IN_PLACE,
-    StageCompletion,
     held_in_place,
 )
+from diffwam_exec.mission.stages import PassCrossing, StageCompletion
 from diffwam_exec.record.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
 from diffwam_exec.scheduling.scheduler import FallbackEntered, PlanningJob, Scheduler, SchedulerConfig
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource

@@ -20,7 +20,8 @@ from diffwam_exec.core import SAMPLE
 from diffwam_exec.scheduling.executor import MissionExecutor, ProposalRequest, ask_source
 from diffwam_exec.record.flight_quality import FlightQuality, flight_quality
 from diffwam_exec.core.geometry import CameraExtrinsic
-from diffwam_exec.mission.manager import MissionManager, Stage
+from diffwam_exec.mission.manager import MissionManager
+from diffwam_exec.mission.stages import Stage
 from diffwam_exec.record.recorder import Recorder
 from diffwam_exec.scheduling.scheduler import SchedulerConfig
 from diffwam_exec.sources import ProposalSource

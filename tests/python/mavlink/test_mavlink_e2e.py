@@ -22,7 +22,7 @@ from diffwam_exec.config import RatesConfig
 from diffwam_exec.planning.handoff import BELOW_FLOOR
 from diffwam_exec.mavlink.executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
 from diffwam_exec.mavlink.link import AutopilotLink
-from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.record.recorder import ESTIMATE, FALLBACK, LAUNCH, LINK, PLAN, REQUEST, SETPOINT, STAGE
 from diffwam_exec.sources import STATUS_TIMEOUT, ProposalResult, ScriptedSource
 from mavlink_harness import SPEEDUP, Flight, config, free_port

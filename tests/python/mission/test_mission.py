@@ -20,14 +20,9 @@ from diffwam_exec.errors import (
     NotIncreasingError,
     NotRotationError,
 )
-from diffwam_exec.mission.manager import (
-    REPETITIONS_REMAINING,
-    MissionManager,
-    PromptRewriter,
-    RuleBasedRewriter,
-    Stage,
-    scripted_condition,
-)
+from diffwam_exec.mission.manager import MissionManager
+from diffwam_exec.mission.rewriter import PromptRewriter, RuleBasedRewriter, scripted_condition
+from diffwam_exec.mission.stages import REPETITIONS_REMAINING, Stage
 from diffwam_exec.mission.builtin import describe_crossing
 from diffwam_exec.sources import Condition, ScriptedSource, maneuver_poses
 
@@ -499,7 +494,7 @@ def test_bad_missions_and_camera_poses_are_rejected():
 
 def test_a_turn_in_place_holds_every_pose_where_it_is_told_and_keeps_the_yaws():
     from diffwam_exec import CameraExtrinsic, Pose, Proposal, lift_proposal
-    from diffwam_exec.mission.manager import held_in_place
+    from diffwam_exec.mission.rewriter import held_in_place
 
     poses = maneuver_poses("rotate_in_place", {"direction": "right", "angle_rad": 1.0})
     poses[:, 0, 3] += np.linspace(0.0, 0.4, 39)  # a model's drift during the turn

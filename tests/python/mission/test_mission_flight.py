@@ -11,7 +11,8 @@ import pytest
 
 from diffwam_exec.errors import NotRotationError, OutOfRangeError
 from diffwam_exec.planning.limits import MotionLimits
-from diffwam_exec.mission.manager import ScriptedStageSource, Stage
+from diffwam_exec.mission.rewriter import ScriptedStageSource
+from diffwam_exec.mission.stages import Stage
 from diffwam_exec.sim.mission_flight import MissionFlight, body_pose
 from diffwam_exec.record.recorder import FALLBACK, LAUNCH, PLAN, PROPOSAL, REQUEST, STAGE, MemoryRecorder
 from diffwam_exec.sources import Imperfections, LatencyDistribution, ScriptedSource

@@ -12,7 +12,7 @@ from diffwam_exec.planning.consensus import (ConsensusConfig, closest_on_polylin
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.planning.lifting import LiftedProposal
-from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.sim.mission_flight import MissionFlight
 from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS
 from diffwam_exec.record.recorder import MemoryRecorder

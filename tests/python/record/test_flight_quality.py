@@ -17,7 +17,7 @@ from diffwam_exec.record.flight_quality import (
     reversal_episodes,
 )
 from diffwam_exec.planning.handoff import HandoffConfig
-from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.sim.mission_flight import MissionFlight
 from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS
 from diffwam_exec.record.recorder import PLAN, REQUEST, MemoryRecorder

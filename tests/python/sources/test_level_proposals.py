@@ -14,7 +14,9 @@ import pytest
 
 from diffwam_exec.core.geometry import CameraExtrinsic, Pose, StabilisedCamera
 from diffwam_exec.planning.lifting import lift_proposal
-from diffwam_exec.mission.manager import MissionManager, RuleBasedRewriter, ScriptedStageSource, Stage
+from diffwam_exec.mission.manager import MissionManager
+from diffwam_exec.mission.rewriter import RuleBasedRewriter, ScriptedStageSource
+from diffwam_exec.mission.stages import Stage
 from diffwam_exec.sources import DOWN_C, STATUS_OK, Condition, ScriptedSource, level_frame
 
 

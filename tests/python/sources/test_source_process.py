@@ -10,7 +10,7 @@ import pytest
 
 from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.scheduling.executor import ProposalRequest
-from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.sources.process import ProcessSourceWorker
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ScriptedSource
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from diffwam_exec.scheduling.latency import BACKBONE
-from diffwam_exec.mission.manager import ScriptedStageSource
+from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.sources import (
     SOURCE_STAGES,
     STATUS_FAILED,

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from diffwam_exec.mission.manager import Stage
+from diffwam_exec.mission.stages import Stage
 
 
 TICK_S = 0.02

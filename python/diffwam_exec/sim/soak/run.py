@@ -20,7 +20,7 @@ import numpy as np
 
 from diffwam_exec.errors import OutOfRangeError
 from diffwam_exec.record.flight_record import McapRecorder, read_record
-from diffwam_exec.mission.manager import Stage
+from diffwam_exec.mission.stages import Stage
 from diffwam_exec.sim.mission_flight import MissionFlight
 from diffwam_exec.record.recorder import LAUNCH, PLAN, REQUEST, STAGE
 from diffwam_exec.scheduling.scheduler import ACCEPTED, SchedulerConfig
