@@ -52,7 +52,7 @@ def _data_pointer_offset() -> int | None:
 
 POINTER_OFFSET = _data_pointer_offset()
 pointer_at = c_void_p.from_address
-_id = id
+object_address = id  # CPython: an object's address; a module global, so hot paths skip the builtins lookup
 _addressof = ctypes.addressof
 _from_buffer = c_char.from_buffer
 
@@ -61,7 +61,7 @@ if POINTER_OFFSET is not None:
     def address(array: np.ndarray) -> c_void_p:
         """Data pointer of a C-contiguous float64 array (see ``_data_pointer_offset``), as the
         c_void_p ctypes passes without converting it again."""
-        return pointer_at(_id(array) + POINTER_OFFSET)
+        return pointer_at(object_address(array) + POINTER_OFFSET)
 
 else:  # pragma: no cover - a numpy whose array layout differs
 

@@ -14,9 +14,8 @@ from diffwam_exec.core._abi import (
     dwm_lifter_destroy,
     dwm_lifter_lift,
 )
-from diffwam_exec.core._arrays import POINTER_OFFSET, POSE, address, as_f64, as_pose_batch, float64_array, pointer_at, raise_for
-
-_id = id  # a module global: the hot path below reads it without a builtins lookup
+from diffwam_exec.core._arrays import (
+    POINTER_OFFSET, POSE, address, as_f64, as_pose_batch, float64_array, object_address, pointer_at, raise_for)
 
 
 def lift_proposal_arrays(T_w_b_capture, T_b_c, T_cn_ck) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -41,10 +40,10 @@ def lift_proposal_arrays(T_w_b_capture, T_b_c, T_cn_ck) -> tuple[np.ndarray, np.
     yaw = np.empty(n)
     if POINTER_OFFSET is not None:  # address inlined: the seven arguments are most of the cost
         status = dwm_lift_proposal(
-            pointer_at(_id(wb) + POINTER_OFFSET), pointer_at(_id(bc) + POINTER_OFFSET),
-            pointer_at(_id(proposal) + POINTER_OFFSET), n,
-            pointer_at(_id(T_w_ck) + POINTER_OFFSET), pointer_at(_id(T_w_bk) + POINTER_OFFSET),
-            pointer_at(_id(yaw) + POINTER_OFFSET),
+            pointer_at(object_address(wb) + POINTER_OFFSET), pointer_at(object_address(bc) + POINTER_OFFSET),
+            pointer_at(object_address(proposal) + POINTER_OFFSET), n,
+            pointer_at(object_address(T_w_ck) + POINTER_OFFSET), pointer_at(object_address(T_w_bk) + POINTER_OFFSET),
+            pointer_at(object_address(yaw) + POINTER_OFFSET),
         )
     else:
         status = dwm_lift_proposal(
@@ -96,9 +95,9 @@ class ProposalLifter:
         n = shape[0]
         block = np.empty(33 * n)
         if POINTER_OFFSET is not None:  # address inlined: the pointers are much of this call's cost
-            status = dwm_lifter_lift(self._handle, pointer_at(_id(wb) + POINTER_OFFSET),
-                                  pointer_at(_id(proposal) + POINTER_OFFSET), n,
-                                  pointer_at(_id(block) + POINTER_OFFSET))
+            status = dwm_lifter_lift(self._handle, pointer_at(object_address(wb) + POINTER_OFFSET),
+                                  pointer_at(object_address(proposal) + POINTER_OFFSET), n,
+                                  pointer_at(object_address(block) + POINTER_OFFSET))
         else:
             status = dwm_lifter_lift(self._handle, address(wb), address(proposal), n, address(block))
         if status:

@@ -73,7 +73,7 @@ from diffwam_exec.record.report import summary_table
 from diffwam_exec.scheduling.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
 from diffwam_exec.planning.handoff import HandoffConfig
 from diffwam_exec.planning.limits import ARDUPILOT_SHAPING_PARAMETERS, within_ardupilot_shaping
-from diffwam_exec.sources.process import ProcessSourceWorker, SourceWorker
+from diffwam_exec.sources.process import ProcessSourceWorker, ResultWorker, SourceWorker
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.estimation.state_estimation import EstimatorConfig, StateEstimator
 from diffwam_exec.planning.trajectory import describe_tracking
@@ -347,7 +347,7 @@ class MavlinkExecutor:
                                                    "previous": None if change.previous is None else
                                                    f"{change.previous[0]}:{change.previous[1]}"})
 
-    def _control_loop(self, t0_s: float, worker: SourceWorker | ProcessSourceWorker) -> int:
+    def _control_loop(self, t0_s: float, worker: ResultWorker) -> int:
         period = 1.0 / self.config.rates.setpoint_hz
         # The first tick at the start plan's start: t0_s is the first pose's time, the autopilot's
         # stamp mapped to this clock, and can lie a millisecond ahead of now (a tick before the
@@ -483,7 +483,7 @@ class MavlinkExecutor:
         self.stats.decide_work_s.append(time.thread_time() - cpu_start)
         return reference, t_sample
 
-    def _plan_loop(self, worker: SourceWorker | ProcessSourceWorker) -> None:
+    def _plan_loop(self, worker: ResultWorker) -> None:
         """The planner thread: each result as it becomes ready, until the flight ends."""
         rates = self.config.rates
         self.planner_priority = raise_helper_thread("planner", rates.control_priority, rates.fifo_priority,
@@ -518,7 +518,7 @@ class MavlinkExecutor:
             if thread.name == "mavlink-planner" and thread is not threading.current_thread():
                 thread.join(timeout=2.0)
 
-    def _launch_frames(self, now: float, worker: SourceWorker | ProcessSourceWorker) -> None:
+    def _launch_frames(self, now: float, worker: ResultWorker) -> None:
         """Frames whose capture time the pose history covers go to the core; the requests it
         launches go to the source."""
         while self._frames:

@@ -317,6 +317,8 @@ class Scheduler:
         (failed, not liftable, superseded, missed), else the ``PlanningJob`` to ``run()`` and
         hand to ``finish_result``. Until then the request is being planned: it counts as in
         flight and ``finish`` records it unfinished."""
+        if lifted is not None and not (failed or rejected) and not isinstance(estimate, StateEstimate):
+            raise InvalidArgumentError(f"a result to plan needs the latest StateEstimate, got {type(estimate).__name__}")
         record = self._open.pop(request_id, None)
         if record is None:
             return None  # timed out already, or unknown: its outcome is recorded
@@ -326,12 +328,9 @@ class Scheduler:
         closed = self._closed_before_planning(now_s, record, lifted is not None or bool(rejected), failed)
         if closed is None:
             record.delta_s = record.t_handoff_s - record.t_capture_s
-        if closed is None and rejected:  # a bad proposal is a rejection, never a crash
-            closed = REJECTED, f"{PLANNING_ERROR}: {rejected}"
-        if closed is None:
-            if not isinstance(estimate, StateEstimate):
-                raise InvalidArgumentError(f"a result to plan needs the latest StateEstimate, got {type(estimate).__name__}")
-            return self._planning_job(record, lifted, estimate, None if stage_timings_s is None else dict(stage_timings_s))
+            if not rejected:
+                return self._planning_job(record, lifted, estimate, None if stage_timings_s is None else dict(stage_timings_s))
+            closed = REJECTED, f"{PLANNING_ERROR}: {rejected}"  # a bad proposal is a rejection, never a crash
         if stage_timings_s is not None:
             self.latency.record(stage_timings_s)
         self._close(now_s, record, *closed)

@@ -11,8 +11,8 @@ setpoints late by milliseconds (docs/BENCHMARKS.md, "Control tick over MAVLink")
 process it cannot. A process can also be killed: a source that hangs is restarted, where a hung
 thread can only be abandoned.
 
-``ProcessSourceWorker`` has ``SourceWorker``'s interface (``submit``, ``take_ready``, ``wait_ready``,
-``running``, ``stop``). The source is built in the child by ``make_source`` (a picklable
+Both are ``ResultWorker``s (``submit``, ``take_ready``, ``wait_ready``, ``running``, ``stop``).
+The source is built in the child by ``make_source`` (a picklable
 callable, e.g. ``functools.partial(mission.builtin.proposal_source, config)``), requests go one at a
 time in launch order over a pipe, and each answer comes back no earlier than launch + its
 reported latency. A request unanswered after ``timeout_s`` kills the child, starts a new one and
@@ -114,7 +114,33 @@ class ReadyResults:
         return ready
 
 
-class SourceWorker:
+class ResultWorker:
+    """What the executor's shell asks of a source worker: ``submit`` a request, take the
+    results as they become ready, count the calls ``running``, ``stop``. ``SourceWorker`` runs
+    the source on threads of this process, ``ProcessSourceWorker`` in a child process."""
+
+    _ready: ReadyResults
+
+    def submit(self, t_launch_s: float, request: ProposalRequest) -> None:
+        raise NotImplementedError
+
+    def take_ready(self) -> list[tuple[int, ProposalResult]]:
+        return self._ready.take()
+
+    def wait_ready(self, timeout_s: float) -> list[tuple[int, ProposalResult]]:
+        """``take_ready`` once a result is ready, or after ``timeout_s`` wall seconds."""
+        return self._ready.wait(timeout_s)
+
+    @property
+    def running(self) -> int:
+        """Calls that have not returned (a hanging source shows here)."""
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+
+class SourceWorker(ResultWorker):
     """Runs ``source.request`` off the control thread, each request on a thread of its own, so
     that a source hanging on one request does not block the next (the scheduler times the hung
     one out). At most ``max_calls`` calls run at once; a request beyond that fails at once
@@ -142,16 +168,8 @@ class SourceWorker:
         threading.Thread(target=self._call, args=(t_launch_s, request), name=f"proposal-{request.request_id}",
                          daemon=True).start()
 
-    def take_ready(self) -> list[tuple[int, ProposalResult]]:
-        return self._ready.take()
-
-    def wait_ready(self, timeout_s: float) -> list[tuple[int, ProposalResult]]:
-        """``take_ready`` once a result is ready, or after ``timeout_s`` wall seconds."""
-        return self._ready.wait(timeout_s)
-
     @property
     def running(self) -> int:
-        """Calls that have not returned (a hanging source shows here)."""
         with self._lock:
             return self._running
 
@@ -166,7 +184,7 @@ class SourceWorker:
         self._ready.add_when_due(t_launch_s, request.request_id, result)
 
 
-class ProcessSourceWorker:
+class ProcessSourceWorker(ResultWorker):
     """See the module docstring."""
 
     def __init__(self, make_source: Callable[[], ProposalSource], clock: Clock, timeout_s: float = 5.0,
@@ -188,13 +206,6 @@ class ProcessSourceWorker:
 
     def submit(self, t_launch_s: float, request: ProposalRequest) -> None:
         self._requests.put((t_launch_s, request))
-
-    def take_ready(self) -> list[tuple[int, ProposalResult]]:
-        return self._ready.take()
-
-    def wait_ready(self, timeout_s: float) -> list[tuple[int, ProposalResult]]:
-        """``take_ready`` once a result is ready, or after ``timeout_s`` wall seconds."""
-        return self._ready.wait(timeout_s)
 
     @property
     def running(self) -> int:

@@ -247,6 +247,20 @@ def test_nothing_is_launched_while_a_result_is_being_planned():
     assert record.outcome == ACCEPTED and flight.scheduler.on_frame(record.t_handoff_s, record.t_handoff_s)
 
 
+def test_a_result_to_plan_without_an_estimate_is_refused_and_leaves_the_request_open():
+    from diffwam_exec.errors import InvalidArgumentError
+
+    flight = SimulatedFlight([1.0])
+    request_id = _launched(flight)
+    lifted, estimate = _result(flight, request_id)
+    with pytest.raises(InvalidArgumentError, match="StateEstimate"):
+        flight.scheduler.begin_result(1.0, request_id, lifted, None, _timings(1.0))
+    record = flight.scheduler.records[request_id]
+    assert record.t_ready_s is None and record.outcome is None  # still open, as before the call
+    job = flight.scheduler.begin_result(1.0, request_id, lifted, estimate, _timings(1.0))
+    assert job is not None and job.record is record
+
+
 def test_a_fallback_entered_while_planning_supersedes_the_result():
     flight = SimulatedFlight([1.0])
     request_id = _launched(flight)
