@@ -58,7 +58,8 @@ from diffwam_exec.sim.soak import mission_cycle  # noqa: E402  (the endless miss
 from diffwam_exec.config import ExecutorConfig, LinkConfig, MissionConfig, RatesConfig, TrackingConfig  # noqa: E402
 from diffwam_exec.record.distribution import Distribution  # noqa: E402
 from diffwam_exec.record.flight_record import McapRecorder, read_record  # noqa: E402
-from diffwam_exec.mavlink.executor import LONG_GAPS_KEPT, MavlinkExecutor  # noqa: E402
+from diffwam_exec.mavlink.executor import MavlinkExecutor  # noqa: E402
+from diffwam_exec.mavlink.flight_stats import LONG_GAPS_KEPT  # noqa: E402
 from diffwam_exec.mavlink.link import AutopilotLink  # noqa: E402
 from diffwam_exec.mission.builtin import proposal_source  # noqa: E402
 from diffwam_exec.record.recorder import FALLBACK, TELEMETRY  # noqa: E402

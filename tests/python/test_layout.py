@@ -15,7 +15,7 @@ MAX_LINES = 500
 """About the most a module should hold; the ones below are larger and may only shrink."""
 LARGER_MODULES = {
     "sim/vehicle/endpoint.py": 840,
-    "mavlink/executor.py": 990,
+    "mavlink/executor.py": 815,
     "mavlink/link.py": 850,
     "planning/handoff.py": 690,
     "scheduling/scheduler.py": 585,

@@ -47,7 +47,8 @@ import numpy as np
 from _report import write_section  # this folder's helper
 from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, RatesConfig
-from diffwam_exec.mavlink.executor import FlightStats, MavlinkExecutor
+from diffwam_exec.mavlink.executor import MavlinkExecutor
+from diffwam_exec.mavlink.flight_stats import FlightStats
 from diffwam_exec.mavlink.link import AutopilotLink
 from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.mission.stages import Stage

@@ -32,7 +32,7 @@ from _report import write_section  # this folder's helper (the script's director
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "python"))
-from test_handoff import T_HANDOFF, scenario, settings_for  # noqa: E402  (the tests' scenario)
+from handoff_scenario import T_HANDOFF, scenario, settings_for  # noqa: E402  (the tests' scenario)
 
 OSQP_SETTINGS = dict(eps_abs=1e-9, eps_rel=1e-9, polishing=True, max_iter=200000, verbose=False)
 

@@ -35,14 +35,13 @@ import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
 from diffwam_exec.core import SAMPLE
 from diffwam_exec.mavlink.clock import Clock
 from diffwam_exec.config import ExecutorConfig, setpoint_lead_s, tracking_model
-from diffwam_exec.record.distribution import Distribution
 from diffwam_exec.errors import CoreError
 from diffwam_exec.scheduling.executor import MissionExecutor
 from diffwam_exec.sources.frames import (CLOCK, DEVICE, MAVLINK, CapturedFrame, ClockFrames, DeviceFrames, FrameWatchdog,
@@ -52,10 +51,7 @@ from diffwam_exec.mavlink.link import (
     ARDUPILOT,
     ATTITUDE_QUATERNION,
     EXTENDED_SYS_STATE,
-    HOME_POSITION,
-    LANDED_STATE_IN_AIR,
     LANDED_STATE_ON_GROUND,
-    LANDED_STATE_UNDEFINED,
     LOCAL_POSITION_NED,
     PX4,
     AutopilotLink,
@@ -66,21 +62,19 @@ from diffwam_exec.mavlink.link import (
 from diffwam_exec.mission.manager import MissionManager
 from diffwam_exec.mission.rewriter import RuleBasedRewriter
 from diffwam_exec.mission.builtin import describe, describe_crossing, mission_stages, proposal_source
+from diffwam_exec.mavlink.commands import AutopilotCommands
+from diffwam_exec.mavlink.flight_stats import FlightStats
 from diffwam_exec.mavlink.realtime import (control_thread_priority, raise_helper_thread, realtime_interpreter,
                                    unraised)
 from diffwam_exec.record.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
 from diffwam_exec.record.report import summary_table
 from diffwam_exec.scheduling.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
 from diffwam_exec.planning.handoff import HandoffConfig
-from diffwam_exec.planning.limits import ARDUPILOT_SHAPING_PARAMETERS, within_ardupilot_shaping
 from diffwam_exec.sources.process import ProcessSourceWorker, ResultWorker, SourceWorker
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.estimation.state_estimation import EstimatorConfig, StateEstimator
 from diffwam_exec.planning.trajectory import describe_tracking
 
-
-AUTOPILOT_LIMIT_MARGIN = 0.9
-"""Plans stay within this fraction of an autopilot's own shaping limits (ArduCopter GUIDED)."""
 
 GROUND_CLEARANCE_M = 0.2
 """No accepted plan goes closer to the ground than this (less where the landing hands over lower)."""
@@ -97,46 +91,7 @@ EXIT_ESTIMATE_LOST = 5      # telemetry lost beyond telemetry_abort_s: stream st
 EXIT_MODE_REFUSED = 6       # the autopilot refused OFFBOARD/GUIDED or arming
 EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsafe
 
-RETRY_FIRST_S = 0.5         # a command refused "for now" is asked again after this, then twice as long
-RETRY_MAX_S = 4.0           # ... up to this (s, clock time)
-LONG_GAPS_KEPT = 1000        # FlightStats.long_setpoint_gaps, the latest kept
 PLANNING_PRIOR_WALL_S = 0.03  # a handoff's planning before any is measured (wall s; 5-20 ms CPU measured)
-
-
-@dataclass
-class FlightStats:
-    """What the shell measured: tick lateness against the schedule (s); the tick's work from its
-    wake-up to the setpoint sent (sample, frame, send) as the control thread's CPU time and as
-    wall time (which includes waiting for the GIL); the CPU time of each tick's decision (the
-    scheduler's actions, taken after the previous tick) and of each warm-up (the tick's sample
-    and frame made ahead, and the warm send); the estimate update's CPU time per position
-    message (filter, pose history, mission progress, on the receive thread); the CPU time of
-    each result's handoff planning (on the planner thread) and of each tick's work after its
-    send (frames, checks, the next tick's decision: no planning); the longest gap between
-    setpoints sent (s), setpoints sent, ticks skipped after an overrun, and when the long gaps were."""
-
-    # Distributions in bounded memory (percentiles within 1 %): a 30-minute flight's arrays of
-    # every value grew 4.3 MB. keep_samples: every value as well, for a benchmark's pairing.
-    keep_samples: bool = False
-    tick_lateness_s: Distribution = field(init=False)
-    tick_work_s: Distribution = field(init=False)       # CPU time of the control thread
-    tick_wall_s: Distribution = field(init=False)       # wall time, GIL waits included
-    decide_work_s: Distribution = field(init=False)     # CPU time of each tick's decision
-    warm_up_work_s: Distribution = field(init=False)    # CPU time of each warm-up
-    estimate_work_s: Distribution = field(init=False)   # CPU time per position message
-    planning_work_s: Distribution = field(init=False)   # CPU time per result planned
-    after_send_work_s: Distribution = field(init=False)  # CPU time of each tick's work after its send
-    max_setpoint_gap_s: float = 0.0
-    # (clock time sent, gap s) of each setpoint sent more than 1.5 periods after the last, the
-    # latest LONG_GAPS_KEPT: when they were, to set beside what else the machine did then.
-    long_setpoint_gaps: deque = field(default_factory=lambda: deque(maxlen=LONG_GAPS_KEPT))
-    setpoints_sent: int = 0
-    ticks_skipped: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("tick_lateness_s", "tick_work_s", "tick_wall_s", "decide_work_s", "warm_up_work_s",
-                     "estimate_work_s", "planning_work_s", "after_send_work_s"):
-            setattr(self, name, Distribution(self.keep_samples))
 
 
 class MavlinkExecutor:
@@ -188,6 +143,7 @@ class MavlinkExecutor:
         self._device_frames: DeviceFrames | None = None  # opened when the flight starts
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self.commands = AutopilotCommands(link, config.link, clock, self._say, self._stop)
         self._frames: deque[CapturedFrame] = deque(maxlen=64)  # oldest first, capture times on the executor clock
         self._t_last_position_s: float | None = None
         self._fatal: tuple[int, str] | None = None
@@ -201,7 +157,6 @@ class MavlinkExecutor:
         self.ground_down_m = 0.0            # NED down of the ground (HOME_POSITION z where the autopilot says)
         self._landing_handed_over = False   # MAV_CMD_NAV_LAND sent over the pad: the autopilot touches down
         self._t_land_request_s = -math.inf
-        self._guid_timeout_restore: float | None = None  # ArduPilot GUID_TIMEOUT before we changed it
         self._resets_seen = 0
         self._t_reengage_s = -math.inf
 
@@ -221,7 +176,7 @@ class MavlinkExecutor:
                 self._say(self.summary_table())
             return EXIT_INTERRUPTED
         finally:
-            self._restore_guid_timeout()  # on every exit, while the receive thread still runs
+            self.commands.restore_guid_timeout()  # on every exit, while the receive thread still runs
             if self._worker is not None:
                 self._worker.stop()
             if self._device_frames is not None:
@@ -265,12 +220,14 @@ class MavlinkExecutor:
         for _ in range(5):
             self.link.send_timesync()
             self._sleep(0.05)
-        self._read_home()
-        self._fit_limits_to_autopilot()
+        self._take_ground(self.commands.ground_down_m())
+        fitted = self.commands.fitted_limits(self.config.limits)
+        if fitted != self.config.limits:
+            self.scheduler_config = replace(self.scheduler_config, handoff=replace(self.scheduler_config.handoff,
+                                                                                   limits=fitted))
         if info.kind == ARDUPILOT and link_cfg.takeoff_altitude_m > 0.0:
-            code = self._ardupilot_takeoff(link_cfg.takeoff_altitude_m)
-            if code != EXIT_OK:
-                return code
+            if not self.commands.ardupilot_takeoff(link_cfg.takeoff_altitude_m, self.estimator.estimate):
+                return EXIT_MODE_REFUSED
         if self.config.camera.frames == DEVICE:
             try:
                 self._device_frames = DeviceFrames(open_video_device(self.config.camera.device), self._from_monotonic_s)
@@ -575,82 +532,15 @@ class MavlinkExecutor:
 
         self._start_thread(land, "mavlink-land")
 
-    def _fit_limits_to_autopilot(self) -> None:
-        """ArduCopter's GUIDED shapes every setpoint with its own limits (WPNAV_ACCEL,
-        WPNAV_ACCEL_Z, PSC_JERK_XY / _Z, WPNAV_SPEED*): a reference beyond them is flown late and
-        then overshot (issue 21: 2.8 m/s against 2.0 m/s setpoints). The plans are therefore
-        made within ``AUTOPILOT_LIMIT_MARGIN`` of them where they are tighter than [limits].
-        PX4's offboard position control takes the setpoints as they are (no shaping)."""
-        if self.link.autopilot.kind != ARDUPILOT:
-            return
-        read = {}
-        for name in ARDUPILOT_SHAPING_PARAMETERS:
-            try:
-                read[name] = self.link.get_param(name, timeout_s=1.0)
-            except LinkError:
-                pass
-        if not read:
-            self._say("warning: ArduPilot's GUIDED limits (WPNAV_*, PSC_JERK_*) unread: planning with [limits] as set")
-            return
-        fitted = within_ardupilot_shaping(self.config.limits, read, AUTOPILOT_LIMIT_MARGIN)
-        if fitted != self.config.limits:
-            self.scheduler_config = replace(self.scheduler_config, handoff=replace(self.scheduler_config.handoff,
-                                                                                   limits=fitted))
-            self._say("limits fitted to ArduCopter's GUIDED shaping: velocity "
-                      + "/".join(f"{v:g}" for v in fitted.max_velocity_m_s) + " m/s, acceleration "
-                      + "/".join(f"{a:g}" for a in fitted.max_acceleration_m_s2) + " m/s^2, jerk "
-                      + "/".join(f"{j:g}" for j in fitted.max_jerk_m_s3) + " m/s^3 (north/east/down)")
-
-    def _read_home(self) -> None:
-        """The ground's NED down from HOME_POSITION (missions put their heights above it); 0
-        where the autopilot does not answer."""
-        try:
-            self.link.request_message(HOME_POSITION)
-        except LinkError:
-            pass
-        deadline = self.clock.now_s() + 1.0
-        while self.link.home_ned is None and self.clock.now_s() < deadline:
-            self._sleep(0.05)
-        if self.link.home_ned is not None:
-            self.ground_down_m = self.link.home_ned[2]
-            self._say(f"home: NED ({', '.join(f'{v:.2f}' for v in self.link.home_ned)}): the ground is at "
-                      f"down {self.ground_down_m:.2f} m")
-        else:
-            self._say("home: no HOME_POSITION answer; the ground is taken at NED down 0")
-        # No plan is accepted that goes lower than this over the ground (the landing hands over
-        # higher up); a proposal that would is rejected (below_floor) and the plan flown goes on.
+    def _take_ground(self, ground_down_m: float) -> None:
+        """No plan is accepted that goes lower than the ground (NED down) less the clearance (the
+        landing hands over higher up); a proposal that would is rejected (below_floor) and the
+        plan flown goes on. The link's lead keeps above it too."""
+        self.ground_down_m = ground_down_m
         clearance_m = min(GROUND_CLEARANCE_M, self.config.link.land_handover_height_m)
         self.scheduler_config = replace(self.scheduler_config, handoff=replace(
             self.scheduler_config.handoff, floor_down_m=self.ground_down_m - clearance_m))
-        self.link.setpoint_floor_down_m = self.ground_down_m - clearance_m  # the lead keeps above it too
-
-    def _set_guid_timeout(self) -> None:
-        """ArduPilot: GUID_TIMEOUT short before GUIDED, so that a dead executor's last setpoint
-        (position, velocity and acceleration, which GUIDED integrates) is extrapolated for
-        ``ardupilot_guid_timeout_s`` only, not 3 s (issue 21: 9.7 m/s and 49 m after a SIGKILL).
-        The old value is restored at a clean exit."""
-        timeout_s = self.config.link.ardupilot_guid_timeout_s
-        if timeout_s <= 0.0 or self.link.autopilot.kind != ARDUPILOT or self._guid_timeout_restore is not None:
-            return
-        try:
-            previous = self.link.get_param("GUID_TIMEOUT")
-            self.link.set_param("GUID_TIMEOUT", timeout_s)
-        except LinkError as error:
-            self._say(f"warning: GUID_TIMEOUT not set ({error}): a dead executor's last setpoint is extrapolated "
-                      "for the autopilot's own timeout")
-            return
-        self._guid_timeout_restore = previous
-        self._say(f"GUID_TIMEOUT {previous:g} s -> {timeout_s:g} s (restored at exit)")
-
-    def _restore_guid_timeout(self) -> None:
-        if self._guid_timeout_restore is None:
-            return
-        try:
-            self.link.set_param("GUID_TIMEOUT", self._guid_timeout_restore)
-            self._say(f"GUID_TIMEOUT restored to {self._guid_timeout_restore:g} s")
-            self._guid_timeout_restore = None
-        except LinkError as error:
-            self._say(f"warning: GUID_TIMEOUT not restored ({error})")
+        self.link.setpoint_floor_down_m = self.ground_down_m - clearance_m
 
     def _watch_clock_skew(self, now: float) -> None:
         """An autopilot clock running more than 2 % off the executor's (a lockstep simulator
@@ -817,48 +707,15 @@ class MavlinkExecutor:
     def _commander(self, fatal: bool = True) -> None:
         """Mode switch and arming while the stream runs (PX4 wants > 1 s of setpoints first). A
         refusal ends the flight (exit 6) at start; when re-engaging it is reported only."""
-        link_cfg = self.config.link
         self._sleep(1.2)
-        self._set_guid_timeout()
-        mode = self.link.mode
-        kind = self.link.autopilot.kind
+        self.commands.set_guid_timeout()
         try:
-            if link_cfg.request_offboard and not (mode is not None and mode.is_offboard(kind)):
-                self._until_accepted(self.link.request_offboard, link_cfg.mode_switch_timeout_s, "mode_switch_timeout_s")
-                self._say("mode: " + ("OFFBOARD" if kind == PX4 else "GUIDED") + " accepted")
-            if link_cfg.arm and not (self.link.mode is not None and self.link.mode.armed):
-                self._until_accepted(self.link.arm, link_cfg.arm_timeout_s, "arm_timeout_s")
-                self._say("armed")
+            self.commands.setpoint_mode_and_arm()
         except LinkError as error:
             if fatal:
                 self._fatal = (EXIT_MODE_REFUSED, str(error))
             else:
                 self._say(f"warning: {error}")
-
-    def _ardupilot_takeoff(self, altitude_m: float) -> int:
-        landed = self._landed_state(timeout_s=2.0)
-        if landed == LANDED_STATE_IN_AIR:  # a restart in the air: take over from here
-            self._say("already flying (EXTENDED_SYS_STATE in air): take-off skipped")
-            return EXIT_OK
-        self._set_guid_timeout()
-        try:
-            link_cfg = self.config.link
-            self._until_accepted(self.link.request_offboard, link_cfg.mode_switch_timeout_s, "mode_switch_timeout_s")
-            if not (self.link.mode is not None and self.link.mode.armed):
-                self._until_accepted(self.link.arm, link_cfg.arm_timeout_s, "arm_timeout_s")
-            self._until_accepted(lambda: self.link.takeoff(altitude_m), link_cfg.arm_timeout_s, "arm_timeout_s")
-        except LinkError as error:
-            self._say(f"error: {error}")
-            return EXIT_MODE_REFUSED
-        self._say(f"taking off to {altitude_m:.1f} m")
-        deadline = self.clock.now_s() + 30.0
-        while self.clock.now_s() < deadline:
-            estimate = self.estimator.estimate()
-            if estimate is not None and -estimate.s[2] >= 0.95 * altitude_m and abs(estimate.s[5]) < 0.2:
-                return EXIT_OK
-            self._sleep(0.1)
-        self._say("error: takeoff did not reach its altitude within 30 s")
-        return EXIT_MODE_REFUSED
 
     # -- helpers -----------------------------------------------------------------------------------------
 
@@ -884,38 +741,6 @@ class MavlinkExecutor:
         """A UNIX time (a camera's UTC stamp) on the executor clock, through this computer's
         wall clock (which must be synchronised with the camera's)."""
         return self.clock.now_s() - (time.time() - t_unix_s) * getattr(self.clock, "speedup", 1.0)
-
-    def _until_accepted(self, command, patience_s: float, option: str) -> None:
-        """``command()`` again while the autopilot answers "not now" (``may_pass_later``:
-        TEMPORARILY_REJECTED, IN_PROGRESS without a final result, ArduPilot's FAILED before its
-        pre-arm checks pass), after 0.5 s, then twice as long each time up to ``RETRY_MAX_S``,
-        for up to ``patience_s`` (the ``[link]`` ``option``); each new reason is said once. A
-        final refusal raises its ``CommandRejectedError``; patience run out, one saying so."""
-        deadline = self.clock.now_s() + patience_s
-        said = set()
-        wait_s = RETRY_FIRST_S
-        while True:
-            try:
-                return command()
-            except CommandRejectedError as error:
-                if not error.may_pass_later or self._stop.is_set():
-                    raise
-                if self.clock.now_s() + wait_s > deadline:
-                    raise CommandRejectedError(f"{error}, still after {patience_s:g} s ([link] {option})",
-                                               error.result, error.autopilot) from error
-                if str(error) not in said:
-                    said.add(str(error))
-                    self._say(f"waiting: {error}; asking again (for up to {patience_s:g} s, [link] {option})")
-                self._sleep(wait_s)
-                wait_s = min(2.0 * wait_s, RETRY_MAX_S)
-
-    def _landed_state(self, timeout_s: float) -> int:
-        """The autopilot's landed state (EXTENDED_SYS_STATE), waiting up to ``timeout_s`` for the
-        first report; LANDED_STATE_UNDEFINED if it sends none."""
-        deadline = self.clock.now_s() + timeout_s
-        while self.link.landed_state is None and self.clock.now_s() < deadline and not self._stop.is_set():
-            self._sleep(0.05)
-        return LANDED_STATE_UNDEFINED if self.link.landed_state is None else self.link.landed_state
 
     def _commander_running(self) -> bool:
         return any(t.name == "mavlink-commander" and t.is_alive() for t in self._threads)

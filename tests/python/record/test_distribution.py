@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from diffwam_exec.record.distribution import RELATIVE_ACCURACY, Distribution
-from diffwam_exec.mavlink.executor import FlightStats
+from diffwam_exec.mavlink.flight_stats import FlightStats
 
 
 def _within_rank(value: float, data: np.ndarray, q: float) -> bool:
