@@ -17,7 +17,6 @@ LARGER_MODULES = {
     "sim/vehicle/endpoint.py": 840,
     "mavlink/executor.py": 815,
     "mavlink/link.py": 850,
-    "planning/handoff.py": 690,
     "scheduling/scheduler.py": 585,
     "posehead/records.py": 575,
 }

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from diffwam_exec.planning.handoff import HANDOFF_POLICIES, HandoffConfig
+from diffwam_exec.planning.handoff_config import HANDOFF_POLICIES, HandoffConfig
 from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.sim.mission_flight import MissionFlight
 from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS

@@ -25,7 +25,8 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from diffwam_exec import core
-from diffwam_exec.planning.handoff import HandoffConfig, plan_handoff
+from diffwam_exec.planning.handoff import plan_handoff
+from diffwam_exec.planning.handoff_config import HandoffConfig
 from diffwam_exec.planning.trajectory import TrackingModel, reference_from_lifted_proposal
 
 from _report import write_section  # this folder's helper (the script's directory is on sys.path)

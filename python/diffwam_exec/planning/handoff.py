@@ -6,13 +6,14 @@ reference, or a machine-readable rejection (paper sec:handoff).
     -> progress-aware covered prefix -> candidate (connection index, duration) pairs, each
     duration at least ruckig's time-optimal bound (ours: also the proposal delayed) -> transition
     QP per candidate (core)
-    -> reversal checks per candidate (``turns_back``: refused behind the vehicle or flying
+    -> reversal checks per candidate (``reversal.turns_back``: refused behind the vehicle or flying
     backwards, sharp turns ranked last) -> best feasible -> transition + retained proposal
     -> acceptance checks on the assembly.
 
 The retained proposal keeps its order and its own timing; only its start moves, by
 ``timing_shift_s`` = (t_h + T) - (the connection sample's nominal time), which the candidate cost
-penalises. A prefix is skipped only as far as ``progress.covered_prefix`` allows.
+penalises. A prefix is skipped only as far as ``progress.covered_prefix`` allows. The options,
+the outcome and the reasons are in ``handoff_config``, the reversal checks in ``reversal``.
 """
 
 from __future__ import annotations
@@ -20,19 +21,18 @@ from __future__ import annotations
 import math
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from diffwam_exec import core
-from diffwam_exec.planning.consensus import ConsensusConfig, consensus_with, no_retreat_after_rest, stop_not_pulled_back
+from diffwam_exec.planning.consensus import consensus_with, no_retreat_after_rest, stop_not_pulled_back
 from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.errors import CoreError, InvalidArgumentError
 from diffwam_exec.planning.fallback import MotionState, minimum_duration
-from diffwam_exec.record.flight_quality import REVERSAL_ANGLE_RAD, REVERSAL_WINDOW_S, reversal_episodes
 from diffwam_exec.planning.lifting import LiftedProposal, above_floor, below_ceiling
 from diffwam_exec.planning.limits import MotionLimits
-from diffwam_exec.planning.progress import ProgressConfig, covered_prefix
+from diffwam_exec.planning.progress import covered_prefix
 from diffwam_exec.estimation.state_estimation import StateEstimate
 from diffwam_exec.planning.trajectory import (
     ContinuityTolerance,
@@ -42,107 +42,23 @@ from diffwam_exec.planning.trajectory import (
     phi,
     reference_from_lifted_proposal,
 )
-
-# Machine-readable rejection reasons.
-PLAN_SUPERSEDED = "plan_superseded"                # the plan it was built on is no longer committed
-HANDOFF_OUTSIDE_PLAN = "handoff_outside_committed"  # t_h (or the estimate's t_s) not inside the committed plan
-TRACKING_ERROR = "tracking_error"                  # predicted state incompatible with tau^-(t_h)
-NO_CONNECTION = "no_connection"                    # nothing of the proposal left to connect to
-NO_FEASIBLE_TRANSITION = "no_feasible_transition"  # every candidate's QP infeasible or unsolved
-CONTINUITY = "continuity"                          # residual at t_h or the connection above tolerance
-LIMITS = "limits"                                  # the assembled reference exceeds a limit
-CAPTURE_UNCOVERED = "capture_before_known_plans"   # the capture predates every plan kept: progress unknown
-BELOW_FLOOR = "below_floor"                        # the assembled reference goes below the ground's clearance
-REVERSAL = "reversal"                              # every feasible transition turns back while the proposal goes on
-
-
-HANDOFF_POLICIES = {
-    "progress": "ours: the prefix the vehicle's progress covered (progress.covered_prefix), candidates also "
-                "from the first sample ahead of it, no connection behind it and no transition flying backwards",
-    "replace": "replace at arrival: the new proposal from its start, joined by the transition (FUEL, "
-               "EGO-Planner's traj_server)",
-    "elapsed": "drop the time-elapsed prefix: skip (t_h - t_n) / delta samples (RTC, LeRobot's real-time chunking)",
-    "ensemble": "ACT-style temporal ensembling: the new proposal averaged with the committed plan where they "
-                "overlap (the old weight ramped out over the overlap's last second, so the reference stays "
-                "continuous), then the time-elapsed prefix dropped",
-}
-"""Handoff policies by name: ours and the peers' that the flight-quality benchmark compares on the
-same proposals (tools/bench/bench_flight_quality.py). Only "progress" is meant for flight."""
-
-ENSEMBLE_RAMP_S = 1.0
-"""Over the last this many seconds of the committed plan, the "ensemble" policy ramps its weight
-from an equal share down to zero, so that the averaged proposal has no step where the overlap ends."""
-
-
-@dataclass(frozen=True)
-class HandoffConfig:
-    """Options of handoff planning (SI units)."""
-
-    limits: MotionLimits = field(default_factory=MotionLimits)
-    tracking_weight: float = core.TRANSITION_DEFAULTS.tracking_weight  # 1/s^6: distance to the blend against jerk energy
-    bound_samples: int = core.TRANSITION_DEFAULTS.bound_samples        # limit checks per axis inside the QP
-    continuous_acceleration: bool = core.TRANSITION_DEFAULTS.continuous_acceleration
-    connection_offsets: tuple[int, ...] = (1, 4, 9, 15, 22)  # connection samples tried after the covered prefix
-    duration_factors: tuple[float, ...] = (1.3,)  # times ruckig's lower bound, besides the nominal
-    delay_offsets_s: tuple[float, ...] = (0.4, 0.8, 1.2)  # ours: also this much longer than the nominal (the proposal delayed)
-    launch_delay_offsets_s: tuple[float, ...] = (1.8, 2.4)  # ours, from rest into a moving proposal: these delays too
-    min_duration_s: float = 0.2
-    qp_limit_margin: float = 0.03            # the QP bounds limits at samples only: keep this much inside
-    timing_weight: float = 2.0               # cost per s^2 of moving the proposal's timing...
-    timing_speed_m_s: float = 1.0            # ours: ... times (speed at t_h / this)^2 below it, for a moving proposal (0: off)
-    stop_jerk_weight: float = 1.0            # ours: the retained proposal's integral of |j|^2 to a stop within...
-    stop_horizon_s: float = 3.0              # ... this long after t_h counts in the candidate's cost (weight 0: off)
-    acceleration_jump_weight: float = 20.0   # cost per (m/s^2)^2 of a p+v-only join's acceleration jump
-    tracking_tolerance_m: float = 1.0        # |p~_h - p^-(t_h)| allowed beyond 3 sigma
-    tracking_tolerance_m_s: float = 1.0
-    tracking_sigmas: float = 3.0
-    estimate_age_tolerance_s: float = 0.1    # how far the estimate may predate the committed plan
-    continuity_tolerance: float = 1e-9       # m, m/s, m/s^2 at t_h and at the connection
-    floor_down_m: float = math.inf           # NED down no plan may go below (the ground less a clearance)
-    floor_raise_m: float = 0.5               # a landing's proposal at most this far below the floor is raised above it
-    limit_slack: float = 1e-6                # relative
-    allow_prefix_skip: bool = True           # the task context allows skipping a covered prefix
-    max_velocity_ratio: float = 3.0          # a proposal faster than this x the velocity limits is refused, not slowed
-    progress: ProgressConfig = field(default_factory=ProgressConfig)
-    policy: str = "progress"                 # which prefix to skip and how to join: HANDOFF_POLICIES
-    reversal_speed_m_s: float = 0.2          # below this horizontal speed a direction is not a motion
-    reversal_behind_tolerance_m: float = 0.25  # a connection further behind the vehicle turns it back
-    reversal_retreat_m: float = 1.5          # ours: a plan turning back less far than this, where the committed one does not, is refused
-    reversal_horizon_s: float = 2.5          # ... looked for over this long from t_h (what the next handoffs leave flown)
-    reversal_keep_s: float = 3.0             # ... and only while the committed plan lasts this long after t_h (no fallback for it)
-    reversal_end_speed_m_s: float = 0.5      # ... or while it ends slower than this (a fallback from it is a gentle stop)
-    consensus: ConsensusConfig = field(default_factory=ConsensusConfig)  # ours: keep part of the previous path
-    disagreement_threshold_m: float = 0.25   # ours: a proposal further off the previous one than this...
-    disagreement_connection_offsets: tuple[int, ...] = (28, 34)  # ... is also joined this far on
-    stop_pullback_m: float = 1.5             # ours: a stop this much nearer than the committed one is moved up to it (0: off)
-    rest_retreat_m: float = 1.5              # ours: a proposal creeping back less than this after it comes to rest is held at its stop (0: off)
-
-
-@dataclass(frozen=True)
-class HandoffPlan:
-    """The outcome: ``accepted`` with ``reference`` (the new plan from t_h: transition then the
-    retained proposal), or a rejection ``reason`` (one of the module's constants) and ``detail``."""
-
-    accepted: bool
-    reason: str | None
-    detail: str
-    t_handoff_s: float
-    reference: Reference | None = None
-    predicted_state: PredictedState | None = None
-    covered_index: int = 0
-    connection_index: int | None = None
-    transition_duration_s: float | None = None
-    minimum_duration_s: float | None = None
-    timing_shift_s: float | None = None
-    proposal_speed_factor: float = 1.0
-    acceleration_continuous: bool | None = None
-    candidates_tried: int = 0
-    transition_info: core.TransitionResult | None = None
-    residuals: dict = field(default_factory=dict)
-    retained_proposal: Reference | None = None  # the whole proposal (covered prefix included) as shifted and retimed for this plan: the next one's consensus
-    disagreement_m: float | None = None      # its cross-path offset to the previous proposal (None: no previous one; consensus.Consensus)
-    stop_moved_m: float = 0.0                # how far its stop was moved up to the committed plan's (consensus.stop_not_pulled_back)
-    retreat_cut_m: float = 0.0               # how far it would have crept back after coming to rest (consensus.no_retreat_after_rest)
+from diffwam_exec.planning.handoff_config import (
+    BELOW_FLOOR,
+    CAPTURE_UNCOVERED,
+    CONTINUITY,
+    ENSEMBLE_RAMP_S,
+    HANDOFF_OUTSIDE_PLAN,
+    HANDOFF_POLICIES,
+    HandoffConfig,
+    HandoffPlan,
+    LIMITS,
+    NO_CONNECTION,
+    NO_FEASIBLE_TRANSITION,
+    PLAN_SUPERSEDED,
+    REVERSAL,
+    TRACKING_ERROR,
+)
+from diffwam_exec.planning.reversal import first_sample_ahead, MotionAtHandoff, needless_reversal, turns_back
 
 
 def _within_limits(reference: Reference, limits: MotionLimits, slack: float,
@@ -193,171 +109,6 @@ def _continuity_residuals(before: Reference, after: Reference, t_s: float) -> np
     """|p|, |v|, |a| jumps (3,) between two references at t_s (NED axes)."""
     a, b = before.evaluate(t_s), after.evaluate(t_s)
     return np.array([np.linalg.norm(a[SAMPLE.p] - b[SAMPLE.p]), np.linalg.norm(a[SAMPLE.v] - b[SAMPLE.v]), np.linalg.norm(a[SAMPLE.a] - b[SAMPLE.a])])
-
-
-@dataclass(frozen=True)
-class MotionAtHandoff:
-    """The committed plan around t_h, as every candidate's reversal check needs it (computed once
-    per handoff, not per candidate): the state at t_h (14,), and the horizontal velocities of the
-    last ``REVERSAL_WINDOW_S`` before t_h (every ``step_s``)."""
-
-    t_h: float
-    state: np.ndarray
-    before_t: np.ndarray
-    before_v: np.ndarray
-    step_s: float
-
-    @property
-    def v_h(self) -> np.ndarray:
-        """Horizontal velocity (2,) at t_h, m/s."""
-        return self.state[SAMPLE.v_horizontal]
-
-    @property
-    def speed_m_s(self) -> float:
-        return float(np.linalg.norm(self.state[SAMPLE.v_horizontal]))
-
-    @classmethod
-    def of(cls, committed: Reference, t_h: float, step_s: float = 0.05) -> MotionAtHandoff:
-        state = committed.evaluate(t_h)
-        before_t = np.arange(max(committed.start_s, t_h - REVERSAL_WINDOW_S), t_h, step_s)
-        before_v = committed.evaluate_many(before_t)[:, SAMPLE.v_horizontal].reshape(-1, 2)
-        return cls(t_h, state, before_t, before_v, step_s)
-
-
-def turns_back(motion: MotionAtHandoff, transition: Reference, proposal: Reference, t_connection: float,
-               min_speed_m_s: float, behind_tolerance_m: float = 0.25) -> tuple[str, str]:
-    """(why the candidate transition is refused, why it is a sharp turn): "" for no. ``motion``:
-    the committed plan around t_h (``MotionAtHandoff.of``).
-
-    Only while the vehicle moves (horizontal speed at t_h at least ``min_speed_m_s``) and the
-    proposal goes on forward from the connection (its horizontal velocity there within 120 degrees
-    of the vehicle's); following a proposal that itself turns back is no reversal of ours.
-    Refused (the issue's two impossibilities):
-      * the connection lies more than ``behind_tolerance_m`` behind the vehicle, along the
-        proposal's own direction of motion there: the vehicle has passed it (a point a little
-        behind, where the proposal turns across the vehicle's path at an orbit's start, is joined
-        by turning);
-      * the transition's horizontal velocity points against the proposal's at the same time
-        (more than 96 degrees apart, both faster than ``min_speed_m_s``): it flies backwards. Against the proposal's, not the
-        vehicle's at t_h: along a curve the heading turns by right.
-    A sharp turn: the horizontal velocity of the committed plan's last second, the transition
-    and the proposal's first second after the connection turns by more than 120 degrees within
-    1 s where the transition is involved: the flight-quality definition of a reversal
-    (``diffwam_exec.record.flight_quality``). The planner takes such a candidate only when no other is
-    feasible: a sharp turn is better than losing the update and braking to a hover.
-    """
-    state_h, v_h, speed, t_h, step_s = motion.state, motion.v_h, motion.speed_m_s, motion.t_h, motion.step_s
-    if speed < min_speed_m_s:
-        return "", ""
-    target = proposal.evaluate(t_connection)
-    v_c = target[SAMPLE.v_horizontal]
-    speed_c = float(np.linalg.norm(v_c))
-    if float(v_c @ v_h) < math.cos(REVERSAL_ANGLE_RAD) * speed_c * speed:
-        return "", ""  # the proposal itself turns back: following it is not a reversal of ours
-    if speed_c >= min_speed_m_s:
-        behind = float((state_h[SAMPLE.p_horizontal] - target[SAMPLE.p_horizontal]) @ v_c) / speed_c
-        if behind > behind_tolerance_m:
-            return f"the connection lies {behind:.3f} m behind the vehicle", ""
-    before = motion.before_t
-    during = np.linspace(t_h, t_connection, max(2, int(math.ceil((t_connection - t_h) / step_s)) + 1))
-    after = np.arange(t_connection + step_s, min(proposal.expiry_s, t_connection + REVERSAL_WINDOW_S), step_s)
-    v_during = transition.evaluate_many(during)[:, SAMPLE.v_horizontal]
-    v_proposal = proposal.evaluate_many(np.clip(during, proposal.start_s, proposal.expiry_s))[:, SAMPLE.v_horizontal]
-    against = np.einsum("ij,ij->i", v_during, v_proposal)
-    speeds = np.linalg.norm(v_during, axis=1) * np.linalg.norm(v_proposal, axis=1)
-    # Against: more than 96 degrees apart (cos < -0.1), not a perpendicular join at the start.
-    backwards = ((against < -0.1 * speeds) & (np.linalg.norm(v_during, axis=1) >= min_speed_m_s)
-                 & (np.linalg.norm(v_proposal, axis=1) >= min_speed_m_s))
-    if np.any(backwards):
-        i = int(np.argmax(backwards))
-        return (f"the transition flies backwards at {during[i]:.2f} s "
-                f"({float(against[i] / np.linalg.norm(v_proposal[i])):.3f} m/s along the proposal)"), ""
-    times = np.concatenate([before, during, after])
-    v = np.concatenate([motion.before_v, v_during,
-                        proposal.evaluate_many(after)[:, SAMPLE.v_horizontal].reshape(-1, 2)])
-    moving = np.linalg.norm(v, axis=1) >= min_speed_m_s
-    heading = np.arctan2(v[:, 1], v[:, 0])
-    involved = np.zeros(times.shape[0], dtype=bool)
-    involved[before.shape[0]:before.shape[0] + during.shape[0]] = True
-    # Every pair (i earlier, j later) within the window, both moving, the transition in it.
-    later = times[None, :] - times[:, None]
-    pairs = ((later > 0.0) & (later <= REVERSAL_WINDOW_S) & moving[:, None] & moving[None, :]
-             & (involved[:, None] | involved[None, :]))
-    turn = np.abs((heading[None, :] - heading[:, None] + np.pi) % (2.0 * np.pi) - np.pi)
-    sharp = pairs & (turn > REVERSAL_ANGLE_RAD)
-    if np.any(sharp):
-        i, j = np.argwhere(sharp)[0]
-        return "", (f"the velocity turns by {math.degrees(turn[i, j]):.0f} deg between {times[i]:.2f} s and "
-                    f"{times[j]:.2f} s")
-    return "", ""
-
-
-def needless_reversal(committed: Reference, new_reference: Reference, t_h: float, config: HandoffConfig) -> str:
-    """Why the new plan turns back needlessly ("" if it does not): over ``reversal_horizon_s``
-    from t_h (with the committed plan's second before), its horizontal velocity reverses (the
-    flight-quality definition: more than 120 degrees within 1 s, faster than
-    ``reversal_speed_m_s``), the committed plan does not over the same span, and the retreat (how
-    far the new plan goes back, along the direction the vehicle moved in when the reversal began,
-    from the furthest point it reached) is under ``reversal_retreat_m``. That is a model
-    disagreeing by a few decimetres about where to stop (a corner, a pad): the committed plan
-    already stops about there, and flying it is smoother than chasing the stop backwards. A
-    target really behind (a longer retreat) is flown back to, and so is any when the committed
-    plan has less than ``reversal_keep_s`` left after t_h and ends faster than
-    ``reversal_end_speed_m_s``: a reversal is better than a fallback that brakes. (A committed
-    plan that ends slower, as one that stops at a leg's end or over a pad does, is kept to its
-    end: a fallback from it is hardly a motion.) A committed plan that turns back itself excuses
-    the new one only if it does so as soon (its reversal starts before the new one's ends); one
-    that turns back later may still be spared by the next handoff.
-    (Stopping the new plan where it would turn back, with a time-optimal brake, was tried
-    instead: its jerk doubled the flights' integral of |j|^2.)"""
-    slow_at_end = float(np.linalg.norm(committed.evaluate(committed.expiry_s)[SAMPLE.v_horizontal])) < config.reversal_end_speed_m_s
-    if committed.expiry_s - t_h < config.reversal_keep_s and not slow_at_end:
-        return ""  # refusing would leave too little of the committed plan for the next request: a fallback
-    step = 0.05
-    t_from = max(committed.start_s, t_h - REVERSAL_WINDOW_S)
-    t_to = min(new_reference.expiry_s, t_h + config.reversal_horizon_s)
-    before = np.arange(t_from, t_h, step)
-    after = np.append(np.arange(t_h, t_to, step), t_to)
-    v_before = committed.evaluate_many(before)[:, SAMPLE.v] if before.size else np.empty((0, 3))
-    new = new_reference.evaluate_many(after)
-    times = np.concatenate([before, after])
-    velocities = np.concatenate([v_before, new[:, SAMPLE.v]])
-    turned = [episode for episode in reversal_episodes(times, velocities, REVERSAL_WINDOW_S, config.reversal_speed_m_s,
-                                                       REVERSAL_ANGLE_RAD) if episode[1] >= t_h]
-    if not turned:
-        return ""
-    t_start, t_end = turned[0]
-    old_times = np.append(np.arange(t_from, min(committed.expiry_s, t_to), step), min(committed.expiry_s, t_to))
-    if any(old_start <= t_end for old_start, _ in reversal_episodes(
-            old_times, committed.evaluate_many(old_times)[:, SAMPLE.v], REVERSAL_WINDOW_S, config.reversal_speed_m_s,
-            REVERSAL_ANGLE_RAD)):
-        return ""  # the committed plan turns back as well, as soon: the new one is no worse
-    v_start = velocities[int(np.searchsorted(times, t_start)), 0:2]
-    along = (new[:, SAMPLE.p_horizontal] - new[0, 0:2]) @ (v_start / np.linalg.norm(v_start))
-    retreat = float(np.max(np.maximum.accumulate(along) - along))
-    if retreat >= config.reversal_retreat_m:
-        return ""
-    return (f"the plan turns back between {t_start:.2f} s and {t_end:.2f} s, {retreat:.2f} m "
-            f"(under {config.reversal_retreat_m:g} m), where the committed plan does not")
-
-
-def first_sample_ahead(motion: MotionAtHandoff, p_w_bk: np.ndarray, alignment, covered: int,
-                       config: HandoffConfig) -> int:
-    """The first proposal sample after ``covered`` that does not lie behind the vehicle at t_h
-    (along its horizontal velocity), searched no further than the progress the vehicle can have
-    made (``projection_window`` x the executed progress): ``covered`` when the vehicle hovers or
-    none qualifies. Proximity beyond the distance flown never counts."""
-    state, speed = motion.state, motion.speed_m_s
-    if speed < config.reversal_speed_m_s:
-        return covered
-    forward = motion.v_h / speed
-    limit = (config.progress.projection_window * alignment.executed_progress + config.progress.progress_tolerance_m)
-    window = int(np.searchsorted(alignment.proposal_progress, limit, side="right"))
-    for k in range(covered + 1, window):
-        if float((p_w_bk[k, 0:2] - state[SAMPLE.p_horizontal]) @ forward) >= 0.0:
-            return k - 1
-    return covered
-
 
 def _executed_motion(committed: Reference, earlier_plans: Sequence[Reference], t_capture_s: float,
                      t_h: float) -> tuple[np.ndarray, np.ndarray]:

@@ -40,7 +40,8 @@ import numpy as np
 from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.errors import CoreError, InvalidArgumentError
 from diffwam_exec.planning.fallback import MotionState, brake_and_hold, reserve_s
-from diffwam_exec.planning.handoff import HandoffConfig, HandoffPlan, plan_handoff, tracking_mismatch
+from diffwam_exec.planning.handoff import plan_handoff, tracking_mismatch
+from diffwam_exec.planning.handoff_config import HandoffConfig, HandoffPlan
 from diffwam_exec.scheduling.latency import PLANNER, LatencyModel, admit, uncovered_time_s
 from diffwam_exec.planning.lifting import LiftedProposal
 from diffwam_exec.record.recorder import FALLBACK, PLAN, REQUEST, NullRecorder, Recorder

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from diffwam_exec.core import SAMPLE, PoseHistory, Reference
-from diffwam_exec.planning.handoff import HandoffPlan, plan_handoff
+from diffwam_exec.planning.handoff import plan_handoff
+from diffwam_exec.planning.handoff_config import HandoffPlan
 from diffwam_exec.core.geometry import CameraExtrinsic, Pose
 from diffwam_exec.planning.lifting import LiftedProposal, lift_proposal, lift_proposal_at_capture
 from diffwam_exec.sources.proposal import Proposal, default_time_offsets

@@ -140,7 +140,7 @@ def test_not_convex_reports_the_residual_at_its_iterate():
 def test_the_transition_defaults_have_one_home_in_the_core():
     """dwm_transition_default_settings is where the defaults live; the wrappers and the handoff
     configuration take theirs from it instead of restating them."""
-    from diffwam_exec.planning.handoff import HandoffConfig
+    from diffwam_exec.planning.handoff_config import HandoffConfig
 
     defaults = core.TRANSITION_DEFAULTS
     assert (defaults.tracking_weight, defaults.bound_samples, defaults.continuous_acceleration,

@@ -19,7 +19,7 @@ import pytest
 
 from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import RatesConfig
-from diffwam_exec.planning.handoff import BELOW_FLOOR
+from diffwam_exec.planning.handoff_config import BELOW_FLOOR
 from diffwam_exec.mavlink.executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
 from diffwam_exec.mavlink.link import AutopilotLink
 from diffwam_exec.mission.rewriter import ScriptedStageSource

@@ -175,7 +175,7 @@ def test_model_like_flights_are_smoother_with_the_consensus_than_without(mission
     """Same proposals (same seeds, same cadence), with and without the consensus: the integral
     of |j|^2 falls by more than a quarter (seeds 0-9: 1.5-4.6x less on the square, 1.8-3.6x on
     pass-and-land; 2.1-5.3x before transitions could delay the proposal, which smooth both)."""
-    from diffwam_exec.planning.handoff import HandoffConfig
+    from diffwam_exec.planning.handoff_config import HandoffConfig
     from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
     energies = {}
@@ -294,7 +294,7 @@ def test_a_square_leg_whose_model_like_proposals_crept_back_turns_no_more():
     their stops, the flight does not turn back. Flown with the timing cost of then (constant,
     launch delays of at most 1.2 s, no stop cost), under which the case arose: with today's the flight has
     other handoffs, and this one does not come up."""
-    from diffwam_exec.planning.handoff import HandoffConfig
+    from diffwam_exec.planning.handoff_config import HandoffConfig
     from diffwam_exec.record.recorder import PLAN
     from diffwam_exec.scheduling.scheduler import SchedulerConfig
 

@@ -12,13 +12,13 @@ import scipy.sparse as sp
 from diffwam_exec import CameraExtrinsic, Pose, Proposal, core, lift_proposal
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InfeasibleError, OutOfRangeError
-from diffwam_exec.planning.handoff import (
+from diffwam_exec.planning.handoff import plan_handoff
+from diffwam_exec.planning.handoff_config import (
     BELOW_FLOOR,
     NO_FEASIBLE_TRANSITION,
     PLAN_SUPERSEDED,
     TRACKING_ERROR,
     HandoffConfig,
-    plan_handoff,
 )
 from diffwam_exec.planning.limits import MotionLimits
 from diffwam_exec.estimation.state_estimation import StateEstimate
@@ -98,7 +98,7 @@ def test_a_too_fast_proposal_is_slowed_along_its_own_path():
 
 
 def test_a_proposal_far_outside_the_limits_is_refused_not_slowed():
-    from diffwam_exec.planning.handoff import LIMITS
+    from diffwam_exec.planning.handoff_config import LIMITS
 
     committed, lifted, estimate = scenario(proposal_speed=30.0)  # 6x the 5 m/s allowed
     plan = plan_handoff(committed, 1, 1, lifted, T_HANDOFF, estimate, TrackingModel.second_order())
@@ -248,7 +248,7 @@ def test_a_capture_before_the_committed_plan_reads_the_earlier_plan_and_plans_th
 
 
 def test_a_capture_before_every_plan_kept_is_rejected_not_raised():
-    from diffwam_exec.planning.handoff import CAPTURE_UNCOVERED
+    from diffwam_exec.planning.handoff_config import CAPTURE_UNCOVERED
 
     committed, lifted, estimate = scenario()
     _, later = split_at(committed, 2.5)
@@ -304,7 +304,7 @@ def north_then(velocity_ne, t0=3.0, t1=6.0):
 
 
 def test_a_transition_that_flies_backwards_while_the_proposal_goes_on_is_refused():
-    from diffwam_exec.planning.handoff import MotionAtHandoff, turns_back
+    from diffwam_exec.planning.reversal import MotionAtHandoff, turns_back
 
     committed = straight_committed(2.0)
     backwards = north_then([-1.0, 0.0])       # turns back to 1 m/s south within 3 s
@@ -325,7 +325,7 @@ def velocity_path(t, v_ne, p0_ne=(0.0, 0.0)) -> Reference:
 
 
 def test_a_connection_behind_the_vehicle_is_refused_and_a_sharp_turn_flagged():
-    from diffwam_exec.planning.handoff import MotionAtHandoff, turns_back
+    from diffwam_exec.planning.reversal import MotionAtHandoff, turns_back
 
     committed = straight_committed(2.0)            # at 6 m north at t_h = 3 s
     behind = straight_committed(2.0).shifted(2.5)  # at 3 m north at t = 4 s, flying on north
@@ -373,7 +373,8 @@ def test_an_unknown_policy_is_an_error():
 
 
 def test_ensembling_averages_with_the_committed_plan_and_ramps_out_at_its_expiry():
-    from diffwam_exec.planning.handoff import ENSEMBLE_RAMP_S, ensembled
+    from diffwam_exec.planning.handoff import ensembled
+    from diffwam_exec.planning.handoff_config import ENSEMBLE_RAMP_S
 
     committed, lifted, _ = scenario()
     committed = committed.sliced(0.0, 5.0)
@@ -399,7 +400,7 @@ def test_a_plan_that_chases_a_stop_point_a_little_behind_is_refused_not_one_far_
     committed plan that turns back as well (as soon) makes the new one no worse, and one about to
     run out while still moving is not kept at the price of a fallback."""
     from diffwam_exec.record.flight_quality import reversal_episodes
-    from diffwam_exec.planning.handoff import needless_reversal
+    from diffwam_exec.planning.reversal import needless_reversal
 
     t = np.linspace(0.0, 10.0, 1001)
     committed = braking_then(t, lambda t: 0.0 * t)
@@ -461,7 +462,7 @@ def test_the_planner_refuses_the_needless_reversal_and_the_peers_policies_fly_it
     stops 0.3 m behind where the vehicle is at t_h, a model's disagreement about the stop. Ours
     refuses it with its reason; replace-at-arrival takes it and turns back."""
     from diffwam_exec.record.flight_quality import reversal_episodes
-    from diffwam_exec.planning.handoff import REVERSAL
+    from diffwam_exec.planning.handoff_config import REVERSAL
 
     committed, lifted, estimate, t_h, stop_north_m = braking_to_a_stop_a_little_behind()
     assert np.allclose(lifted.p_w_bk[-1, :2], [stop_north_m, 0.0], atol=1e-6)  # north, along the flight
@@ -578,7 +579,8 @@ def test_a_launch_from_rest_takes_its_time_instead_of_surging_to_the_proposals_t
 
 
 def test_the_timing_cost_scales_with_the_speed_and_the_launch_delays_are_for_a_moving_proposal_from_rest():
-    from diffwam_exec.planning.handoff import MotionAtHandoff, _timing_terms
+    from diffwam_exec.planning.handoff import _timing_terms
+    from diffwam_exec.planning.reversal import MotionAtHandoff
 
     config = HandoffConfig()
     hover = MotionAtHandoff.of(hover_committed(), 3.2)

@@ -9,7 +9,8 @@ import pytest
 
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.planning.handoff import HandoffConfig, plan_handoff
+from diffwam_exec.planning.handoff import plan_handoff
+from diffwam_exec.planning.handoff_config import HandoffConfig
 from diffwam_exec.planning.lifting import BLEND_OVERSHOOT, CEILING_BLEND_M, LiftedProposal, above_floor, below_ceiling
 from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.sim.mission_flight import MissionFlight

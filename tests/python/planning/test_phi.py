@@ -129,7 +129,8 @@ def test_a_vehicle_that_follows_late_is_tracking_not_off_its_plan():
     """Flying north at 3 m/s 0.4 s late is 1.2 m behind the setpoint: the generic model calls that
     a tracking error (it expects the vehicle to catch up), a model with the delay does not; a vehicle 1.2 m off to the side is an
     error for both."""
-    from diffwam_exec.planning.handoff import HandoffConfig, tracking_mismatch
+    from diffwam_exec.planning.handoff import tracking_mismatch
+    from diffwam_exec.planning.handoff_config import HandoffConfig
 
     t = np.linspace(0.0, 10.0, 41)
     reference = Reference.cubic_spline(t, np.column_stack([3.0 * t, 0 * t, 0 * t - 2.0]), 0 * t)

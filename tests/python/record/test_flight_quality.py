@@ -16,7 +16,7 @@ from diffwam_exec.record.flight_quality import (
     polyline_deviation_m,
     reversal_episodes,
 )
-from diffwam_exec.planning.handoff import HandoffConfig
+from diffwam_exec.planning.handoff_config import HandoffConfig
 from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.sim.mission_flight import MissionFlight
 from diffwam_exec.mission.builtin import BUILT_IN_MISSIONS

@@ -27,7 +27,7 @@ import time
 import numpy as np
 import pytest
 
-from diffwam_exec.planning.handoff import TRACKING_ERROR
+from diffwam_exec.planning.handoff_config import TRACKING_ERROR
 from diffwam_exec.estimation.identification import tracking_error_m
 from diffwam_exec.mavlink.realtime import host_steal_s
 from diffwam_exec.record.recorder import CONFIG, REQUEST, SETPOINT
