@@ -18,7 +18,6 @@ LARGER_MODULES = {
     "mavlink/executor.py": 815,
     "mavlink/link.py": 850,
     "scheduling/scheduler.py": 585,
-    "posehead/records.py": 575,
 }
 
 

@@ -217,7 +217,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from diffwam_exec.posehead.records import RecordStore, SplitSpec, write_shards, write_split_manifest
+    from diffwam_exec.posehead.records import RecordStore, write_shards
+    from diffwam_exec.posehead.splits import SplitSpec, write_split_manifest
     from diffwam_exec.posehead.synthetic_records import SyntheticRecordConfig, SyntheticRecordGenerator
 
     head = _head_from(args)
@@ -250,7 +251,8 @@ def _train(args: argparse.Namespace) -> int:
         frozen = args.freeze if args.freeze is not None else tuple(b for b in head.frozen_blocks if b not in args.unfreeze)
         head = replace(head, frozen_blocks=frozen)
     if args.model == "mean":
-        from diffwam_exec.posehead.records import RecordStore, split_spec_for
+        from diffwam_exec.posehead.records import RecordStore
+        from diffwam_exec.posehead.splits import split_spec_for
 
         spec = split_spec_for(RecordStore(args.records), args.validation_fraction, args.test_fraction)
         path = fit_mean_baseline(args.records, head, args.out / "final.pt", spec, args.train_records, args.seed)

@@ -97,7 +97,7 @@ def evaluate_checkpoint(path: str | os.PathLike, store: RecordStore, partition: 
     "validation" or "train" by the split the checkpoint was trained with
     (``records.split_from_checkpoint``, which refuses scenes it trained on), or "all"."""
     from diffwam_exec.posehead.checkpoints import model_from_payload, read_checkpoint
-    from diffwam_exec.posehead.records import split_from_checkpoint
+    from diffwam_exec.posehead.splits import split_from_checkpoint
 
     payload = read_checkpoint(path)
     if partition == "all":

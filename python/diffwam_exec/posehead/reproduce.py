@@ -123,7 +123,8 @@ def _head_config():
 
 
 def _generate(directory: Path, distractors: int, config: ReproduceConfig) -> Path:
-    from diffwam_exec.posehead.records import RecordStore, write_shards, write_split_manifest
+    from diffwam_exec.posehead.records import RecordStore, write_shards
+    from diffwam_exec.posehead.splits import write_split_manifest
     from diffwam_exec.posehead.synthetic_records import SyntheticRecordConfig, SyntheticRecordGenerator
 
     if (directory / "split.json").is_file():

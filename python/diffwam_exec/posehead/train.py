@@ -13,7 +13,7 @@ same-rollout records of the deployed variant. Only the records and the initialis
   at ``steps`` (``learning_rate_factor``).
 * BF16 autocast around the forward pass where the device supports it (``precision="auto"``: CUDA
   with bf16; "bf16" forces it, also on the CPU; "fp32" never); the loss is computed in float32.
-* Data: the scene-split training records (``records.make_split``: train / validation / test by
+* Data: the scene-split training records (``splits.make_split``: train / validation / test by
   scene, from the records' ``split.json`` when they have one; the checkpoint stores the split),
   optionally a nested subset of
   ``train_records`` (tab:scaling), streamed by ``dataset.RecordBatches`` in a seeded order.
@@ -60,7 +60,8 @@ from diffwam_exec.posehead.dataset import Batch, RecordBatches
 from diffwam_exec.posehead.distributed import DistributedContext, from_environment, shutdown
 from diffwam_exec.posehead.losses import pose_loss
 from diffwam_exec.posehead.precision import autocast_context
-from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split, split_spec_for
+from diffwam_exec.posehead.records import RecordStore
+from diffwam_exec.posehead.splits import SplitSpec, make_split, split_spec_for
 from diffwam_exec.posehead.weights import load_blocks
 
 PRECISIONS = ("auto", "bf16", "fp32")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from diffwam_exec.posehead.cli import main
-from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split
+from diffwam_exec.posehead.records import RecordStore
+from diffwam_exec.posehead.splits import SplitSpec, make_split
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -13,7 +13,8 @@ from diffwam_exec.posehead.config import PoseHeadConfig
 from diffwam_exec.posehead.dataset import evaluation_batches
 from diffwam_exec.posehead.losses import pose_loss
 from diffwam_exec.posehead.model import PoseHead
-from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split
+from diffwam_exec.posehead.records import RecordStore
+from diffwam_exec.posehead.splits import SplitSpec, make_split
 from diffwam_exec.posehead.train import TrainConfig, train
 
 WORKER = Path(__file__).with_name("ddp_worker.py")

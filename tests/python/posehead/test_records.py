@@ -14,6 +14,9 @@ from diffwam_exec.posehead.records import (
     RecordMetadata,
     RecordStore,
     ShardWriter,
+    write_shards,
+)
+from diffwam_exec.posehead.splits import (
     PARTITIONS,
     SplitSpec,
     make_split,
@@ -23,7 +26,6 @@ from diffwam_exec.posehead.records import (
     write_split_manifest,
     nested_subset,
     scene_split,
-    write_shards,
 )
 from diffwam_exec.posehead.synthetic_records import SyntheticRecordConfig, SyntheticRecordGenerator
 

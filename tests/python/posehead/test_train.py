@@ -11,7 +11,8 @@ from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.posehead.checkpoints import CheckpointError, initialise_from, load_model, read_checkpoint
 from diffwam_exec.posehead.config import LossConfig, PoseHeadConfig
 from diffwam_exec.posehead.dataset import evaluation_batches
-from diffwam_exec.posehead.records import RecordStore, SplitSpec, make_split
+from diffwam_exec.posehead.records import RecordStore
+from diffwam_exec.posehead.splits import SplitSpec, make_split
 from diffwam_exec.posehead.precision import autocast_context
 from diffwam_exec.posehead.train import TrainConfig, learning_rate_factor, train
 
