@@ -1,4 +1,4 @@
-"""Consistency between consecutive proposals (issue: smooth flight under imperfect proposals).
+"""Consistency between consecutive proposals (ours: smooth flight under imperfect proposals).
 
 A learned model's consecutive proposals disagree by a few decimetres about the path (DiffWAM's
 trajectory RMSE is about 0.35 m), independently each time. Following each new proposal exactly
@@ -29,9 +29,7 @@ ground, is kept in part:
   against 2 sigma^2 uncorrected and sigma^2 / 3 at w = 0.5), without a time lag along the
   path. The price: a real shift of the model's estimate (under ``max_disagreement_m``) is
   followed w / (1 - w) = 2.3 proposals late on average, about 2.8 s at DiffWAM-Flash's
-  cadence. In the flight-quality benchmark 0.7 against 0.5 (with the delays) took the demo's
-  model-like median of the integral of |j|^2 from 22.8 to 19.1 and its near-stops to the
-  target in every flight (docs/BENCHMARKS.md).
+  cadence. Why 0.7, measured: docs/DESIGN.md section 6.
 * Only within one mission stage (a new stage is a new intention) and only while the two disagree
   by less than ``max_disagreement_m``: a larger disagreement is a change of mind, not corrected.
   ``weight`` 0 turns the correction and the measurement off.

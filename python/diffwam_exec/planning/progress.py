@@ -16,13 +16,11 @@ turning in place is hovering, so it advances progress with time and is checked b
 
 Common start: proposal sample 0 is the capture pose, the vehicle's *estimate* at t_n, while the
 executed motion starts at the committed *reference* at t_n. Their difference is the tracking error
-at capture (0.3-0.5 m on PX4 SIH, whose estimate strays from its setpoints), known exactly and no
-error of the model's, so the proposal is translated by it before the comparison: what is compared
-is the motion from a common start. Without it, that tracking error alone used up the position
-tolerance at sample 0 and nothing was covered: the connections tried began at the proposal's
-start, up to 1.4 m behind the vehicle (seen on PX4 SIH's orbit, where only a p+v-only join was
-left). The connection itself still joins the proposal where it lies (the handoff's transition
-absorbs the offset).
+at capture, known exactly and no error of the model's, so the proposal is translated by it
+before the comparison: what is compared is the motion from a common start (without it, that
+tracking error alone can use up the position tolerance at sample 0: docs/DESIGN.md section 6).
+The connection itself still joins the proposal where it lies (the handoff's transition absorbs
+the offset).
 
 Alignment: proposal sample k (progress P_k) is compared with the executed path at the same
 progress P_k (linear interpolation over progress). Sample k matches when
@@ -52,9 +50,8 @@ eight's second crossing lie far beyond that progress). The projection counts whe
   * the proposal's direction of motion there is within ``projection_heading_tolerance_rad`` (90
     degrees) of the executed direction at t_h: the vehicle moves forward along the proposal, not
     across it. Consecutive model answers and the transitions between them differ in direction
-    by 20-80 degrees at the vehicle's position (measured on the demo with model-like proposals),
-    so a tighter bound would reject the proposals FastDreamer exists for; the distance bound is
-    what tells a bend of the model's from a different path.
+    by far more than a tight bound would allow (docs/DESIGN.md section 6), so the distance bound
+    is what tells a bend of the model's from a different path.
 The covered index is then the largest of the prefix match's and the last sample at or before the
 projected point (reason ``"projected"`` when the projection decided). The paper's rule (sec:handoff,
 "progress-aware") is that skipping follows the progress actually made, not elapsed time and not
