@@ -17,7 +17,7 @@ LARGER_MODULES = {
     "sim/vehicle/endpoint.py": 840,
     "mavlink/executor.py": 815,
     "mavlink/link.py": 850,
-    "scheduling/scheduler.py": 585,
+    "scheduling/scheduler.py": 520,
 }
 
 

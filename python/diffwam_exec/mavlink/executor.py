@@ -68,7 +68,8 @@ from diffwam_exec.mavlink.realtime import (control_thread_priority, raise_helper
                                    unraised)
 from diffwam_exec.record.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
 from diffwam_exec.record.report import summary_table
-from diffwam_exec.scheduling.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED, SchedulerConfig
+from diffwam_exec.scheduling.requests import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED
+from diffwam_exec.scheduling.scheduler import SchedulerConfig
 from diffwam_exec.planning.handoff_config import HandoffConfig
 from diffwam_exec.sources.process import ProcessSourceWorker, ResultWorker, SourceWorker
 from diffwam_exec.sources import ProposalSource

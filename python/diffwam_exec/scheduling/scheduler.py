@@ -26,8 +26,7 @@ Per request, with the committed plan expiring at e_n:
       rechecking that the plan it was built on is still the committed one
     late result (r_n > t_h): re-plan for r_n + replan_margin if still <= e_n - R, else
       "missed_handoff"; never activate with a stale boundary state
-    nothing valid by e_n - R: enter the validated fallback (brake and hold)
-"""
+    nothing valid by e_n - R: enter the validated fallback (brake and hold)"""
 
 from __future__ import annotations
 
@@ -47,18 +46,11 @@ from diffwam_exec.planning.lifting import LiftedProposal
 from diffwam_exec.record.recorder import FALLBACK, PLAN, REQUEST, NullRecorder, Recorder
 from diffwam_exec.estimation.state_estimation import StateEstimate
 from diffwam_exec.planning.trajectory import TrackingModel, phi
+from diffwam_exec.scheduling.requests import (
+    ACCEPTED, Activated, FallbackEntered, HeldAtEnd, Launch, MISSED_HANDOFF, PLANNING_ERROR, REJECTED,
+    RequestRecord, STATE_MISMATCH, SUPERSEDED, UNFINISHED)
 
-# Request outcomes (exactly one per request).
-ACCEPTED = "accepted"            # activated; t_activated_s recorded beside t_h
-REJECTED = "rejected"            # the handoff planner refused it; reason = "<its code>: <detail>"
-MISSED_HANDOFF = "missed_handoff"  # ready too late to hand off before e - R
-UNFINISHED = "unfinished"        # failed, timed out, or still open when the flight ended
-SUPERSEDED = "superseded"        # the plan it was planned against is no longer committed, or the stage changed
 
-# Rejection reason of the scheduler's own recheck at activation (the planner has its own).
-STATE_MISMATCH = "state_mismatch_at_activation"
-# The proposal could not be lifted or planned at all (bad poses, capture outside the pose history).
-PLANNING_ERROR = "planning_error"
 PLANNING_WINDOW = 8  # the last planning times (off the control thread) the next is expected from
 # A plan done too late for its t_h is planned again for a later one at most this often.
 MAX_REPLANS = 1
@@ -81,64 +73,6 @@ class SchedulerConfig:
         if self.policy not in ("fastdreamer", "stop_and_wait"):
             raise ValueError(f"policy must be 'fastdreamer' or 'stop_and_wait', got {self.policy!r}")
     handoff: HandoffConfig = field(default_factory=HandoffConfig)
-
-
-@dataclass
-class RequestRecord:
-    """One request's timestamps (executor clock, s) and outcome, in the paper's notation."""
-
-    request_id: int
-    mission_id: str
-    planned_against_plan_id: int
-    stage_index: int
-    t_capture_s: float                  # t_n
-    t_launch_s: float                   # u_n
-    t_expiry_s: float                   # e_n: the committed plan's expiry at launch
-    t_handoff_s: float                  # t_h (rescheduled for a late result)
-    budget_s: float                     # B_n = e_n - u_n
-    L_hat_s: float
-    margin_s: float                     # M_n
-    reserve_s: float                    # R_n
-    t_ready_s: float | None = None      # r_n
-    preparation_s: float | None = None  # d_n = r_n - u_n
-    delta_s: float | None = None        # Delta_n = t_h - t_n
-    uncovered_s: float | None = None    # g_n = max(0, d_n - B_n)
-    outcome: str | None = None
-    reason: str | None = None
-    t_activated_s: float | None = None  # the actual activation time, >= t_h
-    rescheduled: bool = False
-    planning_s: float | None = None     # its handoff planning, wall s (re-plans included): the planner stage
-
-
-@dataclass(frozen=True)
-class Launch:
-    request_id: int
-    t_capture_s: float
-
-
-@dataclass(frozen=True)
-class Activated:
-    plan_id: int
-    reference: Reference
-    t_s: float
-    request_id: int
-
-
-@dataclass(frozen=True)
-class FallbackEntered:
-    plan_id: int
-    reference: Reference
-    t_s: float
-    reason: str
-
-
-@dataclass(frozen=True)
-class HeldAtEnd:
-    """The mission is complete and its last plan ran out: a brake-and-hold, the planned end of
-    the flight (no fallback: nothing more was wanted)."""
-    plan_id: int
-    reference: Reference
-    t_s: float
 
 
 @dataclass

@@ -8,7 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from diffwam_exec.scheduling.scheduler import ACCEPTED, MISSED_HANDOFF, SUPERSEDED, UNFINISHED, Activated, FallbackEntered
+from diffwam_exec.scheduling.requests import (
+    ACCEPTED,
+    MISSED_HANDOFF,
+    SUPERSEDED,
+    UNFINISHED,
+    Activated,
+    FallbackEntered,
+)
 from diffwam_exec.sim.scheduler_flight import SimulatedFlight, forward_proposal
 
 TICK = 0.02
@@ -119,7 +126,8 @@ def test_the_end_of_a_completed_mission_is_held_and_is_no_fallback():
     and the last plan's end is braked to and held as the plan "end_hold", extended for as long as
     the flight goes on. No fallback (the waiting fraction counts none): nothing more was wanted."""
     from diffwam_exec.record.recorder import FALLBACK, PLAN, MemoryRecorder
-    from diffwam_exec.scheduling.scheduler import HeldAtEnd, SchedulerConfig
+    from diffwam_exec.scheduling.requests import HeldAtEnd
+    from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
     flight = SimulatedFlight([1.0], config=SchedulerConfig(tick_period_s=TICK, hold_s=3.0))
     flight.scheduler.recorder = recorder = MemoryRecorder()
@@ -149,7 +157,7 @@ def test_the_end_of_a_completed_mission_is_held_and_is_no_fallback():
 
 
 def test_a_vehicle_that_drifts_off_after_planning_is_rejected_at_activation():
-    from diffwam_exec.scheduling.scheduler import REJECTED, STATE_MISMATCH
+    from diffwam_exec.scheduling.requests import REJECTED, STATE_MISMATCH
 
     # 0.4 s latency: planned at ~0.4 s for t_h ~1.1 s; from 0.8 s the estimate is 5 m off.
     drift = lambda t: np.array([5.0, 0, 0, 0, 0, 0, 0, 0, 0]) if 0.8 <= t < 1.5 else np.zeros(9)  # noqa: E731
@@ -175,7 +183,7 @@ def test_flight_summary_counts_every_request_and_measures_waiting():
 
 def test_a_proposal_that_cannot_be_lifted_is_rejected_and_the_flight_goes_on():
     from diffwam_exec.errors import OutOfRangeError
-    from diffwam_exec.scheduling.scheduler import PLANNING_ERROR, REJECTED
+    from diffwam_exec.scheduling.requests import PLANNING_ERROR, REJECTED
 
     flight = SimulatedFlight([1.0])
     lift = flight.lift
@@ -286,7 +294,8 @@ def test_a_stage_change_while_planning_supersedes_the_result():
 
 
 def test_a_plan_done_within_the_replan_margin_after_t_h_activates_and_a_later_one_is_planned_again():
-    from diffwam_exec.scheduling.scheduler import MISSED_HANDOFF, SchedulerConfig
+    from diffwam_exec.scheduling.requests import MISSED_HANDOFF
+    from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
     margin = SchedulerConfig().replan_margin_s
     on_time, late, late_twice = SimulatedFlight([1.0]), SimulatedFlight([1.0]), SimulatedFlight([1.0])
@@ -341,7 +350,7 @@ def test_a_plan_that_raises_is_a_rejection_and_a_defect_is_raised():
     from diffwam_exec.errors import InvalidArgumentError
     import dataclasses
 
-    from diffwam_exec.scheduling.scheduler import PLANNING_ERROR, REJECTED
+    from diffwam_exec.scheduling.requests import PLANNING_ERROR, REJECTED
 
     def bad_proposal(*_args, **_kwargs):
         raise InvalidArgumentError("poses are not rotations")

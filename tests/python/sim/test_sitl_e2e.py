@@ -32,7 +32,7 @@ from diffwam_exec.estimation.identification import tracking_error_m
 from diffwam_exec.mavlink.realtime import host_steal_s
 from diffwam_exec.record.recorder import CONFIG, REQUEST, SETPOINT
 from diffwam_exec.record.report import summarize
-from diffwam_exec.scheduling.scheduler import REJECTED
+from diffwam_exec.scheduling.requests import REJECTED
 from sitl_harness import Autopilot, Listener, MachineDuringFlight, fly, horizontal_speed, reversals, sitl_missing_reason
 
 pytestmark = [pytest.mark.e2e,

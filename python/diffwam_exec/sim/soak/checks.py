@@ -14,7 +14,7 @@ import numpy as np
 
 from diffwam_exec.record.flight_record import FlightRecord
 from diffwam_exec.record.recorder import CHANNELS
-from diffwam_exec.scheduling.scheduler import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED
+from diffwam_exec.scheduling.requests import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED
 from diffwam_exec.sources import STATUS_FAILED, STATUS_TIMEOUT
 from diffwam_exec.sim.soak.faults import (
     FAILED,

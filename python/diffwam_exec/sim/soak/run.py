@@ -23,7 +23,8 @@ from diffwam_exec.record.flight_record import McapRecorder, read_record
 from diffwam_exec.mission.stages import Stage
 from diffwam_exec.sim.mission_flight import MissionFlight
 from diffwam_exec.record.recorder import LAUNCH, PLAN, REQUEST, STAGE
-from diffwam_exec.scheduling.scheduler import ACCEPTED, SchedulerConfig
+from diffwam_exec.scheduling.requests import ACCEPTED
+from diffwam_exec.scheduling.scheduler import SchedulerConfig
 from diffwam_exec.sources import STATUS_FAILED, STATUS_TIMEOUT
 from diffwam_exec.sim.soak.checks import (
     Check,
