@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -112,14 +113,26 @@ class Listener:
         return (np.array([s.t_boot_s for s in chosen]), np.array([s.p_ned for s in chosen]).reshape(-1, 3),
                 np.array([s.v_ned for s in chosen]).reshape(-1, 3))
 
-    def arrival_lag_s(self, t0_monotonic_s: float, t1_monotonic_s: float) -> float:
-        """How much later than the best of them the autopilot's messages that arrived in
-        [t0, t1] (``time.monotonic()``) reached this listener (s): its stamp and the arrival go
-        together on loopback (10-20 ms on a quiet machine), so a large lag is the machine stalled,
-        the autopilot's threads or this process, never the executor."""
+    def arrival_lag_s(self, t0_monotonic_s: float, t1_monotonic_s: float, window_s: float = 5.0) -> float:
+        """How much later than the best of the ``window_s`` before it an autopilot message that
+        arrived in [t0, t1] (``time.monotonic()``) reached this listener, at most (s): its stamp
+        and its arrival go together on loopback (10-54 ms in quiet flights), so a large lag is
+        the machine stalled, the autopilot's threads or this process, never the executor. Against
+        a window, not the whole flight: a clock drifting between the two adds nothing."""
         with self._lock:
-            lags = [s.t_arrival_s - s.t_boot_s for s in self.samples if t0_monotonic_s <= s.t_arrival_s <= t1_monotonic_s]
-        return float(max(lags) - min(lags)) if len(lags) > 1 else 0.0
+            samples = [(s.t_arrival_s, s.t_arrival_s - s.t_boot_s) for s in self.samples
+                       if t0_monotonic_s - window_s <= s.t_arrival_s <= t1_monotonic_s]
+        best: deque = deque()  # (arrival, lag), increasing lags: the window's minimum first
+        worst = 0.0
+        for arrival, lag in samples:
+            while best and best[-1][1] >= lag:
+                best.pop()
+            best.append((arrival, lag))
+            while best[0][0] < arrival - window_s:
+                best.popleft()
+            if arrival >= t0_monotonic_s:
+                worst = max(worst, lag - best[0][1])
+        return worst
 
     def wait_for(self, predicate, timeout_s: float, what: str) -> float:
         """Waits until ``predicate(listener)`` holds; returns how long that took (s)."""

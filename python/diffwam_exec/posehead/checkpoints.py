@@ -10,7 +10,7 @@ A checkpoint is a ``torch.save`` dict of plain values and tensors only, so it lo
 * ``model``: the state dict (frozen parameters included: they define the head too)
 * ``optimizer``, ``scheduler``, ``step`` (completed updates), ``torch_rng``: what resuming needs;
   absent from a model-only checkpoint
-* ``split``: the scene split it was trained with (``records.Split.record``: fractions, salt and
+* ``split``: the scene split it was trained with (``splits.Split.record``: fractions, salt and
   each partition's scene ids), so that ``evaluate`` tests on scenes it never saw
 * ``blocks`` (pose heads trained by ``train``): per block (``config.BLOCKS``), where its weights
   started (``initial``: the seeded initialisation, a weights file or a checkpoint, with its

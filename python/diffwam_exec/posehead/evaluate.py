@@ -95,7 +95,7 @@ def evaluate_checkpoint(path: str | os.PathLike, store: RecordStore, partition: 
                         batch_size: int = 32) -> tuple[list[int], EvaluationResult]:
     """(record indices, result) of the checkpoint at ``path`` on ``partition`` of ``store``: "test",
     "validation" or "train" by the split the checkpoint was trained with
-    (``records.split_from_checkpoint``, which refuses scenes it trained on), or "all"."""
+    (``splits.split_from_checkpoint``, which refuses scenes it trained on), or "all"."""
     from diffwam_exec.posehead.checkpoints import model_from_payload, read_checkpoint
     from diffwam_exec.posehead.splits import split_from_checkpoint
 

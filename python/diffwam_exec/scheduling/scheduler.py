@@ -249,14 +249,15 @@ class Scheduler:
                      estimate: StateEstimate | None, stage_timings_s=None, failed: str = "",
                      rejected: str = "") -> PlanningJob | None:
         """``on_result`` up to planning: the result's outcome when it has one without planning
-        (failed, not liftable, superseded, missed), else the ``PlanningJob`` to ``run()`` and
-        hand to ``finish_result``. Until then the request is being planned: it counts as in
-        flight and ``finish`` records it unfinished."""
-        if lifted is not None and not (failed or rejected) and not isinstance(estimate, StateEstimate):
-            raise InvalidArgumentError(f"a result to plan needs the latest StateEstimate, got {type(estimate).__name__}")
-        record = self._open.pop(request_id, None)
+        (failed, not liftable, superseded, missed), else the ``PlanningJob`` to ``run()`` and hand
+        to ``finish_result`` (until then in flight: ``finish`` records it unfinished). A result
+        with a proposal and no ``StateEstimate`` raises before anything changes."""
+        record = self._open.get(request_id)
         if record is None:
             return None  # timed out already, or unknown: its outcome is recorded
+        if lifted is not None and not (failed or rejected) and not isinstance(estimate, StateEstimate):
+            raise InvalidArgumentError(f"a result with a proposal needs the latest StateEstimate, got {type(estimate).__name__}")
+        del self._open[request_id]
         record.t_ready_s = now_s
         record.preparation_s = now_s - record.t_launch_s
         record.uncovered_s = uncovered_time_s(record.preparation_s, record.budget_s)

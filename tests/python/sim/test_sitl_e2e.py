@@ -10,7 +10,7 @@ another MAVLink port of the autopilot (``sitl_harness``). Per autopilot, three f
 PX4 fails safe to a landing whenever the executor's stream stops (the end of a flight, the
 SIGKILL), so it takes off from its shell before each flight. PX4 SIH breaks down now and then on a
 busy 2-core machine (``SIH_BREAKDOWN``): that flight is flown once more on a fresh PX4, said so.
-A flight whose checks fail while the machine stalled (the autopilot's messages late at the
+A PX4 flight whose checks fail while the machine stalled (the autopilot's messages late at the
 listener, or the host stealing the CPUs: ``sitl_harness.MachineDuringFlight``) is flown again,
 said so; every flight prints those figures.
 
@@ -133,7 +133,7 @@ class Vehicle:
         * a PX4 SIH that breaks down (``SIH_BREAKDOWN`` in its log, or a take-off from its own
           shell that never settles) is replaced by a fresh one (a CI run on a virtual machine
           whose host took 44 s of its CPUs in 3 minutes saw two breakdowns in a row);
-        * a flight whose check fails while the machine stalled (``MachineDuringFlight.stalled``,
+        * a PX4 flight whose check fails while the machine stalled (``MachineDuringFlight.stalled``,
           measured outside the executor: the listener's lag and the host's steal) is flown
           again (a CI run's PX4 square, its telemetry half a second late, braked twice).
 
@@ -165,7 +165,9 @@ class Vehicle:
                     check(run)
                 return run
             except AssertionError as failure:
-                if attempt == 3 or not run.machine.stalled:
+                # PX4 only: it takes off again before every flight, while an ArduCopter flight
+                # flown again would start wherever the last one left it (on the pad, say).
+                if attempt == 3 or self.kind != "px4" or not run.machine.stalled:
                     raise
                 print(f"\n{self.kind} {name}: failed on a machine that stalled, flown again: "
                       f"{str(failure).splitlines()[0][:300]}")
