@@ -32,6 +32,7 @@ from diffwam_exec.sim.vehicle.config import (  # noqa: E402
 pytestmark = [pytest.mark.e2e]
 
 SPEEDUP = 10.0
+RATE_SPEEDUP = 2.0  # where messages are counted: a late loop's skipped sends stay rare (below)
 PERSONAS = ["px4", "ardupilot"]
 AUTOPILOT_FIELD = {"px4": mav.MAV_AUTOPILOT_PX4, "ardupilot": mav.MAV_AUTOPILOT_ARDUPILOTMEGA}
 REFUSED = {"px4": mav.MAV_RESULT_TEMPORARILY_REJECTED, "ardupilot": mav.MAV_RESULT_FAILED}
@@ -316,8 +317,10 @@ def test_unknown_commands_are_unsupported_and_others_ignored(sim):
 
 @pytest.mark.parametrize("autopilot", PERSONAS)
 def test_set_message_interval_changes_the_rates(sim, autopilot):
-    vehicle, gcs, clock = sim(autopilot, local_position_rate_hz=50.0, attitude_quaternion_rate_hz=50.0,
-                              odometry_rate_hz=50.0)
+    # Counted rates at 2x, not 10x: a late loop skips sends more than MAX_BACKLOG_S (0.25 clock s)
+    # behind, 25 ms of wall time at 10x, which a busy CI machine exceeded (30 of 50 counted).
+    vehicle, gcs, clock = sim(autopilot, speedup=RATE_SPEEDUP, local_position_rate_hz=50.0,
+                              attitude_quaternion_rate_hz=50.0, odometry_rate_hz=50.0)
     gcs.drain()
     before = gcs.collect(["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ODOMETRY"], 1.0)
     kinds = [m.get_type() for m in before]
@@ -384,7 +387,7 @@ def test_timesync_is_answered_with_vehicle_boot_time(sim, autopilot):
 
 @pytest.mark.parametrize("autopilot", PERSONAS)
 def test_camera_trigger_times_are_capture_times_on_the_clock(sim, autopilot):
-    vehicle, gcs, clock = sim(autopilot, camera_rate_hz=10.0)
+    vehicle, gcs, clock = sim(autopilot, speedup=RATE_SPEEDUP, camera_rate_hz=10.0)  # counted: see above
     gcs.drain()
     triggers = []
     end = clock.now_s() + 1.5
