@@ -6,7 +6,7 @@
     diffwam-exec report RECORD [--out DIR]                 figures and summary of a flight record
     diffwam-exec posehead {generate,train,evaluate,export-blocks,reproduce} ...   (see docs/POSEHEAD.md)
 
-Exit codes are ``mavlink.executor.EXIT_*`` (0 mission complete, 1 incomplete, 2 usage or
+Exit codes are ``mavlink.exit_codes.EXIT_*`` (0 mission complete, 1 incomplete, 2 usage or
 configuration error, 3 no heartbeat, 4 no estimate, 5 estimate lost, 6 mode or arming refused,
 130 interrupted).
 """
@@ -123,7 +123,7 @@ def _fly(url: str, config, clock, duration_s, record_path: str, baud: int = 5760
                              allowed_ids=link_config.allowed_pairs(), repin_silence_s=link_config.telemetry_abort_s)
     except OSError as error:  # refused TCP connection, missing serial device, address in use
         print(f"error: cannot open the link {url}: {error.strerror or error}", flush=True)
-        from diffwam_exec.mavlink.executor import EXIT_NO_HEARTBEAT
+        from diffwam_exec.mavlink.exit_codes import EXIT_NO_HEARTBEAT
 
         return EXIT_NO_HEARTBEAT
     recorder = McapRecorder(record_path, _versions())

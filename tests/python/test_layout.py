@@ -14,9 +14,6 @@ PACKAGE = ROOT / "python" / "diffwam_exec"
 MAX_LINES = 500
 """About the most a module should hold; the ones below are larger and may only shrink."""
 LARGER_MODULES = {
-    "sim/vehicle/endpoint.py": 840,
-    "mavlink/executor.py": 815,
-    "mavlink/link.py": 850,
     "scheduling/scheduler.py": 520,
 }
 

@@ -7,7 +7,7 @@ tick), the sender's CPU time (time.thread_time_ns) per sendto, after:
 * sleep: a plain 20 ms sleep;
 * sleep, spin: a 19 ms sleep, then 1 ms of spinning (the executor's spin before the tick);
 * sleep, warm send, spin: the same with a sendto to another socket of ours before the spin
-  (``mavlink.link.SendPathWarmer``);
+  (``mavlink.send_path.SendPathWarmer``);
 * spin: 20 ms of spinning, no sleep at all.
 
     .venv/bin/python tools/bench/bench_cold_send.py --write
@@ -93,7 +93,7 @@ def main() -> int:
         f"`.venv/bin/python tools/bench/bench_cold_send.py --write`: a 65-byte datagram to a loopback socket every "
         f"20 ms, the sender's CPU time per sendto; {args.repeats} interleaved passes of {args.rounds} sends per mode. "
         "The warm send is a sendto to another socket of ours 1 ms before (what the executor's warm-up does, "
-        "`mavlink.link.SendPathWarmer`).", "", *table])
+        "`mavlink.send_path.SendPathWarmer`).", "", *table])
     if args.write:
         write_section("bench_cold_send", body)
     return 0

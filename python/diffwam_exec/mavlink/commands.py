@@ -12,13 +12,13 @@ from typing import Callable
 from diffwam_exec.config import LinkConfig
 from diffwam_exec.estimation.state_estimation import StateEstimate
 from diffwam_exec.mavlink.clock import Clock
-from diffwam_exec.mavlink.link import (
+from diffwam_exec.mavlink.link import AutopilotLink
+from diffwam_exec.mavlink.protocol import (
     ARDUPILOT,
     HOME_POSITION,
     LANDED_STATE_IN_AIR,
     LANDED_STATE_UNDEFINED,
     PX4,
-    AutopilotLink,
     CommandRejectedError,
     LinkError,
 )

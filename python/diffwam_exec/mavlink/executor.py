@@ -11,7 +11,7 @@ Threads, each with one job:
   a request), watch telemetry and the autopilot's mode, print progress, and take the scheduler's
   actions for the next tick (``_decide``). It wakes
   ``rates.warm_up_ms`` before each tick, makes the tick's frame (and on UDP links warms the
-  send path with it: ``mavlink.link.SendPathWarmer``) and spins until the tick, which only sends
+  send path with it: ``mavlink.send_path.SendPathWarmer``) and spins until the tick, which only sends
   that frame, so the tick finds its code and data in the CPU caches;
 * planner (``_plan_loop``): plans each result's handoff (``MissionExecutor.begin_result``, the
   job's ``run()`` outside the lock, ``finish_result``). Planning takes 5-20 ms of CPU, more on a
@@ -25,7 +25,8 @@ Threads, each with one job:
 * commander: the mode switch and arming, which wait for ACKs while the setpoint stream goes on
   (PX4 accepts OFFBOARD only after setpoints have streamed for a second).
 
-The core is touched under one lock. Exit codes: see ``EXIT_*``.
+The core is touched under one lock. Exit codes: ``exit_codes``. The bases of ``MavlinkExecutor``
+hold the receive thread (``intake``), the planner, the watchers, the landing and the text.
 """
 
 from __future__ import annotations
@@ -44,58 +45,39 @@ from diffwam_exec.mavlink.clock import Clock
 from diffwam_exec.config import ExecutorConfig, setpoint_lead_s, tracking_model
 from diffwam_exec.errors import CoreError
 from diffwam_exec.scheduling.executor import MissionExecutor
-from diffwam_exec.sources.frames import (CLOCK, DEVICE, MAVLINK, CapturedFrame, ClockFrames, DeviceFrames, FrameWatchdog,
-                                 mavlink_capture_time, open_video_device)
+from diffwam_exec.sources.frames import (CLOCK, DEVICE, CapturedFrame, ClockFrames, DeviceFrames,
+    FrameWatchdog, open_video_device)
 from diffwam_exec.core.geometry import CameraExtrinsic, GimbalCamera, Pose, StabilisedCamera
-from diffwam_exec.mavlink.link import (
-    ARDUPILOT,
-    ATTITUDE_QUATERNION,
-    EXTENDED_SYS_STATE,
-    LANDED_STATE_ON_GROUND,
-    LOCAL_POSITION_NED,
-    PX4,
-    AutopilotLink,
-    CommandRejectedError,
-    LinkError,
-    NoHeartbeatError,
-)
+from diffwam_exec.mavlink.link import AutopilotLink
+from diffwam_exec.mavlink.protocol import (ARDUPILOT, ATTITUDE_QUATERNION, EXTENDED_SYS_STATE,
+    LANDED_STATE_ON_GROUND, LOCAL_POSITION_NED, PX4, CommandRejectedError, LinkError, NoHeartbeatError)
 from diffwam_exec.mission.manager import MissionManager
 from diffwam_exec.mission.rewriter import RuleBasedRewriter
-from diffwam_exec.mission.builtin import describe, describe_crossing, mission_stages, proposal_source
+from diffwam_exec.mission.builtin import describe, mission_stages, proposal_source
 from diffwam_exec.mavlink.commands import AutopilotCommands
 from diffwam_exec.mavlink.flight_stats import FlightStats
 from diffwam_exec.mavlink.realtime import (control_thread_priority, raise_helper_thread, realtime_interpreter,
-                                   unraised)
-from diffwam_exec.record.recorder import CONFIG, ESTIMATE, LINK, SETPOINT, TELEMETRY, NullRecorder, Recorder
-from diffwam_exec.record.report import summary_table
-from diffwam_exec.scheduling.requests import ACCEPTED, MISSED_HANDOFF, REJECTED, SUPERSEDED, UNFINISHED
+                                           unraised)
+from diffwam_exec.record.recorder import CONFIG, LINK, SETPOINT, NullRecorder, Recorder
 from diffwam_exec.scheduling.scheduler import SchedulerConfig
 from diffwam_exec.planning.handoff_config import HandoffConfig
 from diffwam_exec.sources.process import ProcessSourceWorker, ResultWorker, SourceWorker
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.estimation.state_estimation import EstimatorConfig, StateEstimator
 from diffwam_exec.planning.trajectory import describe_tracking
+from diffwam_exec.mavlink.exit_codes import (EXIT_ESTIMATE_LOST, EXIT_INCOMPLETE, EXIT_INTERRUPTED,
+    EXIT_MODE_REFUSED, EXIT_NO_ESTIMATE, EXIT_NO_HEARTBEAT, EXIT_OK, EXIT_USAGE)
+from diffwam_exec.mavlink.intake import TelemetryIntake
+from diffwam_exec.mavlink.landing import LandingHandover
+from diffwam_exec.mavlink.planner_thread import PlannerThread
+from diffwam_exec.mavlink.progress_text import ProgressText
+from diffwam_exec.mavlink.watch import FlightWatch
 
-
-GROUND_CLEARANCE_M = 0.2
-"""No accepted plan goes closer to the ground than this (less where the landing hands over lower)."""
-
-MAX_CLOCK_SKEW = 0.02
-"""An autopilot clock off the executor's by more than this fraction is flagged as an error."""
-
-EXIT_OK = 0                 # mission complete
-EXIT_INCOMPLETE = 1         # stopped (time limit) before the mission completed
-EXIT_USAGE = 2              # bad command line or configuration
-EXIT_NO_HEARTBEAT = 3       # no autopilot heartbeat
-EXIT_NO_ESTIMATE = 4        # no position estimate to start from
-EXIT_ESTIMATE_LOST = 5      # telemetry lost beyond telemetry_abort_s: stream stopped, autopilot failsafe
-EXIT_MODE_REFUSED = 6       # the autopilot refused OFFBOARD/GUIDED or arming
-EXIT_INTERRUPTED = 130      # Ctrl-C / SIGTERM: stream stopped, autopilot failsafe
 
 PLANNING_PRIOR_WALL_S = 0.03  # a handoff's planning before any is measured (wall s; 5-20 ms CPU measured)
 
 
-class MavlinkExecutor:
+class MavlinkExecutor(TelemetryIntake, PlannerThread, FlightWatch, LandingHandover, ProgressText):
     """One flight: ``run()`` returns an exit code (``EXIT_*``) and leaves ``summary`` set.
 
     ``stages``: the mission's stages (default: the configured mission, laid out from where the
@@ -291,19 +273,6 @@ class MavlinkExecutor:
         finally:
             worker.stop()
 
-    def _watch_peer(self) -> None:
-        """Says and records each address the udpin link pinned as the autopilot's (the only one
-        it answers)."""
-        changes = self.link.peer_changes
-        while changes:
-            change = changes.popleft()
-            address = f"{change.address[0]}:{change.address[1]}"
-            self._say(f"link: answering only {address} ({change.why})" if change.previous is None else
-                      f"link: the autopilot moved from {change.previous[0]}:{change.previous[1]} to {address} "
-                      f"({change.why}); answering only it")
-            self.recorder.write(LINK, change.t_s, {"event": "peer_pinned", "address": address, "why": change.why,
-                                                   "previous": None if change.previous is None else
-                                                   f"{change.previous[0]}:{change.previous[1]}"})
 
     def _control_loop(self, t0_s: float, worker: ResultWorker) -> int:
         period = 1.0 / self.config.rates.setpoint_hz
@@ -418,14 +387,6 @@ class MavlinkExecutor:
             return code
         return EXIT_OK if complete else EXIT_INCOMPLETE
 
-    def _shell_stats(self) -> dict:
-        """The shell's own figures for the summary."""
-        lateness = self.stats.tick_lateness_s
-        return {"tick_lateness_p50_ms": 1e3 * lateness.percentile(50), "tick_lateness_p99_ms": 1e3 * lateness.percentile(99),
-                "max_setpoint_gap_s": self.stats.max_setpoint_gap_s, "setpoints_sent": self.stats.setpoints_sent,
-                "frames_received": self.frames_received, "frames_dropped": self.frames_dropped,
-                "link_rejected": dict(self.link.rejected)}
-
     # -- pieces of the control tick --------------------------------------------------------------------
 
     def _decide(self, t_next: float):
@@ -441,40 +402,6 @@ class MavlinkExecutor:
         self.stats.decide_work_s.append(time.thread_time() - cpu_start)
         return reference, t_sample
 
-    def _plan_loop(self, worker: ResultWorker) -> None:
-        """The planner thread: each result as it becomes ready, until the flight ends."""
-        rates = self.config.rates
-        self.planner_priority = raise_helper_thread("planner", rates.control_priority, rates.fifo_priority,
-                                                    rates.control_nice)
-        self.recorder.write(LINK, self.clock.now_s(), {"event": "planner_priority", "priority": self.planner_priority})
-        try:
-            while not (self._planner_stop.is_set() or self._stop.is_set()):
-                for request_id, result in worker.wait_ready(0.05):
-                    self._plan_result(request_id, result)
-        except BaseException as error:  # noqa: BLE001 - a defect: the control thread raises it
-            self._planner_error = error
-
-    def _plan_result(self, request_id: int, result) -> None:
-        """One result: checked and recorded under the lock, planned outside it (the control
-        thread samples and sends meanwhile), then made pending (or its outcome recorded) under
-        the lock. The planning time is the latency's planner stage."""
-        with self._lock:
-            job = self.core.begin_result(self.clock.now_s(), request_id, result)
-        while job is not None:  # planned once more when done too late for its t_h
-            t_start, cpu_start = self.clock.now_s(), time.thread_time()
-            outcome = job.run()
-            self.stats.planning_work_s.append(time.thread_time() - cpu_start)
-            with self._lock:
-                now = self.clock.now_s()
-                job = self.core.finish_result(now, job, outcome, planning_s=now - t_start)
-
-    def _stop_planner(self) -> None:
-        """No result is planned after this: the one being planned is finished first (or, if it
-        hangs, recorded as unfinished by the summary)."""
-        self._planner_stop.set()
-        for thread in self._threads:
-            if thread.name == "mavlink-planner" and thread is not threading.current_thread():
-                thread.join(timeout=2.0)
 
     def _launch_frames(self, now: float, worker: ResultWorker) -> None:
         """Frames whose capture time the pose history covers go to the core; the requests it
@@ -498,61 +425,6 @@ class MavlinkExecutor:
             for request in requests:
                 worker.submit(now, request)
 
-    def _hand_over_landing(self, now: float) -> None:
-        """Over the pad at the hand-over height (``land_handover_height_m``; the land stage's
-        proposals stop there), MAV_CMD_NAV_LAND: the autopilot touches down with its own land
-        detector, and no setpoint is ever sent into the ground. Sent from a thread of its own
-        (it waits for the ACK); a refusal is said and retried 2 s later."""
-        handover_m = self.config.link.land_handover_height_m
-        stage = self.core.mission.active_stage
-        if (handover_m <= 0.0 or self._landing_handed_over or stage is None or stage.maneuver != "land"
-                or not self.core.engaged or now - self._t_land_request_s < 2.0):
-            return
-        estimate = self.estimator.estimate()
-        if estimate is None:
-            return
-        pad = np.asarray(stage.target_w, dtype=np.float64)
-        off_centre_m = math.hypot(estimate.s[0] - pad[0], estimate.s[1] - pad[1])
-        height_m = pad[2] - estimate.s[2]
-        if (off_centre_m > float(stage.params.get("pad_radius_m", 0.5)) or height_m > handover_m + 0.15
-                or np.linalg.norm(estimate.s[SAMPLE.v]) > 0.3):
-            return
-        self._t_land_request_s = now
-
-        def land() -> None:
-            try:
-                self.link.land()
-            except LinkError as error:
-                self._say(f"warning: land command: {error} (trying again)")
-                return
-            self._landing_handed_over = True
-            self.recorder.write(LINK, self.clock.now_s(), {"event": "landing_handed_over", "height_m": height_m,
-                                                           "off_centre_m": off_centre_m})
-            self._say(f"landing: over the pad ({off_centre_m:.2f} m off centre, {height_m:.2f} m up), "
-                      "MAV_CMD_NAV_LAND accepted: the autopilot touches down")
-
-        self._start_thread(land, "mavlink-land")
-
-    def _take_ground(self, ground_down_m: float) -> None:
-        """No plan is accepted that goes lower than the ground (NED down) less the clearance (the
-        landing hands over higher up); a proposal that would is rejected (below_floor) and the
-        plan flown goes on. The link's lead keeps above it too."""
-        self.ground_down_m = ground_down_m
-        clearance_m = min(GROUND_CLEARANCE_M, self.config.link.land_handover_height_m)
-        self.scheduler_config = replace(self.scheduler_config, handoff=replace(
-            self.scheduler_config.handoff, floor_down_m=self.ground_down_m - clearance_m))
-        self.link.setpoint_floor_down_m = self.ground_down_m - clearance_m
-
-    def _watch_clock_skew(self, now: float) -> None:
-        """An autopilot clock running more than 2 % off the executor's (a lockstep simulator
-        behind real time, a drifting crystal) is an error in the record and said; the mapping
-        follows it either way (``TimeMapping``)."""
-        skew = self.link.time.skew
-        if abs(skew) > MAX_CLOCK_SKEW and abs(skew - self._skew_reported) > 0.01:
-            self._skew_reported = skew
-            self._say(f"error: the autopilot's clock runs {100 * -skew / (1 + skew):+.1f} % against the executor's "
-                      "(over 2 %): time mapped with that rate; a real autopilot should not drift so")
-            self.recorder.write(LINK, now, {"event": "clock_skew", "level": "error", "skew": skew})
 
     def _collect_frames(self) -> None:
         """The frames the clock or the camera device made since the last tick (MAVLink frames
@@ -566,144 +438,6 @@ class MavlinkExecutor:
         self._frames.extend(frames)
         self.frames_received += len(frames)
 
-    def _watch_frames(self, now: float) -> None:
-        """A frame source gone silent while the mission needs frames is said, never silence."""
-        if self.frames_received != self._frames_seen:
-            self._frames_seen = self.frames_received
-            self.frame_watchdog.frame(now)
-        active = self.core.engaged and not self.core.mission.completed
-        silent = self.frame_watchdog.check(now, active)
-        if silent is not None:
-            self._say(f"warning: no camera frame for {silent:.1f} s ([camera] frames = "
-                      f"\"{self.config.camera.frames}\"): no requests can be made")
-            self.recorder.write(LINK, now, {"event": "no_frames", "silent_s": silent,
-                                            "frames": self.config.camera.frames})
-
-    def _watch_telemetry(self, now: float, lost_since: float | None) -> float | None:
-        t_last = self._t_last_position_s
-        lost = t_last is None or now - t_last > self.config.link.telemetry_loss_s
-        mode = self.link.mode
-        engaged = mode is not None and mode.is_offboard(self.link.autopilot.kind) and mode.armed
-        if engaged:
-            self._ever_engaged = True
-        elif (self.config.link.reengage and self._ever_engaged and not lost and mode is not None and mode.armed
-              and not self._commander_running() and now - self._t_reengage_s > 3.0):
-            self._t_reengage_s = now  # the autopilot's failsafe (or a pilot) took over; ask again
-            self._say("requesting the setpoint mode again (reengage = true)")
-            self._start_thread(lambda: self._commander(fatal=False), "mavlink-commander")
-        if self.estimator.resets > self._resets_seen:
-            self._resets_seen = self.estimator.resets
-            estimate = self.estimator.estimate()
-            history = self.estimator.pose_history
-            yaw = Pose(history.at(history.span()[1])).yaw_ned if len(history) else 0.0
-            with self._lock:
-                self.core.on_estimate_jump(now, estimate, yaw)
-            self._say("the autopilot's velocity estimate reset: braking from the new estimate, then holding")
-            self.recorder.write(LINK, now, {"event": "velocity_reset", "resets": self.estimator.resets})
-        with self._lock:
-            if engaged != self.core.engaged:
-                self.core.engaged = engaged
-                self._say(f"autopilot {'follows the executor' if engaged else 'is not following the executor'} "
-                          f"(mode {mode.mode if mode else None}, {'armed' if mode and mode.armed else 'disarmed'})")
-                self.recorder.write(LINK, now, {"event": "engaged" if engaged else "disengaged"})
-            if lost and lost_since is None:
-                self.core.on_estimate_lost(now, "telemetry lost")
-                self._say(f"telemetry lost (no position for {self.config.link.telemetry_loss_s} s): fallback, holding")
-                self.recorder.write(LINK, now, {"event": "telemetry_lost"})
-                return now
-            if not lost and lost_since is not None:
-                self.core.on_estimate_restored(now)
-                self._say(f"telemetry restored after {now - lost_since:.1f} s")
-                self.recorder.write(LINK, now, {"event": "telemetry_restored", "lost_s": now - lost_since})
-                return None
-        return lost_since
-
-    # -- other threads ---------------------------------------------------------------------------------
-
-    def _receive_loop(self) -> None:
-        # Below the planner, above the rest of the machine: it holds the lock and the GIL the
-        # control thread waits for, and preempted meanwhile by a busy process it held the
-        # control thread with it (a 59 ms setpoint gap under the soak's CPU load, 29 ms of it
-        # the machine's own stall).
-        rates = self.config.rates
-        priority = raise_helper_thread("receive", rates.control_priority, rates.fifo_priority, rates.control_nice)
-        self.recorder.write(LINK, self.clock.now_s(), {"event": "receive_priority", "priority": priority})
-        while not self._stop.is_set():
-            try:
-                received = self.link.receive(0.05)
-                if received is not None:
-                    self._on_message(*received)
-            except (OSError, LinkError):
-                continue  # pymavlink reconnects; a loss shows as missing telemetry
-            except Exception as error:  # noqa: BLE001 - one bad frame must not end the telemetry
-                # Nothing found by the fuzzing gets here; should anything, the thread lives on
-                # and the flight record says what it was.
-                self.link.rejected["receive_error"] += 1
-                self.recorder.write(LINK, self.clock.now_s(), {"event": "receive_error", "error": repr(error)})
-
-    def _on_message(self, message, t_arrival: float) -> None:
-        """One message the link accepted, arrived at ``t_arrival`` (executor clock)."""
-        mavlink_time = self.link.time
-        kind = message.get_type()
-        if not mavlink_time.synchronised:
-            return
-        if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":  # from the gimbal, a component of the vehicle
-            if isinstance(self.extrinsic, GimbalCamera) and self.link.from_vehicle(message):
-                try:
-                    self.extrinsic.add(mavlink_time.to_executor_s(message.time_boot_ms * 1e-3), message.q,
-                                       message.flags)
-                except CoreError:
-                    self.link.rejected["invalid_gimbal_attitude"] += 1
-            return
-        if not self.link.from_autopilot(message):
-            return
-        if kind == "LOCAL_POSITION_NED":
-            cpu_start = time.thread_time()
-            t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
-            p_ned, v_ned = (message.x, message.y, message.z), (message.vx, message.vy, message.vz)
-            self.recorder.write(TELEMETRY, t_s, {"t_autopilot_s": message.time_boot_ms * 1e-3,
-                                                 "t_arrival_s": t_arrival, "p_ned": p_ned, "v_ned": v_ned})
-            if self.estimator.update_position_velocity(t_s, p_ned, v_ned, t_arrival):
-                self._t_last_position_s = t_arrival
-                if self.estimator.position_resets != self._position_resets_seen:
-                    self._on_position_reset(t_s)
-                self._feed_core(t_s)
-            self.stats.estimate_work_s.append(time.thread_time() - cpu_start)
-        elif kind == "ATTITUDE_QUATERNION":
-            t_s = mavlink_time.to_executor_s(message.time_boot_ms * 1e-3)
-            self.estimator.update_attitude(t_s, (message.q1, message.q2, message.q3, message.q4), t_arrival)
-        elif kind in ("CAMERA_TRIGGER", "CAMERA_IMAGE_CAPTURED") and self.config.camera.frames == MAVLINK:
-            t_capture = mavlink_capture_time(message, mavlink_time.to_executor_s, self._unix_to_executor_s)
-            if t_capture is not None:
-                self._frames.append(CapturedFrame(t_capture, MAVLINK))
-                self.frames_received += 1
-
-    def _on_position_reset(self, t_s: float) -> None:
-        """The autopilot's EKF moved its local frame (``StateEstimator``): from this message on
-        the estimate is taken in the executor's unchanged frame, and the link adds the new
-        offset to every setpoint, so that the plan, the pose history and the mission's targets
-        stay where they are, and the autopilot sees no step in its tracking error."""
-        self._position_resets_seen = self.estimator.position_resets
-        offset = tuple(float(x) for x in self.estimator.frame_offset_ned)
-        self.link.setpoint_offset_ned = offset  # one assignment: the next tick sends with it
-        delta = self.estimator.reset_log[-1].delta_p_ned
-        self.recorder.write(LINK, t_s, {"event": "position_reset", "delta_p_ned": delta, "frame_offset_ned": offset})
-        self._say(f"the autopilot's position estimate reset by ({', '.join(f'{d:+.2f}' for d in delta)}) m: "
-                  "the flight goes on in the executor's frame, setpoints offset to the autopilot's")
-
-    def _feed_core(self, t_s: float) -> None:
-        estimate = self.estimator.estimate()
-        history = self.estimator.pose_history
-        if self.core is None or not len(history) or history.span()[1] != t_s:
-            return
-        T_w_b = history.at(t_s)
-        self.recorder.write(ESTIMATE, t_s, {"s": estimate.s, "p_std_m": np.sqrt(np.diag(estimate.P)[:3])})
-        with self._lock:
-            try:
-                self.core.on_estimate(estimate)
-                self.core.on_pose(t_s, T_w_b)
-            except CoreError as error:
-                self.recorder.write(LINK, t_s, {"event": "pose_rejected", "error": str(error)})
 
     def _commander(self, fatal: bool = True) -> None:
         """Mode switch and arming while the stream runs (PX4 wants > 1 s of setpoints first). A
@@ -761,54 +495,3 @@ class MavlinkExecutor:
     def _say(self, line: str) -> None:
         print(line, file=self.out, flush=True)
 
-    def progress_line(self, now: float) -> str:
-        core = self.core
-        mission = core.mission
-        stage = mission.active_stage
-        counts = core.scheduler.outcome_counts()
-        waited = core.scheduler.waiting_s(core.t_start_s, now)
-        where = "complete" if stage is None else f"{mission.active_index}/{len(mission.stages)} {stage.maneuver}"
-        line = (f"[{now - core.t_start_s:6.1f} s] stage {where:<18} | requests {len(core.scheduler.records):3d}: "
-                f"{counts[ACCEPTED]} accepted, {counts[REJECTED]} rejected, {counts[MISSED_HANDOFF]} missed, "
-                f"{counts[UNFINISHED]} unfinished, {counts[SUPERSEDED]} superseded | waiting {waited:4.1f} s")
-        silent = self.frame_watchdog.silent_for(now)
-        if core.engaged and not mission.completed and silent > self.frame_watchdog.silence_s:
-            line += f" | NO FRAMES for {silent:.1f} s"
-        return line
-
-    def _say_pass_crossings(self, t0_s: float) -> None:
-        """Each pass by a pass_object stage's object, once, with whether it counted: a pass that
-        did not leaves the stage open, and the output says why."""
-        for t_s, index, crossing in self.core.pass_crossings[self._crossings_said:]:
-            stage = self.core.mission.stages[index]
-            self._say(f"[{t_s - t0_s:6.1f} s] stage {index} {stage.maneuver}: {describe_crossing(stage, crossing)}")
-            self._crossings_said += 1
-
-    def _say_refusals(self) -> None:
-        for line in self.refusal_lines():
-            self._say(line)
-
-    def refusal_lines(self) -> list[str]:
-        """One line per request rejected or missing its handoff since the last call, with the
-        reason: the progress line counts them, this says why (a tracking error, a plan below the
-        floor, ...)."""
-        records = self.core.scheduler.records
-        lines = []
-        for record in records[self._refusals_open_from:]:
-            if record.outcome in (REJECTED, MISSED_HANDOFF) and record.request_id not in self._refusals_said:
-                self._refusals_said.add(record.request_id)
-                lines.append(f"  request {record.request_id} {record.outcome}: {record.reason}")
-        while self._refusals_open_from < len(records) and records[self._refusals_open_from].outcome is not None:
-            self._refusals_said.discard(records[self._refusals_open_from].request_id)
-            self._refusals_open_from += 1
-        return lines
-
-    def summary_table(self) -> str:
-        s = self.summary
-        shell_rows = [("setpoints sent", str(self.stats.setpoints_sent)),
-                      ("tick lateness P50 / P99", f"{s['tick_lateness_p50_ms']:.2f} / {s['tick_lateness_p99_ms']:.2f} ms"),
-                      ("longest setpoint gap", f"{1e3 * s['max_setpoint_gap_s']:.1f} ms")]
-        dropped = s.get("link_rejected", {})
-        shell_rows.append(("link messages dropped", ", ".join(f"{n} {why}" for why, n in sorted(dropped.items()))
-                           if dropped else "none"))
-        return "summary\n" + summary_table(s, shell_rows)

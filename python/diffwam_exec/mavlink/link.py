@@ -18,10 +18,6 @@ What it does, and nothing more (the executor decides what to send):
   ``prepare_reference_setpoint`` makes the tick's frame ahead (the executor's warm-up) and, on a
   UDP link, sends it to a loopback sink of its own (``SendPathWarmer``) to warm the send path.
 
-Facts it relies on (checked against PX4 and ArduPilot, see issue 6): type_mask bits ignore
-fields; p + v + a + yaw is 2048 (yaw rate ignored) in MAV_FRAME_LOCAL_NED; PX4 OFFBOARD is
-MAV_CMD_DO_SET_MODE with param1 = 1, param2 = 6; ArduCopter GUIDED is custom mode 4.
-
 Thread safety: one thread receives (``receive``), any thread may send (sends are serialised by
 a lock; a ``udpin`` connection's peers iterate over a copy, ``PeerSet``); pymavlink's
 connection is otherwise not shared.
@@ -35,322 +31,27 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 from the 
 
 import errno
 import math
-import socket
 import threading
 import time
 from collections import Counter, deque
 from collections.abc import Iterable
-from dataclasses import dataclass
 
 import numpy as np
 from pymavlink import mavutil
 
 from diffwam_exec.mavlink.clock import Clock
-from diffwam_exec.core import MAVLINK_SETPOINT_FRAME_MAX, SAMPLE, Reference, SetpointFrameEncoder
+from diffwam_exec.core import SAMPLE, Reference, SetpointFrameEncoder
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.mavlink.signing import setup_signing
+from diffwam_exec.mavlink.protocol import (ARDUCOPTER_GUIDED, ONBOARD_COMPONENT, PX4, PX4_MAIN_MODE_OFFBOARD,
+    TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW, VEHICLE_COMPONENT_MESSAGES, AutopilotInfo, AutopilotMode,
+    CommandRejectedError, LinkError, NoHeartbeatError, autopilot_kind, check_connection_string, decode_mode)
+from diffwam_exec.mavlink.send_path import PreparedSetpoint, SendPathWarmer
+from diffwam_exec.mavlink.time_mapping import TimeMapping
+from diffwam_exec.mavlink.udp_peers import PeerChange, PeerSet, next_datagram_message
+from diffwam_exec.mavlink.answers import Answers
 
 mavlink = mavutil.mavlink
-
-ONBOARD_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-TYPE_MASK_POSITION_VELOCITY_ACCELERATION_YAW = 2048  # only YAW_RATE ignored
-
-PX4 = "px4"
-ARDUPILOT = "ardupilot"
-
-# PX4 main modes (custom_mode = main << 16 | sub << 24); ArduCopter mode numbers.
-PX4_MAIN_MODE_POSCTL = 3
-PX4_MAIN_MODE_OFFBOARD = 6
-ARDUCOPTER_GUIDED = 4
-
-# Messages the executor uses, by id.
-LOCAL_POSITION_NED = 32
-ATTITUDE_QUATERNION = 31
-ODOMETRY = 331
-CAMERA_TRIGGER = 112
-EXTENDED_SYS_STATE = 245
-VEHICLE_COMPONENT_MESSAGES = frozenset({"GIMBAL_DEVICE_ATTITUDE_STATUS"})
-"""Messages heard from any component of the autopilot's vehicle, not only the autopilot."""
-HOME_POSITION = 242
-
-# EXTENDED_SYS_STATE.landed_state
-LANDED_STATE_UNDEFINED = 0
-LANDED_STATE_ON_GROUND = 1
-LANDED_STATE_IN_AIR = 2
-LANDED_STATE_TAKEOFF = 3
-LANDED_STATE_LANDING = 4
-
-
-class LinkError(RuntimeError):
-    """The link or the autopilot did not do what was asked; the message says what and why."""
-
-
-@dataclass(frozen=True)
-class PeerChange:
-    """The ``udpin`` link pinned the autopilot's address: at executor time ``t_s``, from
-    ``previous`` (None: the first pin) to ``address``, and why ("first heartbeat", "signed
-    heartbeat", "silent for X s")."""
-
-    t_s: float
-    previous: tuple | None
-    address: tuple
-    why: str
-
-
-class PeerSet(set):
-    """The peers a ``udpin`` connection answers: a set that iterates over a copy of itself, so
-    one thread may add a peer while another sends to them all (``set.copy`` runs under the GIL
-    in one C call; a plain set's iterator fails when the set changes size)."""
-
-    def __iter__(self):
-        return set.__iter__(set.copy(self))
-
-
-@dataclass(frozen=True)
-class PreparedSetpoint:
-    """A tick's frame made ahead of its send, and what it was made for."""
-
-    reference: Reference
-    t_s: float
-    time_boot_ms: int
-    seq: int
-    target: AutopilotInfo
-    adjustment: tuple  # (lead_s, offset_ned) the frame was made with
-    frame: bytes
-
-    def matches(self, reference: Reference, t_s: float, time_boot_ms: int, seq: int, target: AutopilotInfo,
-                adjustment: tuple) -> bool:
-        return (self.reference is reference and self.t_s == t_s and self.time_boot_ms == time_boot_ms
-                and self.seq == seq and self.target is target and self.adjustment == adjustment)
-
-
-class SendPathWarmer:
-    """Warms a UDP link's send path ahead of a tick: the tick's frame goes from the link's own
-    socket to a sink socket of ours on loopback, never to the autopilot's address, and the sink
-    is drained (loopback usually delivers within the ``sendto``; what is late is read next time).
-    On this virtual machine a ``sendto`` right after a 20 ms sleep costs about 100 us of CPU,
-    and about 20 us when another ``sendto`` ran 1 ms before (``tools/bench/bench_cold_send.py``):
-    the kernel's UDP send path is what is warm. Failures are ignored: warming must never cost a
-    tick."""
-
-    def __init__(self, sock: socket.socket) -> None:
-        self.sock = sock
-        self.sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sink.bind(("127.0.0.1", 0))
-        self.sink.setblocking(False)
-        self.sink_address = self.sink.getsockname()
-        self._buffer = bytearray(MAVLINK_SETPOINT_FRAME_MAX)
-
-    def warm(self, frame: bytes) -> None:
-        try:
-            self.sock.sendto(frame, self.sink_address)
-            while self.sink.recv_into(self._buffer):
-                pass
-        except OSError:  # BlockingIOError: drained
-            pass
-
-    def close(self) -> None:
-        self.sink.close()
-
-
-class NoHeartbeatError(LinkError):
-    """No heartbeat from an autopilot within the timeout."""
-
-
-class CommandRejectedError(LinkError):
-    """A COMMAND_LONG was answered with a result other than ACCEPTED (``result``), or not
-    answered (``result`` None)."""
-
-    def __init__(self, message: str, result: int | None = None, autopilot: str | None = None) -> None:
-        super().__init__(message)
-        self.result = result
-        self.autopilot = autopilot
-
-    @property
-    def may_pass_later(self) -> bool:
-        """TEMPORARILY_REJECTED ("try again later": PX4 before the stream is established, or
-        while its estimator settles), IN_PROGRESS still without its final result, or, from
-        ArduPilot only, FAILED, which it answers while its pre-arm checks (EKF, GPS) have not
-        passed. DENIED, UNSUPPORTED and PX4's FAILED are final."""
-        return (self.result in (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_IN_PROGRESS)
-                or (self.result == mavlink.MAV_RESULT_FAILED and self.autopilot == ARDUPILOT))
-
-
-@dataclass(frozen=True)
-class AutopilotInfo:
-    """Who answered: ``kind`` is ``PX4`` or ``ARDUPILOT``; ``system_id``/``component_id`` its
-    MAVLink address; ``vehicle_type`` its MAV_TYPE."""
-
-    kind: str
-    system_id: int
-    component_id: int
-    vehicle_type: int
-
-
-@dataclass(frozen=True)
-class AutopilotMode:
-    """A decoded heartbeat: ``armed``, the raw ``custom_mode`` and, per autopilot, the mode: PX4
-    ``(main, sub)`` from the packed word, ArduPilot its mode number as ``(number, 0)``."""
-
-    armed: bool
-    custom_mode: int
-    mode: tuple[int, int]
-
-    def is_offboard(self, kind: str) -> bool:
-        """In the mode where the autopilot follows our setpoints (PX4 OFFBOARD, ArduPilot GUIDED)."""
-        return self.mode == ((PX4_MAIN_MODE_OFFBOARD, 0) if kind == PX4 else (ARDUCOPTER_GUIDED, 0))
-
-
-def decode_mode(kind: str, base_mode: int, custom_mode: int) -> AutopilotMode:
-    armed = bool(base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-    if kind == PX4:
-        return AutopilotMode(armed, custom_mode, ((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF))
-    return AutopilotMode(armed, custom_mode, (custom_mode, 0))
-
-
-def autopilot_kind(autopilot_field: int) -> str | None:
-    """PX4 or ARDUPILOT from HEARTBEAT.autopilot, None for anything else (a GCS, a camera)."""
-    if autopilot_field == mavlink.MAV_AUTOPILOT_PX4:
-        return PX4
-    if autopilot_field == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return ARDUPILOT
-    return None
-
-
-UNFITTED_DRIFT_BOUND = 0.1
-"""How fast an autopilot clock may drift from ours before its rate is fitted (s/s): a lockstep
-SITL on a busy machine runs at 0.87-0.94x real time (issue 21)."""
-
-
-class TimeMapping:
-    """Autopilot boot time (s) -> executor clock (s), with the autopilot clock's rate:
-
-        t_exec = t_autopilot + offset + skew * (t_autopilot - t_ref)
-
-    ``skew`` is how much faster the executor clock runs than the autopilot's (+0.1: the
-    autopilot's clock runs at 1/1.1 of real time, as a lockstep SITL behind real time does).
-
-    From TIMESYNC round trips, each sample's offset is (t_send + t_receive) / 2 - t_autopilot,
-    exact when the two legs take equally long. Only samples whose round trip is close to the
-    shortest in the window count (the least queueing), or the shorter half of them where few
-    are (a loaded machine's scheduling delays); with at least ``min_fit_span_s`` of
-    them, offset and skew are a least-squares line through them, else the offset is that of the
-    latest ``recent`` samples whose error bound (half the round trip, plus the drift since) is
-    least. Without TIMESYNC answers, it falls back to the telemetry fit: arrival - stamp,
-    whose lower envelope (the minimum of each second) is the offset plus the shortest one-way
-    delay (so the estimate errs late by that delay, a fraction of a ms on loopback or a wired
-    link), fitted the same way. The mapping in use is one tuple, replaced whole by the adds (the
-    receive thread): the control tick's conversion is one read."""
-
-    def __init__(self, window: int = 32, fit_window_s: float = 60.0, min_fit_span_s: float = 3.0,
-                 recent: int = 4) -> None:
-        self._timesync: deque[tuple[float, float, float]] = deque(maxlen=2 * window)  # (t_ap, round trip, offset)
-        self._arrivals: deque[tuple[float, float]] = deque(maxlen=window * 8)       # (t_ap, arrival - t_ap)
-        self._envelope: dict[int, tuple[float, float]] = {}  # second of t_ap -> its (t_ap, least delay)
-        self.fit_window_s = float(fit_window_s)
-        self.min_fit_span_s = float(min_fit_span_s)
-        self.recent = int(recent)
-        self._map: tuple[float, float, float] | None = None  # (t_ref autopilot, offset at t_ref, skew)
-
-    @property
-    def synchronised(self) -> bool:
-        return self._map is not None
-
-    @property
-    def source(self) -> str:
-        return "timesync" if self._timesync else ("telemetry" if self._arrivals else "none")
-
-    @property
-    def skew(self) -> float:
-        """Executor-clock seconds per autopilot second, minus 1 (0 until fitted)."""
-        return 0.0 if self._map is None else self._map[2]
-
-    def add_timesync(self, t_send_s: float, t_receive_s: float, t_autopilot_s: float) -> None:
-        round_trip = t_receive_s - t_send_s
-        if round_trip >= 0.0 and math.isfinite(t_autopilot_s):
-            self._timesync.append((t_autopilot_s, round_trip, 0.5 * (t_send_s + t_receive_s) - t_autopilot_s))
-            samples = [s for s in self._timesync if s[0] >= t_autopilot_s - self.fit_window_s]
-            # Near the shortest, or at worst the shorter half: on a loaded machine one lucky
-            # 0.2 ms round trip among 2-20 ms ones left too few samples to fit the rate, and the
-            # unfitted offset of a slow clock drifted until every position was stale.
-            round_trips = [s[1] for s in samples]
-            limit = max(1.5 * min(round_trips) + 1e-3, float(np.median(round_trips)))
-            good = [(t, offset) for t, rtt, offset in samples if rtt <= limit]
-            self._map = self._fit(good, self._least_uncertain(list(self._timesync)[-self.recent:])[::2])
-
-    def add_arrival(self, t_arrival_s: float, t_autopilot_s: float) -> None:
-        if not math.isfinite(t_autopilot_s):
-            return
-        delay = t_arrival_s - t_autopilot_s
-        self._arrivals.append((t_autopilot_s, delay))
-        second = math.floor(t_autopilot_s)
-        best = self._envelope.get(second)
-        if best is None or delay < best[1]:
-            self._envelope[second] = (t_autopilot_s, delay)
-        if len(self._envelope) > self.fit_window_s + 2:
-            for old in sorted(self._envelope)[:len(self._envelope) - int(self.fit_window_s)]:
-                del self._envelope[old]
-        if not self._timesync:
-            self._map = self._fit(sorted(self._envelope.values()), min(list(self._arrivals)[-8 * self.recent:],
-                                                                       key=lambda s: s[1]))
-
-    @staticmethod
-    def _least_uncertain(samples: list) -> tuple:
-        """Of TIMESYNC ``samples`` (t_ap, round trip, offset), the one whose offset is surest now,
-        before the rate is known: its error is at most half its round trip, plus the drift since
-        it was taken, up to ``UNFITTED_DRIFT_BOUND`` of its age. (The newest of those near the
-        shortest round trip took a 0.7 ms one 2 s old over a 20 ms one just in, on a loaded
-        machine, and a 10 % slow clock's positions all came out stale.)"""
-        newest = samples[-1][0]
-        return min(reversed(samples), key=lambda s: 0.5 * s[1] + UNFITTED_DRIFT_BOUND * (newest - s[0]))
-
-    def _fit(self, samples: list[tuple[float, float]], fallback: tuple[float, float]) -> tuple[float, float, float]:
-        """(t_ref, offset at t_ref, skew): the least-squares line offset(t) through ``samples``
-        (t_ap, offset) when they span ``min_fit_span_s``, else ``fallback``'s offset, no skew."""
-        if len(samples) >= 3:
-            t = np.array([sample[0] for sample in samples])
-            offset = np.array([sample[1] for sample in samples])
-            if t[-1] - t[0] >= self.min_fit_span_s or np.ptp(t) >= self.min_fit_span_s:
-                t_ref = float(np.max(t))
-                skew, at_ref = np.polyfit(t - t_ref, offset, 1)
-                return t_ref, float(at_ref), float(skew)
-        return fallback[0], fallback[1], 0.0
-
-    def offset_s(self, t_autopilot_s: float | None = None) -> float:
-        """t_exec - t_autopilot at autopilot time ``t_autopilot_s`` (default: the latest sample's)."""
-        mapping = self._map
-        if mapping is None:
-            raise LinkError("no time mapping yet: neither TIMESYNC answers nor stamped telemetry")
-        t_ref, offset, skew = mapping
-        return offset if t_autopilot_s is None else offset + skew * (t_autopilot_s - t_ref)
-
-    def to_executor_s(self, t_autopilot_s: float) -> float:
-        return t_autopilot_s + self.offset_s(t_autopilot_s)
-
-    def to_autopilot_s(self, t_executor_s: float) -> float:
-        mapping = self._map
-        if mapping is None:
-            raise LinkError("no time mapping yet: neither TIMESYNC answers nor stamped telemetry")
-        t_ref, offset, skew = mapping
-        return (t_executor_s - offset + skew * t_ref) / (1.0 + skew)
-
-
-def check_connection_string(url: str) -> str:
-    """A clear error for strings pymavlink would misread; returns ``url`` unchanged. A listening
-    UDP/TCP endpoint must name its address (no silent 0.0.0.0)."""
-    if not isinstance(url, str) or not url:
-        raise InvalidArgumentError(f"connection must be a non-empty string, got {url!r}")
-    scheme, _, rest = url.partition(":")
-    if scheme in ("udp", "udpin", "udpout", "tcp", "tcpin", "udpbcast"):
-        host, _, port = rest.rpartition(":")
-        if not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise InvalidArgumentError(f"connection {url!r}: expected {scheme}:HOST:PORT with a port in 1..65535")
-        return url
-    if url.startswith("/dev/") or url.upper().startswith("COM"):
-        return url
-    raise InvalidArgumentError(
-        f"connection {url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, udp:HOST:PORT, tcp:HOST:PORT, "
-        "tcpin:HOST:PORT or a serial device (/dev/ttyACM0, with --baud)")
 
 
 class AutopilotLink:
@@ -405,8 +106,8 @@ class AutopilotLink:
         self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state, once heard
         self.home_ned: tuple[float, float, float] | None = None  # HOME_POSITION x, y, z (local NED), once heard
         self.last_statustext = ""  # the autopilot's last STATUSTEXT (a pre-arm check's reason)
-        self._params: dict[str, tuple[float, float]] = {}  # PARAM_VALUE: name -> (value, t)
         self._send_lock = threading.Lock()
+        self.answers = Answers(clock)  # COMMAND_ACK and PARAM_VALUE, for the thread that asked
         self._encoder = SetpointFrameEncoder(system_id, component_id)
         self._prepared: PreparedSetpoint | None = None  # the next tick's frame, made ahead
         # Autopilot local frame - executor frame (m, NED), set after the autopilot's EKF reset its
@@ -421,8 +122,6 @@ class AutopilotLink:
         # The core writes unsigned MAVLink 2 frames only.
         self._core_frames = core_frames and signing_key is None and mavlink.WIRE_PROTOCOL_VERSION == "2.0"
         self._warmer = SendPathWarmer(self.connection.port) if udp and self._core_frames else None
-        self._acks: dict[int, tuple[int, float]] = {}  # command -> (result, t)
-        self._ack_event = threading.Condition()
         self._timesync_sent: dict[int, float] = {}    # ts1 (ns) -> executor send time
 
     # -- sending -------------------------------------------------------------------------------------
@@ -555,37 +254,12 @@ class AutopilotLink:
             t_sent = self.clock.now_s()
             self._send(self.connection.mav.command_long_send, target.system_id, target.component_id, command,
                        confirmation, *p)
-            result = self._await_answer(self._acks, command, t_sent, t_sent + timeout_s / (retries + 1))
+            result = self.answers.ack_after(command, t_sent, t_sent + timeout_s / (retries + 1))
             if result == mavlink.MAV_RESULT_IN_PROGRESS:
-                return self._await_final(command, self.clock.now_s() + timeout_s)
+                return self.answers.final_ack(command, self.clock.now_s() + timeout_s)
             if result is not None:
                 return result
         raise CommandRejectedError(f"command {command} not acknowledged within {timeout_s} s")
-
-    def _await_final(self, command: int, deadline_s: float) -> int:
-        """The result that follows an IN_PROGRESS acknowledgement of ``command`` (accepted and
-        running: not a reason to send it again), waiting until ``deadline_s``; IN_PROGRESS if
-        nothing else came by then."""
-        with self._ack_event:
-            while True:
-                result = self._acks[command][0]
-                remaining = deadline_s - self.clock.now_s()
-                if result != mavlink.MAV_RESULT_IN_PROGRESS or remaining <= 0:
-                    return result
-                self._ack_event.wait(min(remaining, 0.05))
-
-    def _await_answer(self, answers: dict, key, t_sent_s: float, deadline_s: float):
-        """The value that the receive thread put in ``answers[key]`` (as (value, t)) after
-        ``t_sent_s``, waiting until ``deadline_s`` (clock time); None if none came."""
-        with self._ack_event:
-            while True:
-                answer = answers.get(key)
-                if answer is not None and answer[1] >= t_sent_s:
-                    return answer[0]
-                remaining = deadline_s - self.clock.now_s()
-                if remaining <= 0:
-                    return None
-                self._ack_event.wait(min(remaining, 0.05))
 
     def command_ok(self, command: int, params=(0, 0, 0, 0, 0, 0, 0), what: str = "", timeout_s: float = 3.0) -> None:
         result = self.command(command, params, timeout_s)
@@ -643,7 +317,7 @@ class AutopilotLink:
             else:
                 self._send(self.connection.mav.param_set_send, target.system_id, target.component_id, name.encode(),
                            value, mavlink.MAV_PARAM_TYPE_REAL32)
-            got = self._await_answer(self._params, name, t_sent, t_sent + timeout_s / tries)
+            got = self.answers.param_after(name, t_sent, t_sent + timeout_s / tries)
             if got is not None:
                 return got
         raise LinkError(f"parameter {name}: no answer within {timeout_s} s")
@@ -661,7 +335,8 @@ class AutopilotLink:
         # and those are counted here.
         deadline = time.monotonic() + timeout_s
         while True:
-            message = self._next_udp_message() if self._udp else self.connection.recv_msg()
+            message = (next_datagram_message(self.connection, self.rejected) if self._udp
+                       else self.connection.recv_msg())
             if message is None:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
@@ -686,13 +361,9 @@ class AutopilotLink:
             self.home_ned = (float(message.x), float(message.y), float(message.z))
         elif kind == "PARAM_VALUE" and self.from_autopilot(message):
             name = message.param_id if isinstance(message.param_id, str) else message.param_id.decode(errors="replace")
-            with self._ack_event:
-                self._params[name.rstrip("\x00")] = (float(message.param_value), now)
-                self._ack_event.notify_all()
+            self.answers.file_param(name.rstrip("\x00"), float(message.param_value), now)
         elif kind == "COMMAND_ACK" and self.from_autopilot(message):
-            with self._ack_event:
-                self._acks[message.command] = (message.result, now)
-                self._ack_event.notify_all()
+            self.answers.file_ack(message.command, message.result, now)
         elif kind == "TIMESYNC" and message.tc1 != 0 and self.from_autopilot(message):
             t_send = self._timesync_sent.pop(message.ts1, None)
             if t_send is not None:
@@ -768,33 +439,6 @@ class AutopilotLink:
             return  # another vehicle on the same link: not ours
         self.mode = decode_mode(kind, message.base_mode, message.custom_mode)
         self.t_last_heartbeat_s = now
-
-    def _next_udp_message(self):
-        """pymavlink's ``mavudp.recv_msg``, with datagram boundaries kept. A UDP datagram carries
-        whole frames, but pymavlink parses a byte stream: the partial frame at the end of a bad
-        datagram (garbage with a frame marker in it, a wrong length, a cut frame) waited for
-        bytes from the next datagram and took the good frames there with it. Frames left from
-        the last datagram are parsed first; what is then left is a partial frame, dropped
-        (``rejected["truncated"]``) before the next datagram is read."""
-        connection = self.connection
-        parser = connection.mav
-        connection.pre_message()
-        message = parser.parse_char(b"")
-        if message is None:
-            if parser.buf_len() > 0:
-                self.rejected["truncated"] += 1
-                parser.buf, parser.buf_index = bytearray(), 0
-                parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-                parser.have_prefix_error = False
-            data = connection.recv()
-            if not data:
-                return None
-            if connection.first_byte:
-                connection.auto_mavlink_version(data)
-            message = parser.parse_char(data)
-        if message is not None:
-            connection.post_message(message)
-        return message
 
     def _rejection(self, message, now: float) -> str:
         """Why ``message`` is dropped (a ``rejected`` key), or "" if it is accepted; an

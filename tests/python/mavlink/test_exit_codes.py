@@ -1,4 +1,4 @@
-"""Every documented exit code of ``diffwam-exec`` (README, ``mavlink.executor.EXIT_*``), each with
+"""Every documented exit code of ``diffwam-exec`` (README, ``mavlink.exit_codes.EXIT_*``), each with
 its message and, once a flight has started, its summary table: 0 and 1 are in
 test_mavlink_e2e.py and test_frames.py, 2 in test_loader_and_cli.py, 6 in test_faults_e2e.py;
 here are 3 (no heartbeat, and a link that cannot be opened), 4, 5 and 130."""
@@ -19,8 +19,13 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
 from diffwam_exec.mavlink.clock import MonotonicClock
-from diffwam_exec.mavlink.executor import (EXIT_ESTIMATE_LOST, EXIT_INTERRUPTED, EXIT_NO_ESTIMATE,
-                                           EXIT_NO_HEARTBEAT, MavlinkExecutor)
+from diffwam_exec.mavlink.executor import MavlinkExecutor
+from diffwam_exec.mavlink.exit_codes import (
+    EXIT_ESTIMATE_LOST,
+    EXIT_INTERRUPTED,
+    EXIT_NO_ESTIMATE,
+    EXIT_NO_HEARTBEAT,
+)
 from diffwam_exec.mavlink.link import AutopilotLink
 from mavlink_harness import SPEEDUP, Flight, config, free_port
 

@@ -21,7 +21,7 @@ from pymavlink import mavutil
 
 from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.record.flight_record import read_record
-from diffwam_exec.mavlink.executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK
+from diffwam_exec.mavlink.exit_codes import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK
 from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.record.recorder import ESTIMATE, FALLBACK, LINK, PLAN, REQUEST
 from diffwam_exec.sources import ScriptedSource

@@ -20,7 +20,8 @@ import pytest
 from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import RatesConfig
 from diffwam_exec.planning.handoff_config import BELOW_FLOOR
-from diffwam_exec.mavlink.executor import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK, MavlinkExecutor
+from diffwam_exec.mavlink.executor import MavlinkExecutor
+from diffwam_exec.mavlink.exit_codes import EXIT_MODE_REFUSED, EXIT_NO_HEARTBEAT, EXIT_OK
 from diffwam_exec.mavlink.link import AutopilotLink
 from diffwam_exec.mission.rewriter import ScriptedStageSource
 from diffwam_exec.record.recorder import ESTIMATE, FALLBACK, LAUNCH, LINK, PLAN, REQUEST, SETPOINT, STAGE
@@ -429,7 +430,7 @@ def test_arducopter_on_the_ground_waits_for_its_prearm_checks_and_acknowledgemen
 def test_what_may_pass_later_depends_on_the_result_and_the_autopilot():
     from pymavlink.dialects.v20 import common as mav
 
-    from diffwam_exec.mavlink.link import ARDUPILOT, PX4, CommandRejectedError
+    from diffwam_exec.mavlink.protocol import ARDUPILOT, PX4, CommandRejectedError
 
     def later(result, autopilot):
         return CommandRejectedError("x", result, autopilot).may_pass_later

@@ -18,19 +18,19 @@ from pymavlink import mavutil
 from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.mavlink.link import (
+from diffwam_exec.mavlink.link import AutopilotLink
+from diffwam_exec.mavlink.protocol import (
     ARDUPILOT,
     PX4,
     AutopilotInfo,
-    AutopilotLink,
     CommandRejectedError,
     NoHeartbeatError,
-    SendPathWarmer,
-    TimeMapping,
     autopilot_kind,
     check_connection_string,
     decode_mode,
 )
+from diffwam_exec.mavlink.send_path import SendPathWarmer
+from diffwam_exec.mavlink.time_mapping import TimeMapping
 from diffwam_exec.mavlink.ports import free_port
 
 mavlink = mavutil.mavlink

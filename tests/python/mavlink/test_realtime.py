@@ -15,8 +15,9 @@ import pytest
 
 from diffwam_exec.mavlink.clock import MonotonicClock
 from diffwam_exec.config import ExecutorConfig, LinkConfig
-from diffwam_exec.mavlink.executor import EXIT_NO_HEARTBEAT, MavlinkExecutor
-from diffwam_exec.mavlink.link import NoHeartbeatError
+from diffwam_exec.mavlink.executor import MavlinkExecutor
+from diffwam_exec.mavlink.exit_codes import EXIT_NO_HEARTBEAT
+from diffwam_exec.mavlink.protocol import NoHeartbeatError
 from diffwam_exec.mavlink.realtime import (GIL_SWITCH_INTERVAL_S, control_thread_priority, lower_this_process, raise_helper_thread,
                                    realtime_interpreter)
 

@@ -16,7 +16,7 @@ from pymavlink import mavutil
 from diffwam_exec.config import CameraConfig, ConfigError, parse_config
 from diffwam_exec.sources.frames import (CLOCK, DEVICE, DEVICE_READ, ClockFrames, DeviceFrames, FrameWatchdog,
                                  mavlink_capture_time)
-from diffwam_exec.mavlink.executor import EXIT_INCOMPLETE, EXIT_OK
+from diffwam_exec.mavlink.exit_codes import EXIT_INCOMPLETE, EXIT_OK
 from diffwam_exec.record.recorder import LAUNCH, LINK
 from mavlink_harness import Flight, config
 
