@@ -13,9 +13,7 @@ PACKAGE = ROOT / "python" / "diffwam_exec"
 
 MAX_LINES = 500
 """About the most a module should hold; the ones below are larger and may only shrink."""
-LARGER_MODULES = {
-    "scheduling/scheduler.py": 520,
-}
+LARGER_MODULES: dict[str, int] = {}
 
 
 def module_name(path: Path) -> str:

@@ -43,7 +43,8 @@ from diffwam_exec.mission.rewriter import (
 from diffwam_exec.mission.stages import PassCrossing, StageCompletion
 from diffwam_exec.record.recorder import LAUNCH, PROPOSAL, STAGE, SUMMARY, NullRecorder, Recorder
 from diffwam_exec.scheduling.requests import FallbackEntered
-from diffwam_exec.scheduling.scheduler import PlanningJob, Scheduler, SchedulerConfig
+from diffwam_exec.scheduling.planning_job import PlanningJob
+from diffwam_exec.scheduling.scheduler import Scheduler, SchedulerConfig
 from diffwam_exec.sources import STATUS_FAILED, STATUS_OK, Condition, ProposalResult, ProposalSource
 from diffwam_exec.estimation.state_estimation import StateEstimate
 from diffwam_exec.planning.trajectory import ReferenceSample, TrackingModel, sample_reference

@@ -36,8 +36,8 @@ from typing import Callable
 
 import numpy as np
 
-from diffwam_exec.core import SAMPLE, Reference
-from diffwam_exec.errors import CoreError, InvalidArgumentError
+from diffwam_exec.core import Reference
+from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.planning.fallback import MotionState, brake_and_hold, reserve_s
 from diffwam_exec.planning.handoff import plan_handoff, tracking_mismatch
 from diffwam_exec.planning.handoff_config import HandoffConfig, HandoffPlan
@@ -49,6 +49,8 @@ from diffwam_exec.planning.trajectory import TrackingModel, phi
 from diffwam_exec.scheduling.requests import (
     ACCEPTED, Activated, FallbackEntered, HeldAtEnd, Launch, MISSED_HANDOFF, PLANNING_ERROR, REJECTED,
     RequestRecord, STATE_MISMATCH, SUPERSEDED, UNFINISHED)
+from diffwam_exec.scheduling.plan_record import plan_message
+from diffwam_exec.scheduling.planning_job import Pending, PlanningJob
 
 
 PLANNING_WINDOW = 8  # the last planning times (off the control thread) the next is expected from
@@ -73,72 +75,6 @@ class SchedulerConfig:
         if self.policy not in ("fastdreamer", "stop_and_wait"):
             raise ValueError(f"policy must be 'fastdreamer' or 'stop_and_wait', got {self.policy!r}")
     handoff: HandoffConfig = field(default_factory=HandoffConfig)
-
-
-@dataclass
-class _Pending:
-    record: RequestRecord
-    plan: HandoffPlan
-
-
-@dataclass(frozen=True)
-class PlanningJob:
-    """A result's handoff planning, taken out of the scheduler (``Scheduler.begin_result``): the
-    planner and its inputs, all snapshots nothing changes afterwards, so ``run()`` is pure and
-    may run on any thread. ``stage_timings_s``: the source's, the latency model's once the
-    planner stage is known (``finish_result``)."""
-
-    record: RequestRecord
-    planner: Callable[..., HandoffPlan]
-    t_handoff_s: float         # the record's t_h when the job was made (a re-plan moves the record's)
-    committed: Reference
-    committed_plan_id: int
-    lifted: LiftedProposal
-    estimate: StateEstimate
-    model: TrackingModel
-    config: HandoffConfig
-    earlier_plans: tuple[Reference, ...]
-    previous_proposal: Reference | None
-    stage_timings_s: dict | None
-    planned_s: float = 0.0     # planning time already spent on this result (a re-plan's first)
-    replans: int = 0           # how often it was planned again for a later t_h
-
-    def run(self) -> HandoffPlan | Exception:
-        """The plan, or the error that made planning impossible (a bad proposal: a rejection,
-        never a crash; anything else is raised)."""
-        try:
-            return self.planner(self.committed, self.committed_plan_id, self.record.planned_against_plan_id,
-                                self.lifted, self.t_handoff_s, self.estimate, self.model, self.config,
-                                self.earlier_plans, previous_proposal=self.previous_proposal)
-        except (CoreError, ValueError) as error:
-            return error
-
-
-PLAN_SAMPLE_STEP_S = 0.1
-"""Spacing of the dense sample of a committed plan in its ``PLAN`` record (s)."""
-
-
-def plan_message(plan_id: int, plan: Reference, why: str, request_id: int | None, reserve_s: float,
-                 handoff: HandoffPlan | None = None) -> dict:
-    """The ``PLAN`` record of a committed plan: its id, why it was committed ("initial",
-    "handoff" from request ``request_id``, "fallback", "end_hold" after the mission), its span, its reserve R and the plan
-    sampled every ``PLAN_SAMPLE_STEP_S`` (and at its expiry): times (s), NED p (m), v (m/s),
-    a (m/s^2) and yaw (rad). A hold of 30 s is 300 samples; the record stays small. A handoff's
-    plan also carries its transition: duration (s, from t_h = start_s), the proposal samples it
-    skipped as covered and connected to, its timing shift, and how far the proposal's stop was
-    moved up to the committed plan's (m)."""
-    times = plan.start_s + PLAN_SAMPLE_STEP_S * np.arange(int((plan.expiry_s - plan.start_s) / PLAN_SAMPLE_STEP_S) + 1)
-    times = np.append(times[times < plan.expiry_s], plan.expiry_s)
-    samples = plan.evaluate_many(times)
-    message = {"plan_id": plan_id, "why": why, "request_id": request_id, "start_s": plan.start_s,
-               "expiry_s": plan.expiry_s, "reserve_s": reserve_s, "t_s": times, "p_ned": samples[:, SAMPLE.p],
-               "v_ned": samples[:, SAMPLE.v], "a_ned": samples[:, SAMPLE.a], "yaw_rad": samples[:, SAMPLE.yaw]}
-    if handoff is not None:
-        message.update(transition_duration_s=handoff.transition_duration_s, covered_index=handoff.covered_index,
-                       connection_index=handoff.connection_index, timing_shift_s=handoff.timing_shift_s,
-                       stop_moved_m=handoff.stop_moved_m, retreat_cut_m=handoff.retreat_cut_m,
-                       acceleration_continuous=handoff.acceleration_continuous)
-    return message
 
 
 class Scheduler:
@@ -173,7 +109,7 @@ class Scheduler:
         self.records: list[RequestRecord] = []
         self.fallback_intervals: list[list[float]] = []  # [start, end] while in the fallback
         self._open: dict[int, RequestRecord] = {}         # launched, no result yet
-        self._pending: _Pending | None = None             # planned, waiting for t_h
+        self._pending: Pending | None = None             # planned, waiting for t_h
         self._planning: PlanningJob | None = None         # begun, not finished (begin_result)
         # How long planning takes where it is not done at once (finish_result's planning_s):
         # the last few, and what to expect before any (the shell's prior, s of clock time).
@@ -356,7 +292,7 @@ class Scheduler:
             return self._planning_job(record, job.lifted, job.estimate if estimate is None else estimate,
                                       job.stage_timings_s, planned_s, job.replans + 1)
         self._finished(now_s, job, planned_s)
-        self._pending = _Pending(record, outcome)
+        self._pending = Pending(record, outcome)
         return None
 
     def _finished(self, now_s: float, job: PlanningJob, planned_s: float, outcome: str | None = None,

@@ -20,7 +20,8 @@ from diffwam_exec.scheduling.latency import BACKBONE, STAGES, LatencyModel
 from diffwam_exec.planning.lifting import lift_proposal
 from diffwam_exec.sources.proposal import Proposal
 from diffwam_exec.scheduling.requests import Activated, FallbackEntered, HeldAtEnd
-from diffwam_exec.scheduling.scheduler import PlanningJob, Scheduler, SchedulerConfig
+from diffwam_exec.scheduling.planning_job import PlanningJob
+from diffwam_exec.scheduling.scheduler import Scheduler, SchedulerConfig
 from diffwam_exec.estimation.state_estimation import StateEstimate
 from diffwam_exec.planning.trajectory import TrackingModel
 

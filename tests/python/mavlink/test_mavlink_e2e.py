@@ -335,7 +335,7 @@ def test_planning_runs_off_the_control_thread_and_slow_planning_skips_no_tick(mo
     but for its switch interval (a loaded machine's 5-20 ms, and more): planned on the control
     thread, as before, every one of them would skip a tick. On the planner thread the stream goes
     on, none of it is the control thread's work, and the mission flies."""
-    from diffwam_exec.scheduling.scheduler import PlanningJob
+    from diffwam_exec.scheduling.planning_job import PlanningJob
 
     threads, run = [], PlanningJob.run
     burn_s = 2.5 * (1.0 / RatesConfig().setpoint_hz) / SPEEDUP  # wall seconds: the clock runs SPEEDUP x
