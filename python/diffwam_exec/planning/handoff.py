@@ -29,7 +29,7 @@ from diffwam_exec import core
 from diffwam_exec.planning.consensus import consensus_with, no_retreat_after_rest, stop_not_pulled_back
 from diffwam_exec.core import SAMPLE, Reference
 from diffwam_exec.errors import CoreError, InvalidArgumentError
-from diffwam_exec.planning.fallback import MotionState, minimum_duration
+from diffwam_exec.planning.fallback import MotionState, brake_and_hold, minimum_duration
 from diffwam_exec.planning.lifting import LiftedProposal, above_floor, below_ceiling
 from diffwam_exec.planning.limits import MotionLimits
 from diffwam_exec.planning.progress import covered_prefix
@@ -425,7 +425,19 @@ def plan_handoff(committed: Reference, committed_plan_id: int, planned_against_i
     except CoreError as error:
         return reject(CONTINUITY, f"at the connection: {error.message}", **known)
 
-    # Acceptance: continuity at t_h and at the connection, limits everywhere on the new plan.
+    tail_start_s = None
+    if config.terminal_tail:  # the plan's own brake to hover, from its state at the proposal's end
+        tail_start_s = new_reference.expiry_s
+        try:
+            tail = brake_and_hold(MotionState.from_reference(new_reference, tail_start_s), tail_start_s, limits,
+                                  config.tail_hold_s)
+            new_reference = concatenate(new_reference, tail.reference, ContinuityTolerance(
+                config.continuity_tolerance, config.continuity_tolerance, config.continuity_tolerance, 1e-9, np.inf))
+        except CoreError as error:
+            return reject(CONTINUITY, f"terminal tail at {tail_start_s:.3f} s: {error.message}", **known)
+        known["tail_start_s"] = tail_start_s
+
+    # Acceptance: continuity at t_h and at the connection, limits everywhere on the new plan (its tail too).
     at_handoff = _continuity_residuals(committed, new_reference, t_h)
     at_connection = _continuity_residuals(transition, retained, t_connection)
     residuals = {"handoff": at_handoff.tolist(), "connection": at_connection.tolist()}

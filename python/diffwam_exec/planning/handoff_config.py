@@ -71,6 +71,10 @@ class HandoffConfig:
     estimate_age_tolerance_s: float = 0.1    # how far the estimate may predate the committed plan
     continuity_tolerance: float = 1e-9       # m, m/s, m/s^2 at t_h and at the connection
     floor_down_m: float = math.inf           # NED down no plan may go below (the ground less a clearance)
+    # Every plan ends in its own brake to hover (ruckig, from its state at the proposal's end, then a
+    # hover of tail_hold_s), checked with the rest: its deadline is then the tail's start, R = 0.
+    terminal_tail: bool = False
+    tail_hold_s: float = 2.0
     floor_raise_m: float = 0.5               # a landing's proposal at most this far below the floor is raised above it
     limit_slack: float = 1e-6                # relative
     allow_prefix_skip: bool = True           # the task context allows skipping a covered prefix
@@ -115,3 +119,4 @@ class HandoffPlan:
     disagreement_m: float | None = None      # its cross-path offset to the previous proposal (None: no previous one; consensus.Consensus)
     stop_moved_m: float = 0.0                # how far its stop was moved up to the committed plan's (consensus.stop_not_pulled_back)
     retreat_cut_m: float = 0.0               # how far it would have crept back after coming to rest (consensus.no_retreat_after_rest)
+    tail_start_s: float | None = None        # where its terminal brake-to-hover tail starts (None: no tail; HandoffConfig.terminal_tail)

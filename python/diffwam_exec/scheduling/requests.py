@@ -14,7 +14,12 @@ ACCEPTED = "accepted"            # activated; t_activated_s recorded beside t_h
 REJECTED = "rejected"            # the handoff planner refused it; reason = "<its code>: <detail>"
 MISSED_HANDOFF = "missed_handoff"  # ready too late to hand off before e - R
 UNFINISHED = "unfinished"        # failed, timed out, or still open when the flight ended
-SUPERSEDED = "superseded"        # the plan it was planned against is no longer committed, or the stage changed
+SUPERSEDED = "superseded"        # a plan from a later capture is committed or pending (superseded_by_capture_s),
+                                 # the plan it was planned against went before t_h, or the stage changed
+
+# How the deadline e_n - R_n of a request's budget was found.
+RESERVE = "reserve"              # R_n: the brake to rest from the plan's state at its expiry e_n
+TERMINAL_TAIL = "terminal_tail"  # the plan ends in its own validated brake to hover: R_n = 0, e_n its start
 
 # Rejection reason of the scheduler's own recheck at activation (the planner has its own).
 STATE_MISMATCH = "state_mismatch_at_activation"
@@ -26,7 +31,7 @@ class RequestRecord:
 
     request_id: int
     mission_id: str
-    planned_against_plan_id: int
+    planned_against_plan_id: int        # the plan committed at launch; at r_n, the one committed then
     stage_index: int
     t_capture_s: float                  # t_n
     t_launch_s: float                   # u_n
@@ -45,6 +50,10 @@ class RequestRecord:
     t_activated_s: float | None = None  # the actual activation time, >= t_h
     rescheduled: bool = False
     planning_s: float | None = None     # its handoff planning, wall s (re-plans included): the planner stage
+    launched_on_plan_id: int | None = None  # the plan committed at launch (u_n)
+    in_flight_at_launch: int = 1        # requests in flight right after this one's launch, itself included
+    reserve_rule: str = RESERVE         # how e_n - R_n was found: RESERVE (R_n > 0) or TERMINAL_TAIL (R_n = 0)
+    superseded_by_capture_s: float | None = None  # the capture (t_n) of the plan that beat it
 
 
 @dataclass(frozen=True)

@@ -1,56 +1,62 @@
 """The FastDreamer scheduler: flight-time compute admission, scheduled handoff and the fallback
 deadline (paper sec:fastdreamer, sec:rewrite, fig:async; DESIGN.md "The scheduler's
-timestamps"), as a deterministic state machine.
+timestamps"), as a deterministic state machine on the executor clock's ``now_s``.
 
-Events come in with the executor clock's time ``now_s`` (tests drive a whole flight in
-milliseconds; a real flight feeds the same events from threads and sockets): ``on_frame`` (an
-image captured at t_n: maybe launch a request), ``on_result`` (a proposal ready at r_n),
-``on_tick`` (a control tick: activate at t_h, time requests out, enter the fallback at e - R).
-Each returns the actions to carry out; every request ends in exactly one recorded outcome.
+Events: ``on_frame`` (an image captured at t_n: maybe launch a request), ``on_result`` (a
+proposal ready at r_n; or ``begin_result``, a pure ``PlanningJob`` to run off the control
+thread, and ``finish_result``), ``on_tick`` (activate at t_h, time requests out, enter the
+fallback at e - R). Each returns the actions to carry out; every request ends in exactly one
+recorded outcome. The measured planning time (``RequestRecord.planning_s``) is the latency's
+planner stage, so later t_h leave room for it.
 
-``on_result`` plans at once. A shell that must not plan on its control thread (planning takes
-5-20 ms of CPU, a 50 Hz tick is 20 ms) splits it: ``begin_result`` (under its lock) checks the
-result and returns a ``PlanningJob``, a pure call on snapshots that ``run()`` anywhere, and
-``finish_result`` (under the lock again) makes the plan pending, or records why not: a plan
-committed or a stage changed meanwhile supersedes it, as at activation, and a plan finished
-more than ``replan_margin_s`` after its t_h is planned once more for a later t_h (a new job;
-``missed_handoff`` if that does not fit before e - R or it is late again). The measured planning
-time (``RequestRecord.planning_s``) is the latency's planner stage, so later t_h leave room for
-it; a result that would be planned after its t_h is rescheduled as a late one is
-(``expected_planning_s``). No request is launched while one is being planned.
-
-Per request, with the committed plan expiring at e_n:
-    admit at launch u_n iff L^ + M + R <= B = e_n - u_n       (eq:budget)
-    choose t_h = u_n + L^ + M, within [u_n + L^ + M, e_n - R], before planning
-    early result (r_n <= t_h): plan for t_h now, activate at the first tick >= t_h after
-      rechecking that the plan it was built on is still the committed one
-    late result (r_n > t_h): re-plan for r_n + replan_margin if still <= e_n - R, else
+Up to k requests are in flight (launched, being planned or pending; ``launching``), launched
+L̂ / k apart. A result is planned against the plan committed when it arrives; it never activates
+once a plan from a later capture is committed, and a later capture's plan replaces an earlier
+one's that is pending (``superseded_by_capture_s``). Per request, with e_n - R_n the deadline of
+the plan it is expected to replace (R_n = 0 at the start of a plan's terminal tail):
+    admit at launch u_n iff L^ + M + R <= B = e_n - u_n, a tick to spare       (eq:budget)
+    t_h = u_n + L^ + M, chosen before planning
+    early result (r_n <= t_h): plan for t_h, activate at the first tick >= t_h after rechecking
+      that the plan it was built on is still the committed one
+    late result: re-plan for r_n + planning + margin if a tick before e - R is left, else
       "missed_handoff"; never activate with a stale boundary state
-    nothing valid by e_n - R: enter the validated fallback (brake and hold)"""
+    nothing valid by the last tick before e - R: enter the validated fallback (brake and hold)"""
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
-import numpy as np
 
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
-from diffwam_exec.planning.fallback import MotionState, brake_and_hold, reserve_s
 from diffwam_exec.planning.handoff import plan_handoff, tracking_mismatch
 from diffwam_exec.planning.handoff_config import HandoffConfig, HandoffPlan
 from diffwam_exec.scheduling.latency import PLANNER, LatencyModel, admit, uncovered_time_s
 from diffwam_exec.planning.lifting import LiftedProposal
-from diffwam_exec.record.recorder import FALLBACK, PLAN, REQUEST, NullRecorder, Recorder
+from diffwam_exec.record.recorder import PLAN, REQUEST, NullRecorder, Recorder
 from diffwam_exec.estimation.state_estimation import StateEstimate
 from diffwam_exec.planning.trajectory import TrackingModel, phi
 from diffwam_exec.scheduling.requests import (
-    ACCEPTED, Activated, FallbackEntered, HeldAtEnd, Launch, MISSED_HANDOFF, PLANNING_ERROR, REJECTED,
-    RequestRecord, STATE_MISMATCH, SUPERSEDED, UNFINISHED)
+    ACCEPTED,
+    Activated,
+    Launch,
+    MISSED_HANDOFF,
+    PLANNING_ERROR,
+    REJECTED,
+    RequestRecord,
+    STATE_MISMATCH,
+    SUPERSEDED,
+    UNFINISHED,
+)
 from diffwam_exec.scheduling.plan_record import plan_message
 from diffwam_exec.scheduling.planning_job import Pending, PlanningJob
+from diffwam_exec.scheduling.launching import (Deadline, checked_max_in_flight, expected_deadline,
+    requests_in_flight, spacing_s)
+from diffwam_exec.scheduling.fallback_states import FallbackStates
+from diffwam_exec.scheduling.flight_figures import FlightFigures
 
 
 PLANNING_WINDOW = 8  # the last planning times (off the control thread) the next is expected from
@@ -62,7 +68,9 @@ MAX_REPLANS = 1
 class SchedulerConfig:
     """Timing options (s)."""
 
-    max_in_flight: int = 1
+    # k: requests in flight at once (launched, being planned or pending), or "auto" (launching.py).
+    max_in_flight: int | str = 1
+    proposal_horizon_s: float = 5.0     # what a handoff plan covers after its capture, until one is measured
     request_timeout_s: float = 5.0      # a request with no result by then is unfinished
     replan_margin_s: float = 0.05       # a late result is planned for its arrival plus this
     tick_period_s: float = 0.02         # the control loop's period: the fallback starts a tick early, not late
@@ -71,13 +79,17 @@ class SchedulerConfig:
     # the baseline: request only once the plan has ended and the vehicle holds in the fallback.
     policy: str = "fastdreamer"
 
+    handoff: HandoffConfig = field(default_factory=HandoffConfig)
+
     def __post_init__(self) -> None:
         if self.policy not in ("fastdreamer", "stop_and_wait"):
             raise ValueError(f"policy must be 'fastdreamer' or 'stop_and_wait', got {self.policy!r}")
-    handoff: HandoffConfig = field(default_factory=HandoffConfig)
+        object.__setattr__(self, "max_in_flight", checked_max_in_flight(self.max_in_flight))
+        if not self.proposal_horizon_s > 0.0:
+            raise InvalidArgumentError(f"proposal_horizon_s must be > 0, got {self.proposal_horizon_s!r}")
 
 
-class Scheduler:
+class Scheduler(FallbackStates, FlightFigures):
     """See the module docstring. A pure state machine: the caller lifts each result's proposal
     at its capture time (the pose history lives with it) and passes it with the latest state
     estimate into ``on_result`` / ``begin_result``, and the estimate into ``on_tick``;
@@ -96,9 +108,14 @@ class Scheduler:
         self.committed_plan_id = 0
         # The last few plans before the committed one: a capture may predate the committed plan.
         self._earlier_plans: deque[Reference] = deque(maxlen=4)
-        self._committed_reserve_s = self.reserve_for(initial_plan)  # R of the plan, computed once
+        self._deadline = self._deadline_of(initial_plan, None)  # e, R of the plan, computed once
         self.recorder.write(PLAN, initial_plan.start_s, plan_message(0, initial_plan, "initial", None,
-                                                                     self._committed_reserve_s))
+                                                                     self._deadline.reserve_s))
+        # The capture of the request whose plan is committed (-inf: none, the initial plan or a
+        # fallback), and what such plans cover after their capture (None: not measured yet).
+        self._committed_capture_s = -math.inf
+        self._measured_horizon_s: float | None = None
+        self._t_last_launch_s = -math.inf
         self.stage_index = 0
         # The committed plan's proposal and its stage, when a handoff of a proposal made it (the
         # consensus of the next one, consensus.py): none after the initial plan or a fallback.
@@ -106,6 +123,7 @@ class Scheduler:
         self._retained_proposal: Reference | None = None
         self.mission_complete = False  # no more proposals are wanted: the last plan's end is held
         self.in_fallback = False
+        self.fallback_plan_id = 0  # the plan id the current (or last) fallback started with
         self.records: list[RequestRecord] = []
         self.fallback_intervals: list[list[float]] = []  # [start, end] while in the fallback
         self._open: dict[int, RequestRecord] = {}         # launched, no result yet
@@ -118,17 +136,32 @@ class Scheduler:
 
     # -- the reserve and the deadline ---------------------------------------------------------
 
-    def reserve_for(self, plan: Reference) -> float:
-        """R: how long the fallback needs to stop from the plan's state at its expiry (0 when it
-        already ends at rest)."""
-        state = MotionState.from_reference(plan, plan.expiry_s)
-        if np.allclose(state.velocity(), 0.0, atol=1e-9) and np.allclose(state.acceleration(), 0.0, atol=1e-9):
-            return 0.0
-        return reserve_s(state, self.config.handoff.limits)
-
     def fallback_deadline_s(self) -> float:
-        """e - R of the committed plan."""
-        return self.committed.expiry_s - self._committed_reserve_s
+        """e - R of the committed plan (the start of its terminal tail, R = 0, where it has one)."""
+        return self._deadline.expiry_s - self._deadline.reserve_s
+
+    def in_flight(self) -> int:
+        """Requests launched and not ended that count against k: waiting for their result, being
+        planned, or pending. In the fallback, one still waiting that was launched against the
+        flying plan does not count: its result may still be used, but it must not keep the
+        vehicle holding while a fresh request could be on its way (stop-and-wait would launch one)."""
+        return len(self._counted_open()) + (self._planning is not None) + (self._pending is not None)
+
+    def _counted_open(self) -> list[RequestRecord]:
+        if not self.in_fallback:
+            return list(self._open.values())
+        return [r for r in self._open.values() if r.launched_on_plan_id >= self.fallback_plan_id]
+
+    def horizon_s(self) -> float:
+        """H: what the last plan handed off to covered after its capture (e - t_n), or
+        ``proposal_horizon_s`` before any handoff."""
+        return self.config.proposal_horizon_s if self._measured_horizon_s is None else self._measured_horizon_s
+
+    def max_in_flight_now(self) -> int:
+        """k now: the configured one, or what "auto" picks from L̂, M, R and H (``launching``)."""
+        estimate = self.latency.estimate()
+        return requests_in_flight(self.config.max_in_flight, estimate.L_hat_s, estimate.margin_s,
+                                  self._committed_reserve_s, self.horizon_s(), self.config.tick_period_s)
 
     def _commit(self, now_s: float, plan: Reference, why: str, request_id: int | None,
                 handoff: HandoffPlan | None = None) -> None:
@@ -138,33 +171,58 @@ class Scheduler:
         self.committed = plan
         self._committed_stage, self._retained_proposal = None, None  # a handoff sets them after
         self.committed_plan_id += 1
-        self._committed_reserve_s = self.reserve_for(plan)
+        self._deadline = self._deadline_of(plan, handoff)
         self.recorder.write(PLAN, now_s, plan_message(self.committed_plan_id, plan, why, request_id,
                                                       self._committed_reserve_s, handoff))
+        self._committed_capture_s = -math.inf  # a handoff sets it after
 
     # -- events -----------------------------------------------------------------------------------
 
     def on_frame(self, now_s: float, t_capture_s: float) -> list[Launch]:
         """An image captured at ``t_capture_s`` is available at ``now_s``: launch a request if
-        one may be in flight and the budget admits it (never once the mission is complete)."""
-        if (self.mission_complete or len(self._open) >= self.config.max_in_flight or self._pending is not None
-                or self._planning is not None):
+        fewer than k are in flight, the last launch was at least L̂ / k ago (while one is in
+        flight), and the budget admits it against the plan it is expected to be planned against
+        (never once the mission is complete; stop-and-wait: only in the fallback, one at a time)."""
+        in_flight = self.in_flight()
+        if self.mission_complete:
             return []
-        if self.config.policy == "stop_and_wait" and not self.in_fallback:
-            return []
+        if self.config.policy == "stop_and_wait":
+            if not self.in_fallback or in_flight:
+                return []
+            k = 1
+        else:
+            k = self.max_in_flight_now()
+            if in_flight >= k:
+                return []
         estimate = self.latency.estimate()
-        reserve = self._committed_reserve_s
-        admitted, window = admit(estimate.L_hat_s, estimate.margin_s, reserve, now_s, self.committed.expiry_s)
+        if in_flight and now_s - self._t_last_launch_s < spacing_s(estimate.L_hat_s, k):
+            return []
+        deadline = expected_deadline(self._deadline, *self._newest_in_flight(), self.horizon_s())
+        # A tick early: t_h must leave a tick at or before e - R to activate on.
+        admitted, window = admit(estimate.L_hat_s, estimate.margin_s, deadline.reserve_s + self.config.tick_period_s,
+                                 now_s, max(now_s, deadline.expiry_s))
         if not admitted:
             return []
         record = RequestRecord(
             request_id=len(self.records), mission_id=self.mission_id, planned_against_plan_id=self.committed_plan_id,
-            stage_index=self.stage_index, t_capture_s=t_capture_s, t_launch_s=now_s, t_expiry_s=self.committed.expiry_s, t_handoff_s=window[0],
-            budget_s=self.committed.expiry_s - now_s, L_hat_s=estimate.L_hat_s, margin_s=estimate.margin_s,
-            reserve_s=reserve)
+            stage_index=self.stage_index, t_capture_s=t_capture_s, t_launch_s=now_s, t_expiry_s=deadline.expiry_s,
+            t_handoff_s=window[0], budget_s=deadline.expiry_s - now_s, L_hat_s=estimate.L_hat_s,
+            margin_s=estimate.margin_s, reserve_s=deadline.reserve_s, launched_on_plan_id=self.committed_plan_id,
+            in_flight_at_launch=in_flight + 1, reserve_rule=deadline.rule)
         self.records.append(record)
         self._open[record.request_id] = record
+        self._t_last_launch_s = now_s
         return [Launch(record.request_id, t_capture_s)]
+
+    def _newest_in_flight(self) -> tuple[float | None, Deadline | None]:
+        """The newest capture in flight, and its plan's deadline when it is pending (else None)."""
+        records = [*self._counted_open(), *(job.record for job in (self._planning, self._pending) if job is not None)]
+        if not records:
+            return None, None
+        newest = max(records, key=lambda record: record.t_capture_s)
+        if self._pending is not None and self._pending.record is newest:
+            return newest.t_capture_s, self._deadline_of(self._pending.plan.reference, self._pending.plan)
+        return newest.t_capture_s, None
 
     def open_request(self, request_id: int) -> RequestRecord | None:
         """The record of ``request_id`` if it is launched and still waiting for its result."""
@@ -190,7 +248,10 @@ class Scheduler:
         with a proposal and no ``StateEstimate`` raises before anything changes."""
         record = self._open.get(request_id)
         if record is None:
-            return None  # timed out already, or unknown: its outcome is recorded
+            return None  # timed out or superseded already, or unknown: its outcome is recorded
+        if self._planning is not None:
+            raise InvalidArgumentError(f"request {request_id}: request {self._planning.record.request_id} is being "
+                                       "planned; results are planned one at a time (finish_result first)")
         if lifted is not None and not (failed or rejected) and not isinstance(estimate, StateEstimate):
             raise InvalidArgumentError(f"a result with a proposal needs the latest StateEstimate, got {type(estimate).__name__}")
         del self._open[request_id]
@@ -220,28 +281,47 @@ class Scheduler:
         return self._planning
 
     def _closed_before_planning(self, now_s: float, record: RequestRecord, has_proposal: bool, failed: str):
-        """(outcome, reason) of a result that ends without planning, else None; a late result
-        gets its new t_h here."""
+        """(outcome, reason) of a result that ends without planning, else None: it is then
+        planned against the plan committed now (a late one, or one whose t_h lies past that
+        plan's deadline, for a new t_h)."""
         if failed or not has_proposal:
             return UNFINISHED, failed or "no proposal"
-        if record.planned_against_plan_id != self.committed_plan_id:
-            return SUPERSEDED, f"plan {self.committed_plan_id} committed since launch"
         if record.stage_index != self.stage_index:
             return SUPERSEDED, f"mission stage {self.stage_index} active since launch"
-        # Late, or too late to be planned by t_h: realign and revalidate, or give up.
-        if now_s + self.expected_planning_s() > record.t_handoff_s:
+        pending = self._pending
+        for later_s, what in ((self._committed_capture_s, "committed"),
+                              (-math.inf if pending is None else pending.record.t_capture_s, "pending")):
+            if later_s > record.t_capture_s:
+                record.superseded_by_capture_s = later_s
+                return SUPERSEDED, f"a plan from the later capture at {later_s:.3f} s is {what}"
+        record.planned_against_plan_id = self.committed_plan_id
+        latest_s = self.fallback_deadline_s() - self.config.tick_period_s
+        if pending is not None and record.t_handoff_s > latest_s:
+            return SUPERSEDED, (f"t_h {record.t_handoff_s:.3f} s lies past the deadline {latest_s:.3f} s of the "
+                                f"plan it would replace, and the plan from capture {pending.record.t_capture_s:.3f} s "
+                                "is pending")
+        # Late, too late to be planned by t_h, or t_h past the deadline (the plan it was expected
+        # to replace did not come): realign and revalidate, or give up.
+        if now_s + self.expected_planning_s() > record.t_handoff_s or record.t_handoff_s > latest_s:
             t_h = self._rescheduled_t_h(now_s)
             if t_h is None:
-                return MISSED_HANDOFF, f"ready at {now_s:.3f} s, after e - R"
+                return MISSED_HANDOFF, self._missed_reason(now_s)
             record.t_handoff_s = t_h
             record.rescheduled = True
         return None
 
+    def _missed_reason(self, now_s: float) -> str:
+        planning_s = self.expected_planning_s()
+        t_h = now_s + planning_s + self.config.replan_margin_s
+        return (f"ready at {now_s:.3f} s: planned by {now_s + planning_s:.3f} s, plus the re-plan margin t_h "
+                f"{t_h:.3f} s, after e - R less a tick {self.fallback_deadline_s() - self.config.tick_period_s:.3f} s")
+
     def _rescheduled_t_h(self, now_s: float) -> float | None:
         """The t_h of a result planned from ``now_s`` that misses its own t_h: when its planning
-        is expected to be done, plus the re-plan margin; None when that is after e - R."""
+        is expected to be done, plus the re-plan margin; None when that leaves no tick before
+        e - R."""
         t_h = now_s + self.expected_planning_s() + self.config.replan_margin_s
-        return t_h if t_h <= self.fallback_deadline_s() else None
+        return t_h if t_h <= self.fallback_deadline_s() - self.config.tick_period_s else None
 
     def expected_planning_s(self) -> float:
         """How long the next result's planning is expected to take (s): the longest of the last
@@ -292,6 +372,13 @@ class Scheduler:
             return self._planning_job(record, job.lifted, job.estimate if estimate is None else estimate,
                                       job.stage_timings_s, planned_s, job.replans + 1)
         self._finished(now_s, job, planned_s)
+        pending = self._pending
+        if pending is not None:  # the later capture's plan is the one kept (a later result may replace an earlier)
+            earlier, later = (pending.record, record) if pending.record.t_capture_s <= record.t_capture_s else (record, pending.record)
+            earlier.superseded_by_capture_s = later.t_capture_s
+            self._close(now_s, earlier, SUPERSEDED, f"a plan from the later capture at {later.t_capture_s:.3f} s is pending")
+            if earlier is record:
+                return None
         self._pending = Pending(record, outcome)
         return None
 
@@ -325,15 +412,12 @@ class Scheduler:
                 self._close(now_s, pending.record, REJECTED, f"{STATE_MISMATCH}: {mismatch}")
             else:
                 self._leave_fallback(now_s)
-                self._commit(now_s, pending.plan.reference, "handoff", pending.record.request_id, pending.plan)
-                self._committed_stage, self._retained_proposal = pending.record.stage_index, pending.plan.retained_proposal
-                pending.record.t_activated_s = now_s
-                self._close(now_s, pending.record, ACCEPTED, None)
+                self._activate(now_s, pending)
                 actions.append(Activated(self.committed_plan_id, self.committed, now_s, pending.record.request_id))
-        # The last tick before e - R enters the fallback unless a validated plan is about to take
-        # over (its t_h was chosen <= e - R when it was planned). In the fallback, the hold is
-        # extended the same way before it runs out: the vehicle is never without a reference.
-        if self._pending is None and now_s + self.config.tick_period_s > self.fallback_deadline_s():
+        # The last tick before e - R enters the fallback: a plan still pending cannot activate
+        # at or before it (it is superseded at its t_h). In the fallback, the hold is extended the
+        # same way before it runs out: the vehicle is never without a reference.
+        if now_s + self.config.tick_period_s > self.fallback_deadline_s():
             if self.in_fallback:
                 actions.append(self._extend_hold(now_s))
             elif self.mission_complete:
@@ -342,17 +426,21 @@ class Scheduler:
                 actions.append(self._enter_fallback(now_s, "no valid update by e - R"))
         return actions
 
-    def enter_fallback(self, now_s: float, reason: str, state: MotionState | None = None) -> FallbackEntered | None:
-        """Enter the fallback now (the state estimate or the link is lost): brake from the
-        committed reference at ``now_s`` and hold. A plan waiting for its t_h is then planned
-        against a plan no longer committed and is superseded at t_h. None if already in it.
-        ``state``: brake from this state instead (the estimate jumped: the committed reference
-        is in a frame the autopilot left), even when already in the fallback."""
-        if self.in_fallback and state is None:
-            return None
-        if self.in_fallback:
-            self._leave_fallback(now_s)
-        return self._enter_fallback(now_s, reason, state)
+    def _activate(self, now_s: float, pending: Pending) -> None:
+        """Commits ``pending``'s plan; requests still waiting for a result of an earlier capture
+        can never activate now, and end superseded (their results are ignored when they come)."""
+        record = pending.record
+        self._commit(now_s, pending.plan.reference, "handoff", record.request_id, pending.plan)
+        self._committed_stage, self._retained_proposal = record.stage_index, pending.plan.retained_proposal
+        self._committed_capture_s = record.t_capture_s
+        self._measured_horizon_s = self._deadline.expiry_s - record.t_capture_s
+        record.t_activated_s = now_s
+        self._close(now_s, record, ACCEPTED, None)
+        for earlier in [r for r in self._open.values() if r.t_capture_s < record.t_capture_s]:
+            del self._open[earlier.request_id]
+            earlier.superseded_by_capture_s = record.t_capture_s
+            self._close(now_s, earlier, SUPERSEDED, f"a plan from the later capture at {record.t_capture_s:.3f} s is "
+                                                    "committed")
 
     def on_stage_change(self, now_s: float, stage_index: int, mission_complete: bool = False) -> None:
         """The mission moved to ``stage_index``: results of requests launched for another stage
@@ -360,30 +448,6 @@ class Scheduler:
         last stage; the last plan's end is then held (``HeldAtEnd``), not a fallback."""
         self.stage_index = stage_index
         self.mission_complete = mission_complete
-
-    def outcome_counts(self) -> dict[str, int]:
-        """How many requests ended in each outcome so far."""
-        outcomes = {name: 0 for name in (ACCEPTED, REJECTED, MISSED_HANDOFF, UNFINISHED, SUPERSEDED)}
-        for record in self.records:
-            if record.outcome is not None:
-                outcomes[record.outcome] += 1
-        return outcomes
-
-    def waiting_s(self, t_start_s: float, t_end_s: float) -> float:
-        """Time (s) in the fallback (braking or holding) within [t_start, t_end]."""
-        return sum(max(0.0, min(end, t_end_s) - max(start, t_start_s)) for start, end in self.fallback_intervals)
-
-    def summary(self, t_start_s: float, t_end_s: float) -> dict:
-        """Flight-level figures over [t_start, t_end]: outcome counts, preparation latency d_n
-        P50/P95 (s), and the waiting fraction: time braking or holding in the fallback over the
-        flight time (the mission wants motion throughout)."""
-        preparation = [r.preparation_s for r in self.records if r.preparation_s is not None]
-        waited = self.waiting_s(t_start_s, t_end_s)
-        duration = t_end_s - t_start_s
-        return {"outcomes": self.outcome_counts(), "requests": len(self.records),
-                "preparation_p50_s": float(np.percentile(preparation, 50)) if preparation else None,
-                "preparation_p95_s": float(np.percentile(preparation, 95)) if preparation else None,
-                "waiting_fraction": waited / duration if duration > 0 else 0.0}
 
     def finish(self, now_s: float) -> None:
         """End of flight: every request still open or pending is recorded as unfinished."""
@@ -416,41 +480,3 @@ class Scheduler:
         record.outcome = outcome
         record.reason = reason
         self.recorder.write(REQUEST, now_s, asdict(record))
-
-    def _commit_brake_and_hold(self, now_s: float, state: MotionState | None = None, why: str = "fallback"):
-        """Commits a brake-and-hold from ``state`` (default: the committed reference at now), as
-        the plan ``why``."""
-        if state is None:
-            state = MotionState.from_reference(self.committed, min(now_s, self.committed.expiry_s))
-        fallback = brake_and_hold(state, now_s, self.config.handoff.limits, self.config.hold_s)
-        self._commit(now_s, fallback.reference, why, None)
-        return fallback
-
-    def _enter_fallback(self, now_s: float, reason: str, state: MotionState | None = None) -> FallbackEntered:
-        fallback = self._commit_brake_and_hold(now_s, state)
-        self.in_fallback = True
-        self.fallback_intervals.append([now_s, np.inf])
-        self.recorder.write(FALLBACK, now_s, {"event": "entered", "reason": reason, "plan_id": self.committed_plan_id,
-                                              "t_rest_s": fallback.t_rest_s,
-                                              "hold_position_ned": fallback.hold_position_ned})
-        return FallbackEntered(self.committed_plan_id, self.committed, now_s, reason)
-
-    def _hold_at_end(self, now_s: float) -> HeldAtEnd:
-        """The mission is complete and the committed plan runs out: brake and hold, committed as
-        the plan "end_hold" (extended the same way when it runs out in turn)."""
-        self._commit_brake_and_hold(now_s, why="end_hold")
-        return HeldAtEnd(self.committed_plan_id, self.committed, now_s)
-
-    def _extend_hold(self, now_s: float) -> FallbackEntered:
-        """Still nothing valid at the end of the hold: a new brake-and-hold from the committed
-        state (at rest, so a hold), without leaving the fallback interval."""
-        fallback = self._commit_brake_and_hold(now_s)
-        self.recorder.write(FALLBACK, now_s, {"event": "extended", "plan_id": self.committed_plan_id,
-                                              "hold_position_ned": fallback.hold_position_ned})
-        return FallbackEntered(self.committed_plan_id, self.committed, now_s, "hold extended")
-
-    def _leave_fallback(self, now_s: float) -> None:
-        if self.in_fallback:
-            self.in_fallback = False
-            self.fallback_intervals[-1][1] = now_s
-            self.recorder.write(FALLBACK, now_s, {"event": "left", "plan_id": self.committed_plan_id})

@@ -42,14 +42,21 @@ def forward_proposal(speed_m_s: float) -> Proposal:
 
 class SimulatedFlight:
     """``latencies_s`` is cycled over the requests; requests whose index is in ``failures``
-    fail. Stage timings report the whole latency as backbone time. ``planning_s``: each result
-    is planned off the control thread and takes this long (``begin_result`` when it arrives,
-    ``finish_result`` at the first tick that much later; ticks go on in between); 0 plans at
-    once (``on_result``)."""
+    fail. Stage timings report the whole preparation as backbone time. ``planning_s``: each
+    result is planned off the control thread and takes this long (``begin_result`` when it
+    arrives, ``finish_result`` at the first tick that much later; ticks go on in between; results
+    that arrive meanwhile wait, one planner as in the shell); 0 plans at once (``on_result``).
+
+    ``slots``: the model server's parallel slots. None: every request takes its latency whatever
+    else is open. An integer c: the server is shared the way a GPU is shared by concurrent
+    requests, processor sharing: each request's latency is the work it needs, and while n
+    requests are open each progresses at min(1, c / n) of full speed, so two requests on one
+    slot take twice as long while both are open."""
 
     def __init__(self, latencies_s: Sequence[float], failures=(), horizon_s: float = 6.0, speed_m_s: float = 3.0,
                  tick_s: float = 0.02, frame_s: float = 0.1, config: SchedulerConfig | None = None,
-                 latency: LatencyModel | None = None, hang=(), estimate_error=None, planning_s: float = 0.0) -> None:
+                 latency: LatencyModel | None = None, hang=(), estimate_error=None, planning_s: float = 0.0,
+                 slots: int | None = None) -> None:
         """``hang``: request indices whose result never comes; ``estimate_error(t_s)``: (9,) added
         to the state estimate (p, v, a), to make the vehicle disagree with its plan."""
         self.speed_m_s = speed_m_s
@@ -65,7 +72,10 @@ class SimulatedFlight:
                                    config or SchedulerConfig(tick_period_s=tick_s))
         self.now_s = 0.0
         self.events: list = []
-        self._arrivals: list[tuple[float, int]] = []
+        self._arrivals: list[tuple[float, int]] = []   # (ready at, request id) without slots
+        self.slots = slots
+        self._serving: dict[int, list[float]] = {}     # with slots: request id -> [launch, work left]
+        self._ready: list[tuple[int, float]] = []      # (request id, preparation s) waiting for the planner
         self.planning_s = float(planning_s)
         self._planning: list[tuple[float, PlanningJob, object]] = []  # (done at, job, its outcome)
 
@@ -100,31 +110,18 @@ class SimulatedFlight:
                 again = self.scheduler.finish_result(self.now_s, done[1], done[2], self.planning_s, self.estimate())
                 if again is not None:  # done too late for its t_h: planned once more
                     self._planning.append((self.now_s + self.planning_s, again, again.run()))
-            for arrival in [a for a in self._arrivals if a[0] <= self.now_s + 1e-12]:
-                self._arrivals.remove(arrival)
-                request_id = arrival[1]
-                timings = dict.fromkeys(STAGES, 0.0)
-                timings[BACKBONE] = self.latencies_s[request_id % len(self.latencies_s)]
-                failed = request_id in self.failures
-                record = self.scheduler.open_request(request_id)
-                lifted, rejected = None, ""
-                if not failed and record is not None:
-                    try:
-                        lifted = self.lift(forward_proposal(self.speed_m_s), record.t_capture_s)
-                    except (CoreError, ValueError) as error:  # a bad proposal is a rejection, never a crash
-                        rejected = f"{type(error).__name__}: {error}"
-                arguments = (self.now_s, request_id, lifted, self.estimate(), timings, "source crashed" if failed else "",
-                             rejected)
-                if self.planning_s <= 0.0:
-                    self.scheduler.on_result(*arguments)
-                elif (job := self.scheduler.begin_result(*arguments)) is not None:
-                    self._planning.append((self.now_s + self.planning_s, job, job.run()))
+            self._collect_ready()
+            while self._ready and not self._planning:
+                self._deliver(*self._ready.pop(0))
             if step % frame_every == 0:
                 for launch in self.scheduler.on_frame(self.now_s, max(0.0, self.now_s - 0.01)):
                     if launch.request_id in self.hang:
                         continue  # the source never answers
                     latency = self.latencies_s[launch.request_id % len(self.latencies_s)]
-                    self._arrivals.append((self.now_s + latency, launch.request_id))
+                    if self.slots is None:
+                        self._arrivals.append((self.now_s + latency, launch.request_id))
+                    else:
+                        self._serving[launch.request_id] = [self.now_s, latency]
             for action in self.scheduler.on_tick(self.now_s, self.estimate()):
                 self.events.append(action)
                 if isinstance(action, (Activated, FallbackEntered, HeldAtEnd)):
@@ -132,6 +129,44 @@ class SimulatedFlight:
             committed = self.scheduler.committed
             assert committed.start_s - 1e-9 <= self.now_s <= committed.expiry_s, "vehicle without a valid reference"
         self.scheduler.finish(self.now_s)
+
+    def _collect_ready(self) -> None:
+        """Results ready by now, in the order they became ready: after their latency, or, with
+        slots, once the server has done their work (processor sharing over the last tick)."""
+        for arrival in [a for a in self._arrivals if a[0] <= self.now_s + 1e-12]:
+            self._arrivals.remove(arrival)
+            self._ready.append((arrival[1], self.latencies_s[arrival[1] % len(self.latencies_s)]))
+        if self._serving and self.now_s > 0.0:
+            rate = min(1.0, self.slots / len(self._serving))
+            for request_id, job in list(self._serving.items()):
+                job[1] -= rate * self.tick_s
+                if job[1] <= 1e-9:
+                    del self._serving[request_id]
+                    self._ready.append((request_id, self.now_s - job[0]))
+
+    def _deliver(self, request_id: int, preparation_s: float) -> None:
+        """A result to the scheduler: planned at once, or begun and finished later by the planner."""
+        timings = dict.fromkeys(STAGES, 0.0)
+        timings[BACKBONE] = preparation_s
+        failed = request_id in self.failures
+        record = self.scheduler.open_request(request_id)
+        lifted, rejected = None, ""
+        if not failed and record is not None:
+            try:
+                lifted = self.lift(forward_proposal(self.speed_m_s), record.t_capture_s)
+            except (CoreError, ValueError) as error:  # a bad proposal is a rejection, never a crash
+                rejected = f"{type(error).__name__}: {error}"
+        arguments = (self.now_s, request_id, lifted, self.estimate(), timings, "source crashed" if failed else "",
+                     rejected)
+        if self.planning_s <= 0.0:
+            self.scheduler.on_result(*arguments)
+        elif (job := self.scheduler.begin_result(*arguments)) is not None:
+            self._planning.append((self.now_s + self.planning_s, job, job.run()))
+
+    def update_intervals_s(self) -> list[float]:
+        """The times between consecutive activations (s)."""
+        times = [event.t_s for event in self.events if isinstance(event, Activated)]
+        return [b - a for a, b in zip(times, times[1:])]
 
     def waiting_fraction(self) -> float:
         """Time in the fallback (braking or holding) over the flight time."""

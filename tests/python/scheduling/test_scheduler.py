@@ -66,10 +66,11 @@ def test_invariants_hold_for_random_latency_traces_and_failures(latencies, failu
         if r.outcome == ACCEPTED:
             assert r.request_id in activated
             assert r.t_capture_s <= r.t_launch_s <= r.t_ready_s <= r.t_handoff_s <= r.t_activated_s
-            assert r.t_handoff_s <= r.t_expiry_s
+            if r.planned_against_plan_id == r.launched_on_plan_id:  # else planned against a later plan (a fallback)
+                assert r.t_handoff_s <= r.t_expiry_s - r.reserve_s
         else:
             assert r.request_id not in activated and r.t_activated_s is None  # superseded never activate
-    # No activation used a plan other than the one committed when it was launched.
+    # No activation used a plan other than the one committed when its result arrived.
     for event in flight.events:
         if isinstance(event, Activated):
             record = records[event.request_id]
@@ -404,8 +405,12 @@ def test_invariants_hold_when_every_result_is_planned_over_several_ticks(latenci
             assert activated[r.request_id].plan_id == r.planned_against_plan_id + 1
         else:
             assert r.request_id not in activated
-    # One request at a time: none launched while the one before is open, planned or pending.
+    # One request at a time: none launched while the one before is open, planned or pending,
+    # except in a fallback entered since the one before was launched (it no longer counts).
+    fallback_plans = {e.plan_id for e in flight.events if isinstance(e, FallbackEntered)}
     for before, after in zip(records, records[1:]):
+        if after.launched_on_plan_id in fallback_plans and after.launched_on_plan_id > before.launched_on_plan_id:
+            continue
         if before.outcome == ACCEPTED:
             assert after.t_launch_s >= before.t_activated_s
         elif before.t_ready_s is not None and before.outcome != UNFINISHED:
