@@ -92,6 +92,7 @@ from dataclasses import dataclass, field, fields, replace
 
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.planning.limits import MAX_TRACKING_DELAY_S, MotionLimits
+from diffwam_exec.scheduling.launching import checked_max_in_flight
 
 
 class ConfigError(InvalidArgumentError):
@@ -159,6 +160,16 @@ class SourceConfig:
 
 
 @dataclass(frozen=True)
+class SchedulerSection:
+    """``[scheduler]``: requests in flight (an integer 1..8 or "auto"), the margin's target miss
+    rate ε, and whether every plan ends in its own brake to hover (R = 0 at its start)."""
+
+    max_in_flight: int | str = 1
+    miss_rate: float = 0.05
+    terminal_tail: bool = True
+
+
+@dataclass(frozen=True)
 class TrackingConfig:
     model: str = "auto"
     omega_rad_s: tuple[float, float, float] = (2.0, 2.0, 3.0)
@@ -183,6 +194,7 @@ class ExecutorConfig:
     source: SourceConfig = field(default_factory=SourceConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     mission: MissionConfig = field(default_factory=MissionConfig)
+    scheduler: SchedulerSection = field(default_factory=SchedulerSection)
 
 
 MAX_LEAD_S = MAX_TRACKING_DELAY_S  # no lead beyond the longest delay a tracking model may have
@@ -206,6 +218,15 @@ def _is_id_pair(text: str) -> bool:
 
 def _value(where: str, name: str, value: object, default: object) -> object:
     """``value`` checked against the type of ``default`` and the range rules of ``name``."""
+    if name == "max_in_flight":
+        try:
+            return checked_max_in_flight(value)
+        except InvalidArgumentError as error:
+            raise ConfigError(f"{where}.{error}") from None
+    if name == "miss_rate":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 < value < 1.0:
+            raise ConfigError(f"{where}.{name} must be a number in (0, 1), got {value!r}")
+        return float(value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ConfigError(f"{where}.{name} must be true or false, got {value!r}")
@@ -303,7 +324,7 @@ def parse_config(text: str, where: str = "<config>") -> ExecutorConfig:
         raise ConfigError(f"{where}: unknown sections {unknown}; known: {[f.name for f in fields(ExecutorConfig)]}")
     try:
         changes = {}
-        for name in ("link", "rates", "camera", "source", "tracking"):
+        for name in ("link", "rates", "camera", "source", "tracking", "scheduler"):
             if name in document:
                 changes[name] = _section(name, document[name], getattr(config, name))
         if "limits" in document:

@@ -56,12 +56,13 @@ from diffwam_exec.mission.rewriter import RuleBasedRewriter
 from diffwam_exec.mission.builtin import describe, mission_stages, proposal_source
 from diffwam_exec.mavlink.commands import AutopilotCommands
 from diffwam_exec.mavlink.flight_stats import FlightStats
-from diffwam_exec.mavlink.realtime import (control_thread_priority, raise_helper_thread, realtime_interpreter,
-                                           unraised)
+from diffwam_exec.mavlink.realtime import control_thread_priority, raise_helper_thread, realtime_interpreter, unraised
 from diffwam_exec.record.recorder import CONFIG, LINK, SETPOINT, NullRecorder, Recorder
 from diffwam_exec.scheduling.scheduler import SchedulerConfig
 from diffwam_exec.planning.handoff_config import HandoffConfig
-from diffwam_exec.sources.process import ProcessSourceWorker, ResultWorker, SourceWorker
+from diffwam_exec.scheduling.latency import LatencyModel
+from diffwam_exec.scheduling.launching import source_workers
+from diffwam_exec.sources.process import ResultWorker, SourceWorker, process_worker
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.estimation.state_estimation import EstimatorConfig, StateEstimator
 from diffwam_exec.planning.trajectory import describe_tracking
@@ -110,8 +111,10 @@ class MavlinkExecutor(TelemetryIntake, PlannerThread, FlightWatch, LandingHandov
             self.extrinsic = StabilisedCamera(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
         else:
             self.extrinsic = CameraExtrinsic.forward(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
+        scheduling = config.scheduler
         self.scheduler_config = SchedulerConfig(tick_period_s=1.0 / config.rates.setpoint_hz,
-                                                handoff=HandoffConfig(limits=config.limits))
+                                                max_in_flight=scheduling.max_in_flight, handoff=HandoffConfig(
+                                                    limits=config.limits, terminal_tail=scheduling.terminal_tail))
         self.core: MissionExecutor | None = None
         self.stats = FlightStats()
         self.summary: dict | None = None
@@ -178,8 +181,8 @@ class MavlinkExecutor(TelemetryIntake, PlannerThread, FlightWatch, LandingHandov
     def _run(self) -> int:
         link_cfg = self.config.link
         if self.source_factory is not None:  # started first: it boots while the link comes up
-            self._worker = ProcessSourceWorker(self.source_factory, self.clock, self.scheduler_config.request_timeout_s,
-                                               nice_increment=self.config.rates.source_nice)
+            self._worker = process_worker(self.source_factory, self.clock, source_workers(self.scheduler_config.max_in_flight),
+                                          self.scheduler_config.request_timeout_s, self.config.rates.source_nice)
         try:
             info = self.link.wait_heartbeat(link_cfg.heartbeat_timeout_s)
         except NoHeartbeatError as error:
@@ -246,7 +249,7 @@ class MavlinkExecutor(TelemetryIntake, PlannerThread, FlightWatch, LandingHandov
         with self._lock:
             self.core = MissionExecutor(MissionManager(stages, self.config.mission.name or "mission"), self.extrinsic,
                                         t0_s, T_w_b, estimate, model=model, config=self.scheduler_config,
-                                        recorder=self.recorder,
+                                        latency=LatencyModel(miss_rate=self.config.scheduler.miss_rate), recorder=self.recorder,
                                         rewriter=RuleBasedRewriter(self.config.link.land_handover_height_m))
             self.core.engaged = False
             # Until its own are measured, results are expected to take this long to plan.

@@ -73,7 +73,7 @@ class HandoffConfig:
     floor_down_m: float = math.inf           # NED down no plan may go below (the ground less a clearance)
     # Every plan ends in its own brake to hover (ruckig, from its state at the proposal's end, then a
     # hover of tail_hold_s), checked with the rest: its deadline is then the tail's start, R = 0.
-    terminal_tail: bool = False
+    terminal_tail: bool = True
     tail_hold_s: float = 2.0
     floor_raise_m: float = 0.5               # a landing's proposal at most this far below the floor is raised above it
     limit_slack: float = 1e-6                # relative

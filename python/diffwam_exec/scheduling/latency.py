@@ -9,7 +9,9 @@
   critical paths, never a sum of per-stage quantiles: sec:rewrite says the estimate "follows the
   measured critical path instead of summing overlapping intervals or stage-wise latency quantiles",
   and stages that are slow in different requests would otherwise be budgeted as if all were slow
-  at once. The margin M comes from the spread of the same samples.
+  at once. The margin M is a conformal quantile of the same samples' residuals, for a target
+  miss rate ε, adapted online (adaptive conformal inference, Gibbs & Candès 2021): each
+  result ready after its t_h lowers the quantile's α by γ(1 − ε), each in time raises it by γε.
 * ``admit``: the admission condition L̂ + M + R <= B with B = e − u (eq:budget,
   eq:flight_time_budget) and the window u + L̂ + M <= t_h <= e − R for the handoff time.
 * ``uncovered_time_s``: the overrun g = max(0, d − B) of a completed preparation
@@ -23,6 +25,7 @@ admissible only when the committed trajectory already provides the required term
 from __future__ import annotations
 
 import dataclasses
+import math
 import numbers
 from collections import deque
 from collections.abc import Mapping
@@ -87,6 +90,12 @@ DEFAULT_MIN_SAMPLES = 20
 """Requests needed before the window replaces the prior: with fewer than 1 / (1 − 0.95) = 20
 samples not even one is expected above the P95, so the margin's P95 would only be an
 interpolation of the largest sample or two."""
+DEFAULT_MISS_RATE = 0.05
+"""ε: the share of requests whose result may be ready after the t_h chosen for it (L̂ + M late)."""
+DEFAULT_ADAPTATION_RATE = 0.05
+"""γ of adaptive conformal inference: how far one miss, or one request in time, moves α."""
+CONFORMAL_MIN_SAMPLES = 3
+"""Requests needed before the window's L̂ and conformal M replace the prior."""
 DEFAULT_MARGIN_FLOOR_S = 0.010
 """Smallest margin (s): a window of near-identical samples does not prove zero uncertainty. 10 ms is
 about 1 % of the Thor latency and half its P95 − P50 spread (21 ms); a judgement call, configurable."""
@@ -143,6 +152,7 @@ class LatencyEstimate:
     stage_quantiles_s: Mapping[str, tuple[float, float]] = field(default_factory=dict, hash=False)
     samples: int = 0
     from_prior: bool = False
+    alpha: float | None = None  # the adaptive conformal level's α when M is conformal
 
     def __post_init__(self) -> None:
         for name in ("L_hat_s", "margin_s", "p50_s", "p95_s"):
@@ -191,20 +201,23 @@ def thor_flash_prior(margin_floor_s: float = DEFAULT_MARGIN_FLOOR_S) -> LatencyE
 class LatencyModel:
     """Online estimate of the preparation latency from the last ``window`` measured requests.
 
-    ``estimate()`` gives, once the window holds at least ``min_samples`` requests:
+    ``estimate()`` gives L̂ = the ``estimate_quantile`` quantile (numpy's default linear
+    interpolation) of the per-request critical paths (``critical_path_s``), not a sum of
+    per-stage quantiles (sec:rewrite), and the margin M:
 
-    * L̂ = the ``estimate_quantile`` quantile (numpy's default linear interpolation) of the
-      per-request critical paths (``critical_path_s``), not a sum of per-stage quantiles
-      (sec:rewrite);
-    * M = max(0, Q_margin − L̂) + ``margin_floor_s``, with Q_margin the ``margin_quantile``
-      quantile of the same critical paths. With the defaults (0.5, 0.95) M = P95 − P50 + floor, so
-      the scheduler budgets L̂ + M = P95 + floor: M covers the request-to-request spread of the
-      measured preparation time (the window's own record of how wrong a P50 estimate is) and the
-      floor covers what a finite window cannot show (sampling error of its P95, drift).
+    * with ``miss_rate`` ε (default ``DEFAULT_MISS_RATE``): M = the conformal quantile of the
+      residuals (critical path − L̂) at level (1 − α)(1 + 1/n) (their largest where that is 1 or
+      more), plus ``margin_floor_s``. α starts at ε and follows ``observe``: a result ready after
+      its t_h lowers it by γ(1 − ε), one in time raises it by γε (``adaptation_rate`` γ), so the
+      long-run share of late results is ε whatever the latencies do (Gibbs & Candès 2021, whose
+      bound is (1 + γ) / (γ T) after T requests);
+    * with ``miss_rate`` None: M = max(0, Q_margin − L̂) + ``margin_floor_s``, Q_margin the
+      ``margin_quantile`` quantile of the critical paths (P95 − P50 + floor with the defaults),
+      from ``min_samples`` requests on (default ``DEFAULT_MIN_SAMPLES``, capped at ``window``;
+      with a ``miss_rate``, ``CONFORMAL_MIN_SAMPLES``).
 
     Before that it returns ``prior`` (default ``thor_flash_prior(margin_floor_s)``) marked
-    ``from_prior=True``. ``min_samples`` defaults to ``DEFAULT_MIN_SAMPLES`` (20), capped at
-    ``window``."""
+    ``from_prior=True``."""
 
     def __init__(
         self,
@@ -214,6 +227,8 @@ class LatencyModel:
         margin_quantile: float = 0.95,
         margin_floor_s: float = DEFAULT_MARGIN_FLOOR_S,
         min_samples: int | None = None,
+        miss_rate: float | None = DEFAULT_MISS_RATE,
+        adaptation_rate: float = DEFAULT_ADAPTATION_RATE,
     ) -> None:
         self.window = count("window", window, 1)
         self.estimate_quantile = probability("estimate_quantile", estimate_quantile)
@@ -223,9 +238,22 @@ class LatencyModel:
             raise InvalidArgumentError(
                 f"margin_quantile {self.margin_quantile} must be >= estimate_quantile {self.estimate_quantile}")
         self.margin_floor_s = non_negative("margin_floor_s", margin_floor_s)
+        if miss_rate is not None:
+            miss_rate = probability("miss_rate", miss_rate)
+            if not 0.0 < miss_rate < 1.0:
+                raise InvalidArgumentError(f"miss_rate must be in (0, 1), got {miss_rate}")
         if min_samples is None:
-            min_samples = min(DEFAULT_MIN_SAMPLES, self.window)
+            min_samples = min(DEFAULT_MIN_SAMPLES if miss_rate is None else CONFORMAL_MIN_SAMPLES, self.window)
         self.min_samples = count("min_samples", min_samples, 1, self.window)
+        self.miss_rate = miss_rate
+        self.adaptation_rate = probability("adaptation_rate", adaptation_rate)
+        self.alpha = miss_rate  # the conformal level's α, moved by observe()
+        # Residuals (critical path - the L̂ before it) over at least 10 / ε requests: a 1 % quantile
+        # needs more than the L̂ window's 64 to be more than its largest sample.
+        residual_window = self.window if miss_rate is None else max(self.window, math.ceil(10.0 / miss_rate))
+        self._residuals: deque[float] = deque(maxlen=residual_window)
+        self.observed = 0
+        self.missed = 0
         if prior is None:
             prior = thor_flash_prior(self.margin_floor_s)
         elif not isinstance(prior, LatencyEstimate):
@@ -241,7 +269,24 @@ class LatencyModel:
         """Add one completed request's stage durations (s); the oldest drops out of a full window.
         Every stage of ``STAGES`` must be present, finite and >= 0, and no other name; a rejected
         request leaves the window unchanged."""
-        self._rows.append(_stage_row(timings))
+        row = _stage_row(timings)
+        if self.miss_rate is not None and len(self._rows) >= self.min_samples:
+            self._residuals.append(float(_critical_paths(row[np.newaxis, :])[0]) - self.estimate().L_hat_s)
+        self._rows.append(row)
+
+    def observe(self, missed: bool) -> None:
+        """One request's result was ready after its t_h (``missed``) or in time: the adaptive
+        conformal update of α (nothing without a ``miss_rate``)."""
+        self.observed += 1
+        self.missed += bool(missed)
+        if self.miss_rate is not None:
+            self.alpha += self.adaptation_rate * (self.miss_rate - float(bool(missed)))
+
+    def _conformal_margin_s(self, paths: np.ndarray, l_hat: float) -> float:
+        residuals = np.asarray(self._residuals) if len(self._residuals) >= len(paths) else paths - l_hat
+        level = (1.0 - self.alpha) * (1.0 + 1.0 / len(residuals))
+        quantile = float(np.max(residuals)) if level >= 1.0 else float(np.quantile(residuals, max(level, 0.0)))
+        return max(0.0, quantile) + self.margin_floor_s
 
     def estimate(self) -> LatencyEstimate:
         """L̂, M and the quantiles from the window, or the prior while it holds fewer than
@@ -252,14 +297,19 @@ class LatencyModel:
         paths = _critical_paths(rows)
         l_hat, q_margin, p50, p95 = np.quantile(paths, [self.estimate_quantile, self.margin_quantile, 0.5, 0.95])
         stage_p50, stage_p95 = np.quantile(rows, [0.5, 0.95], axis=0)
+        if self.miss_rate is None:
+            margin = max(0.0, float(q_margin - l_hat)) + self.margin_floor_s
+        else:
+            margin = self._conformal_margin_s(paths, float(l_hat))
         return LatencyEstimate(
             L_hat_s=float(l_hat),
-            margin_s=max(0.0, float(q_margin - l_hat)) + self.margin_floor_s,
+            margin_s=margin,
             p50_s=float(p50),
             p95_s=float(p95),
             stage_quantiles_s={name: (float(stage_p50[i]), float(stage_p95[i])) for i, name in enumerate(STAGES)},
             samples=len(self._rows),
             from_prior=False,
+            alpha=None if self.miss_rate is None else float(self.alpha),
         )
 
 

@@ -16,6 +16,10 @@ AUTO_MAX_IN_FLIGHT = 4
 """The most requests ``auto`` keeps in flight: 4 cover the paper's pipelines up to 3.8 s with
 5 s proposals (docs/BENCHMARKS.md); beyond, a server with that many slots is rare."""
 MAX_IN_FLIGHT = 8
+AUTO_ROOM_SHARE = 0.75
+"""The share of the room H - L̂ - M - R that "auto" spaces its launches within: the rest absorbs a
+frame's wait, a margin that grows and the planner, which otherwise push a launch just past its
+budget, and every later one with it (docs/BENCHMARKS.md)."""
 
 
 def checked_max_in_flight(value) -> int | str:
@@ -27,14 +31,20 @@ def checked_max_in_flight(value) -> int | str:
     return int(value)
 
 
+def source_workers(max_in_flight: int | str) -> int:
+    """How many source processes serve ``max_in_flight``: one per request that may be in flight."""
+    return AUTO_MAX_IN_FLIGHT if max_in_flight == AUTO else int(max_in_flight)
+
+
 def requests_in_flight(configured: int | str, L_hat_s: float, margin_s: float, reserve_s: float,
                        horizon_s: float, tick_s: float) -> int:
     """k: ``configured``, or for "auto" the fewest requests in flight whose launches, spaced by
     L̂ / k, capture often enough that each proposal is ready before the one flown runs out:
 
-        L̂ / k <= H - L̂ - M - R - tick,   k = ceil(L̂ / (H - L̂ - M - R - tick))
+        L̂ / k <= s (H - L̂ - M - R - tick),   k = ceil(L̂ / (s (H - L̂ - M - R - tick)))
 
-    with H (``horizon_s``) what a handoff plan covers after its capture and R its reserve. At most
+    with H (``horizon_s``) what a proposal covers after its capture, R the reserve and s
+    ``AUTO_ROOM_SHARE``. At most
     ``AUTO_MAX_IN_FLIGHT``; 1 where H - L̂ - M - R - tick <= 0: a proposal has then run out before
     it can be activated, and no number of requests in flight changes that."""
     if configured != AUTO:
@@ -42,7 +52,7 @@ def requests_in_flight(configured: int | str, L_hat_s: float, margin_s: float, r
     room_s = horizon_s - L_hat_s - margin_s - reserve_s - tick_s
     if room_s <= 0.0:
         return 1
-    return int(min(AUTO_MAX_IN_FLIGHT, max(1, math.ceil(L_hat_s / room_s - 1e-9))))
+    return int(min(AUTO_MAX_IN_FLIGHT, max(1, math.ceil(L_hat_s / (AUTO_ROOM_SHARE * room_s) - 1e-9))))
 
 
 def spacing_s(L_hat_s: float, k: int) -> float:

@@ -54,6 +54,7 @@ class RequestRecord:
     in_flight_at_launch: int = 1        # requests in flight right after this one's launch, itself included
     reserve_rule: str = RESERVE         # how e_n - R_n was found: RESERVE (R_n > 0) or TERMINAL_TAIL (R_n = 0)
     superseded_by_capture_s: float | None = None  # the capture (t_n) of the plan that beat it
+    late: bool | None = None            # r_n + planning after its t_h: L̂ + M missed (None: no result)
 
 
 @dataclass(frozen=True)

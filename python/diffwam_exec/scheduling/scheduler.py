@@ -153,8 +153,8 @@ class Scheduler(FallbackStates, FlightFigures):
         return [r for r in self._open.values() if r.launched_on_plan_id >= self.fallback_plan_id]
 
     def horizon_s(self) -> float:
-        """H: what the last plan handed off to covered after its capture (e - t_n), or
-        ``proposal_horizon_s`` before any handoff."""
+        """H: the span of the last proposal handed off to, as it is flown (retimed to the limits),
+        or ``proposal_horizon_s`` before any handoff."""
         return self.config.proposal_horizon_s if self._measured_horizon_s is None else self._measured_horizon_s
 
     def max_in_flight_now(self) -> int:
@@ -256,6 +256,9 @@ class Scheduler(FallbackStates, FlightFigures):
             raise InvalidArgumentError(f"a result with a proposal needs the latest StateEstimate, got {type(estimate).__name__}")
         del self._open[request_id]
         record.t_ready_s = now_s
+        if not failed:  # the margin's adaptive conformal level learns from every result that came
+            record.late = now_s + self.expected_planning_s() > record.t_handoff_s
+            self.latency.observe(record.late)
         record.preparation_s = now_s - record.t_launch_s
         record.uncovered_s = uncovered_time_s(record.preparation_s, record.budget_s)
         closed = self._closed_before_planning(now_s, record, lifted is not None or bool(rejected), failed)
@@ -400,6 +403,8 @@ class Scheduler(FallbackStates, FlightFigures):
         actions: list = []
         for record in [r for r in self._open.values() if now_s - r.t_launch_s > self.config.request_timeout_s]:
             del self._open[record.request_id]
+            record.late = True
+            self.latency.observe(True)
             self._close(now_s, record, UNFINISHED, "timeout")
         pending = self._pending
         if pending is not None and now_s >= pending.record.t_handoff_s:
@@ -433,7 +438,9 @@ class Scheduler(FallbackStates, FlightFigures):
         self._commit(now_s, pending.plan.reference, "handoff", record.request_id, pending.plan)
         self._committed_stage, self._retained_proposal = record.stage_index, pending.plan.retained_proposal
         self._committed_capture_s = record.t_capture_s
-        self._measured_horizon_s = self._deadline.expiry_s - record.t_capture_s
+        proposal = pending.plan.retained_proposal  # its whole span, as flown: the horizon a capture gives
+        self._measured_horizon_s = (proposal.expiry_s - proposal.start_s if proposal is not None
+                                    else self._deadline.expiry_s - record.t_capture_s)
         record.t_activated_s = now_s
         self._close(now_s, record, ACCEPTED, None)
         for earlier in [r for r in self._open.values() if r.t_capture_s < record.t_capture_s]:

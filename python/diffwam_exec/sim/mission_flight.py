@@ -23,6 +23,7 @@ from diffwam_exec.core.geometry import CameraExtrinsic
 from diffwam_exec.mission.manager import MissionManager
 from diffwam_exec.mission.stages import Stage
 from diffwam_exec.record.recorder import Recorder
+from diffwam_exec.scheduling.latency import LatencyModel
 from diffwam_exec.scheduling.scheduler import SchedulerConfig
 from diffwam_exec.sources import ProposalSource
 from diffwam_exec.estimation.state_estimation import StateEstimate
@@ -78,7 +79,9 @@ class MissionFlight:
     def __init__(self, stages: Sequence[Stage], source: ProposalSource, start_ned=(0.0, 0.0, -2.0),
                  start_yaw_rad: float = 0.0, extrinsic: CameraExtrinsic | None = None, tick_s: float = 0.02,
                  frame_s: float = 0.1, capture_delay_s: float = 0.01, config: SchedulerConfig | None = None,
-                 recorder: Recorder | None = None, mission_id: str = "mission") -> None:
+                 recorder: Recorder | None = None, mission_id: str = "mission",
+                 latency: LatencyModel | None = None) -> None:
+        """``latency``: the scheduler's latency model (default: ``LatencyModel()``)."""
         self.source = source
         self.tick_s = tick_s
         self.frame_every = max(1, round(frame_s / tick_s))
@@ -90,7 +93,8 @@ class MissionFlight:
         estimate = StateEstimate(0.0, np.concatenate([p0, np.zeros(6)]), ESTIMATE_COVARIANCE)
         self.executor = MissionExecutor(MissionManager(stages, mission_id), extrinsic or CameraExtrinsic(), 0.0,
                                         body_pose(p0, start_yaw_rad), estimate,
-                                        config=config or SchedulerConfig(tick_period_s=tick_s), recorder=recorder)
+                                        config=config or SchedulerConfig(tick_period_s=tick_s), recorder=recorder,
+                                        latency=latency)
         self.stages = tuple(stages)
         self._log_tick(0.0)
 

@@ -1,5 +1,6 @@
-"""Running the proposal source off the control loop: on threads (``SourceWorker``) or in a
-process of its own (``ProcessSourceWorker``, what the command line uses).
+"""Running the proposal source off the control loop: on threads (``SourceWorker``), in a
+process of its own (``ProcessSourceWorker``, what the command line uses), or in a pool of such
+processes for requests in flight at once (``ProcessSourcePool``).
 
 Both give each result to the shell (``take_ready``, or ``wait_ready`` to block until one is)
 no earlier than launch + the latency the result reports, so a scripted source's simulated
@@ -29,6 +30,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.mavlink.clock import Clock
 from diffwam_exec.scheduling.executor import ProposalRequest, ask_source
 from diffwam_exec.sources.proposal import Proposal
@@ -188,7 +190,9 @@ class ProcessSourceWorker(ResultWorker):
     """See the module docstring."""
 
     def __init__(self, make_source: Callable[[], ProposalSource], clock: Clock, timeout_s: float = 5.0,
-                 nice_increment: int = 0) -> None:
+                 nice_increment: int = 0, ready: ReadyResults | None = None,
+                 stop: threading.Event | None = None) -> None:
+        """``ready`` and ``stop``: shared with the other workers of a ``ProcessSourcePool``."""
         self.make_source = make_source
         self.nice_increment = int(nice_increment)
         self.clock = clock
@@ -198,8 +202,8 @@ class ProcessSourceWorker(ResultWorker):
         self._requests: queue.Queue = queue.Queue()
         self._lock = threading.Lock()
         self._busy = False
-        self._stop = threading.Event()
-        self._ready = ReadyResults(clock, self._stop)
+        self._stop = threading.Event() if stop is None else stop
+        self._ready = ReadyResults(clock, self._stop) if ready is None else ready
         self._start_child()
         self._thread = threading.Thread(target=self._run, name="proposal-source-process", daemon=True)
         self._thread.start()
@@ -295,3 +299,49 @@ class ProcessSourceWorker(ResultWorker):
                 self._restart_child()
                 return failed(f"source hung for {self.timeout_s:g} s: restarted")
         return failed("executor stopping")
+
+
+class ProcessSourcePool(ResultWorker):
+    """``workers`` ``ProcessSourceWorker``s, each with a child process of its own, sharing one
+    queue of ready results: requests in flight at once run concurrently, each sent to the least
+    busy worker (the scheduler's ``max_in_flight`` > 1)."""
+
+    def __init__(self, make_source: Callable[[], ProposalSource], clock: Clock, workers: int, timeout_s: float = 5.0,
+                 nice_increment: int = 0) -> None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise InvalidArgumentError(f"workers must be an integer >= 1, got {workers!r}")
+        self._stop = threading.Event()
+        self._ready = ReadyResults(clock, self._stop)
+        self.workers: list[ProcessSourceWorker] = []
+        try:
+            for _ in range(workers):
+                self.workers.append(ProcessSourceWorker(make_source, clock, timeout_s, nice_increment,
+                                                        ready=self._ready, stop=self._stop))
+        except BaseException:
+            self.stop()
+            raise
+
+    @property
+    def restarts(self) -> int:
+        return sum(worker.restarts for worker in self.workers)
+
+    def submit(self, t_launch_s: float, request: ProposalRequest) -> None:
+        min(self.workers, key=lambda worker: worker.running).submit(t_launch_s, request)
+
+    @property
+    def running(self) -> int:
+        return sum(worker.running for worker in self.workers)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for worker in self.workers:
+            worker.stop()
+
+
+def process_worker(make_source: Callable[[], ProposalSource], clock: Clock, workers: int, timeout_s: float = 5.0,
+                   nice_increment: int = 0) -> ResultWorker:
+    """The source in a process of its own, or in a pool of ``workers`` processes (one per request
+    that may be in flight at once)."""
+    if workers == 1:
+        return ProcessSourceWorker(make_source, clock, timeout_s, nice_increment)
+    return ProcessSourcePool(make_source, clock, workers, timeout_s, nice_increment)

@@ -300,12 +300,14 @@ def test_a_square_leg_whose_model_like_proposals_crept_back_turns_no_more():
 
     results = {}
     then = dict(timing_speed_m_s=0.0, launch_delay_offsets_s=(), stop_jerk_weight=0.0)
+    then = {**then, "terminal_tail": False}  # and then's plans (no tail) and margin (P95, not conformal)
+    from diffwam_exec.scheduling.latency import LatencyModel
     for name, handoff in (("held", HandoffConfig(**then)), ("not held", HandoffConfig(rest_retreat_m=0.0, **then))):
         stages = BUILT_IN_MISSIONS["square"](START, 0.0, 0.0)
         recorder = MemoryRecorder()
         flight = MissionFlight(stages, ScriptedStageSource(ScriptedSource(8, None, Imperfections.model_like())),
                                start_ned=START, tick_s=0.02, config=SchedulerConfig(tick_period_s=0.02, handoff=handoff),
-                               recorder=recorder, mission_id="square")
+                               recorder=recorder, mission_id="square", latency=LatencyModel(miss_rate=None))
         assert flight.run(150.0)["mission_completed"]
         held = [m["retreat_cut_m"] for _, m in recorder.on(PLAN) if m["why"] == "handoff" and m["retreat_cut_m"] > 0]
         results[name] = (len(flight.quality().reversals), held)

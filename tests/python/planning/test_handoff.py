@@ -12,6 +12,7 @@ import scipy.sparse as sp
 from diffwam_exec import CameraExtrinsic, Pose, Proposal, core, lift_proposal
 from diffwam_exec.core import Reference
 from diffwam_exec.errors import InfeasibleError, OutOfRangeError
+from diffwam_exec.planning.fallback import MotionState, brake_and_hold
 from diffwam_exec.planning.handoff import plan_handoff
 from diffwam_exec.planning.handoff_config import (
     BELOW_FLOOR,
@@ -41,9 +42,19 @@ def test_accepted_handoff_is_continuous_within_limits_and_keeps_the_proposal():
     # After the connection the plan is the proposal's own spline, moved by the timing shift.
     proposal = reference_from_lifted_proposal(lifted)
     t_connection = T_HANDOFF + plan.transition_duration_s
-    times = np.linspace(t_connection, new.expiry_s, 200)
+    # until its terminal tail: from the proposal's end, a ruckig brake to rest, then a hover.
+    assert plan.tail_start_s == pytest.approx(proposal.expiry_s + plan.timing_shift_s, abs=1e-9)
+    times = np.linspace(t_connection, plan.tail_start_s, 200, endpoint=False)  # jerk steps at the tail
     np.testing.assert_allclose(new.evaluate_many(times)[:, :12],
                                proposal.evaluate_many(times - plan.timing_shift_s)[:, :12], atol=1e-9)
+    end = new.evaluate(new.expiry_s)
+    np.testing.assert_allclose(end[3:12], 0.0, atol=1e-9)  # at rest: v, a, j
+    tail = brake_and_hold(MotionState.from_reference(proposal, proposal.expiry_s), plan.tail_start_s, config.limits,
+                          config.tail_hold_s).reference
+    tail_times = np.linspace(plan.tail_start_s, new.expiry_s, 100)
+    expected = tail.evaluate_many(tail_times)
+    expected[:, 0:3] += new.evaluate(plan.tail_start_s)[0:3] - tail.evaluate(plan.tail_start_s)[0:3]
+    np.testing.assert_allclose(new.evaluate_many(tail_times)[:, :12], expected[:, :12], atol=1e-9)
     # The connection keeps the order: it lies after the prefix the executed motion covered.
     assert plan.connection_index > plan.covered_index >= 1
     # Every limit holds on the assembled plan, densely.
@@ -518,7 +529,7 @@ def test_a_vehicle_behind_the_proposals_timing_delays_the_proposal_instead_of_su
     flown = {}
     for name, delays in (("keeping its timing", ()), ("delayed", (0.4, 0.8, 1.2))):
         plan = plan_handoff(committed, 1, 1, lifted, t_h, estimate, TrackingModel.second_order(),
-                            HandoffConfig(delay_offsets_s=delays))
+                            HandoffConfig(delay_offsets_s=delays, terminal_tail=False))
         assert plan.accepted, plan.detail
         assert max(max(v) for v in plan.residuals.values()) <= 1e-9  # continuity at t_h and the connection
         t = np.arange(t_h, plan.reference.expiry_s, 0.01)
@@ -571,10 +582,10 @@ def test_a_launch_from_rest_takes_its_time_instead_of_surging_to_the_proposals_t
     leg). The default (the timing cost scaled by the vehicle's speed, the launch delays) delays
     the proposal by 2.4 s and reaches the proposal's 1.00 m/s, with a ninth of the integral of
     |j|^2 (0.72 against 8.0 m^2/s^5)."""
-    old = HandoffConfig(launch_delay_offsets_s=(), timing_speed_m_s=0.0)
+    old = HandoffConfig(launch_delay_offsets_s=(), timing_speed_m_s=0.0, terminal_tail=False)
     shift, peak, jerk = launch_from_rest(old)
     assert shift <= 1.2 + 1e-9 and peak > 1.4, (shift, peak, jerk)  # the premise: it surges
-    shift_now, peak_now, jerk_now = launch_from_rest(HandoffConfig())
+    shift_now, peak_now, jerk_now = launch_from_rest(HandoffConfig(terminal_tail=False))
     assert shift_now >= 1.8 - 1e-9 and peak_now <= 1.05 and jerk_now < 0.25 * jerk, (shift_now, peak_now, jerk_now, jerk)
 
 

@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 
 from diffwam_exec.scheduling import latency
 from diffwam_exec.errors import InvalidArgumentError, NonFiniteError
-from diffwam_exec.scheduling.latency import LatencyEstimate, LatencyModel, admit, critical_path_s, flight_time_budget_s, uncovered_time_s
+from diffwam_exec.scheduling.latency import BACKBONE, STAGES, LatencyEstimate, LatencyModel, admit, critical_path_s, flight_time_budget_s, uncovered_time_s
 
 BASE = {
     "input": 0.01, "rewrite": 0.10, "conditioning": 0.05, "backbone": 0.60, "feature_transfer": 0.02,
@@ -122,7 +122,7 @@ def random_trace(rng: np.random.Generator, n: int) -> list[dict[str, float]]:
 def test_estimate_is_numpy_quantile_of_critical_paths():
     rng = np.random.default_rng(7)
     trace = random_trace(rng, 40)
-    model = LatencyModel(window=64, estimate_quantile=0.5, margin_floor_s=0.0)
+    model = LatencyModel(window=64, estimate_quantile=0.5, margin_floor_s=0.0, miss_rate=None)
     for t in trace:
         model.record(t)
     paths = np.array([hand_critical_path(t) for t in trace])
@@ -141,14 +141,14 @@ def test_estimate_quantile_and_floor_are_configurable():
     rng = np.random.default_rng(11)
     trace = random_trace(rng, 30)
     paths = np.array([hand_critical_path(t) for t in trace])
-    model = LatencyModel(window=30, estimate_quantile=0.8, margin_quantile=0.99, margin_floor_s=0.05)
+    model = LatencyModel(window=30, estimate_quantile=0.8, margin_quantile=0.99, margin_floor_s=0.05, miss_rate=None)
     for t in trace:
         model.record(t)
     est = model.estimate()
     assert est.L_hat_s == pytest.approx(np.quantile(paths, 0.8), abs=1e-12)
     assert est.margin_s == pytest.approx(np.quantile(paths, 0.99) - np.quantile(paths, 0.8) + 0.05, abs=1e-12)
     # At the margin quantile itself only the floor is left.
-    top = LatencyModel(window=30, estimate_quantile=0.95, margin_quantile=0.95, margin_floor_s=0.05)
+    top = LatencyModel(window=30, estimate_quantile=0.95, margin_quantile=0.95, margin_floor_s=0.05, miss_rate=None)
     for t in trace:
         top.record(t)
     assert top.estimate().margin_s == pytest.approx(0.05, abs=1e-15)
@@ -245,7 +245,8 @@ def test_prior_used_until_min_samples():
 
 
 def test_default_prior_is_thor_flash_and_default_min_samples():
-    model = LatencyModel()
+    assert LatencyModel().min_samples == 3 and LatencyModel().miss_rate == 0.05  # the conformal margin's
+    model = LatencyModel(miss_rate=None)
     assert model.window == 64 and model.min_samples == 20
     est = model.estimate()
     assert est.from_prior and est.samples == 45
@@ -258,7 +259,7 @@ def test_default_prior_is_thor_flash_and_default_min_samples():
     model.record(BASE)
     assert not model.estimate().from_prior
     # min_samples defaults to the window when the window is shorter than 20.
-    assert LatencyModel(window=8).min_samples == 8
+    assert LatencyModel(window=8, miss_rate=None).min_samples == 8 and LatencyModel(window=2).min_samples == 2
 
 
 def test_custom_prior_is_returned_marked_as_prior():
@@ -444,3 +445,46 @@ def test_uncovered_time():
 def test_uncovered_time_rejects_bad_inputs(args, error):
     with pytest.raises(error):
         uncovered_time_s(*args)
+
+
+@pytest.mark.parametrize("epsilon", [0.01, 0.05, 0.10])
+@pytest.mark.parametrize("trace", ["stationary", "heavy_tailed", "regime_change"])
+def test_the_conformal_margin_misses_at_most_its_target_rate_plus_the_binomial_bound(trace, epsilon):
+    from diffwam_exec.sim import latency_traces
+
+    n = 2000
+    latencies = {"stationary": lambda: latency_traces.lognormal(1.080, 1.101, n, seed=1),
+                 "heavy_tailed": lambda: latency_traces.heavy_tailed(1.080, 1.101, n, seed=2),
+                 "regime_change": lambda: latency_traces.regime_change(1.080, 1.6, n, seed=3)}[trace]()
+    rate = latency_traces.miss_rate(latencies, LatencyModel(miss_rate=epsilon))
+    bound = 1.96 * np.sqrt(epsilon * (1.0 - epsilon) / n)
+    assert rate <= epsilon + bound
+    assert rate >= epsilon - bound  # it spends its target: not a margin so wide that nothing is ever late
+
+
+def test_a_miss_lowers_the_conformal_level_and_a_result_in_time_raises_it():
+    model = LatencyModel(miss_rate=0.05, adaptation_rate=0.1)
+    model.observe(True)
+    assert model.alpha == pytest.approx(0.05 + 0.1 * (0.05 - 1.0))
+    model.observe(False)
+    assert model.alpha == pytest.approx(0.05 + 0.1 * (0.05 - 1.0) + 0.1 * 0.05)
+    assert (model.observed, model.missed) == (2, 1)
+    for bad in (0.0, 1.0, -0.1, float("nan")):
+        with pytest.raises((InvalidArgumentError, NonFiniteError)):
+            LatencyModel(miss_rate=bad)
+
+
+def test_the_conformal_margin_is_the_residuals_quantile_at_the_adapted_level():
+    model = LatencyModel(miss_rate=0.2, margin_floor_s=0.0, window=64)
+    paths = [1.0 + 0.01 * i for i in range(40)]
+    for path in paths:
+        timings = dict.fromkeys(STAGES, 0.0)
+        timings[BACKBONE] = path
+        model.record(timings)
+    estimate = model.estimate()
+    assert estimate.L_hat_s == pytest.approx(float(np.median(paths)))
+    # Under 10 / 0.2 = 50 residuals recorded: the window's own, against the L̂ now.
+    residuals = np.array(paths) - estimate.L_hat_s
+    level = (1.0 - 0.2) * (1.0 + 1.0 / 40)
+    assert estimate.margin_s == pytest.approx(float(np.quantile(residuals, level)))
+    assert estimate.alpha == pytest.approx(0.2)
