@@ -34,7 +34,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "a (scripted or learned) proposal source, streaming setpoints to a PX4 or ArduPilot autopilot.",
         epilog="The pose head's tools: diffwam-exec posehead {generate,train,evaluate,export-blocks,reproduce} --help. Exit codes: 0 mission complete, 1 stopped before completion, 2 usage/config error, 3 no autopilot "
                "heartbeat, 4 no position estimate, 5 estimate lost (stream stopped), 6 mode switch or arming "
-               "refused, 130 interrupted. The TOML configuration's keys are listed in the README.",
+               "refused, 130 interrupted. The TOML configuration's keys are listed in the README; among them "
+               "[scheduler] max_in_flight (requests in flight at once: 1..8 or \"auto\", default 1), miss_rate "
+               "(the latency margin's target share of late results, default 0.05) and terminal_tail (every plan "
+               "ends in its own brake to hover, default true).",
     )
     parser.add_argument("--version", action="version", version=f"diffwam-exec {__version__}")
     job = parser.add_mutually_exclusive_group()

@@ -75,6 +75,12 @@ in the key names. Example (all defaults except the mission)::
                                    # v + lead a); absent: the model's delay, so the vehicle flies the
                                    # reference itself (0: send the reference as it is)
 
+    [scheduler]
+    max_in_flight = 1              # requests in flight at once (1..8), or "auto" (from L̂ and the horizon)
+    server_slots = 0               # the model server's parallel slots (0: as many as max_in_flight)
+    miss_rate = 0.05               # ε: results the latency margin may let arrive after their t_h
+    terminal_tail = true           # every plan ends in its own brake to hover: R = 0 at its start
+
     [mission]
     name = "demo"                  # a built-in mission (see mission/builtin.py), or give stages:
     # [[mission.stages]]
@@ -92,7 +98,9 @@ from dataclasses import dataclass, field, fields, replace
 
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.planning.limits import MAX_TRACKING_DELAY_S, MotionLimits
+from diffwam_exec.planning.handoff_config import HandoffConfig
 from diffwam_exec.scheduling.launching import checked_max_in_flight
+from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
 
 class ConfigError(InvalidArgumentError):
@@ -165,6 +173,7 @@ class SchedulerSection:
     rate ε, and whether every plan ends in its own brake to hover (R = 0 at its start)."""
 
     max_in_flight: int | str = 1
+    server_slots: int = 0  # the model server's parallel slots; 0: as many as max_in_flight
     miss_rate: float = 0.05
     terminal_tail: bool = True
 
@@ -208,7 +217,7 @@ _CHOICES = {"kind": ("scripted", "recorded"), "imperfections": ("mild", "model_l
             "frames": ("clock", "mavlink", "device"), "mount": ("fixed", "stabilised", "gimbal"),
             "model": ("auto", "generic", "px4", "ardupilot", "custom"),
             "control_priority": ("auto", "fifo", "nice", "off")}
-_INT_RANGES = {"fifo_priority": (1, 99), "control_nice": (-20, 19), "source_nice": (0, 19)}
+_INT_RANGES = {"server_slots": (0, 8), "fifo_priority": (1, 99), "control_nice": (-20, 19), "source_nice": (0, 19)}
 
 
 def _is_id_pair(text: str) -> bool:
@@ -389,3 +398,11 @@ def tracking_model(tracking: TrackingConfig, autopilot: str):
         kind = autopilot if autopilot in AUTOPILOT_TRACKING else "generic"
         return TrackingModel.for_autopilot(kind)
     return TrackingModel.for_autopilot(tracking.model)
+
+
+def scheduler_config(config: ExecutorConfig) -> SchedulerConfig:
+    """The scheduler's options from ``[scheduler]``, ``[rates]`` (its tick) and ``[limits]``."""
+    section = config.scheduler
+    return SchedulerConfig(tick_period_s=1.0 / config.rates.setpoint_hz, max_in_flight=section.max_in_flight,
+                           server_slots=section.server_slots or None,
+                           handoff=HandoffConfig(limits=config.limits, terminal_tail=section.terminal_tail))

@@ -95,6 +95,14 @@ def test_every_key_is_read():
     assert model.omega_rad_s.tolist() == [1.0, 1.5, 2.5] and model.delay_s == 0.25
 
 
+def test_the_scheduler_section_is_read_with_its_defaults():
+    default = parse_config("").scheduler
+    assert (default.max_in_flight, default.miss_rate, default.terminal_tail) == (1, 0.05, True)
+    config = parse_config('[scheduler]\nmax_in_flight = "auto"\nmiss_rate = 0.01\nterminal_tail = false\n').scheduler
+    assert (config.max_in_flight, config.miss_rate, config.terminal_tail) == ("auto", 0.01, False)
+    assert parse_config("[scheduler]\nmax_in_flight = 3\n").scheduler.max_in_flight == 3
+
+
 def test_the_tracking_model_follows_the_autopilot():
     """"auto" (the default) takes the model identified for the heartbeat's autopilot, the generic
     one for an autopilot without one; a named model is taken whatever the heartbeat says."""
@@ -144,6 +152,11 @@ def test_the_tracking_model_follows_the_autopilot():
     ("[tracking]\nmodel = \"custom\"\ndelay_s = 3.0\n", "tracking delay"),
     ("[tracking]\nmodel = \"custom\"\nzeta = [0.7, 0.0, 1.0]\n", "zeta"),
     ("[mission]\n[[mission.stages]]\nside = \"left\"\n", "maneuver"),
+    ("[scheduler]\nmax_in_flight = 0\n", r"scheduler.max_in_flight must be an integer in 1..8 or \"auto\""),
+    ("[scheduler]\nmax_in_flight = \"many\"\n", "scheduler.max_in_flight"),
+    ("[scheduler]\nmiss_rate = 1.0\n", r"scheduler.miss_rate must be a number in \(0, 1\)"),
+    ("[scheduler]\nterminal_tail = \"yes\"\n", "scheduler.terminal_tail must be true or false"),
+    ("[scheduler]\nslots = 2\n", "unknown keys"),
     ("this is not toml", "TOML"),
 ])
 def test_bad_values_are_errors_that_name_the_key(text, names):

@@ -42,7 +42,7 @@ import numpy as np
 
 from diffwam_exec.core import SAMPLE
 from diffwam_exec.mavlink.clock import Clock
-from diffwam_exec.config import ExecutorConfig, setpoint_lead_s, tracking_model
+from diffwam_exec.config import ExecutorConfig, scheduler_config, setpoint_lead_s, tracking_model
 from diffwam_exec.errors import CoreError
 from diffwam_exec.scheduling.executor import MissionExecutor
 from diffwam_exec.sources.frames import (CLOCK, DEVICE, CapturedFrame, ClockFrames, DeviceFrames,
@@ -58,8 +58,6 @@ from diffwam_exec.mavlink.commands import AutopilotCommands
 from diffwam_exec.mavlink.flight_stats import FlightStats
 from diffwam_exec.mavlink.realtime import control_thread_priority, raise_helper_thread, realtime_interpreter, unraised
 from diffwam_exec.record.recorder import CONFIG, LINK, SETPOINT, NullRecorder, Recorder
-from diffwam_exec.scheduling.scheduler import SchedulerConfig
-from diffwam_exec.planning.handoff_config import HandoffConfig
 from diffwam_exec.scheduling.latency import LatencyModel
 from diffwam_exec.scheduling.launching import source_workers
 from diffwam_exec.sources.process import ResultWorker, SourceWorker, process_worker
@@ -111,10 +109,7 @@ class MavlinkExecutor(TelemetryIntake, PlannerThread, FlightWatch, LandingHandov
             self.extrinsic = StabilisedCamera(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
         else:
             self.extrinsic = CameraExtrinsic.forward(math.radians(camera.pitch_down_deg), camera.lever_arm_b_m)
-        scheduling = config.scheduler
-        self.scheduler_config = SchedulerConfig(tick_period_s=1.0 / config.rates.setpoint_hz,
-                                                max_in_flight=scheduling.max_in_flight, handoff=HandoffConfig(
-                                                    limits=config.limits, terminal_tail=scheduling.terminal_tail))
+        self.scheduler_config = scheduler_config(config)
         self.core: MissionExecutor | None = None
         self.stats = FlightStats()
         self.summary: dict | None = None

@@ -22,12 +22,14 @@ frame's wait, a margin that grows and the planner, which otherwise push a launch
 budget, and every later one with it (docs/BENCHMARKS.md)."""
 
 
-def checked_max_in_flight(value) -> int | str:
-    """``value`` if it is an integer in 1..MAX_IN_FLIGHT or "auto", else a clear error."""
-    if value == AUTO:
+def checked_max_in_flight(value, name: str = "max_in_flight") -> int | str:
+    """``value`` if it is an integer in 1..MAX_IN_FLIGHT (or "auto" for ``max_in_flight``), else
+    a clear error naming ``name``."""
+    if value == AUTO and name == "max_in_flight":
         return AUTO
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 1 <= value <= MAX_IN_FLIGHT:
-        raise InvalidArgumentError(f"max_in_flight must be an integer in 1..{MAX_IN_FLIGHT} or \"auto\", got {value!r}")
+        allowed = f"an integer in 1..{MAX_IN_FLIGHT}" + (' or "auto"' if name == "max_in_flight" else "")
+        raise InvalidArgumentError(f"{name} must be {allowed}, got {value!r}")
     return int(value)
 
 

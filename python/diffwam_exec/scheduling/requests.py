@@ -51,7 +51,7 @@ class RequestRecord:
     rescheduled: bool = False
     planning_s: float | None = None     # its handoff planning, wall s (re-plans included): the planner stage
     launched_on_plan_id: int | None = None  # the plan committed at launch (u_n)
-    in_flight_at_launch: int = 1        # requests in flight right after this one's launch, itself included
+    in_flight_at_launch: int = 1        # requests holding a place against k right after its launch, itself included
     reserve_rule: str = RESERVE         # how e_n - R_n was found: RESERVE (R_n > 0) or TERMINAL_TAIL (R_n = 0)
     superseded_by_capture_s: float | None = None  # the capture (t_n) of the plan that beat it
     late: bool | None = None            # r_n + planning after its t_h: L̂ + M missed (None: no result)

@@ -70,6 +70,9 @@ class SchedulerConfig:
 
     # k: requests in flight at once (launched, being planned or pending), or "auto" (launching.py).
     max_in_flight: int | str = 1
+    # The model server's parallel slots: never more requests waiting for a result than this (one
+    # more would share a slot and stretch both). None: as many as max_in_flight.
+    server_slots: int | None = None
     proposal_horizon_s: float = 5.0     # what a handoff plan covers after its capture, until one is measured
     request_timeout_s: float = 5.0      # a request with no result by then is unfinished
     replan_margin_s: float = 0.05       # a late result is planned for its arrival plus this
@@ -85,6 +88,8 @@ class SchedulerConfig:
         if self.policy not in ("fastdreamer", "stop_and_wait"):
             raise ValueError(f"policy must be 'fastdreamer' or 'stop_and_wait', got {self.policy!r}")
         object.__setattr__(self, "max_in_flight", checked_max_in_flight(self.max_in_flight))
+        if self.server_slots is not None:
+            object.__setattr__(self, "server_slots", checked_max_in_flight(self.server_slots, "server_slots"))
         if not self.proposal_horizon_s > 0.0:
             raise InvalidArgumentError(f"proposal_horizon_s must be > 0, got {self.proposal_horizon_s!r}")
 
@@ -183,7 +188,7 @@ class Scheduler(FallbackStates, FlightFigures):
         fewer than k are in flight, the last launch was at least L̂ / k ago (while one is in
         flight), and the budget admits it against the plan it is expected to be planned against
         (never once the mission is complete; stop-and-wait: only in the fallback, one at a time)."""
-        in_flight = self.in_flight()
+        in_flight = holding = self.in_flight()
         if self.mission_complete:
             return []
         if self.config.policy == "stop_and_wait":
@@ -192,7 +197,11 @@ class Scheduler(FallbackStates, FlightFigures):
             k = 1
         else:
             k = self.max_in_flight_now()
-            if in_flight >= k:
+            # With k > 1 a pending plan, its result in, no longer holds a place: it only waits
+            # for its t_h, and the next capture must be on its way by then.
+            holding = in_flight - (self._pending is not None and k > 1)
+            slots = self.config.server_slots
+            if holding >= k or (slots is not None and len(self._open) >= slots):
                 return []
         estimate = self.latency.estimate()
         if in_flight and now_s - self._t_last_launch_s < spacing_s(estimate.L_hat_s, k):
@@ -208,7 +217,7 @@ class Scheduler(FallbackStates, FlightFigures):
             stage_index=self.stage_index, t_capture_s=t_capture_s, t_launch_s=now_s, t_expiry_s=deadline.expiry_s,
             t_handoff_s=window[0], budget_s=deadline.expiry_s - now_s, L_hat_s=estimate.L_hat_s,
             margin_s=estimate.margin_s, reserve_s=deadline.reserve_s, launched_on_plan_id=self.committed_plan_id,
-            in_flight_at_launch=in_flight + 1, reserve_rule=deadline.rule)
+            in_flight_at_launch=holding + 1, reserve_rule=deadline.rule)
         self.records.append(record)
         self._open[record.request_id] = record
         self._t_last_launch_s = now_s

@@ -90,3 +90,28 @@ def test_the_child_runs_below_the_executor_and_so_does_its_restart():
         assert os.getpriority(os.PRIO_PROCESS, w._child.pid) == min(19, base + 6)
     finally:
         w.stop()
+
+
+def test_a_pool_answers_a_request_while_another_worker_is_stuck_on_a_hung_one():
+    """Several requests in flight (max_in_flight > 1) each get a process: a hung request holds
+    its own worker only; with one worker the next request would wait behind it until the restart."""
+    from diffwam_exec.sources.process import ProcessSourcePool
+
+    clock = MonotonicClock(speedup=4.0)
+    pool = ProcessSourcePool(Behaving, clock, workers=2, timeout_s=4.0)
+    try:
+        pool.submit(clock.now_s(), request(1, "hang"))
+        deadline = time.monotonic() + 10.0
+        while pool.running < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        pool.submit(clock.now_s(), request(2))
+        first = []
+        while not first and time.monotonic() < deadline + 10.0:
+            first = pool.take_ready()
+            time.sleep(0.01)
+        assert [request_id for request_id, _ in first] == [2] and first[0][1].status == STATUS_OK
+        later = wait_for(pool, 1)
+        assert later[1].status == STATUS_FAILED and "hung" in later[1].error
+        assert pool.restarts == 1
+    finally:
+        pool.stop()
