@@ -6,7 +6,7 @@ copied from the executor's own summary, so that comparing the two checks the rec
 
 * ``top_view.png``: north/east of the executed path, each committed plan, each proposal as
   lifted, each transition (thick) and handoff point, and the mission's targets;
-* ``timeline.png``: one row per request as in the paper's fig:async: t_n, u_n, r_n, t_h, e_n,
+* ``timeline.png``: how many requests are in flight over time, then one row per request as in the paper's fig:async: t_n, u_n, r_n, t_h, e_n,
   the fallback deadline e - R and the outcome; fallback intervals shaded;
 * ``kinematics.png``: speed, acceleration and jerk of the reference (setpoints) and of the
   vehicle (estimates) over time, handoffs, near-stops and reversals (``record.flight_quality``) marked;
@@ -203,12 +203,35 @@ def top_view(record: FlightRecord, path: str) -> None:
     plt.close(fig)
 
 
+def requests_in_flight_over_time(requests: list[dict], t_end_s: float) -> tuple[list[float], list[int]]:
+    """Step points (time, count) of the requests launched and not yet ready (or ended without a
+    result) over the flight, from the REQUEST records."""
+    events = []
+    for r in requests:
+        end = r["t_ready_s"] if r["t_ready_s"] is not None else t_end_s
+        events += [(r["t_launch_s"], 1), (end, -1)]
+    times, counts, count = [], [], 0
+    for t_s, change in sorted(events, key=lambda event: (event[0], event[1])):
+        count += change
+        times.append(t_s)
+        counts.append(count)
+    return times, counts
+
+
 def timeline(record: FlightRecord, path: str) -> None:
     plt = _pyplot()
     requests = [m for _, m in record.on(REQUEST)]
     t_start, t_end = flight_span(record)
     height = max(5.0, 0.22 * len(requests) + 1.5)  # room for the legend even in a short flight
-    fig, ax = plt.subplots(figsize=(11, min(height, 30.0)), dpi=100)
+    fig, (count_ax, ax) = plt.subplots(2, 1, figsize=(11, min(height, 30.0) + 1.2), dpi=100, sharex=True,
+                                       gridspec_kw={"height_ratios": [1.2, min(height, 30.0)]})
+    # Requests in flight at once (launched, not yet ready): with max_in_flight > 1 the rows overlap
+    # in time, and this shows by how much.
+    times, counts = requests_in_flight_over_time(requests, t_end)
+    count_ax.step(np.asarray(times) - t_start, counts, where="post", color="tab:blue", lw=1.2)
+    count_ax.set_ylabel("in flight", fontsize=8)
+    count_ax.set_ylim(0, max([1, *counts]) + 0.5)
+    count_ax.grid(True, alpha=0.3)
     for a, b in fallback_intervals(record, t_end):
         ax.axvspan(a - t_start, b - t_start, color="tab:red", alpha=0.12, lw=0)
     for r in requests:
@@ -237,7 +260,7 @@ def timeline(record: FlightRecord, path: str) -> None:
     ax.set_ylabel("request")
     ax.invert_yaxis()
     ax.grid(True, axis="x", alpha=0.3)
-    ax.set_title("Requests: capture, launch, ready, handoff, expiry (fig:async)")
+    count_ax.set_title("Requests: capture, launch, ready, handoff, expiry (fig:async), and how many are in flight")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
