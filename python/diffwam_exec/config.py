@@ -99,6 +99,7 @@ from dataclasses import dataclass, field, fields, replace
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.planning.limits import MAX_TRACKING_DELAY_S, MotionLimits
 from diffwam_exec.planning.handoff_config import HandoffConfig
+from diffwam_exec.scheduling.latency import DEFAULT_MARGIN_FLOOR_S, LatencyEstimate
 from diffwam_exec.scheduling.launching import checked_max_in_flight
 from diffwam_exec.scheduling.scheduler import SchedulerConfig
 
@@ -401,8 +402,22 @@ def tracking_model(tracking: TrackingConfig, autopilot: str):
 
 
 def scheduler_config(config: ExecutorConfig) -> SchedulerConfig:
-    """The scheduler's options from ``[scheduler]``, ``[rates]`` (its tick) and ``[limits]``."""
+    """The scheduler's options from ``[scheduler]``, ``[rates]`` (its tick) and ``[limits]``; a
+    scripted source's request times out after twice its P95 at the earliest."""
     section = config.scheduler
+    timeout_s = SchedulerConfig.request_timeout_s
+    if config.source.kind == "scripted":
+        timeout_s = max(timeout_s, 2.0 * config.source.latency_p95_s)
     return SchedulerConfig(tick_period_s=1.0 / config.rates.setpoint_hz, max_in_flight=section.max_in_flight,
-                           server_slots=section.server_slots or None,
+                           server_slots=section.server_slots or None, request_timeout_s=timeout_s,
                            handoff=HandoffConfig(limits=config.limits, terminal_tail=section.terminal_tail))
+
+
+def latency_prior(config: ExecutorConfig) -> LatencyEstimate | None:
+    """The latency model's prior: a scripted source's own P50 / P95 (its latency is known), else
+    None (the paper's DiffWAM-Flash on AGX Thor)."""
+    source = config.source
+    if source.kind != "scripted":
+        return None
+    return LatencyEstimate(source.latency_p50_s, source.latency_p95_s - source.latency_p50_s + DEFAULT_MARGIN_FLOOR_S,
+                           source.latency_p50_s, source.latency_p95_s, samples=1)

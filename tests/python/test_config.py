@@ -103,6 +103,22 @@ def test_the_scheduler_section_is_read_with_its_defaults():
     assert parse_config("[scheduler]\nmax_in_flight = 3\n").scheduler.max_in_flight == 3
 
 
+def test_a_slow_scripted_source_is_neither_timed_out_nor_expected_at_the_thor_latency():
+    """A scripted pipeline at 3.2 s: its answers time out after twice its P95, not at 2.5 s, and
+    the scheduler starts from its own latency (a real source starts from the Thor prior)."""
+    from diffwam_exec.config import latency_prior, scheduler_config
+
+    slow = parse_config("[source]\nlatency_p50_s = 3.182\nlatency_p95_s = 3.242\n")
+    assert scheduler_config(slow).request_timeout_s == pytest.approx(6.484)
+    assert scheduler_config(parse_config("")).request_timeout_s == 5.0
+    assert proposal_source(slow).source.latency.timeout_s == pytest.approx(6.484)
+    prior = latency_prior(slow)
+    assert (prior.L_hat_s, prior.p95_s) == (3.182, 3.242) and prior.margin_s == pytest.approx(0.07)
+    assert latency_prior(parse_config('[source]\nkind = "recorded"\npath = "x.npz"\n')) is None
+    scheduled = scheduler_config(parse_config("[scheduler]\nmax_in_flight = 2\nserver_slots = 1\nterminal_tail = false\n"))
+    assert (scheduled.max_in_flight, scheduled.server_slots, scheduled.handoff.terminal_tail) == (2, 1, False)
+
+
 def test_the_tracking_model_follows_the_autopilot():
     """"auto" (the default) takes the model identified for the heartbeat's autopilot, the generic
     one for an autopilot without one; a named model is taken whatever the heartbeat says."""

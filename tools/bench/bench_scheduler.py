@@ -75,8 +75,10 @@ def mission(p50_s: float, p95_s: float, policy) -> dict:
                            latency=LatencyModel(prior=prior(p50_s, p95_s)))
     summary = flight.run(600.0)
     duration = summary["t_end_s"] - summary["t_start_s"]
+    quality = flight.quality()
     return {"completed": summary["mission_completed"], "time": duration,
-            "waiting_s": summary["waiting_fraction"] * duration}
+            "waiting_s": summary["waiting_fraction"] * duration, "jerk": quality.jerk_energy,
+            "near_stops": len(quality.near_stops)}
 
 
 def analytic_limit(p50_s: float, p95_s: float) -> str:
@@ -117,7 +119,8 @@ def main() -> int:
         cells = []
         for policy in POLICIES:
             m = mission(p50, p95, policy)
-            cells.append(f"{m['time']:.0f} s, {m['waiting_s']:.0f} s waiting" + ("" if m["completed"] else " (incomplete)"))
+            cells.append(f"{m['time']:.0f} s, {m['waiting_s']:.0f} s waiting, ∫‖j‖² {m['jerk']:.0f}, {m['near_stops']} near-stops"
+                         + ("" if m["completed"] else " (incomplete)"))
         missions.append(f"| {name} | " + " | ".join(cells) + " |")
         print(missions[-1], flush=True)
     margins = []
@@ -162,7 +165,9 @@ At 3.6 and 3.8 s the 1.2-1.4 s of each proposal left at activation is about what
 planner refuses some of them (no feasible transition, or one that flies backwards near the proposal's end), and
 the vehicle waits although the requests came in time.
 
-**`MissionFlight`, the `demo` mission** (perfect proposals, scripted latency): mission time and time waiting.
+**`MissionFlight`, the `demo` mission** (perfect proposals, scripted latency): mission time, time waiting,
+∫‖j‖² of the setpoints (m²/s⁵) and near-stops in cruise stages. Pipelining shortens the slow pipelines' flights
+and their waits, but at 3.2-3.8 s they still stop and go: ∫‖j‖² stays some 50-100x the Thor pipeline's.
 
 | pipeline | {" | ".join(fmt_policy(p) for p in POLICIES)} |
 |---|{"---|" * len(POLICIES)}

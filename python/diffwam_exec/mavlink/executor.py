@@ -42,7 +42,7 @@ import numpy as np
 
 from diffwam_exec.core import SAMPLE
 from diffwam_exec.mavlink.clock import Clock
-from diffwam_exec.config import ExecutorConfig, scheduler_config, setpoint_lead_s, tracking_model
+from diffwam_exec.config import ExecutorConfig, latency_prior, scheduler_config, setpoint_lead_s, tracking_model
 from diffwam_exec.errors import CoreError
 from diffwam_exec.scheduling.executor import MissionExecutor
 from diffwam_exec.sources.frames import (CLOCK, DEVICE, CapturedFrame, ClockFrames, DeviceFrames,
@@ -244,7 +244,8 @@ class MavlinkExecutor(TelemetryIntake, PlannerThread, FlightWatch, LandingHandov
         with self._lock:
             self.core = MissionExecutor(MissionManager(stages, self.config.mission.name or "mission"), self.extrinsic,
                                         t0_s, T_w_b, estimate, model=model, config=self.scheduler_config,
-                                        latency=LatencyModel(miss_rate=self.config.scheduler.miss_rate), recorder=self.recorder,
+                                        latency=LatencyModel(prior=latency_prior(self.config), miss_rate=self.config.scheduler.miss_rate),
+                                        recorder=self.recorder,
                                         rewriter=RuleBasedRewriter(self.config.link.land_handover_height_m))
             self.core.engaged = False
             # Until its own are measured, results are expected to take this long to plan.

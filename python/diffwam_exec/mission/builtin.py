@@ -93,9 +93,12 @@ def proposal_source(config: ExecutorConfig) -> ProposalSource:
     source = config.source
     if source.kind == "recorded":
         return RecordedSource(source.path)
+    # A simulated answer later than its timeout is a timeout: never before twice the P95 (a
+    # slow pipeline's every answer timed out at the 2.5 s default).
     latency = LatencyDistribution(p50_s=source.latency_p50_s, p95_s=source.latency_p95_s,
                                   failure_probability=source.failure_probability,
-                                  timeout_probability=source.timeout_probability)
+                                  timeout_probability=source.timeout_probability,
+                                  timeout_s=max(LatencyDistribution.timeout_s, 2.0 * source.latency_p95_s))
     imperfections = {"mild": Imperfections.mild, "model_like": Imperfections.model_like,
                      "none": Imperfections}[source.imperfections]()
     return ScriptedStageSource(ScriptedSource(source.seed, latency, imperfections))

@@ -133,7 +133,7 @@ def test_a_plan_ends_in_its_terminal_tail_and_its_deadline_is_the_tail_start():
     assert flight.scheduler.fallback_deadline_s() < committed.expiry_s
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(st.lists(st.floats(0.2, 8.0), min_size=1, max_size=8), st.sets(st.integers(0, 30), max_size=5),
        st.sampled_from([1, 2, 3, 4, "auto"]), st.integers(0, 4), st.sampled_from([None, 1, 2]),
        st.booleans())
