@@ -270,8 +270,10 @@ class LatencyModel:
         Every stage of ``STAGES`` must be present, finite and >= 0, and no other name; a rejected
         request leaves the window unchanged."""
         row = _stage_row(timings)
-        if self.miss_rate is not None and len(self._rows) >= self.min_samples:
-            self._residuals.append(float(_critical_paths(row[np.newaxis, :])[0]) - self.estimate().L_hat_s)
+        if self.miss_rate is not None and len(self._rows) >= self.min_samples:  # against the L̂ before it
+            paths = _critical_paths(np.stack(self._rows))
+            l_hat = float(np.quantile(paths, self.estimate_quantile))
+            self._residuals.append(float(_critical_paths(row[np.newaxis, :])[0]) - l_hat)
         self._rows.append(row)
 
     def observe(self, missed: bool) -> None:

@@ -13,6 +13,7 @@ from diffwam_exec.planning.handoff_config import HandoffConfig, HandoffPlan
 from diffwam_exec.planning.lifting import LiftedProposal
 from diffwam_exec.estimation.state_estimation import StateEstimate
 from diffwam_exec.planning.trajectory import TrackingModel
+from diffwam_exec.scheduling.launching import Deadline
 from diffwam_exec.scheduling.requests import RequestRecord
 
 
@@ -20,6 +21,7 @@ from diffwam_exec.scheduling.requests import RequestRecord
 class Pending:
     record: RequestRecord
     plan: HandoffPlan
+    deadline: Deadline  # the plan's e and R, found once (R is a ruckig brake without a terminal tail)
 
 
 @dataclass(frozen=True)

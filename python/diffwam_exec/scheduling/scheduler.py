@@ -34,7 +34,7 @@ from diffwam_exec.core import Reference
 from diffwam_exec.errors import InvalidArgumentError
 from diffwam_exec.planning.handoff import plan_handoff, tracking_mismatch
 from diffwam_exec.planning.handoff_config import HandoffConfig, HandoffPlan
-from diffwam_exec.scheduling.latency import PLANNER, LatencyModel, admit, uncovered_time_s
+from diffwam_exec.scheduling.latency import PLANNER, LatencyEstimate, LatencyModel, admit, uncovered_time_s
 from diffwam_exec.planning.lifting import LiftedProposal
 from diffwam_exec.record.recorder import PLAN, REQUEST, NullRecorder, Recorder
 from diffwam_exec.estimation.state_estimation import StateEstimate
@@ -162,21 +162,22 @@ class Scheduler(FallbackStates, FlightFigures):
         or ``proposal_horizon_s`` before any handoff."""
         return self.config.proposal_horizon_s if self._measured_horizon_s is None else self._measured_horizon_s
 
-    def max_in_flight_now(self) -> int:
-        """k now: the configured one, or what "auto" picks from L̂, M, R and H (``launching``)."""
-        estimate = self.latency.estimate()
+    def max_in_flight_now(self, estimate: LatencyEstimate | None = None) -> int:
+        """k now: the configured one, or what "auto" picks from L̂, M, R and H (``launching``);
+        ``estimate``: the latency model's, when the caller has it already."""
+        estimate = self.latency.estimate() if estimate is None else estimate
         return requests_in_flight(self.config.max_in_flight, estimate.L_hat_s, estimate.margin_s,
                                   self._committed_reserve_s, self.horizon_s(), self.config.tick_period_s)
 
     def _commit(self, now_s: float, plan: Reference, why: str, request_id: int | None,
-                handoff: HandoffPlan | None = None) -> None:
+                handoff: HandoffPlan | None = None, deadline: Deadline | None = None) -> None:
         """Makes ``plan`` the committed one, with a new plan id and its reserve R (a ruckig
         calculation, done here once rather than on every tick)."""
         self._earlier_plans.append(self.committed)
         self.committed = plan
         self._committed_stage, self._retained_proposal = None, None  # a handoff sets them after
         self.committed_plan_id += 1
-        self._deadline = self._deadline_of(plan, handoff)
+        self._deadline = self._deadline_of(plan, handoff) if deadline is None else deadline
         self.recorder.write(PLAN, now_s, plan_message(self.committed_plan_id, plan, why, request_id,
                                                       self._committed_reserve_s, handoff))
         self._committed_capture_s = -math.inf  # a handoff sets it after
@@ -191,19 +192,19 @@ class Scheduler(FallbackStates, FlightFigures):
         in_flight = holding = self.in_flight()
         if self.mission_complete:
             return []
+        estimate = self.latency.estimate()
         if self.config.policy == "stop_and_wait":
             if not self.in_fallback or in_flight:
                 return []
             k = 1
         else:
-            k = self.max_in_flight_now()
+            k = self.max_in_flight_now(estimate)
             # With k > 1 a pending plan, its result in, no longer holds a place: it only waits
             # for its t_h, and the next capture must be on its way by then.
             holding = in_flight - (self._pending is not None and k > 1)
             slots = self.config.server_slots
             if holding >= k or (slots is not None and len(self._open) >= slots):
                 return []
-        estimate = self.latency.estimate()
         if in_flight and now_s - self._t_last_launch_s < spacing_s(estimate.L_hat_s, k):
             return []
         deadline = expected_deadline(self._deadline, *self._newest_in_flight(), self.horizon_s())
@@ -230,7 +231,7 @@ class Scheduler(FallbackStates, FlightFigures):
             return None, None
         newest = max(records, key=lambda record: record.t_capture_s)
         if self._pending is not None and self._pending.record is newest:
-            return newest.t_capture_s, self._deadline_of(self._pending.plan.reference, self._pending.plan)
+            return newest.t_capture_s, self._pending.deadline
         return newest.t_capture_s, None
 
     def open_request(self, request_id: int) -> RequestRecord | None:
@@ -314,7 +315,7 @@ class Scheduler(FallbackStates, FlightFigures):
                                 "is pending")
         # Late, too late to be planned by t_h, or t_h past the deadline (the plan it was expected
         # to replace did not come): realign and revalidate, or give up.
-        if now_s + self.expected_planning_s() > record.t_handoff_s or record.t_handoff_s > latest_s:
+        if record.late or record.t_handoff_s > latest_s:
             t_h = self._rescheduled_t_h(now_s)
             if t_h is None:
                 return MISSED_HANDOFF, self._missed_reason(now_s)
@@ -391,7 +392,7 @@ class Scheduler(FallbackStates, FlightFigures):
             self._close(now_s, earlier, SUPERSEDED, f"a plan from the later capture at {later.t_capture_s:.3f} s is pending")
             if earlier is record:
                 return None
-        self._pending = Pending(record, outcome)
+        self._pending = Pending(record, outcome, self._deadline_of(outcome.reference, outcome))
         return None
 
     def _finished(self, now_s: float, job: PlanningJob, planned_s: float, outcome: str | None = None,
@@ -444,7 +445,7 @@ class Scheduler(FallbackStates, FlightFigures):
         """Commits ``pending``'s plan; requests still waiting for a result of an earlier capture
         can never activate now, and end superseded (their results are ignored when they come)."""
         record = pending.record
-        self._commit(now_s, pending.plan.reference, "handoff", record.request_id, pending.plan)
+        self._commit(now_s, pending.plan.reference, "handoff", record.request_id, pending.plan, pending.deadline)
         self._committed_stage, self._retained_proposal = record.stage_index, pending.plan.retained_proposal
         self._committed_capture_s = record.t_capture_s
         proposal = pending.plan.retained_proposal  # its whole span, as flown: the horizon a capture gives

@@ -30,7 +30,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from diffwam_exec.errors import InvalidArgumentError
+from diffwam_exec.checks import count
 from diffwam_exec.mavlink.clock import Clock
 from diffwam_exec.scheduling.executor import ProposalRequest, ask_source
 from diffwam_exec.sources.proposal import Proposal
@@ -308,8 +308,7 @@ class ProcessSourcePool(ResultWorker):
 
     def __init__(self, make_source: Callable[[], ProposalSource], clock: Clock, workers: int, timeout_s: float = 5.0,
                  nice_increment: int = 0) -> None:
-        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-            raise InvalidArgumentError(f"workers must be an integer >= 1, got {workers!r}")
+        workers = count("workers", workers, 1)
         self._stop = threading.Event()
         self._ready = ReadyResults(clock, self._stop)
         self.workers: list[ProcessSourceWorker] = []
